@@ -1,0 +1,178 @@
+"""Classification: opacity from value and gradient magnitude (eqs. 2.2–2.4).
+
+The formulas are evaluated exactly by :func:`isovalue_opacity` and
+:func:`region_boundary_opacity`; the renderer samples them once into a 2-D lookup table
+over (value, gradient magnitude) and looks each voxel up bilinearly, so a parameter
+change costs one table build plus one lookup per voxel (§2.2.3).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ._kernels.voxel import lut2d_lookup_kernel
+from .scene import IsovalueContours, RegionBoundaries
+
+
+def isovalue_opacity(f, g, value, opacity, thickness):
+    """Opacity of one isovalue contour surface (eq. 2.2).
+
+    Parameters
+    ----------
+    f : array_like
+        Data values.
+    g : array_like
+        Gradient magnitude, data units per reference voxel (broadcast with ``f``).
+    value, opacity, thickness : float
+        ``fv``, ``αv`` and the transition thickness ``r`` (voxels).
+
+    Returns
+    -------
+    ndarray of float64, the broadcast shape of ``f`` and ``g``, values in [0, 1].
+    """
+    f = np.asarray(f, dtype=np.float64)
+    g = np.asarray(g, dtype=np.float64)
+    f, g = np.broadcast_arrays(f, g)
+    out = np.zeros(f.shape)
+    flat = g <= 0
+    out[flat & (f == value)] = opacity  # eq. 2.2, first branch
+    rg = thickness * g
+    inside = (~flat) & (f - rg <= value) & (value <= f + rg)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ramp = 1.0 - np.abs(value - f) / rg
+    out[inside] = opacity * ramp[inside]  # eq. 2.2, second branch
+    return np.clip(out, 0.0, 1.0)
+
+
+def combine_opacities(alphas):
+    """Several surfaces' opacities combined (eq. 2.3): ``1 - Π (1 - α_n)``.
+
+    alphas: sequence of arrays of the same shape; returns float64 array.
+    """
+    trans = np.ones_like(np.asarray(alphas[0], dtype=np.float64))
+    for a in alphas:
+        trans = trans * (1.0 - np.asarray(a, dtype=np.float64))
+    return 1.0 - trans
+
+
+def region_boundary_opacity(f, g, values, opacities, gradient_scale):
+    """Opacity of region boundaries between tissues (eq. 2.4), clamped to [0, 1].
+
+    Parameters
+    ----------
+    f, g : array_like
+        Data values and gradient magnitude (data units per reference voxel).
+    values : sequence of float
+        Tissue values ``fv_1 < ... < fv_N``.
+    opacities : sequence of float
+        Tissue opacities ``αv_1 .. αv_N``.
+    gradient_scale : float
+        ``g`` that counts as a full-strength boundary: the factor ``|∇f|`` of eq. 2.4
+        is used as ``g / gradient_scale``.
+
+    Returns
+    -------
+    ndarray of float64 in [0, 1].
+    """
+    f = np.asarray(f, dtype=np.float64)
+    g = np.asarray(g, dtype=np.float64)
+    f, g = np.broadcast_arrays(f, g)
+    values = np.asarray(values, dtype=np.float64)
+    opacities = np.asarray(opacities, dtype=np.float64)
+    ramp = np.interp(f, values, opacities)  # the bracket of eq. 2.4
+    ramp = np.where((f < values[0]) | (f > values[-1]), 0.0, ramp)
+    return np.clip(g / gradient_scale * ramp, 0.0, 1.0)  # eq. 2.4 with normalised |∇f|
+
+
+def opacity_function(classification, gradient_scale_auto):
+    """A vectorised ``alpha(f, g)`` for a classification.
+
+    ``gradient_scale_auto`` replaces a ``RegionBoundaries.gradient_scale`` of None.
+    """
+    if isinstance(classification, RegionBoundaries):
+        values = [t.value for t in classification.tissues]
+        opac = [t.opacity for t in classification.tissues]
+        gs = classification.gradient_scale or gradient_scale_auto
+        return lambda f, g: region_boundary_opacity(f, g, values, opac, gs)
+    if isinstance(classification, IsovalueContours):
+        surfaces = classification.surfaces
+
+        def fn(f, g):
+            return combine_opacities([isovalue_opacity(f, g, s.value, s.opacity, s.thickness) for s in surfaces])
+
+        return fn
+    raise TypeError(f"unknown classification {type(classification).__name__}")
+
+
+def opacity_key(classification):
+    """The parameters opacity depends on (colors excluded), hashable."""
+    if isinstance(classification, RegionBoundaries):
+        return ("rb", tuple((t.value, t.opacity) for t in classification.tissues), classification.gradient_scale)
+    return ("iso", tuple((s.value, s.opacity, s.thickness) for s in classification.surfaces))
+
+
+def color_key(classification):
+    """The parameters the base color depends on, hashable."""
+    if isinstance(classification, RegionBoundaries):
+        return tuple((t.value, t.color) for t in classification.tissues)
+    return tuple((s.value, s.color) for s in classification.surfaces)
+
+
+def build_opacity_lut(classification, value_range, g_max, gradient_scale_auto, bins=(4096, 512)):
+    """Sample the opacity function on a regular (value, gradient) grid.
+
+    Returns
+    -------
+    lut : (nv, ng) float32
+    v0, v_scale, g_scale : float
+        Table coordinates: row ``(f - v0) * v_scale``, column ``g * g_scale``.
+    """
+    nv, ng = bins
+    v0, v1 = float(value_range[0]), float(value_range[1])
+    if v1 <= v0:
+        v1 = v0 + 1.0
+        nv = 2
+    g_top = float(g_max) if g_max > 0 else 1.0
+    fv = np.linspace(v0, v1, nv)
+    gv = np.linspace(0.0, g_top, ng)
+    lut = opacity_function(classification, gradient_scale_auto)(fv[:, None], gv[None, :])
+    return (np.ascontiguousarray(lut, dtype=np.float32), v0, (nv - 1) / (v1 - v0), (ng - 1) / g_top)
+
+
+def build_color_lut(classification, value_range, bins=4096, gray=False):
+    """Base color by value, interpolated between tissues (or surfaces) by value.
+
+    Returns ``(lut (nv, nc) float32, v0, v_scale)`` with nc = 1 when ``gray``.
+    """
+    v0, v1 = float(value_range[0]), float(value_range[1])
+    nv = bins
+    if v1 <= v0:
+        v1 = v0 + 1.0
+        nv = 2
+    fv = np.linspace(v0, v1, nv)
+    items = classification.tissues if isinstance(classification, RegionBoundaries) else \
+        sorted(classification.surfaces, key=lambda s: s.value)
+    values = np.array([t.value for t in items])
+    colors = np.array([t.color for t in items])
+    lut = np.stack([np.interp(fv, values, colors[:, c]) for c in range(3)], axis=1)
+    if gray:
+        lut = lut[:, :1]
+    return np.ascontiguousarray(lut, dtype=np.float32), v0, (nv - 1) / (v1 - v0)
+
+
+def is_gray(classification, shading) -> bool:
+    """True when every color in play is a gray level (the 1-channel fast path)."""
+    items = classification.tissues if isinstance(classification, RegionBoundaries) else classification.surfaces
+    colors = [t.color for t in items] + [shading.ambient_color] + [l.color for l in shading.lights]
+    return all(c[0] == c[1] == c[2] for c in colors)
+
+
+def lookup_opacity(data, gmag, lut, v0, v_scale, g_scale, out=None):
+    """Per-voxel bilinear lookup in the opacity table.
+
+    data, gmag: (nz, ny, nx) float32; returns (nz, ny, nx) float32 (``out`` if given).
+    """
+    if out is None:
+        out = np.empty(data.shape, dtype=np.float32)
+    lut2d_lookup_kernel(data, gmag, lut, float(v0), float(v_scale), float(g_scale), out)
+    return out

@@ -1,0 +1,108 @@
+"""Atomic image and animation output.
+
+Every file is written to a temporary name in the destination folder and renamed into
+place, so an interrupted or failed run never leaves a half-written file behind.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .errors import VolrendError
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
+
+
+@contextlib.contextmanager
+def atomic_path(path):
+    """Yield a temporary path beside ``path``; rename it onto ``path`` on success."""
+    path = Path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.exists():
+        raise VolrendError(f"output folder {folder} does not exist")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=folder)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def write_image(path, pixels: np.ndarray) -> Path:
+    """Write an (h, w, 3|4) uint8 or (h, w) array as an image, atomically."""
+    from PIL import Image as PILImage
+
+    path = Path(path)
+    if path.suffix.lower() not in IMAGE_SUFFIXES:
+        raise VolrendError(f"{path}: unsupported image type {path.suffix!r}; use one of {', '.join(IMAGE_SUFFIXES)}")
+    with atomic_path(path) as tmp:
+        PILImage.fromarray(np.ascontiguousarray(pixels)).save(tmp, format=_pil_format(path))
+    return path
+
+
+def _pil_format(path: Path) -> str:
+    return {".jpg": "JPEG", ".jpeg": "JPEG", ".tif": "TIFF", ".tiff": "TIFF"}.get(path.suffix.lower(),
+                                                                                path.suffix[1:].upper())
+
+
+def write_animation(path, frames, fps: float = 12.0) -> Path:
+    """Write frames ((h, w, 3) uint8 each) as an animated GIF or an MP4, atomically."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".gif":
+        from PIL import Image as PILImage
+
+        images = [PILImage.fromarray(f) for f in frames]
+        with atomic_path(path) as tmp:
+            images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:],
+                           duration=int(round(1000 / fps)), loop=0)
+        return path
+    if suffix == ".mp4":
+        try:
+            import imageio.v3 as iio
+        except ImportError:
+            raise VolrendError("MP4 output needs the video extra: pip install 'volrend[video]'") from None
+        with atomic_path(path) as tmp:
+            iio.imwrite(tmp, np.stack(frames), extension=".mp4", fps=fps)
+        return path
+    raise VolrendError(f"{path}: animations are written as .gif or .mp4, not {suffix!r}")
+
+
+def write_json(path, obj) -> Path:
+    """Write ``obj`` as indented JSON, atomically."""
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(obj, indent=2, default=_json_default) + "\n")
+    return path
+
+
+def _json_default(obj):
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def frame_paths(pattern, count: int) -> list:
+    """Numbered file names for a turntable: ``out.png`` → ``out_000.png``, ``out_001.png`` ...
+
+    A name holding ``{}`` or a printf field such as ``%03d`` is filled in instead.
+    """
+    pattern = str(pattern)
+    width = max(3, len(str(count - 1)))
+    if "{" in pattern and "}" in pattern:
+        return [Path(pattern.format(i)) for i in range(count)]
+    if "%" in pattern:
+        return [Path(pattern % i) for i in range(count)]
+    p = Path(pattern)
+    return [p.with_name(f"{p.stem}_{i:0{width}d}{p.suffix}") for i in range(count)]

@@ -1,0 +1,337 @@
+"""The renderer: a planner over cached stages, and the ray-casting front end.
+
+Stages (thesis §2.4)::
+
+    gradient ─► opacity_lut ─► opacity ─► pyramid
+         └──────────────────────┴──► color ─► rays
+
+Each stage is keyed by exactly the parameters it depends on.  A stage whose key did
+not change is reused; one the scene does not call for is skipped and not allocated.
+``Image.stats["stages"]`` records, per stage, ``"computed"``, ``"reused"`` or
+``"skipped"``; ``Renderer.counters`` counts computations over the renderer's life.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import classify
+from ._kernels.pyramid import coarsen_kernel, level0_kernel
+from ._kernels.raycast import cast_rays_kernel
+from ._kernels.voxel import gradient_kernel, gradient_magnitude_kernel, shade_kernel
+from .errors import SceneError
+from .scene import Scene
+from .volume import Volume
+
+BLOCK = 32  # rays per parallel work item
+
+
+@dataclass
+class Image:
+    """A rendered frame.
+
+    Attributes
+    ----------
+    rgba : (height, width, 4) float32
+        Color composited over the background (channels 0-2, in [0, 1]) and the
+        accumulated volume opacity (channel 3).  Row 0 is the top of the image.
+    depth : (height, width) float32
+        Perpendicular distance from the camera plane (world units) of each ray's first
+        sample with α > 0; ``inf`` where the ray met nothing.
+    counts : (height, width, 3) int32
+        Per ray: samples drawn, samples with α > 0, pyramid cells visited.
+    stats : dict
+        ``stages`` (stage name → computed / reused / skipped), ``rays``, ``samples``,
+        ``samples_nonzero``, ``cells``, and times in milliseconds.
+    """
+
+    rgba: np.ndarray
+    depth: np.ndarray
+    counts: np.ndarray
+    stats: dict = field(default_factory=dict)
+
+    def to_uint8(self) -> np.ndarray:
+        """RGB as (height, width, 3) uint8, rounded."""
+        return np.clip(np.rint(self.rgba[..., :3] * 255.0), 0, 255).astype(np.uint8)
+
+
+def tile_order(width: int, height: int, tile: int = 8) -> np.ndarray:
+    """Flat pixel indices of a ``width`` x ``height`` image in tile-major order, (w*h,) int64."""
+    ys, xs = np.mgrid[0:height, 0:width]
+    key = ((ys // tile) * ((width + tile - 1) // tile) + xs // tile) * tile * tile + (ys % tile) * tile + xs % tile
+    flat = (ys * width + xs).ravel()
+    return np.ascontiguousarray(flat[np.argsort(key.ravel(), kind="stable")], dtype=np.int64)
+
+
+class Renderer:
+    """Renders scenes of one volume, reusing every stage a parameter change leaves valid.
+
+    Parameters
+    ----------
+    volume : Volume
+    lut_bins : (int, int)
+        Resolution of the opacity table over (value, gradient magnitude).
+
+    Examples
+    --------
+    >>> r = Renderer(volume)                       # doctest: +SKIP
+    >>> img = r.render(scene)                      # doctest: +SKIP
+    >>> img.stats["stages"]["gradient"]            # doctest: +SKIP
+    'computed'
+    """
+
+    def __init__(self, volume: Volume, lut_bins=(4096, 512)):
+        if not isinstance(volume, Volume):
+            raise TypeError(f"Renderer needs a Volume, got {type(volume).__name__}")
+        self.volume = volume
+        self.lut_bins = tuple(int(b) for b in lut_bins)
+        self._keys: dict = {}
+        self._vals: dict = {}
+        self.counters: Counter = Counter()
+        self._order_cache: dict = {}
+        self.reference_spacing = min(volume.spacing)
+
+    # ------------------------------------------------------------------ stage machinery
+    def _stage(self, name, key, compute, report):
+        if name in self._keys and self._keys[name] == key:
+            report[name] = "reused"
+            return self._vals[name]
+        t = time.perf_counter()
+        value = compute()
+        self._keys[name] = key
+        self._vals[name] = value
+        self.counters[name] += 1
+        report[name] = "computed"
+        report.setdefault("_times", {})[name] = 1e3 * (time.perf_counter() - t)
+        return value
+
+    def invalidate(self, name=None):
+        """Forget one cached stage (or all when ``name`` is None)."""
+        if name is None:
+            self._keys.clear()
+            self._vals.clear()
+        else:
+            self._keys.pop(name, None)
+            self._vals.pop(name, None)
+
+    # ------------------------------------------------------------------ stages
+    def _gradient(self, report):
+        vol = self.volume
+
+        def compute():
+            sx, sy, sz = vol.spacing
+            grad = np.empty(vol.shape + (3,), dtype=np.float32)
+            gradient_kernel(vol.data, sx, sy, sz, grad)  # §2.2.1
+            gmag = np.empty(vol.shape, dtype=np.float32)
+            gradient_magnitude_kernel(grad, self.reference_spacing, gmag)
+            g_max = float(gmag.max())
+            sample = gmag.ravel()[:: max(1, gmag.size // 2_000_000)]
+            g_auto = float(np.percentile(sample, 99.5))
+            if not g_auto > 0:
+                g_auto = g_max if g_max > 0 else 1.0
+            return grad, gmag, g_max, g_auto
+
+        return self._stage("gradient", vol.uid, compute, report)
+
+    def _packed(self, nc):
+        """The packed (α, color) volume, (nz, ny, nx, 1 + nc) float32."""
+        cur = self._vals.get("_packed")
+        if cur is None or cur.shape[-1] != 1 + nc:
+            cur = np.zeros(self.volume.shape + (1 + nc,), dtype=np.float32)
+            self._vals["_packed"] = cur
+            self.invalidate("opacity")
+            self.invalidate("color")
+        return cur
+
+    def prepare(self, scene: Scene, report=None):
+        """Run every stage before ray casting; returns the kernel inputs.
+
+        Returns a dict with ``packed``, ``pyramid`` (tuple of flat, dims, offsets) and
+        ``report`` (stage name → status).
+        """
+        if not isinstance(scene, Scene):
+            raise SceneError(f"render needs a Scene, got {type(scene).__name__}")
+        report = {} if report is None else report
+        cls = scene.classification
+        vol = self.volume
+        grad, gmag, g_max, g_auto = self._gradient(report)
+        vrange = vol.value_range if "_vrange" not in self._vals else self._vals["_vrange"]
+        self._vals["_vrange"] = vrange
+        okey = (vol.uid, classify.opacity_key(cls))
+        lut = self._stage("opacity_lut", okey, lambda: classify.build_opacity_lut(
+            cls, vrange, g_max, g_auto, self.lut_bins), report)
+        gray = classify.is_gray(cls, scene.shading)
+        nc = 1 if gray else 3
+        packed = self._packed(nc)
+
+        def compute_opacity():
+            table, v0, vs, gs = lut
+            alpha = np.empty(vol.shape, dtype=np.float32)
+            classify.lookup_opacity(vol.data, gmag, table, v0, vs, gs, out=alpha)
+            packed[..., 0] = alpha
+            return alpha
+
+        alpha = self._stage("opacity", (okey, nc), compute_opacity, report)
+
+        if scene.sampling.method == "pyramid":
+            pyramid = self._stage("pyramid", (okey, nc), lambda: build_pyramid(alpha), report)
+        else:
+            report["pyramid"] = "skipped"
+            pyramid = _EMPTY_PYRAMID
+
+        sh = scene.shading
+        light_dirs = np.array([l.world_direction(scene.camera) for l in sh.lights], dtype=np.float64).reshape(-1, 3)
+        fwd, _, _ = scene.camera.basis()
+        view = -fwd
+        halfways = light_dirs + view[None, :]
+        norms = np.linalg.norm(halfways, axis=1, keepdims=True)
+        halfways = np.where(norms > 0, halfways / np.where(norms > 0, norms, 1), 0.0)
+        view_key = None
+        if sh.lights and sh.specular > 0:
+            view_key = tuple(np.round(halfways, 12).ravel())
+        light_key = tuple(np.round(light_dirs, 12).ravel())
+        ckey = (okey, nc, classify.color_key(cls), sh.ambient, sh.diffuse, sh.specular, sh.specular_power,
+                sh.ambient_color, tuple(l.color for l in sh.lights), light_key, view_key)
+
+        def compute_color():
+            clut, v0, vs = classify.build_color_lut(cls, vrange, self.lut_bins[0], gray=gray)
+            lcol = np.array([l.color for l in sh.lights], dtype=np.float64).reshape(-1, 3)
+            shade_kernel(vol.data, grad, alpha, clut, v0, vs, light_dirs, lcol, halfways,
+                         np.asarray(sh.ambient_color, dtype=np.float64), sh.ambient, sh.diffuse,
+                         sh.specular, sh.specular_power, packed[..., 1:])  # eq. 2.1
+            return True
+
+        self._stage("color", ckey, compute_color, report)
+        return {"packed": packed, "pyramid": pyramid, "report": report}
+
+    # ------------------------------------------------------------------ rays
+    def pixel_order(self, width, height):
+        """All pixels of an image in the kernel's preferred (tiled) order."""
+        key = (width, height)
+        if key not in self._order_cache:
+            self._order_cache = {key: tile_order(width, height)}
+        return self._order_cache[key]
+
+    def cast(self, scene: Scene, pixels: np.ndarray, prepared=None):
+        """Cast the rays of the given flat pixel indices.
+
+        Parameters
+        ----------
+        scene : Scene
+        pixels : (n,) int64
+            Flat indices ``y * width + x``.
+
+        Returns
+        -------
+        rgba : (n, 4) float32, depth : (n,) float32, counts : (n, 3) int32
+        """
+        prepared = prepared or self.prepare(scene)
+        w, h = scene.image_size
+        pixels = np.ascontiguousarray(pixels, dtype=np.int64)
+        if pixels.size and (pixels.min() < 0 or pixels.max() >= w * h):
+            raise SceneError(f"pixel indices must lie in [0, {w * h}) for a {w}x{h} image")
+        n = pixels.shape[0]
+        rgba = np.empty((n, 4), dtype=np.float32)
+        depth = np.empty(n, dtype=np.float32)
+        counts = np.empty((n, 3), dtype=np.int32)
+        flat, dims, offs = prepared["pyramid"]
+        cam = scene.camera
+        step_world = scene.sampling.step * self.reference_spacing
+        w2i = np.ascontiguousarray(self.volume.world_to_index_matrix()[:3], dtype=np.float64)
+        cue = self.depth_cue_parameters(scene)
+        cast_rays_kernel(prepared["packed"], flat, dims, offs, scene.sampling.method == "pyramid",
+                         cam.ray_parameters(w, h), w2i, w, h, pixels,
+                         step_world, scene.sampling.step, scene.sampling.epsilon,
+                         np.asarray(scene.background, dtype=np.float64), cue,
+                         rgba, depth, counts, BLOCK)
+        return rgba, depth, counts
+
+    def depth_cue_parameters(self, scene: Scene) -> np.ndarray:
+        """(k1, k2, nearest, farthest perpendicular distance of the volume box), (4,)."""
+        k1, k2 = scene.shading.depth_cue
+        fwd, _, _ = scene.camera.basis()
+        d = (self.volume.bounds_corners() - np.asarray(scene.camera.position)) @ fwd
+        return np.array([k1, k2, d.min(), d.max()], dtype=np.float64)
+
+    def render(self, scene: Scene) -> Image:
+        """Render one full frame.
+
+        Parameters
+        ----------
+        scene : Scene
+
+        Returns
+        -------
+        Image
+        """
+        t_start = time.perf_counter()
+        report = {}
+        prepared = self.prepare(scene, report)
+        t_prep = time.perf_counter()
+        w, h = scene.image_size
+        order = self.pixel_order(w, h)
+        rgba_f, depth_f, counts_f = self.cast(scene, order, prepared)
+        rgba = np.empty((w * h, 4), dtype=np.float32)
+        depth = np.empty(w * h, dtype=np.float32)
+        counts = np.empty((w * h, 3), dtype=np.int32)
+        rgba[order] = rgba_f
+        depth[order] = depth_f
+        counts[order] = counts_f
+        report["rays"] = "computed"
+        t_end = time.perf_counter()
+        return Image(rgba.reshape(h, w, 4), depth.reshape(h, w), counts.reshape(h, w, 3),
+                     _stats(report, counts_f, t_start, t_prep, t_end))
+
+
+def _stats(report, counts, t_start, t_prep, t_end):
+    times = report.pop("_times", {})
+    tot = counts.sum(axis=0, dtype=np.int64)
+    return {
+        "stages": dict(report),
+        "stage_ms": times,
+        "rays": int(counts.shape[0]),
+        "samples": int(tot[0]),
+        "samples_nonzero": int(tot[1]),
+        "cells": int(tot[2]),
+        "prepare_ms": 1e3 * (t_prep - t_start),
+        "rays_ms": 1e3 * (t_end - t_prep),
+        "total_ms": 1e3 * (t_end - t_start),
+    }
+
+
+_EMPTY_PYRAMID = (np.zeros(1, dtype=np.uint8), np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64))
+
+
+def build_pyramid(alpha: np.ndarray):
+    """The complete pyramid of binary volumes over an opacity volume (eqs. 3.1a–b).
+
+    Parameters
+    ----------
+    alpha : (nz, ny, nx) float32
+
+    Returns
+    -------
+    flat : (total,) uint8
+        Levels one after another, coarsest last (a single cell).
+    dims : (L, 3) int64
+        Cells (z, y, x) per level; level 0 has (nz + 1, ny + 1, nx + 1).
+    offsets : (L,) int64
+    """
+    levels = []
+    lvl = np.empty((alpha.shape[0] + 1, alpha.shape[1] + 1, alpha.shape[2] + 1), dtype=np.uint8)
+    level0_kernel(alpha, lvl)  # eq. 3.1a
+    levels.append(lvl)
+    while max(lvl.shape) > 1:
+        nxt = np.empty(tuple((s + 1) // 2 for s in lvl.shape), dtype=np.uint8)
+        coarsen_kernel(lvl, nxt)  # eq. 3.1b
+        levels.append(nxt)
+        lvl = nxt
+    dims = np.array([l.shape for l in levels], dtype=np.int64)
+    offs = np.concatenate([[0], np.cumsum([l.size for l in levels])[:-1]]).astype(np.int64)
+    flat = np.concatenate([l.ravel() for l in levels])
+    return flat, dims, offs

@@ -1,0 +1,394 @@
+"""Scene parameters: plain, validated, immutable objects.
+
+A :class:`Scene` says what the user asked for — classification, shading, camera, image
+size, sampling, region of interest — and nothing about how it is computed.  The
+renderer's planner derives the stages from it.  Every object is a frozen dataclass, so
+scenes can be compared and hashed to key cached stages; unknown fields are errors that
+list the valid names (:func:`from_dict`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .camera import Camera
+from .errors import SceneError
+
+
+def _color(value, name) -> tuple:
+    if isinstance(value, (int, float)):
+        value = (value, value, value)
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)) or np.any(arr < 0) or np.any(arr > 1):
+        raise SceneError(f"{name} must be a gray level or (r, g, b) with components in [0, 1], got {value!r}")
+    return tuple(float(v) for v in arr)
+
+
+def _unit(value, name) -> tuple:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)) or np.linalg.norm(arr) == 0:
+        raise SceneError(f"{name} must be a non-zero 3-vector, got {value!r}")
+    return tuple(float(v) for v in arr / np.linalg.norm(arr))
+
+
+def _fraction(value, name, lo=0.0, hi=1.0) -> float:
+    v = float(value)
+    if not (lo <= v <= hi):
+        raise SceneError(f"{name} must be in [{lo}, {hi}], got {value!r}")
+    return v
+
+
+def _finite(value, name) -> float:
+    v = float(value)
+    if not math.isfinite(v):
+        raise SceneError(f"{name} must be finite, got {value!r}")
+    return v
+
+
+# --------------------------------------------------------------------------- classification
+@dataclass(frozen=True)
+class Tissue:
+    """One tissue of a region-boundary classification (eq. 2.4).
+
+    Parameters
+    ----------
+    value : float
+        Representative data value ``fv_n`` (data units, e.g. HU).
+    opacity : float
+        Opacity ``αv_n`` in [0, 1].
+    color : gray or (r, g, b)
+        Base color in [0, 1].
+    """
+
+    value: float
+    opacity: float
+    color: tuple = (1.0, 1.0, 1.0)
+
+    def __post_init__(self):
+        object.__setattr__(self, "value", _finite(self.value, "tissue value"))
+        object.__setattr__(self, "opacity", _fraction(self.opacity, "tissue opacity"))
+        object.__setattr__(self, "color", _color(self.color, "tissue color"))
+
+
+@dataclass(frozen=True)
+class RegionBoundaries:
+    """Region-boundary surfaces for CT/MR (eq. 2.4), as Levoy's thesis §2.2.3.
+
+    Opacity is ``min(1, g / gradient_scale * ramp(f))`` where ``ramp`` interpolates the
+    tissue opacities linearly by value between neighbouring tissues, ``g`` is the gradient
+    magnitude in data units per reference voxel (the finest spacing), and the result is
+    clamped to [0, 1].  Outside ``[fv_1, fv_N]`` opacity is 0.
+
+    Parameters
+    ----------
+    tissues : sequence of Tissue
+        At least two, with strictly increasing values.
+    gradient_scale : float or None
+        The gradient magnitude (data units per reference voxel) that counts as a full
+        boundary.  ``None`` uses the data's robust maximum: the 99.5th percentile of
+        the gradient magnitude over the whole volume (a data-only number, so moving
+        the window never changes it).
+    window : (level, width) or None
+        The window these values were authored for; ``with_window`` maps the tissues
+        linearly from it.  Default: centre and span of the tissue values.
+    """
+
+    tissues: tuple
+    gradient_scale: float | None = None
+    window: tuple | None = None
+
+    def __post_init__(self):
+        tissues = tuple(t if isinstance(t, Tissue) else Tissue(**t) for t in self.tissues)
+        if len(tissues) < 2:
+            raise SceneError(f"region boundaries need at least two tissues, got {len(tissues)}")
+        values = [t.value for t in tissues]
+        if any(b <= a for a, b in zip(values, values[1:])):
+            raise SceneError(f"tissue values must be strictly increasing, got {values}")
+        object.__setattr__(self, "tissues", tissues)
+        if self.gradient_scale is not None:
+            gs = float(self.gradient_scale)
+            if not (gs > 0 and math.isfinite(gs)):
+                raise SceneError(f"gradient_scale must be positive, got {self.gradient_scale!r}")
+            object.__setattr__(self, "gradient_scale", gs)
+        if self.window is None:
+            object.__setattr__(self, "window", (0.5 * (values[0] + values[-1]), values[-1] - values[0]))
+        object.__setattr__(self, "window", _window(self.window))
+
+    @property
+    def value_span(self) -> tuple:
+        return (self.tissues[0].value, self.tissues[-1].value)
+
+    def with_window(self, level: float, width: float) -> "RegionBoundaries":
+        """The same tissues moved and stretched to the window ``(level, width)``.
+
+        Each tissue value ``fv`` maps to ``level + (fv - L0) * width / W0`` where
+        ``(L0, W0)`` is this classification's window: the first knob moves every ramp,
+        the second widens or narrows them together.
+        """
+        new = _window((level, width))
+        l0, w0 = self.window
+        tissues = tuple(replace(t, value=new[0] + (t.value - l0) * new[1] / w0) for t in self.tissues)
+        return replace(self, tissues=tissues, window=new)
+
+
+@dataclass(frozen=True)
+class Isosurface:
+    """One isovalue contour surface (eq. 2.2).
+
+    Parameters
+    ----------
+    value : float
+        Selected value ``fv`` (data units).
+    opacity : float
+        Opacity ``αv`` in [0, 1].
+    thickness : float
+        Transition thickness ``r`` in reference voxels (> 0).
+    color : gray or (r, g, b)
+    """
+
+    value: float
+    opacity: float
+    thickness: float = 1.0
+    color: tuple = (1.0, 1.0, 1.0)
+
+    def __post_init__(self):
+        object.__setattr__(self, "value", _finite(self.value, "isosurface value"))
+        object.__setattr__(self, "opacity", _fraction(self.opacity, "isosurface opacity"))
+        th = float(self.thickness)
+        if not (th > 0 and math.isfinite(th)):
+            raise SceneError(f"isosurface thickness must be positive, got {self.thickness!r}")
+        object.__setattr__(self, "thickness", th)
+        object.__setattr__(self, "color", _color(self.color, "isosurface color"))
+
+
+@dataclass(frozen=True)
+class IsovalueContours:
+    """Several isovalue surfaces combined by eq. 2.3.
+
+    Parameters
+    ----------
+    surfaces : sequence of Isosurface
+    window : (level, width) or None
+        Reference window for ``with_window``: level shifts every surface value, width
+        scales the spread between surfaces and each transition thickness.
+        Default: (mean value, max(spread, 1)).
+    """
+
+    surfaces: tuple
+    window: tuple | None = None
+
+    def __post_init__(self):
+        surfaces = tuple(s if isinstance(s, Isosurface) else Isosurface(**s) for s in self.surfaces)
+        if not surfaces:
+            raise SceneError("isovalue contours need at least one surface")
+        object.__setattr__(self, "surfaces", surfaces)
+        if self.window is None:
+            vals = [s.value for s in surfaces]
+            spread = max(vals) - min(vals)
+            object.__setattr__(self, "window", (float(np.mean(vals)), spread if spread > 0 else 1.0))
+        object.__setattr__(self, "window", _window(self.window))
+
+    def with_window(self, level: float, width: float) -> "IsovalueContours":
+        """Move the surfaces to ``level`` and scale spread and thickness by width."""
+        new = _window((level, width))
+        l0, w0 = self.window
+        ratio = new[1] / w0
+        surfaces = tuple(replace(s, value=new[0] + (s.value - l0) * ratio, thickness=s.thickness * ratio)
+                         for s in self.surfaces)
+        return replace(self, surfaces=surfaces, window=new)
+
+
+def _window(value) -> tuple:
+    try:
+        level, width = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise SceneError(f"window must be (level, width), got {value!r}") from None
+    if not (math.isfinite(level) and math.isfinite(width) and width > 0):
+        raise SceneError(f"window width must be positive and both knobs finite, got level={level}, width={width}")
+    return (level, width)
+
+
+# --------------------------------------------------------------------------- shading
+@dataclass(frozen=True)
+class Light:
+    """A directional light (eq. 2.1).
+
+    Parameters
+    ----------
+    direction : 3 floats
+        Unit vector toward the light.  World coordinates, or camera coordinates
+        (x right, y up, z toward the viewer) when ``follow_camera``.
+    color : gray or (r, g, b)
+    follow_camera : bool
+        The light moves with the camera (a head light).
+    """
+
+    direction: tuple = (0.0, 0.0, 1.0)
+    color: tuple = (1.0, 1.0, 1.0)
+    follow_camera: bool = True
+
+    def __post_init__(self):
+        object.__setattr__(self, "direction", _unit(self.direction, "light direction"))
+        object.__setattr__(self, "color", _color(self.color, "light color"))
+        object.__setattr__(self, "follow_camera", bool(self.follow_camera))
+
+    def world_direction(self, camera: Camera) -> np.ndarray:
+        """Direction toward the light in world coordinates, shape (3,)."""
+        d = np.asarray(self.direction)
+        if not self.follow_camera:
+            return d
+        fwd, right, up = camera.basis()
+        w = d[0] * right + d[1] * up - d[2] * fwd
+        return w / np.linalg.norm(w)
+
+
+@dataclass(frozen=True)
+class Shading:
+    """Phong shading with depth cueing (eq. 2.1).
+
+    ``C = cue * [ka Ca Cobj + Σ_s Cs (kd Cobj |N·Ls| + ks |N·Hs|^n)]`` where ``Cobj`` is the
+    tissue color and ``cue = 1 / (k1 + k2 d)``, ``d`` the perpendicular distance from
+    the observer normalised to [0, 1] across the volume's depth (0 at its nearest
+    corner, 1 at its farthest).  Lighting is two-sided (``|N·L|``): the gradient's sign
+    is arbitrary for scalar fields.  Voxels with zero gradient get the ambient term only.
+
+    Parameters
+    ----------
+    ambient, diffuse, specular : float
+        ``ka``, ``kd``, ``ks`` (>= 0).
+    specular_power : float
+        ``n`` (>= 1).
+    ambient_color : gray or (r, g, b)
+        ``Ca``.
+    lights : sequence of Light
+    depth_cue : (k1, k2)
+        ``k1 > 0``, ``k2 >= 0``; (1, 0) disables depth cueing.
+    """
+
+    ambient: float = 0.15
+    diffuse: float = 0.75
+    specular: float = 0.2
+    specular_power: float = 20.0
+    ambient_color: tuple = (1.0, 1.0, 1.0)
+    lights: tuple = (Light(direction=(-0.3, 0.4, 1.0)),)
+    depth_cue: tuple = (1.0, 0.0)
+
+    def __post_init__(self):
+        for name in ("ambient", "diffuse", "specular"):
+            v = float(getattr(self, name))
+            if not (v >= 0 and math.isfinite(v)):
+                raise SceneError(f"shading {name} must be >= 0, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, v)
+        n = float(self.specular_power)
+        if not (n >= 1 and math.isfinite(n)):
+            raise SceneError(f"specular_power must be >= 1, got {self.specular_power!r}")
+        object.__setattr__(self, "specular_power", n)
+        object.__setattr__(self, "ambient_color", _color(self.ambient_color, "ambient_color"))
+        lights = tuple(l if isinstance(l, Light) else Light(**l) for l in self.lights)
+        object.__setattr__(self, "lights", lights)
+        try:
+            k1, k2 = (float(v) for v in self.depth_cue)
+        except (TypeError, ValueError):
+            raise SceneError(f"depth_cue must be (k1, k2), got {self.depth_cue!r}") from None
+        if not (k1 > 0 and k2 >= 0 and math.isfinite(k1) and math.isfinite(k2)):
+            raise SceneError(f"depth_cue needs k1 > 0 and k2 >= 0, got {self.depth_cue!r}")
+        object.__setattr__(self, "depth_cue", (k1, k2))
+
+    @property
+    def view_dependent(self) -> bool:
+        """True when voxel colors depend on the camera (specular, or head lights)."""
+        return bool(self.lights) and (self.specular > 0 or any(l.follow_camera for l in self.lights))
+
+
+# --------------------------------------------------------------------------- sampling, scene
+METHODS = ("pyramid", "brute")
+
+
+@dataclass(frozen=True)
+class Sampling:
+    """How rays are sampled.
+
+    Parameters
+    ----------
+    step : float
+        Distance between samples along a ray, in reference voxels (the finest
+        spacing).  Opacities are corrected for it (eq. 5.1).
+    epsilon : float
+        Adaptive termination threshold in [0, 1): a ray stops once its opacity reaches
+        ``1 - epsilon`` (§3.2.2).  0 disables termination short of full opacity.
+    method : str
+        ``"pyramid"`` (hierarchical enumeration, §3.2.1) or ``"brute"`` (ch. 2).
+    """
+
+    step: float = 1.0
+    epsilon: float = 0.05
+    method: str = "pyramid"
+
+    def __post_init__(self):
+        st = float(self.step)
+        if not (st > 0 and math.isfinite(st)):
+            raise SceneError(f"sampling step must be positive, got {self.step!r}")
+        object.__setattr__(self, "step", st)
+        eps = float(self.epsilon)
+        if not (0.0 <= eps < 1.0):
+            raise SceneError(f"epsilon must be in [0, 1), got {self.epsilon!r}")
+        object.__setattr__(self, "epsilon", eps)
+        if self.method not in METHODS:
+            raise SceneError(f"unknown sampling method {self.method!r}; valid: {', '.join(METHODS)}")
+
+
+@dataclass(frozen=True)
+class Scene:
+    """Everything one frame needs besides the volume.
+
+    Parameters
+    ----------
+    classification : RegionBoundaries or IsovalueContours
+    camera : Camera
+    shading : Shading
+    image_size : (width, height)
+        Pixels.
+    sampling : Sampling
+    background : gray or (r, g, b)
+        The opaque background behind the data.
+    """
+
+    classification: object
+    camera: Camera
+    shading: Shading = field(default_factory=Shading)
+    image_size: tuple = (512, 512)
+    sampling: Sampling = field(default_factory=Sampling)
+    background: tuple = (0.0, 0.0, 0.0)
+
+    def __post_init__(self):
+        if not isinstance(self.classification, (RegionBoundaries, IsovalueContours)):
+            raise SceneError(f"classification must be RegionBoundaries or IsovalueContours, got {type(self.classification).__name__}")
+        if not isinstance(self.camera, Camera):
+            raise SceneError(f"camera must be a Camera, got {type(self.camera).__name__}")
+        try:
+            w, h = (int(v) for v in self.image_size)
+        except (TypeError, ValueError):
+            raise SceneError(f"image_size must be (width, height), got {self.image_size!r}") from None
+        if w < 1 or h < 1 or w * h > 64_000_000:
+            raise SceneError(f"image_size must be positive and at most 64 Mpixel, got {self.image_size!r}")
+        object.__setattr__(self, "image_size", (w, h))
+        object.__setattr__(self, "background", _color(self.background, "background"))
+
+    def replace(self, **changes) -> "Scene":
+        """A copy with some fields changed; unknown names are an error."""
+        return from_dict(type(self), changes, base=self)
+
+
+def from_dict(cls, values: dict, base=None):
+    """Build (or update ``base``) from a mapping, rejecting unknown field names."""
+    names = [f.name for f in dataclasses.fields(cls)]
+    unknown = sorted(set(values) - set(names))
+    if unknown:
+        raise SceneError(f"unknown {cls.__name__} field(s) {', '.join(unknown)}; valid: {', '.join(names)}")
+    if base is not None:
+        return replace(base, **values)
+    return cls(**values)

@@ -1,0 +1,170 @@
+"""The validated volume: a float32 array with its geometry.
+
+Index convention: the array is indexed ``data[k, j, i]`` (z, y, x) and voxel
+``(i, j, k)`` sits at world position::
+
+    x_world = origin + direction @ (spacing * (i, j, k))
+
+so ``spacing``, ``origin`` and the columns of ``direction`` are all given in
+(x, y, z) order.  Voxels are treated as cells: the volume occupies index
+coordinates ``[-0.5, n - 0.5]`` along each axis, and values are clamped to the
+nearest voxel within the outer half voxel.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import VolumeError
+
+_ids = itertools.count(1)
+
+
+def _as_vector3(value, name: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.shape != (3,):
+        raise VolumeError(f"{name} must have 3 components (x, y, z), got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise VolumeError(f"{name} must be finite, got {arr.tolist()}")
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class Volume:
+    """A scalar volume with its geometry.
+
+    Parameters
+    ----------
+    data : array_like, shape (nz, ny, nx)
+        Scalar samples; converted to a C-contiguous float32 array.  Integer and
+        float64 input are accepted; non-finite values are an error.
+    spacing : sequence of 3 floats, optional
+        Voxel size along x, y, z in world units (mm for medical data, Å for
+        electron density).  Must be positive.  Default ``(1, 1, 1)``.
+    origin : sequence of 3 floats, optional
+        World position of voxel (0, 0, 0).  Default ``(0, 0, 0)``.
+    direction : array_like, shape (3, 3), optional
+        Orthonormal matrix whose columns are the world directions of the
+        i, j, k axes (patient LPS for DICOM).  Default identity.
+    units : str, optional
+        Units of the values (``"HU"``, ``"e/Å^3"``, ``""``).
+    modality : str, optional
+        ``"CT"``, ``"MR"``, ``"EM"`` (electron density), or ``""``.
+    default_window : tuple (level, width) or None
+        A two-knob window suggested by the source file (DICOM Window Center/Width).
+    name : str
+        A label for messages and ``volrend info``.
+
+    Raises
+    ------
+    VolumeError
+        If the array is empty, not 3-D, holds non-finite values, or the geometry is
+        invalid.
+    """
+
+    data: np.ndarray
+    spacing: tuple = (1.0, 1.0, 1.0)
+    origin: tuple = (0.0, 0.0, 0.0)
+    direction: np.ndarray = field(default_factory=lambda: np.eye(3))
+    units: str = ""
+    modality: str = ""
+    default_window: tuple | None = None
+    name: str = ""
+    uid: int = field(default=0, compare=False)
+
+    def __post_init__(self):
+        raw = np.asarray(self.data)
+        if raw.ndim != 3:
+            raise VolumeError(f"volume data must be 3-D (z, y, x), got {raw.ndim}-D with shape {raw.shape}")
+        if raw.size == 0:
+            raise VolumeError(f"volume data is empty (shape {raw.shape})")
+        if raw.dtype.kind not in "biuf":
+            raise VolumeError(f"volume data must be numeric, got dtype {raw.dtype}")
+        if raw.dtype.kind == "f" and not np.all(np.isfinite(raw)):
+            bad = np.argwhere(~np.isfinite(raw))[0]
+            raise VolumeError(
+                f"volume data holds non-finite values (NaN or Inf), first at index (z, y, x) = {tuple(int(v) for v in bad)}"
+            )
+        if raw.dtype.kind == "f" and raw.dtype.itemsize > 4:
+            big = np.abs(raw).max()
+            if big > np.finfo(np.float32).max:
+                raise VolumeError(f"volume values up to {big:g} do not fit in float32")
+        data = np.ascontiguousarray(raw, dtype=np.float32)
+        data.setflags(write=False)
+        spacing = _as_vector3(self.spacing, "spacing")
+        if np.any(spacing <= 0):
+            raise VolumeError(f"spacing must be positive along x, y, z, got {spacing.tolist()}")
+        origin = _as_vector3(self.origin, "origin")
+        direction = np.asarray(self.direction, dtype=np.float64)
+        if direction.shape != (3, 3) or not np.all(np.isfinite(direction)):
+            raise VolumeError(f"direction must be a finite 3x3 matrix, got shape {direction.shape}")
+        if not np.allclose(direction.T @ direction, np.eye(3), atol=1e-4):
+            raise VolumeError("direction must be orthonormal (its columns are unit axis directions)")
+        if self.default_window is not None:
+            lw = tuple(float(v) for v in self.default_window)
+            if len(lw) != 2 or not lw[1] > 0:
+                raise VolumeError(f"default_window must be (level, width) with width > 0, got {self.default_window}")
+            object.__setattr__(self, "default_window", lw)
+        direction = direction.copy()
+        direction.setflags(write=False)
+        object.__setattr__(self, "data", data)
+        object.__setattr__(self, "spacing", tuple(float(v) for v in spacing))
+        object.__setattr__(self, "origin", tuple(float(v) for v in origin))
+        object.__setattr__(self, "direction", direction)
+        object.__setattr__(self, "uid", next(_ids))
+
+    # ------------------------------------------------------------------ geometry
+    @property
+    def shape(self) -> tuple:
+        """Array shape ``(nz, ny, nx)``."""
+        return self.data.shape
+
+    @property
+    def dims(self) -> tuple:
+        """Dimensions in (x, y, z) order."""
+        nz, ny, nx = self.data.shape
+        return (nx, ny, nz)
+
+    @property
+    def value_range(self) -> tuple:
+        """``(min, max)`` of the data."""
+        return (float(self.data.min()), float(self.data.max()))
+
+    def index_to_world_matrix(self) -> np.ndarray:
+        """4x4 matrix mapping homogeneous (i, j, k, 1) to world (x, y, z, 1)."""
+        m = np.eye(4)
+        m[:3, :3] = self.direction @ np.diag(self.spacing)
+        m[:3, 3] = self.origin
+        return m
+
+    def world_to_index_matrix(self) -> np.ndarray:
+        """4x4 matrix mapping world (x, y, z, 1) to continuous index (i, j, k, 1)."""
+        return np.linalg.inv(self.index_to_world_matrix())
+
+    def bounds_corners(self) -> np.ndarray:
+        """The 8 world-space corners of the volume's cell box, shape (8, 3)."""
+        n = np.array(self.dims, dtype=np.float64)
+        lo, hi = -0.5 * np.ones(3), n - 0.5
+        corners = np.array([[x, y, z] for z in (lo[2], hi[2]) for y in (lo[1], hi[1]) for x in (lo[0], hi[0])])
+        m = self.index_to_world_matrix()
+        return corners @ m[:3, :3].T + m[:3, 3]
+
+    @property
+    def center(self) -> np.ndarray:
+        """World position of the volume's centre, shape (3,)."""
+        return self.bounds_corners().mean(axis=0)
+
+    @property
+    def diagonal(self) -> float:
+        """Length of the cell box's diagonal in world units."""
+        c = self.bounds_corners()
+        return float(np.linalg.norm(c[7] - c[0]))
+
+    def __repr__(self) -> str:
+        return (
+            f"Volume(dims={self.dims}, spacing={self.spacing}, range={self.value_range}, "
+            f"units={self.units!r}, modality={self.modality!r})"
+        )
