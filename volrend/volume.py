@@ -57,6 +57,8 @@ class Volume:
         A two-knob window suggested by the source file (DICOM Window Center/Width).
     name : str
         A label for messages and ``volrend info``.
+    description : str, optional
+        What the source says the data is (DICOM Series Description, a map's label).
 
     Raises
     ------
@@ -74,6 +76,7 @@ class Volume:
     default_window: tuple | None = None
     name: str = ""
     uid: int = field(default=0, compare=False)
+    description: str = ""
 
     def __post_init__(self):
         raw = np.asarray(self.data)
