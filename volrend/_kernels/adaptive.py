@@ -1,0 +1,260 @@
+"""Kernels of adaptive image sampling (thesis ch. 4, §4.2–4.3).
+
+Squares are rows ``(x0, x1, y0, y1)`` of an (n, 4) int64 array: inclusive pixel
+coordinates of the four corners ``(x0, y0), (x1, y0), (x0, y1), (x1, y1)``.  Images are
+flat: pixel ``(x, y)`` is row ``y * width + x``.  The flag array ``cast`` is the thesis'
+F flag (1: the pixel was ray-cast, 0: not); ``interp`` is the G flag (1: the pixel was
+filled by interpolation in the current frame).
+
+Kernels take arrays and scalars only; the validating front end is ``volrend.adaptive``.
+"""
+
+import numba as nb
+import numpy as np
+
+
+@nb.njit(cache=True)
+def lattice_squares_kernel(xs, ys, out):
+    """The initial squares spanned by consecutive lattice columns ``xs`` and rows ``ys``.
+
+    xs : (nx,) int64, ys : (ny,) int64
+        Increasing corner coordinates.  A single coordinate gives degenerate squares of
+        zero extent along that axis (an image one pixel wide or high).
+    out : (max(nx-1, 1) * max(ny-1, 1), 4) int64
+        Squares in row-major order of the lattice.
+    """
+    nsx = max(xs.shape[0] - 1, 1)
+    nsy = max(ys.shape[0] - 1, 1)
+    n = 0
+    for j in range(nsy):
+        y0 = ys[j]
+        y1 = ys[j + 1] if ys.shape[0] > 1 else ys[0]
+        for i in range(nsx):
+            x0 = xs[i]
+            x1 = xs[i + 1] if xs.shape[0] > 1 else xs[0]
+            out[n, 0] = x0
+            out[n, 1] = x1
+            out[n, 2] = y0
+            out[n, 3] = y1
+            n += 1
+    return n
+
+
+@nb.njit(cache=True)
+def corners_to_cast_kernel(squares, width, cast, out):
+    """Queue every corner of ``squares`` not yet ray-cast, each once.
+
+    Sets ``cast[p] = 1`` for each queued pixel ``p`` (the caller casts them at once), so a
+    corner shared by several squares, or cast in an earlier frame, is never queued again.
+
+    squares : (n, 4) int64
+    width : int
+    cast : (w * h,) uint8
+        F flags, updated in place.
+    out : (4 * n,) int64
+        Receives the queued flat pixel indices, in the squares' order.
+
+    Returns
+    -------
+    int : the number of pixels queued (``out[:count]``).
+    """
+    cnt = 0
+    for s in range(squares.shape[0]):
+        x0 = squares[s, 0]
+        x1 = squares[s, 1]
+        y0 = squares[s, 2]
+        y1 = squares[s, 3]
+        for c in range(4):
+            x = x0 if (c & 1) == 0 else x1
+            y = y0 if (c & 2) == 0 else y1
+            p = y * width + x
+            if cast[p] == 0:
+                cast[p] = 1
+                out[cnt] = p
+                cnt += 1
+    return cnt
+
+
+@nb.njit(cache=True)
+def split_kernel(squares, rgba, width, wmin, eps, children, leaves):
+    """Decide which squares to subdivide (§4.2) and emit their children or keep them.
+
+    A square is split when it is larger than ``wmin`` (its larger extent ``max(x1 - x0,
+    y1 - y0)`` exceeds ``wmin``) and the range of some color channel (r, g or b) over its
+    four corners exceeds ``eps``.  It is split at the integer midpoints ``(x0 + x1) // 2``
+    and ``(y0 + y1) // 2``, along each axis whose extent is at least 2 (four children, or
+    two along one axis).  A square that is not split becomes a leaf to be filled by
+    interpolation, unless it has no pixel besides its corners.
+
+    squares : (n, 4) int64
+        Every corner must be ray-cast (its color is in ``rgba``).
+    rgba : (w * h, 4) float32
+    width, wmin : int
+    eps : float
+        Color range threshold, in units of full scale (colors lie in [0, 1]).
+    children : (4 * n, 4) int64
+    leaves : (n, 4) int64
+
+    Returns
+    -------
+    (int, int) : the number of children and of leaves written.
+    """
+    nch = 0
+    nleaf = 0
+    for s in range(squares.shape[0]):
+        x0 = squares[s, 0]
+        x1 = squares[s, 1]
+        y0 = squares[s, 2]
+        y1 = squares[s, 3]
+        ex = x1 - x0
+        ey = y1 - y0
+        size = ex if ex > ey else ey
+        if size <= 1:
+            continue  # every pixel is a corner: nothing to split or fill
+        split = False
+        if size > wmin:
+            p00 = y0 * width + x0
+            p10 = y0 * width + x1
+            p01 = y1 * width + x0
+            p11 = y1 * width + x1
+            for c in range(3):
+                a = rgba[p00, c]
+                lo = a
+                hi = a
+                a = rgba[p10, c]
+                lo = min(lo, a)
+                hi = max(hi, a)
+                a = rgba[p01, c]
+                lo = min(lo, a)
+                hi = max(hi, a)
+                a = rgba[p11, c]
+                lo = min(lo, a)
+                hi = max(hi, a)
+                if hi - lo > eps:
+                    split = True
+                    break
+        if not split:
+            leaves[nleaf, 0] = x0
+            leaves[nleaf, 1] = x1
+            leaves[nleaf, 2] = y0
+            leaves[nleaf, 3] = y1
+            nleaf += 1
+            continue
+        mx = (x0 + x1) // 2
+        my = (y0 + y1) // 2
+        sx = ex >= 2
+        sy = ey >= 2
+        for cy in range(2 if sy else 1):
+            ya = y0 if (not sy or cy == 0) else my
+            yb = y1 if (not sy or cy == 1) else my
+            for cx in range(2 if sx else 1):
+                xa = x0 if (not sx or cx == 0) else mx
+                xb = x1 if (not sx or cx == 1) else mx
+                children[nch, 0] = xa
+                children[nch, 1] = xb
+                children[nch, 2] = ya
+                children[nch, 3] = yb
+                nch += 1
+    return nch, nleaf
+
+
+@nb.njit(cache=True, inline="always")
+def _lerp_into(rgba, dst, pa, pb, t):
+    for c in range(4):
+        a = np.float64(rgba[pa, c])
+        rgba[dst, c] = a + (np.float64(rgba[pb, c]) - a) * t
+
+
+@nb.njit(parallel=True, cache=True)
+def fill_kernel(leaves, width, cast, interp, rgba):
+    """Fill every pixel of the leaf squares that was not ray-cast (§4.3).
+
+    Recursive linear interpolation along the edges (at their integer midpoints) and
+    bilinear interpolation at the centre of each square, then the same for its four
+    sub-squares, down to squares whose pixels are all corners.  A pixel that was ray-cast
+    is never overwritten, and its cast value serves as the corner of the sub-squares it
+    bounds.  Pixels shared by two leaves get the same value from both (the same
+    recursion over the same edge), so leaves run in parallel.  All four channels of
+    ``rgba`` are interpolated.
+
+    leaves : (n, 4) int64
+        Squares whose four corners are ray-cast.
+    width : int
+    cast : (w * h,) uint8
+        F flags (read only).
+    interp : (w * h,) uint8
+        G flags: set to 1 for each interpolated pixel.
+    rgba : (w * h, 4) float32
+        Cast values in; interpolated values written in place.
+    """
+    n = leaves.shape[0]
+    for s in nb.prange(n):
+        stack = np.empty((96, 4), dtype=np.int64)
+        top = 0
+        stack[0, 0] = leaves[s, 0]
+        stack[0, 1] = leaves[s, 1]
+        stack[0, 2] = leaves[s, 2]
+        stack[0, 3] = leaves[s, 3]
+        top = 1
+        while top > 0:
+            top -= 1
+            x0 = stack[top, 0]
+            x1 = stack[top, 1]
+            y0 = stack[top, 2]
+            y1 = stack[top, 3]
+            ex = x1 - x0
+            ey = y1 - y0
+            sx = ex >= 2
+            sy = ey >= 2
+            if not sx and not sy:
+                continue
+            tx = 0.0
+            ty = 0.0
+            mx = (x0 + x1) // 2 if sx else x0
+            my = (y0 + y1) // 2 if sy else y0
+            p00 = y0 * width + x0
+            p10 = y0 * width + x1
+            p01 = y1 * width + x0
+            p11 = y1 * width + x1
+            if sx:
+                tx = (mx - x0) / ex
+                q = y0 * width + mx  # top edge
+                if cast[q] == 0:
+                    _lerp_into(rgba, q, p00, p10, tx)
+                    interp[q] = 1
+                if ey > 0:
+                    q = y1 * width + mx  # bottom edge
+                    if cast[q] == 0:
+                        _lerp_into(rgba, q, p01, p11, tx)
+                        interp[q] = 1
+            if sy:
+                ty = (my - y0) / ey
+                q = my * width + x0  # left edge
+                if cast[q] == 0:
+                    _lerp_into(rgba, q, p00, p01, ty)
+                    interp[q] = 1
+                if ex > 0:
+                    q = my * width + x1  # right edge
+                    if cast[q] == 0:
+                        _lerp_into(rgba, q, p10, p11, ty)
+                        interp[q] = 1
+            if sx and sy:
+                q = my * width + mx  # centre: bilinear from the four corners
+                if cast[q] == 0:
+                    for c in range(4):
+                        top_v = np.float64(rgba[p00, c]) + (np.float64(rgba[p10, c]) - np.float64(rgba[p00, c])) * tx
+                        bot_v = np.float64(rgba[p01, c]) + (np.float64(rgba[p11, c]) - np.float64(rgba[p01, c])) * tx
+                        rgba[q, c] = top_v + (bot_v - top_v) * ty
+                    interp[q] = 1
+            # children: along each split axis the halves [a, m] and [m, b]
+            for cy in range(2 if sy else 1):
+                ya = y0 if (not sy or cy == 0) else my
+                yb = y1 if (not sy or cy == 1) else my
+                for cx in range(2 if sx else 1):
+                    xa = x0 if (not sx or cx == 0) else mx
+                    xb = x1 if (not sx or cx == 1) else mx
+                    stack[top, 0] = xa
+                    stack[top, 1] = xb
+                    stack[top, 2] = ya
+                    stack[top, 3] = yb
+                    top += 1
