@@ -23,7 +23,7 @@ import numpy as np
 from . import classify
 from ._kernels.pyramid import coarsen_kernel, level0_kernel
 from ._kernels.raycast import cast_rays_kernel
-from ._kernels.voxel import gradient_kernel, gradient_magnitude_kernel, shade_kernel
+from ._kernels.voxel import gradient_kernel, gradient_magnitude_kernel, shade_kernel, support_mask_kernel
 from .errors import SceneError
 from .scene import Scene
 from .volume import Volume
@@ -138,20 +138,19 @@ class Renderer:
 
         return self._stage("gradient", vol.uid, compute, report)
 
-    def _packed(self, nc):
-        """The packed (α, color) volume, (nz, ny, nx, 1 + nc) float32."""
-        cur = self._vals.get("_packed")
-        if cur is None or cur.shape[-1] != 1 + nc:
-            cur = np.zeros(self.volume.shape + (1 + nc,), dtype=np.float32)
-            self._vals["_packed"] = cur
-            self.invalidate("opacity")
+    def _color_buffer(self, nc):
+        """The shaded color volume, padded: (nz + 2, ny + 2, nx + 2, nc) float32, reused."""
+        cur = self._vals.get("_color")
+        if cur is None or cur.shape[-1] != nc:
+            cur = np.zeros(tuple(n + 2 for n in self.volume.shape) + (nc,), dtype=np.float32)
+            self._vals["_color"] = cur
             self.invalidate("color")
         return cur
 
     def prepare(self, scene: Scene, report=None):
         """Run every stage before ray casting; returns the kernel inputs.
 
-        Returns a dict with ``packed``, ``pyramid`` (tuple of flat, dims, offsets) and
+        Returns a dict with ``alpha``, ``color``, ``pyramid`` (tuple of flat, dims, offsets) and
         ``report`` (stage name → status).
         """
         if not isinstance(scene, Scene):
@@ -167,19 +166,21 @@ class Renderer:
             cls, vrange, g_max, g_auto, self.lut_bins), report)
         gray = classify.is_gray(cls, scene.shading)
         nc = 1 if gray else 3
-        packed = self._packed(nc)
+        color = self._color_buffer(nc)
 
         def compute_opacity():
             table, v0, vs, gs = lut
-            alpha = np.empty(vol.shape, dtype=np.float32)
-            classify.lookup_opacity(vol.data, gmag, table, v0, vs, gs, out=alpha)
-            packed[..., 0] = alpha
-            return alpha
+            padded = np.empty(tuple(n + 2 for n in vol.shape), dtype=np.float32)
+            classify.lookup_opacity(vol.data, gmag, table, v0, vs, gs, out=padded[1:-1, 1:-1, 1:-1])
+            pad_edges(padded)
+            return padded
 
-        alpha = self._stage("opacity", (okey, nc), compute_opacity, report)
+        alpha_padded = self._stage("opacity", okey, compute_opacity, report)
+        alpha = alpha_padded[1:-1, 1:-1, 1:-1]
+        visible = self._stage("visible_voxels", okey, lambda: support_voxels(alpha), report)
 
         if scene.sampling.method == "pyramid":
-            pyramid = self._stage("pyramid", (okey, nc), lambda: build_pyramid(alpha), report)
+            pyramid = self._stage("pyramid", okey, lambda: build_pyramid(alpha), report)
         else:
             report["pyramid"] = "skipped"
             pyramid = _EMPTY_PYRAMID
@@ -201,13 +202,16 @@ class Renderer:
         def compute_color():
             clut, v0, vs = classify.build_color_lut(cls, vrange, self.lut_bins[0], gray=gray)
             lcol = np.array([l.color for l in sh.lights], dtype=np.float64).reshape(-1, 3)
-            shade_kernel(vol.data, grad, alpha, clut, v0, vs, light_dirs, lcol, halfways,
+            shade_kernel(vol.data, grad, visible[0], visible[1], clut, v0, vs, light_dirs, lcol, halfways,
                          np.asarray(sh.ambient_color, dtype=np.float64), sh.ambient, sh.diffuse,
-                         sh.specular, sh.specular_power, packed[..., 1:])  # eq. 2.1
-            return True
+                         sh.specular, sh.specular_power,
+                         int(sh.specular_power) if float(sh.specular_power).is_integer() and sh.specular_power <= 1024 else 0,
+                         color)  # eq. 2.1
+            pad_edges(color)
+            return color
 
         self._stage("color", ckey, compute_color, report)
-        return {"packed": packed, "pyramid": pyramid, "report": report}
+        return {"alpha": alpha_padded, "color": color, "pyramid": pyramid, "report": report}
 
     # ------------------------------------------------------------------ rays
     def pixel_order(self, width, height):
@@ -244,7 +248,7 @@ class Renderer:
         step_world = scene.sampling.step * self.reference_spacing
         w2i = np.ascontiguousarray(self.volume.world_to_index_matrix()[:3], dtype=np.float64)
         cue = self.depth_cue_parameters(scene)
-        cast_rays_kernel(prepared["packed"], flat, dims, offs, scene.sampling.method == "pyramid",
+        cast_rays_kernel(prepared["alpha"], prepared["color"], flat, dims, offs, scene.sampling.method == "pyramid",
                          cam.ray_parameters(w, h), w2i, w, h, pixels,
                          step_world, scene.sampling.step, scene.sampling.epsilon,
                          np.asarray(scene.background, dtype=np.float64), cue,
@@ -305,6 +309,36 @@ def _stats(report, counts, t_start, t_prep, t_end):
 
 
 _EMPTY_PYRAMID = (np.zeros(1, dtype=np.uint8), np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64))
+
+
+def support_voxels(alpha: np.ndarray) -> np.ndarray:
+    """Flat indices of the voxels whose color can be read: α > 0 or a neighbour's is.
+
+    alpha: (nz, ny, nx) float32 view; returns two (m,) int64 arrays, the indices in the
+    volume and in the one-voxel-padded volume.  Only these are shaded
+    (the thesis shades non-empty voxels only, §2.3; their neighbours are needed too,
+    since trilinear interpolation reads all 8 corners of a cell).
+    """
+    mask = np.empty(alpha.shape, dtype=np.uint8)
+    support_mask_kernel(alpha, mask)
+    flat = np.flatnonzero(mask).astype(np.int64)
+    k, j, i = np.unravel_index(flat, alpha.shape)
+    ny, nx = alpha.shape[1] + 2, alpha.shape[2] + 2
+    return flat, ((k + 1) * ny + (j + 1)) * nx + (i + 1)
+
+
+def pad_edges(padded: np.ndarray) -> None:
+    """Fill the one-voxel border of a padded volume with copies of its edge voxels.
+
+    padded: (nz + 2, ny + 2, nx + 2[, nc]); modified in place.  The ray caster's
+    trilinear fetches then clamp to the edge without any per-sample test.
+    """
+    padded[:, :, 0] = padded[:, :, 1]
+    padded[:, :, -1] = padded[:, :, -2]
+    padded[:, 0] = padded[:, 1]
+    padded[:, -1] = padded[:, -2]
+    padded[0] = padded[1]
+    padded[-1] = padded[-2]
 
 
 def build_pyramid(alpha: np.ndarray):

@@ -15,15 +15,6 @@ import numpy as np
 
 
 @nb.njit(cache=True, inline="always")
-def _clampi(v, lo, hi):
-    if v < lo:
-        return lo
-    if v > hi:
-        return hi
-    return v
-
-
-@nb.njit(cache=True, inline="always")
 def _slab(o, d, lo, hi, t0, t1):
     """Intersect [t0, t1] with the parameter interval where lo <= o + t d <= hi."""
     if d == 0.0:
@@ -50,8 +41,11 @@ def _cell_exit(o, d, lo, hi):
     return np.inf
 
 
-@nb.njit(parallel=True, cache=True)
-def cast_rays_kernel(vol, pyr, pdims, poffs, use_pyr,
+_FAST = {"contract", "arcp", "nsz", "reassoc"}  # no nnan/ninf: the kernel compares with inf
+
+
+@nb.njit(parallel=True, cache=True, fastmath=_FAST)
+def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr,
                      cam, w2i, width, height, pixels,
                      step, step_exp, eps, bg, cue,
                      out_rgba, out_depth, out_counts, block):
@@ -59,8 +53,12 @@ def cast_rays_kernel(vol, pyr, pdims, poffs, use_pyr,
 
     Parameters (arrays and scalars only)
     ----------
-    vol : (nz, ny, nx, 1 + nc) float32
-        Packed opacity (channel 0) and shaded color (channels 1..nc), nc = 1 or 3.
+    alpha : (nz + 2, ny + 2, nx + 2) float32
+        Opacity per voxel, padded by one voxel on every side with copies of the edge
+        voxels (so trilinear fetches need no clamping).
+    color : (nz + 2, ny + 2, nx + 2, nc) float32
+        Shaded color per voxel, padded likewise; nc = 1 (gray) or 3 (RGB).  Read only
+        where α > 0.
     pyr : (total,) uint8
         All pyramid levels, flattened one after the other (eqs. 3.1a-b).
     pdims : (L, 3) int64
@@ -71,7 +69,7 @@ def cast_rays_kernel(vol, pyr, pdims, poffs, use_pyr,
         Hierarchical enumeration on (True) or brute force (False).
     cam : (15,) float64
         Eye/plane position (3), forward (3), right (3), up (3), half width, half height
-        (world units at unit distance for perspective), perspective flag.
+        (world units, or tangents at unit distance for perspective), perspective flag.
     w2i : (3, 4) float64
         World to continuous index (i, j, k) transform.
     width, height : int
@@ -98,8 +96,17 @@ def cast_rays_kernel(vol, pyr, pdims, poffs, use_pyr,
     block : int
         Rays per parallel work item.
     """
-    nz, ny, nx, nch = vol.shape
-    nc = nch - 1
+    nz = alpha.shape[0] - 2
+    ny = alpha.shape[1] - 2
+    nx = alpha.shape[2] - 2
+    nc = color.shape[3]
+    # unsigned flat indices: numba then skips its negative-index wraparound test per load
+    sy_ = np.uint64(alpha.shape[2])
+    sz_ = np.uint64(alpha.shape[1] * alpha.shape[2])
+    one = np.uint64(1)
+    ncu = np.uint64(color.shape[3])
+    af = alpha.reshape(-1)
+    cf = color.reshape(-1)
     nlev = pdims.shape[0]
     npix = pixels.shape[0]
     nblocks = (npix + block - 1) // block
@@ -111,9 +118,6 @@ def cast_rays_kernel(vol, pyr, pdims, poffs, use_pyr,
     if drange <= 0.0:
         drange = 1.0
     use_cue = k2c != 0.0 or k1c != 1.0
-    hi_x = nx - 0.5
-    hi_y = ny - 0.5
-    hi_z = nz - 0.5
     term = 1.0 - eps
     for b in nb.prange(nblocks):
         col = np.zeros(3)
@@ -142,17 +146,18 @@ def cast_rays_kernel(vol, pyr, pdims, poffs, use_pyr,
                 dw1 = cam[4]
                 dw2 = cam[5]
             cosf = dw0 * cam[3] + dw1 * cam[4] + dw2 * cam[5]
-            ox = w2i[0, 0] * ow0 + w2i[0, 1] * ow1 + w2i[0, 2] * ow2 + w2i[0, 3]
-            oy = w2i[1, 0] * ow0 + w2i[1, 1] * ow1 + w2i[1, 2] * ow2 + w2i[1, 3]
-            oz = w2i[2, 0] * ow0 + w2i[2, 1] * ow1 + w2i[2, 2] * ow2 + w2i[2, 3]
+            # ray in padded index space: p' = p + 1, so the volume box is [0.5, n + 0.5]
+            ox = w2i[0, 0] * ow0 + w2i[0, 1] * ow1 + w2i[0, 2] * ow2 + w2i[0, 3] + 1.0
+            oy = w2i[1, 0] * ow0 + w2i[1, 1] * ow1 + w2i[1, 2] * ow2 + w2i[1, 3] + 1.0
+            oz = w2i[2, 0] * ow0 + w2i[2, 1] * ow1 + w2i[2, 2] * ow2 + w2i[2, 3] + 1.0
             dx = w2i[0, 0] * dw0 + w2i[0, 1] * dw1 + w2i[0, 2] * dw2
             dy = w2i[1, 0] * dw0 + w2i[1, 1] * dw1 + w2i[1, 2] * dw2
             dz = w2i[2, 0] * dw0 + w2i[2, 1] * dw1 + w2i[2, 2] * dw2
             t0 = 0.0
             t1 = np.inf
-            t0, t1 = _slab(ox, dx, -0.5, hi_x, t0, t1)
-            t0, t1 = _slab(oy, dy, -0.5, hi_y, t0, t1)
-            t0, t1 = _slab(oz, dz, -0.5, hi_z, t0, t1)
+            t0, t1 = _slab(ox, dx, 0.5, nx + 0.5, t0, t1)
+            t0, t1 = _slab(oy, dy, 0.5, ny + 0.5, t0, t1)
+            t0, t1 = _slab(oz, dz, 0.5, nz + 0.5, t0, t1)
             col[0] = 0.0
             col[1] = 0.0
             col[2] = 0.0
@@ -170,26 +175,34 @@ def cast_rays_kernel(vol, pyr, pdims, poffs, use_pyr,
                     sx = ox + t * dx
                     sy = oy + t * dy
                     sz = oz + t * dz
-                    fx0 = math.floor(sx)
-                    fy0 = math.floor(sy)
-                    fz0 = math.floor(sz)
-                    ix = int(fx0)
-                    iy = int(fy0)
-                    iz = int(fz0)
+                    # clamp against rounding at the box faces; inside, int() is floor
+                    if sx < 0.5:
+                        sx = 0.5
+                    elif sx > nx + 0.5:
+                        sx = nx + 0.5
+                    if sy < 0.5:
+                        sy = 0.5
+                    elif sy > ny + 0.5:
+                        sy = ny + 0.5
+                    if sz < 0.5:
+                        sz = 0.5
+                    elif sz > nz + 0.5:
+                        sz = nz + 0.5
+                    ix = int(sx)
+                    iy = int(sy)
+                    iz = int(sz)
                     if use_pyr:
-                        c0x = _clampi(ix + 1, 0, nx)
-                        c0y = _clampi(iy + 1, 0, ny)
-                        c0z = _clampi(iz + 1, 0, nz)
-                        cx = c0x >> m
-                        cy = c0y >> m
-                        cz = c0z >> m
+                        # level-0 cell c spans padded coordinates [c, c + 1]
+                        cx = ix >> m
+                        cy = iy >> m
+                        cz = iz >> m
                         occ = pyr[poffs[m] + (cz * pdims[m, 1] + cy) * pdims[m, 2] + cx]
                         n_cells += 1
                         while occ != 0 and m > 0:
                             m -= 1
-                            cx = c0x >> m
-                            cy = c0y >> m
-                            cz = c0z >> m
+                            cx = ix >> m
+                            cy = iy >> m
+                            cz = iz >> m
                             occ = pyr[poffs[m] + (cz * pdims[m, 1] + cy) * pdims[m, 2] + cx]
                             n_cells += 1
                         if occ == 0:
@@ -205,11 +218,11 @@ def cast_rays_kernel(vol, pyr, pdims, poffs, use_pyr,
                                 cy = py2
                                 cz = pz2
                             size = 1 << m
-                            te = _cell_exit(ox, dx, cx * size - 1.0, (cx + 1) * size - 1.0)
-                            ty = _cell_exit(oy, dy, cy * size - 1.0, (cy + 1) * size - 1.0)
+                            te = _cell_exit(ox, dx, cx * size, (cx + 1) * size)
+                            ty = _cell_exit(oy, dy, cy * size, (cy + 1) * size)
                             if ty < te:
                                 te = ty
-                            tz = _cell_exit(oz, dz, cz * size - 1.0, (cz + 1) * size - 1.0)
+                            tz = _cell_exit(oz, dz, cz * size, (cz + 1) * size)
                             if tz < te:
                                 te = tz
                             kn = int(math.ceil(te / step))
@@ -218,27 +231,21 @@ def cast_rays_kernel(vol, pyr, pdims, poffs, use_pyr,
                             k = kn
                             continue
                     n_drawn += 1
-                    wx = sx - fx0
-                    wy = sy - fy0
-                    wz = sz - fz0
-                    x0 = _clampi(ix, 0, nx - 1)
-                    x1 = _clampi(ix + 1, 0, nx - 1)
-                    y0 = _clampi(iy, 0, ny - 1)
-                    y1 = _clampi(iy + 1, 0, ny - 1)
-                    z0 = _clampi(iz, 0, nz - 1)
-                    z1 = _clampi(iz + 1, 0, nz - 1)
-                    w000 = (1.0 - wx) * (1.0 - wy) * (1.0 - wz)
-                    w100 = wx * (1.0 - wy) * (1.0 - wz)
-                    w010 = (1.0 - wx) * wy * (1.0 - wz)
-                    w110 = wx * wy * (1.0 - wz)
-                    w001 = (1.0 - wx) * (1.0 - wy) * wz
-                    w101 = wx * (1.0 - wy) * wz
-                    w011 = (1.0 - wx) * wy * wz
-                    w111 = wx * wy * wz
-                    a = (w000 * vol[z0, y0, x0, 0] + w100 * vol[z0, y0, x1, 0]
-                         + w010 * vol[z0, y1, x0, 0] + w110 * vol[z0, y1, x1, 0]
-                         + w001 * vol[z1, y0, x0, 0] + w101 * vol[z1, y0, x1, 0]
-                         + w011 * vol[z1, y1, x0, 0] + w111 * vol[z1, y1, x1, 0])
+                    wx = sx - ix
+                    wy = sy - iy
+                    wz = sz - iz
+                    i000 = np.uint64((iz * (ny + 2) + iy) * (nx + 2) + ix)
+                    i010 = i000 + sy_
+                    i001 = i000 + sz_
+                    i011 = i001 + sy_
+                    # trilinear opacity (7 lerps)
+                    a00 = af[i000] + wx * (af[i000 + one] - af[i000])
+                    a10 = af[i010] + wx * (af[i010 + one] - af[i010])
+                    a01 = af[i001] + wx * (af[i001 + one] - af[i001])
+                    a11 = af[i011] + wx * (af[i011 + one] - af[i011])
+                    a0 = a00 + wy * (a10 - a00)
+                    a1 = a01 + wy * (a11 - a01)
+                    a = a0 + wz * (a1 - a0)
                     if a > 0.0:
                         n_nonzero += 1
                         if depth == np.inf:
@@ -251,11 +258,18 @@ def cast_rays_kernel(vol, pyr, pdims, poffs, use_pyr,
                         if use_cue:
                             wgt /= k1c + k2c * ((t * cosf - dnear) / drange)  # eq. 2.1 depth cue
                         for c in range(nc):
-                            cc = (w000 * vol[z0, y0, x0, 1 + c] + w100 * vol[z0, y0, x1, 1 + c]
-                                  + w010 * vol[z0, y1, x0, 1 + c] + w110 * vol[z0, y1, x1, 1 + c]
-                                  + w001 * vol[z1, y0, x0, 1 + c] + w101 * vol[z1, y0, x1, 1 + c]
-                                  + w011 * vol[z1, y1, x0, 1 + c] + w111 * vol[z1, y1, x1, 1 + c])
-                            col[c] += cc * wgt  # eq. 2.11
+                            cu = np.uint64(c)
+                            j000 = i000 * ncu + cu
+                            j010 = i010 * ncu + cu
+                            j001 = i001 * ncu + cu
+                            j011 = i011 * ncu + cu
+                            c00 = cf[j000] + wx * (cf[j000 + ncu] - cf[j000])
+                            c10 = cf[j010] + wx * (cf[j010 + ncu] - cf[j010])
+                            c01 = cf[j001] + wx * (cf[j001 + ncu] - cf[j001])
+                            c11 = cf[j011] + wx * (cf[j011 + ncu] - cf[j011])
+                            c0 = c00 + wy * (c10 - c00)
+                            c1 = c01 + wy * (c11 - c01)
+                            col[c] += (c0 + wz * (c1 - c0)) * wgt  # eq. 2.11
                         acc += a * (1.0 - acc)  # eq. 2.11
                         if acc >= term:
                             break

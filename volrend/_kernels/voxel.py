@@ -100,55 +100,96 @@ def lut2d_lookup_kernel(data, gmag, lut, v0, v_scale, g_scale, out):
 
 
 @nb.njit(parallel=True, cache=True)
-def shade_kernel(data, grad, alpha, color_lut, v0, v_scale,
+def shade_kernel(data, grad, voxels, voxels_padded, color_lut, v0, v_scale,
                  light_dirs, light_colors, halfways, ambient_color,
-                 ka, kd, ks, n_spec, out):
-    """Phong shading at each voxel with α > 0 (eq. 2.1 without the depth cue).
+                 ka, kd, ks, n_spec, n_int, out):
+    """Phong shading of the listed voxels (eq. 2.1 without the depth cue).
 
     Two-sided lighting: |N·L| and |N·H|, since the sign of a scalar field's gradient is
-    arbitrary.  Voxels with zero gradient get the ambient term only.  Voxels with α = 0
-    get color 0 (they are never composited).
+    arbitrary.  Voxels with zero gradient get the ambient term only.  Colors are
+    clamped to [0, 1].
 
+    data: (nz, ny, nx) float32; grad: (nz, ny, nx, 3) float32;
+    voxels: (m,) int64 flat indices into data of the voxels to shade (those the ray
+    caster can read, §2.3); voxels_padded: (m,) int64 the same voxels' flat indices in
+    the padded volume;
     color_lut: (nv, nc) tissue color by value; light_dirs, light_colors, halfways: (S, 3);
-    ambient_color: (3,); out: (nz, ny, nx, nc) float32, nc = 1 (gray) or 3 (RGB).
+    ambient_color: (3,); out: (nz + 2, ny + 2, nx + 2, nc) float32, padded by one voxel.
     For nc = 1 only the first channel of the light and ambient colors is used.
+    n_int: the specular exponent when it is a whole number (faster), else 0.
     """
-    nz, ny, nx = data.shape
     nv, nc = color_lut.shape
     ns = light_dirs.shape[0]
-    for k in nb.prange(nz):
+    m = voxels.shape[0]
+    df = data.reshape(-1)
+    gf = grad.reshape(-1)
+    of = out.reshape(-1)
+    for q in nb.prange(m):
+        flat = voxels[q]
+        dst = voxels_padded[q] * nc
+        a = (np.float64(df[flat]) - v0) * v_scale
+        if a <= 0.0:
+            a = 0.0
+        if a >= nv - 1:
+            a = nv - 1.0
+        ia = min(int(a), nv - 2) if nv > 1 else 0
+        fa = a - ia
+        ia1 = min(ia + 1, nv - 1)
+        gx = np.float64(gf[3 * flat])
+        gy = np.float64(gf[3 * flat + 1])
+        gz = np.float64(gf[3 * flat + 2])
+        gm = np.sqrt(gx * gx + gy * gy + gz * gz)
+        for c in range(nc):
+            base = color_lut[ia, c] * (1.0 - fa) + color_lut[ia1, c] * fa
+            val = ka * ambient_color[c] * base
+            if gm > 0.0:
+                nx_ = gx / gm
+                ny_ = gy / gm
+                nz_ = gz / gm
+                for s in range(ns):
+                    ndl = abs(nx_ * light_dirs[s, 0] + ny_ * light_dirs[s, 1] + nz_ * light_dirs[s, 2])
+                    term = kd * base * ndl
+                    if ks > 0.0:
+                        ndh = abs(nx_ * halfways[s, 0] + ny_ * halfways[s, 1] + nz_ * halfways[s, 2])
+                        if n_int > 0:
+                            term += ks * ndh ** n_int  # integer power: repeated multiplication
+                        else:
+                            term += ks * ndh ** n_spec
+                    val += light_colors[s, c] * term
+            if val > 1.0:
+                val = 1.0
+            of[dst + c] = val
+
+
+@nb.njit(parallel=True, cache=True)
+def support_mask_kernel(alpha, out):
+    """Voxels within one voxel (26-neighbourhood) of a voxel with α > 0.
+
+    These are exactly the corners of the cells in which a sample can have α > 0, so
+    they are the only voxels whose color the ray caster ever reads with a non-zero
+    weight.  alpha: (nz, ny, nx) float32 (any layout); out: (nz, ny, nx) uint8.
+    """
+    nz, ny, nx = alpha.shape
+    for ku in nb.prange(nz):
+        k = np.int64(ku)
         for j in range(ny):
             for i in range(nx):
-                if alpha[k, j, i] <= 0.0:
-                    for c in range(nc):
-                        out[k, j, i, c] = 0.0
-                    continue
-                a = (np.float64(data[k, j, i]) - v0) * v_scale
-                if a <= 0.0:
-                    a = 0.0
-                if a >= nv - 1:
-                    a = nv - 1.0
-                ia = min(int(a), nv - 2) if nv > 1 else 0
-                fa = a - ia
-                ia1 = min(ia + 1, nv - 1)
-                gx = np.float64(grad[k, j, i, 0])
-                gy = np.float64(grad[k, j, i, 1])
-                gz = np.float64(grad[k, j, i, 2])
-                gm = np.sqrt(gx * gx + gy * gy + gz * gz)
-                for c in range(nc):
-                    base = color_lut[ia, c] * (1.0 - fa) + color_lut[ia1, c] * fa
-                    val = ka * ambient_color[c] * base
-                    if gm > 0.0:
-                        nx_ = gx / gm
-                        ny_ = gy / gm
-                        nz_ = gz / gm
-                        for s in range(ns):
-                            ndl = abs(nx_ * light_dirs[s, 0] + ny_ * light_dirs[s, 1] + nz_ * light_dirs[s, 2])
-                            term = kd * base * ndl
-                            if ks > 0.0:
-                                ndh = abs(nx_ * halfways[s, 0] + ny_ * halfways[s, 1] + nz_ * halfways[s, 2])
-                                term += ks * ndh ** n_spec
-                            val += light_colors[s, c] * term
-                    if val > 1.0:
-                        val = 1.0
-                    out[k, j, i, c] = val
+                v = 0
+                for dk in range(-1, 2):
+                    kk = k + dk
+                    if kk < 0 or kk >= nz:
+                        continue
+                    for dj in range(-1, 2):
+                        jj = j + dj
+                        if jj < 0 or jj >= ny:
+                            continue
+                        for di in range(-1, 2):
+                            ii = i + di
+                            if ii >= 0 and ii < nx and alpha[kk, jj, ii] > 0.0:
+                                v = 1
+                                break
+                        if v:
+                            break
+                    if v:
+                        break
+                out[k, j, i] = v
