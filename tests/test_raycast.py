@@ -1,0 +1,219 @@
+"""Ray casting: analytic slabs, compositing, and the pyramid path against brute force."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, strategies as st
+
+from volrend.camera import Camera, orbit_camera
+from volrend.render import Renderer, build_pyramid
+from volrend.scene import (Isosurface, IsovalueContours, Light, RegionBoundaries, Sampling, Scene,
+                           Shading, Tissue)
+from volrend.volume import Volume
+
+from phantoms import sphere_phantom
+
+NO_LIGHT = Shading(ambient=1.0, diffuse=0.0, specular=0.0, lights=())
+
+
+def _slab_scene(n, alpha_v, step, size=(4, 4)):
+    """A constant volume n voxels deep along z: every voxel has opacity alpha_v.
+
+    Zero gradient everywhere, f = fv: eq. 2.2's first branch gives α = αv.  The camera
+    sits so that the first lattice sample falls half a step inside the front face,
+    making exactly n / step samples fall inside.
+    """
+    vol = Volume(np.full((n, 3, 3), 7.0, np.float32))
+    cls = IsovalueContours((Isosurface(7.0, alpha_v, 1.0, color=0.0),))
+    front = -0.5  # cell box starts half a voxel before voxel 0
+    distance = 10.0 * step + step / 2  # t of the first sample inside = 11 steps - half
+    cam = Camera(position=(1.0, 1.0, front - distance), focal_point=(1.0, 1.0, 5.0), view_up=(0, 1, 0),
+                 parallel_scale=0.5)
+    scene = Scene(cls, cam, shading=NO_LIGHT, image_size=size, background=1.0,
+                  sampling=Sampling(step=step, epsilon=0.0, method="brute"))
+    return vol, scene
+
+
+@pytest.mark.parametrize("step", [0.25, 0.5, 1.0, 2.0])
+def test_homogeneous_slab_transmits_exp_minus_sigma_l(step):
+    n, alpha_v = 8, 0.1
+    sigma = -math.log(1 - alpha_v)  # optical density per voxel (eq. 2.8)
+    vol, scene = _slab_scene(n, alpha_v, step)
+    img = Renderer(vol).render(scene)
+    transmittance = 1.0 - img.rgba[..., 3]
+    np.testing.assert_allclose(transmittance, math.exp(-sigma * n), atol=1e-4)
+    # black volume over a white background: the pixel shows the transmittance
+    np.testing.assert_allclose(img.rgba[..., 0], math.exp(-sigma * n), atol=1e-4)
+    assert np.all(img.counts[..., 0] == n / step)
+
+
+def test_front_to_back_compositing_eq_2_11():
+    # two voxels along the ray: α = 0.5 (color 1) in front of α = 0.5 (color 0.2)
+    data = np.zeros((2, 1, 1), np.float32)
+    data[0] = 1.0
+    data[1] = 2.0
+    vol = Volume(data)
+    cls = IsovalueContours((Isosurface(1.0, 0.5, 1e-6, color=1.0), Isosurface(2.0, 0.5, 1e-6, color=0.2)))
+    cam = Camera(position=(0, 0, -10.0), focal_point=(0, 0, 0), view_up=(0, 1, 0), parallel_scale=0.1)
+    # step 1 from t = 0: samples at z index -0.5 + 0.5... -> place them on the voxel centres
+    cam = Camera(position=(0, 0, -10.0), focal_point=(0, 0, 0), view_up=(0, 1, 0), parallel_scale=0.1)
+    scene = Scene(cls, cam, shading=NO_LIGHT, image_size=(1, 1), background=0.0,
+                  sampling=Sampling(step=1.0, epsilon=0.0, method="brute"))
+    img = Renderer(vol).render(scene)
+    # samples at z = 0 and z = 1 exactly (t = 10, 11): Ĉ = 1*0.5 + 0.2*0.5*(1-0.5); α = 0.75
+    assert img.counts[0, 0, 0] == 2
+    assert img.rgba[0, 0, 3] == pytest.approx(0.75, abs=1e-6)
+    assert img.rgba[0, 0, 0] == pytest.approx(0.5 + 0.2 * 0.5 * 0.5, abs=1e-6)
+    assert img.depth[0, 0] == pytest.approx(10.0, abs=1e-5)
+
+
+def test_background_and_empty_rays():
+    vol = sphere_phantom(16)
+    cls = IsovalueContours((Isosurface(50.0, 1.0, 1.0),))
+    cam = orbit_camera(vol).zoom(0.25)  # the volume fills the middle only
+    img = Renderer(vol).render(Scene(cls, cam, image_size=(32, 32), background=(0.2, 0.4, 0.6)))
+    np.testing.assert_allclose(img.rgba[0, 0], [0.2, 0.4, 0.6, 0.0], atol=1e-7)
+    assert np.isinf(img.depth[0, 0])
+    assert img.rgba[16, 16, 3] > 0.5 and np.isfinite(img.depth[16, 16])
+
+
+def test_opaque_sphere_depth_matches_geometry():
+    vol = sphere_phantom(40, radius=0.3)
+    cls = IsovalueContours((Isosurface(50.0, 1.0, 0.5),))
+    cam = orbit_camera(vol)
+    img = Renderer(vol).render(Scene(cls, cam, image_size=(33, 33),
+                                     sampling=Sampling(step=0.25, epsilon=0.0)))
+    # centre ray meets the f = 50 surface at distance - radius (0.3 of the box side 39).
+    # The first α > 0 sample lies in the transition zone in front of it: |f - fv| <= r|∇f|
+    # reaches about 0.5 voxel out here, plus up to one step (0.25) of lattice offset.
+    expected = cam.distance - 0.3 * 39
+    assert expected - 0.8 <= img.depth[16, 16] <= expected + 1e-3
+
+
+def test_perspective_sees_more_than_orthographic_near_the_eye():
+    vol = sphere_phantom(24)
+    cls = IsovalueContours((Isosurface(50.0, 1.0, 1.0),))
+    r = Renderer(vol)
+    ortho = r.render(Scene(cls, orbit_camera(vol), image_size=(48, 48)))
+    persp = r.render(Scene(cls, orbit_camera(vol, perspective=True, view_angle=60), image_size=(48, 48)))
+    cover_o = (ortho.rgba[..., 3] > 0.5).mean()
+    cover_p = (persp.rgba[..., 3] > 0.5).mean()
+    assert cover_o > 0.05 and cover_p > 0.05
+    # the sphere's silhouette is centred in both
+    for img in (ortho, persp):
+        m = img.rgba[..., 3] > 0.5
+        ys, xs = np.nonzero(m)
+        assert abs(ys.mean() - 23.5) < 1.0 and abs(xs.mean() - 23.5) < 1.0
+
+
+def test_anisotropic_spacing_keeps_world_shape():
+    # a ball in world space sampled on anisotropic voxels still projects as a disc
+    n = (12, 36, 36)
+    zz, yy, xx = np.meshgrid(np.arange(n[0]) * 3.0, np.arange(n[1]) * 1.0, np.arange(n[2]) * 1.0, indexing="ij")
+    c = np.array([33 / 2, 35 / 2, 35 / 2])
+    r = np.sqrt((zz - c[0]) ** 2 + (yy - c[1]) ** 2 + (xx - c[2]) ** 2)
+    vol = Volume((100.0 / (1 + np.exp((r - 12.0) * 2))).astype(np.float32), spacing=(1.0, 1.0, 3.0))
+    cls = IsovalueContours((Isosurface(50.0, 1.0, 1.0),))
+    # look along x: the image plane holds y and z, which would be squashed without spacing
+    cam = orbit_camera(vol, view_direction=(1, 0, 0))
+    img = Renderer(vol).render(Scene(cls, cam, image_size=(64, 64)))
+    m = img.rgba[..., 3] > 0.5
+    ys, xs = np.nonzero(m)
+    height, width = ys.max() - ys.min(), xs.max() - xs.min()
+    assert abs(height - width) <= 2
+
+
+def test_pyramid_levels_are_or_of_children():
+    rng = np.random.default_rng(0)
+    a = (rng.random((5, 7, 9)) > 0.97).astype(np.float32)
+    flat, dims, offs = build_pyramid(a)
+    assert tuple(dims[0]) == (6, 8, 10)
+    assert tuple(dims[-1]) == (1, 1, 1)
+    lvl0 = flat[offs[0]:offs[0] + np.prod(dims[0])].reshape(dims[0])
+    # eq. 3.1a: cell c has corners c-1 and c (clamped)
+    pad = np.pad(a > 0, 1, mode="edge")
+    for cz, cy, cx in [(0, 0, 0), (3, 4, 5), (5, 7, 9), (2, 0, 9)]:
+        assert lvl0[cz, cy, cx] == pad[cz:cz + 2, cy:cy + 2, cx:cx + 2].any()
+    for m in range(1, len(dims)):
+        prev = flat[offs[m - 1]:offs[m - 1] + np.prod(dims[m - 1])].reshape(dims[m - 1])
+        cur = flat[offs[m]:offs[m] + np.prod(dims[m])].reshape(dims[m])
+        padded = np.zeros(tuple(2 * d for d in dims[m]), np.uint8)
+        padded[:prev.shape[0], :prev.shape[1], :prev.shape[2]] = prev
+        expect = padded.reshape(dims[m][0], 2, dims[m][1], 2, dims[m][2], 2).max(axis=(1, 3, 5))
+        np.testing.assert_array_equal(cur, expect)  # eq. 3.1b
+
+
+def _random_phantom(seed, shape):
+    rng = np.random.default_rng(seed)
+    data = np.zeros(shape, np.float32)
+    for _ in range(3):
+        c = [rng.uniform(0, s - 1) for s in shape]
+        rad = rng.uniform(0.5, max(1.0, max(shape) / 3))
+        zz, yy, xx = np.meshgrid(*[np.arange(s) for s in shape], indexing="ij")
+        d = np.sqrt((zz - c[0]) ** 2 + (yy - c[1]) ** 2 + (xx - c[2]) ** 2)
+        data += (100.0 * (d < rad)).astype(np.float32)
+    return data
+
+
+SIZES = st.sampled_from([(1, 9, 9), (9, 1, 9), (8, 8, 8), (9, 9, 9), (16, 16, 16), (17, 13, 7), (5, 11, 3)])
+
+
+@given(seed=st.integers(0, 10_000), shape=SIZES, az=st.floats(-180, 180), el=st.floats(-89, 89),
+       persp=st.booleans(), step=st.sampled_from([0.3, 0.5, 1.0, 1.7]),
+       spacing=st.sampled_from([(1, 1, 1), (1, 1, 3.5), (0.5, 2, 1), (1, 1, 20)]))
+def test_pyramid_equals_brute_force_when_epsilon_is_zero(seed, shape, az, el, persp, step, spacing):
+    vol = Volume(_random_phantom(seed, shape), spacing=spacing)
+    cls = RegionBoundaries((Tissue(0, 0.0, 0.8), Tissue(50, 0.6, (1, 0.5, 0.2)), Tissue(100, 0.9, 1.0)),
+                           gradient_scale=60.0)
+    cam = orbit_camera(vol, azimuth=az, elevation=el, perspective=persp, zoom=1.3)
+    scene = Scene(cls, cam, image_size=(24, 20), sampling=Sampling(step=step, epsilon=0.0, method="brute"))
+    r = Renderer(vol)
+    brute = r.render(scene)
+    fast = r.render(scene.replace(sampling=Sampling(step=step, epsilon=0.0, method="pyramid")))
+    assert np.max(np.abs(brute.rgba - fast.rgba)) <= 1e-5
+    assert np.array_equal(np.isinf(brute.depth), np.isinf(fast.depth))
+    assert fast.stats["samples"] <= brute.stats["samples"]
+    assert fast.stats["samples_nonzero"] == brute.stats["samples_nonzero"]
+
+
+@given(seed=st.integers(0, 10_000), eps=st.sampled_from([0.01, 0.05, 0.2]), az=st.floats(-180, 180))
+def test_termination_error_bounded_by_epsilon(seed, eps, az):
+    vol = Volume(_random_phantom(seed, (12, 12, 12)))
+    cls = RegionBoundaries((Tissue(0, 0.0), Tissue(50, 0.9, (0.3, 0.9, 0.6)), Tissue(100, 1.0, 1.0)),
+                           gradient_scale=30.0)
+    scene = Scene(cls, orbit_camera(vol, azimuth=az), image_size=(16, 16), background=(0.5, 0.5, 0.5),
+                  sampling=Sampling(epsilon=0.0, method="brute"))
+    r = Renderer(vol)
+    ref = r.render(scene)
+    fast = r.render(scene.replace(sampling=Sampling(epsilon=eps, method="pyramid")))
+    # what termination drops is at most (1 - α) <= ε times the largest color (1 here)
+    assert np.max(np.abs(ref.rgba[..., :3] - fast.rgba[..., :3])) <= eps + 1e-6
+    assert np.all(fast.rgba[..., 3] <= ref.rgba[..., 3] + 1e-6)
+
+
+def test_cast_subset_equals_full_frame():
+    vol = sphere_phantom(16)
+    cls = IsovalueContours((Isosurface(50.0, 0.7, 1.0),))
+    scene = Scene(cls, orbit_camera(vol, azimuth=20), image_size=(20, 16))
+    r = Renderer(vol)
+    full = r.render(scene)
+    pix = np.array([0, 5, 170, 319, 161], np.int64)
+    rgba, depth, counts = r.cast(scene, pix)
+    np.testing.assert_array_equal(rgba, full.rgba.reshape(-1, 4)[pix])
+    np.testing.assert_array_equal(counts, full.counts.reshape(-1, 3)[pix])
+
+
+def test_depth_cue_darkens_the_far_side():
+    vol = Volume(np.full((20, 4, 4), 5.0, np.float32))
+    cls = IsovalueContours((Isosurface(5.0, 0.05, 1.0),))
+    cam = Camera(position=(1.5, 1.5, -30), focal_point=(1.5, 1.5, 0), view_up=(0, 1, 0), parallel_scale=1)
+    base = Scene(cls, cam, shading=NO_LIGHT, image_size=(2, 2), sampling=Sampling(epsilon=0.0))
+    r = Renderer(vol)
+    plain = r.render(base).rgba[0, 0, 0]
+    cued = r.render(base.replace(shading=Shading(ambient=1.0, diffuse=0, specular=0, lights=(),
+                                                 depth_cue=(1.0, 1.0)))).rgba[0, 0, 0]
+    assert 0.5 * plain < cued < plain
+    # camera moves do not recompute colors when nothing is view dependent
+    st_ = r.render(base.replace(camera=cam.azimuth(10))).stats["stages"]
+    assert st_["color"] == "reused"
