@@ -284,8 +284,9 @@ def _read_instances(files: list, where: str) -> list:
             continue
         if "PixelData" not in ds and "FloatPixelData" not in ds and "DoubleFloatPixelData" not in ds:
             sop = ds.get("SOPClassUID")
-            kind = getattr(sop, "name", str(sop)) if sop else "unknown SOP class"
-            raise ReaderError(f"{f}: DICOM file has no pixel data ({kind})")
+            if not sop:
+                raise ReaderError(f"{f}: DICOM file is truncated or corrupt: no SOP Class UID and no pixel data")
+            raise ReaderError(f"{f}: DICOM file has no pixel data ({getattr(sop, 'name', str(sop))})")
         uid = str(ds.get("SeriesInstanceUID", "") or _NO_SERIES)
         inst = _Instance(f, ds, uid, str(ds.get("SeriesDescription", "") or ""), str(ds.get("Modality", "") or ""))
         instances.append(inst)
@@ -585,7 +586,8 @@ def load_dicom(path, series: str | None = None, strict: bool = False) -> Volume:
         if window is not None:
             windows.append(window)
         if np.any(geom.shifts[k]):
-            value = _shift_plane(value, geom.shifts[k][0], geom.shifts[k][1], float(value.min()))
+            # Slice k is offset by +shift pixels in its own plane: sample it at (grid - shift).
+            value = _shift_plane(value, -geom.shifts[k][0], -geom.shifts[k][1], float(value.min()))
         planes.append(value)
     stack = np.stack(planes)
     if len(geom.grid_d) != len(geom.d) or not np.array_equal(geom.grid_d, geom.d):
