@@ -157,6 +157,27 @@ def test_sampler_continues_from_a_one_shot_frame(sphere):
     assert first.interpolated.any() and not np.array_equal(first.rgba, frames[-1].rgba)
 
 
+def test_reset_reuses_the_sampler_for_a_new_scene(sphere):
+    a = _scene(sphere, (40, 40), azimuth=10.0)
+    b = _scene(sphere, (40, 40), azimuth=70.0)
+    r = Renderer(sphere)
+    sampler = AdaptiveSampler(r, a)
+    sampler.frame(8, 2, 0.05)
+    buf = sampler._rgba
+    sampler.reset(b)
+    assert sampler.rays_total == 0 and not sampler.ray_mask.any() and sampler._rgba is buf
+    fresh = AdaptiveSampler(r, b).frame(8, 2, 0.05)
+    again = sampler.frame(8, 2, 0.05)
+    np.testing.assert_array_equal(again.rgba, fresh.rgba)
+    np.testing.assert_array_equal(again.depth, fresh.depth)
+    np.testing.assert_array_equal(again.counts, fresh.counts)
+    assert again.stats["frame"] == 0 and again.stats["rays_total"] == fresh.stats["rays_total"]
+    frames = list(sampler.refine())
+    np.testing.assert_array_equal(frames[-1].rgba, r.render(b).rgba)
+    sampler.reset(_scene(sphere, (24, 30)))       # another size: new buffers
+    assert sampler.frame(1).stats["rays_total"] == 24 * 30
+
+
 def test_progressive_can_be_abandoned(sphere):
     scene = _scene(sphere, (48, 48))
     r = CountingRenderer(sphere)

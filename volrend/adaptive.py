@@ -42,12 +42,14 @@ from ``cancel``, when a parameter changes::
     for img in progressive(renderer, scene, cancel=lambda: events_pending()):
         show(img)
 
-The one-shot frame's rays can be kept and refined::
+The one-shot frame's rays can be kept and refined, and the sampler reused for the
+next scene (a viewer keeps one)::
 
     sampler = AdaptiveSampler(renderer, scene)
-    show(sampler.frame(8, 4, 0.1))
+    show(sampler.frame(8, 4, 0.1, copy=False))
     for img in sampler.refine():       # continues from the rays already cast
         show(img)
+    sampler.reset(new_scene)           # same buffers, all flags cleared
 """
 
 from __future__ import annotations
@@ -241,33 +243,62 @@ class AdaptiveSampler:
 
     Notes
     -----
-    Creating the sampler runs ``renderer.prepare`` (the per-voxel stages, reused when
+    Creating (or :meth:`reset`-ting) the sampler runs ``renderer.prepare`` (the per-voxel stages, reused when
     valid); its time is ``stats["prepare_ms"]`` and counts in ``elapsed_ms``.
     """
 
     def __init__(self, renderer: Renderer, scene: Scene, prepared=None):
         if not isinstance(renderer, Renderer):
             raise TypeError(f"AdaptiveSampler needs a Renderer, got {type(renderer).__name__}")
+        self.renderer = renderer
+        self.width = self.height = self.pixels = 0
+        self.reset(scene, prepared)
+
+    def reset(self, scene: Scene, prepared=None) -> "AdaptiveSampler":
+        """Start again for a new scene (a new view, window ...), reusing the buffers.
+
+        Clears the F flags and every ray cast so far.  Meant for interactive use: keep
+        one sampler and reset it on each event, which saves allocating (and faulting
+        in) the image buffers for every frame.  Frames returned with ``copy=False``
+        before the reset are overwritten.
+
+        Parameters
+        ----------
+        scene : Scene
+        prepared : dict, optional
+            ``renderer.prepare(scene)`` if already run.
+
+        Returns
+        -------
+        AdaptiveSampler
+            ``self``.
+        """
         if not isinstance(scene, Scene):
             raise SceneError(f"AdaptiveSampler needs a Scene, got {type(scene).__name__}")
         t0 = time.perf_counter()
-        self.renderer = renderer
-        self.scene = scene
         report = {}
-        self.prepared = prepared if prepared is not None else renderer.prepare(scene, report)
-        self._report = {k: v for k, v in (prepared or {}).get("report", report).items() if not k.startswith("_")}
-        self.width, self.height = scene.image_size
-        n = self.width * self.height
-        self.pixels = n
-        self._cast = np.zeros(n, dtype=np.uint8)
-        self._interp = np.zeros(n, dtype=np.uint8)
-        self._rgba = np.zeros((n, 4), dtype=np.float32)
-        self._depth = np.full(n, np.nan, dtype=np.float32)
-        self._counts = np.zeros((n, 3), dtype=np.int32)
+        self.scene = scene
+        self.prepared = prepared if prepared is not None else self.renderer.prepare(scene, report)
+        self._report = {k: v for k, v in self.prepared.get("report", report).items() if not k.startswith("_")}
+        w, h = scene.image_size
+        if (w, h) != (self.width, self.height):
+            self.width, self.height = w, h
+            n = w * h
+            self.pixels = n
+            self._cast = np.zeros(n, dtype=np.uint8)
+            self._interp = np.zeros(n, dtype=np.uint8)
+            self._rgba = np.zeros((n, 4), dtype=np.float32)
+            self._depth = np.full(n, np.nan, dtype=np.float32)
+            self._counts = np.zeros((n, 3), dtype=np.int32)
+        else:
+            self._cast.fill(0)
+            self._depth.fill(np.nan)
+            self._counts.fill(0)
         self.rays_total = 0
         self.frames = 0
         self.prepare_ms = 1e3 * (time.perf_counter() - t0)
         self.elapsed_ms = self.prepare_ms
+        return self
 
     # ---------------------------------------------------------------- state
     @property

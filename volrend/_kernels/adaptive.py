@@ -165,20 +165,141 @@ def _lerp_into(rgba, dst, pa, pb, t):
         rgba[dst, c] = a + (np.float64(rgba[pb, c]) - a) * t
 
 
+@nb.njit(cache=True, inline="always")
+def _row_ends(rgba, p00, p10, p01, p11, c, ty, ex):
+    """Left value and per-pixel slope of channel ``c`` along an interior row."""
+    v00 = np.float64(rgba[p00, c])
+    v10 = np.float64(rgba[p10, c])
+    left = v00 + (np.float64(rgba[p01, c]) - v00) * ty
+    right = v10 + (np.float64(rgba[p11, c]) - v10) * ty
+    return left, (right - left) / ex
+
+
+@nb.njit(cache=True)
+def _fill_edge(rgba, cast, interp, start, stride, n, stack):
+    """Recursive linear interpolation along one edge of ``n + 1`` pixels.
+
+    Pixel ``i`` of the edge is flat index ``start + i * stride``; both ends are ray-cast.
+    The value of each pixel depends only on the edge's ends and its ray-cast pixels, so
+    two squares sharing (part of) an edge compute identical values for it.
+    """
+    top = 0
+    stack[0, 0] = 0
+    stack[0, 1] = n
+    top = 1
+    while top > 0:
+        top -= 1
+        a = stack[top, 0]
+        b = stack[top, 1]
+        if b - a < 2:
+            continue
+        m = (a + b) // 2
+        q = start + m * stride
+        if cast[q] == 0:
+            _lerp_into(rgba, q, start + a * stride, start + b * stride, (m - a) / (b - a))
+            interp[q] = 1
+        stack[top, 0] = a
+        stack[top, 1] = m
+        stack[top + 1, 0] = m
+        stack[top + 1, 1] = b
+        top += 2
+
+
+@nb.njit(cache=True)
+def _fill_interior_recursive(rgba, cast, interp, width, x0, x1, y0, y1, stack):
+    """Recursive bilinear fill (§4.3) of the pixels strictly inside a square whose
+    border is already final; ray-cast pixels inside serve as corners of sub-squares."""
+    stack[0, 0] = x0
+    stack[0, 1] = x1
+    stack[0, 2] = y0
+    stack[0, 3] = y1
+    top = 1
+    while top > 0:
+        top -= 1
+        a0 = stack[top, 0]
+        a1 = stack[top, 1]
+        b0 = stack[top, 2]
+        b1 = stack[top, 3]
+        ex = a1 - a0
+        ey = b1 - b0
+        sx = ex >= 2
+        sy = ey >= 2
+        if not sx and not sy:
+            continue
+        tx = 0.0
+        ty = 0.0
+        mx = (a0 + a1) // 2 if sx else a0
+        my = (b0 + b1) // 2 if sy else b0
+        p00 = b0 * width + a0
+        p10 = b0 * width + a1
+        p01 = b1 * width + a0
+        p11 = b1 * width + a1
+        if sx:
+            tx = (mx - a0) / ex
+            if b0 > y0:  # top edge, unless it is the square's own border
+                q = b0 * width + mx
+                if cast[q] == 0:
+                    _lerp_into(rgba, q, p00, p10, tx)
+                    interp[q] = 1
+            if b1 < y1 and ey > 0:
+                q = b1 * width + mx
+                if cast[q] == 0:
+                    _lerp_into(rgba, q, p01, p11, tx)
+                    interp[q] = 1
+        if sy:
+            ty = (my - b0) / ey
+            if a0 > x0:
+                q = my * width + a0
+                if cast[q] == 0:
+                    _lerp_into(rgba, q, p00, p01, ty)
+                    interp[q] = 1
+            if a1 < x1 and ex > 0:
+                q = my * width + a1
+                if cast[q] == 0:
+                    _lerp_into(rgba, q, p10, p11, ty)
+                    interp[q] = 1
+        if sx and sy:
+            q = my * width + mx  # centre: bilinear from the four corners
+            if cast[q] == 0:
+                for c in range(4):
+                    v00 = np.float64(rgba[p00, c])
+                    v01 = np.float64(rgba[p01, c])
+                    top_v = v00 + (np.float64(rgba[p10, c]) - v00) * tx
+                    bot_v = v01 + (np.float64(rgba[p11, c]) - v01) * tx
+                    rgba[q, c] = top_v + (bot_v - top_v) * ty
+                interp[q] = 1
+        for cy in range(2 if sy else 1):
+            ya = b0 if (not sy or cy == 0) else my
+            yb = b1 if (not sy or cy == 1) else my
+            for cx in range(2 if sx else 1):
+                xa = a0 if (not sx or cx == 0) else mx
+                xb = a1 if (not sx or cx == 1) else mx
+                stack[top, 0] = xa
+                stack[top, 1] = xb
+                stack[top, 2] = ya
+                stack[top, 3] = yb
+                top += 1
+
+
 @nb.njit(parallel=True, cache=True)
 def fill_kernel(leaves, width, cast, interp, rgba):
     """Fill every pixel of the leaf squares that was not ray-cast (§4.3).
 
     Recursive linear interpolation along the edges (at their integer midpoints) and
     bilinear interpolation at the centre of each square, then the same for its four
-    sub-squares, down to squares whose pixels are all corners.  A pixel that was ray-cast
-    is never overwritten, and its cast value serves as the corner of the sub-squares it
-    bounds.  Pixels shared by two leaves get the same value from both (the same
-    recursion over the same edge), so leaves run in parallel.  All four channels of
-    ``rgba`` are interpolated.
+    sub-squares, down to squares whose pixels are all corners.  A pixel that was
+    ray-cast is never overwritten, and its value serves as the corner of the
+    sub-squares it bounds.
+
+    Two passes over the leaves, each in parallel: first the edges (1-D recursion; a
+    pixel shared by two leaves gets the same value from both, since it depends only on
+    the shared edge), then the pixels strictly inside each leaf, which belong to it
+    alone.  Inside a leaf holding no ray-cast pixel but its corners, the recursion
+    reduces to bilinear interpolation of the corners, which is computed directly row by
+    row.  All four channels of ``rgba`` are interpolated.
 
     leaves : (n, 4) int64
-        Squares whose four corners are ray-cast.
+        Squares ``(x0, x1, y0, y1)`` whose four corners are ray-cast.
     width : int
     cast : (w * h,) uint8
         F flags (read only).
@@ -188,73 +309,59 @@ def fill_kernel(leaves, width, cast, interp, rgba):
         Cast values in; interpolated values written in place.
     """
     n = leaves.shape[0]
-    for s in nb.prange(n):
-        stack = np.empty((96, 4), dtype=np.int64)
-        top = 0
-        stack[0, 0] = leaves[s, 0]
-        stack[0, 1] = leaves[s, 1]
-        stack[0, 2] = leaves[s, 2]
-        stack[0, 3] = leaves[s, 3]
-        top = 1
-        while top > 0:
-            top -= 1
-            x0 = stack[top, 0]
-            x1 = stack[top, 1]
-            y0 = stack[top, 2]
-            y1 = stack[top, 3]
-            ex = x1 - x0
-            ey = y1 - y0
-            sx = ex >= 2
-            sy = ey >= 2
-            if not sx and not sy:
+    nchunk = min(n, 256)
+    for ch in nb.prange(nchunk):
+        stack = np.empty((128, 2), dtype=np.int64)
+        for s in range(ch * n // nchunk, (ch + 1) * n // nchunk):
+            x0 = leaves[s, 0]
+            x1 = leaves[s, 1]
+            y0 = leaves[s, 2]
+            y1 = leaves[s, 3]
+            _fill_edge(rgba, cast, interp, y0 * width + x0, 1, x1 - x0, stack)          # top
+            if y1 > y0:
+                _fill_edge(rgba, cast, interp, y1 * width + x0, 1, x1 - x0, stack)      # bottom
+            _fill_edge(rgba, cast, interp, y0 * width + x0, width, y1 - y0, stack)      # left
+            if x1 > x0:
+                _fill_edge(rgba, cast, interp, y0 * width + x1, width, y1 - y0, stack)  # right
+    for ch in nb.prange(nchunk):
+        stack = np.empty((128, 4), dtype=np.int64)
+        for s in range(ch * n // nchunk, (ch + 1) * n // nchunk):
+            x0 = leaves[s, 0]
+            x1 = leaves[s, 1]
+            y0 = leaves[s, 2]
+            y1 = leaves[s, 3]
+            if x1 - x0 < 2 or y1 - y0 < 2:
+                continue  # no interior pixel
+            inner_cast = False
+            for y in range(y0 + 1, y1):
+                row = y * width
+                for x in range(x0 + 1, x1):
+                    if cast[row + x] != 0:
+                        inner_cast = True
+                        break
+                if inner_cast:
+                    break
+            if inner_cast:
+                _fill_interior_recursive(rgba, cast, interp, width, x0, x1, y0, y1, stack)
                 continue
-            tx = 0.0
-            ty = 0.0
-            mx = (x0 + x1) // 2 if sx else x0
-            my = (y0 + y1) // 2 if sy else y0
             p00 = y0 * width + x0
             p10 = y0 * width + x1
             p01 = y1 * width + x0
             p11 = y1 * width + x1
-            if sx:
-                tx = (mx - x0) / ex
-                q = y0 * width + mx  # top edge
-                if cast[q] == 0:
-                    _lerp_into(rgba, q, p00, p10, tx)
+            ex = np.float64(x1 - x0)
+            ey = np.float64(y1 - y0)
+            for y in range(y0 + 1, y1):
+                ty = (y - y0) / ey
+                row = y * width
+                l0, d0 = _row_ends(rgba, p00, p10, p01, p11, 0, ty, ex)
+                l1, d1 = _row_ends(rgba, p00, p10, p01, p11, 1, ty, ex)
+                l2, d2 = _row_ends(rgba, p00, p10, p01, p11, 2, ty, ex)
+                l3, d3 = _row_ends(rgba, p00, p10, p01, p11, 3, ty, ex)
+                for x in range(x0 + 1, x1):
+                    k = np.float64(x - x0)
+                    q = row + x
+                    rgba[q, 0] = l0 + d0 * k
+                    rgba[q, 1] = l1 + d1 * k
+                    rgba[q, 2] = l2 + d2 * k
+                    rgba[q, 3] = l3 + d3 * k
                     interp[q] = 1
-                if ey > 0:
-                    q = y1 * width + mx  # bottom edge
-                    if cast[q] == 0:
-                        _lerp_into(rgba, q, p01, p11, tx)
-                        interp[q] = 1
-            if sy:
-                ty = (my - y0) / ey
-                q = my * width + x0  # left edge
-                if cast[q] == 0:
-                    _lerp_into(rgba, q, p00, p01, ty)
-                    interp[q] = 1
-                if ex > 0:
-                    q = my * width + x1  # right edge
-                    if cast[q] == 0:
-                        _lerp_into(rgba, q, p10, p11, ty)
-                        interp[q] = 1
-            if sx and sy:
-                q = my * width + mx  # centre: bilinear from the four corners
-                if cast[q] == 0:
-                    for c in range(4):
-                        top_v = np.float64(rgba[p00, c]) + (np.float64(rgba[p10, c]) - np.float64(rgba[p00, c])) * tx
-                        bot_v = np.float64(rgba[p01, c]) + (np.float64(rgba[p11, c]) - np.float64(rgba[p01, c])) * tx
-                        rgba[q, c] = top_v + (bot_v - top_v) * ty
-                    interp[q] = 1
-            # children: along each split axis the halves [a, m] and [m, b]
-            for cy in range(2 if sy else 1):
-                ya = y0 if (not sy or cy == 0) else my
-                yb = y1 if (not sy or cy == 1) else my
-                for cx in range(2 if sx else 1):
-                    xa = x0 if (not sx or cx == 0) else mx
-                    xb = x1 if (not sx or cx == 1) else mx
-                    stack[top, 0] = xa
-                    stack[top, 1] = xb
-                    stack[top, 2] = ya
-                    stack[top, 3] = yb
-                    top += 1
