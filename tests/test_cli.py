@@ -1,0 +1,113 @@
+"""The batch command line, run in-process as a user would call it."""
+
+import json
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from volrend_app.cli import main
+
+from conftest import SAMPLE_CT
+from phantoms import sphere_phantom
+
+
+@pytest.fixture
+def npz(tmp_path):
+    data = sphere_phantom(20, value=500.0).data.copy()
+    data[2:6, 3:8, 12:17] = 800.0  # a block off the axis, so turntable frames differ
+    path = tmp_path / "ball.npz"
+    np.savez(path, data=data, spacing=np.array([1.0, 1.0, 2.0]), units="HU", modality="CT")
+    return path
+
+
+def test_render_sample_ct_with_stats(tmp_path):
+    out = tmp_path / "head.png"
+    stats = tmp_path / "stats.json"
+    rc = main(["render", str(SAMPLE_CT), "-o", str(out), "--size", "64x48", "--preset", "ct-bone",
+               "--azimuth", "30", "--stats-json", str(stats), "--quiet"])
+    assert rc == 0
+    img = np.asarray(Image.open(out))
+    assert img.shape == (48, 64, 3)
+    assert img.max() > 100 and img[0, 0].max() == 0  # bone visible, black background corner
+    s = json.loads(stats.read_text())
+    frame = s["frames"][0]
+    assert frame["rays"] == 64 * 48 and frame["samples"] > 0 and frame["ms"] > 0
+    assert s["summary"]["frames"] == 1 and s["preset"] == "ct-bone"
+
+
+def test_window_knobs_change_the_image(tmp_path, npz):
+    a, b = tmp_path / "a.png", tmp_path / "b.png"
+    assert main(["render", str(npz), "-o", str(a), "--size", "32x32", "--preset", "ct-bone", "--quiet"]) == 0
+    assert main(["render", str(npz), "-o", str(b), "--size", "32x32", "--preset", "ct-bone", "--level", "900",
+                 "--quiet"]) == 0
+    assert not np.array_equal(np.asarray(Image.open(a)), np.asarray(Image.open(b)))
+
+
+def test_turntable_numbered_pngs_and_gif(tmp_path, npz):
+    out = tmp_path / "turn.png"
+    assert main(["render", str(npz), "-o", str(out), "--size", "24x24", "--frames", "3", "--quiet"]) == 0
+    names = sorted(p.name for p in tmp_path.glob("turn_*.png"))
+    assert names == ["turn_000.png", "turn_001.png", "turn_002.png"]
+    gif = tmp_path / "turn.gif"
+    assert main(["render", str(npz), "-o", str(gif), "--size", "24x24", "--frames", "4", "--quiet",
+                 "--perspective", "--background", "white"]) == 0
+    with Image.open(gif) as im:
+        assert im.n_frames == 4
+
+
+def test_mp4_output(tmp_path, npz):
+    pytest.importorskip("imageio_ffmpeg", reason="MP4 needs the video extra (imageio-ffmpeg)")
+    out = tmp_path / "turn.mp4"
+    assert main(["render", str(npz), "-o", str(out), "--size", "32x32", "--frames", "3", "--quiet"]) == 0
+    assert out.stat().st_size > 0
+
+
+def test_cost_images(tmp_path, npz):
+    out = tmp_path / "x.png"
+    assert main(["render", str(npz), "-o", str(out), "--size", "24x24", "--quiet",
+                 "--cost-image", str(tmp_path / "cost.png")]) == 0
+    for name in ("samples", "nonzero", "cells"):
+        arr = np.asarray(Image.open(tmp_path / f"cost_{name}.png"))
+        assert arr.shape == (24, 24) and arr.max() == 255
+
+
+@pytest.mark.parametrize("args, message", [
+    (["render", "missing.vti", "-o", "{tmp}/x.png"], "no such file"),
+    (["render", "{npz}", "-o", "{tmp}/x.png", "--preset", "nope"], "unknown preset 'nope'; valid:"),
+    (["render", "{npz}", "-o", "{tmp}/nodir/x.png"], "does not exist"),
+    (["render", "{npz}", "-o", "{tmp}/x.gif"], "needs --frames"),
+    (["render", "{npz}", "-o", "{tmp}/x.png", "--epsilon", "1.5"], "--epsilon must be in"),
+    (["render", "{npz}", "-o", "{tmp}/x.png", "--frames", "0"], "--frames must be at least 1"),
+    (["render", "{npz}", "-o", "{tmp}/x.xyz"], "unsupported image type"),
+    (["render", "{tmp}/bad.npy", "-o", "{tmp}/x.png"], "not a readable NumPy file"),
+])
+def test_user_errors_exit_2_with_one_line(tmp_path, npz, capsys, args, message):
+    (tmp_path / "bad.npy").write_bytes(b"not numpy at all")
+    args = [a.format(tmp=tmp_path, npz=npz) for a in args]
+    assert main(args + ["--quiet", "--size", "16x16"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("volrend: error:") and message in err and "\n" not in err
+    assert not list(tmp_path.glob("x.*")) and not list(tmp_path.glob(".x.*"))
+
+
+@pytest.mark.parametrize("flag", [["--size", "12"], ["--size", "0x5"], ["--zoom", "-1"], ["--background", "zz"]])
+def test_bad_option_values_exit_2(npz, tmp_path, capsys, flag):
+    with pytest.raises(SystemExit) as exc:
+        main(["render", str(npz), "-o", str(tmp_path / "x.png")] + flag)
+    assert exc.value.code == 2
+    assert "volrend: error:" in capsys.readouterr().err
+
+
+def test_failed_write_leaves_nothing_behind(tmp_path, npz, monkeypatch):
+    import PIL.Image
+
+    def broken_save(self, fp, *a, **k):
+        with open(fp, "wb") as fh:
+            fh.write(b"partial")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(PIL.Image.Image, "save", broken_save)
+    with pytest.raises(OSError):
+        main(["render", str(npz), "-o", str(tmp_path / "x.png"), "--size", "8x8", "--quiet"])
+    assert list(tmp_path.iterdir()) == [npz]
