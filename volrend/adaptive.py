@@ -34,7 +34,7 @@ Typical use
 -----------
 Interactive frame (one shot, e.g. while the user drags the mouse)::
 
-    img = render_adaptive(renderer, scene, wmax=8, wmin=4, eps=0.1)
+    img = render_adaptive(renderer, scene, wmax=16, wmin=4, eps=0.03)
 
 Progressive refinement (e.g. when the viewer is idle); stop iterating, or return True
 from ``cancel``, when a parameter changes::
@@ -46,7 +46,7 @@ The one-shot frame's rays can be kept and refined, and the sampler reused for th
 next scene (a viewer keeps one)::
 
     sampler = AdaptiveSampler(renderer, scene)
-    show(sampler.frame(8, 4, 0.1, copy=False))
+    show(sampler.frame(16, 4, 0.03, copy=False))
     for img in sampler.refine():       # continues from the rays already cast
         show(img)
     sampler.reset(new_scene)           # same buffers, all flags cleared
@@ -150,11 +150,13 @@ def as_schedule(steps: Iterable) -> tuple:
 
 
 # Chosen from measurements on the CT head and the 1jzv density map (bench/bench_adaptive.py,
-# bench/RESULTS.md): for each image size the first frame is the cheapest setting whose RMSE
-# stays under 2% of full scale on both volumes at ~10-15% of the rays; each later frame
-# roughly halves the error.
-_SCHEDULE_256 = ((8, 2, 0.10), (4, 1, 0.06), (2, 1, 0.03), (1, 1, 0.0))
-_SCHEDULE_512 = ((16, 4, 0.10), (8, 2, 0.06), (4, 1, 0.03), (1, 1, 0.0))
+# bench/RESULTS.md).  First frame: among (wmax, wmin, eps) one-shot frames, the one with the
+# lowest RMSE whose time stays within ~20% of a full frame on both volumes (at 512²: RMSE
+# under 2% of full scale).  wmin sets the error floor (every square of wmin pixels is
+# interpolated), eps matters little once wmin = 4.  Later frames: each roughly doubles the
+# time spent so far and at least halves the RMSE; the last casts the remaining rays.
+_SCHEDULE_256 = ((8, 4, 0.03), (4, 2, 0.03), (2, 1, 0.02), (1, 1, 0.0))
+_SCHEDULE_512 = ((16, 4, 0.03), (8, 2, 0.03), (4, 1, 0.02), (1, 1, 0.0))
 
 
 def default_schedule(width: int, height: int) -> tuple:
@@ -337,6 +339,8 @@ class AdaptiveSampler:
         ----------
         wmax, wmin : int
             Initial and smallest square width, pixels (see :class:`RefinementStep`).
+            ``wmax`` may also be a :class:`RefinementStep` (then ``wmin`` and ``eps``
+            are ignored).
         eps : float
             Color range threshold in units of full scale, [0, 1].
         cancel : callable() -> bool, optional
@@ -450,26 +454,35 @@ class AdaptiveSampler:
             yield img
 
 
-def render_adaptive(renderer: Renderer, scene: Scene, wmax: int = 8, wmin: int = 4, eps: float = 0.1,
-                    prepared=None) -> AdaptiveImage:
+def render_adaptive(renderer: Renderer, scene: Scene, wmax: int | None = None, wmin: int | None = None,
+                    eps: float | None = None, prepared=None) -> AdaptiveImage:
     """One adaptively sampled frame (the cheap interactive frame), then stop.
 
     Parameters
     ----------
     renderer : Renderer
     scene : Scene
-    wmax, wmin : int
+    wmax, wmin : int, optional
         Initial and smallest square width, pixels.
-    eps : float
+    eps : float, optional
         Color range threshold, units of full scale in [0, 1] (thesis ε / 255).
+        Parameters left out come from the first step of :func:`default_schedule`.
     prepared : dict, optional
         ``renderer.prepare(scene)`` if already run.
 
     Returns
     -------
     AdaptiveImage
+
+    Notes
+    -----
+    Each call allocates the image buffers; an interactive loop saves that by keeping an
+    :class:`AdaptiveSampler` and calling ``reset(scene)`` then ``frame(...)``.
     """
-    return AdaptiveSampler(renderer, scene, prepared).frame(wmax, wmin, eps, copy=False)
+    first = default_schedule(*scene.image_size)[0]
+    step = RefinementStep(first.wmax if wmax is None else wmax, first.wmin if wmin is None else wmin,
+                          first.eps if eps is None else eps)
+    return AdaptiveSampler(renderer, scene, prepared).frame(step, copy=False)
 
 
 def progressive(renderer: Renderer, scene: Scene, schedule=None, *, cancel: Callable | None = None,
