@@ -67,6 +67,17 @@ def _positive_float(name):
     return parse
 
 
+def _adaptive_step(text: str):
+    from volrend.adaptive import RefinementStep
+
+    try:
+        wmax, wmin, eps = text.split(",")
+        return RefinementStep(int(wmax), int(wmin), float(eps))
+    except ValueError as exc:  # SceneError is a ValueError
+        detail = f": {exc}" if isinstance(exc, VolrendError) else ""
+        raise argparse.ArgumentTypeError(f"--adaptive must be WMAX,WMIN,EPS (e.g. 16,4,0.03), got {text!r}{detail}") from None
+
+
 def _add_input_options(p):
     p.add_argument("input", help="volume file or DICOM folder")
     p.add_argument("--reader", help="force a reader plugin by name")
@@ -107,6 +118,15 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--stats-json", help="write per-frame timings and counters as JSON")
     r.add_argument("--cost-image", help="write per-ray cost images (samples, samples with α>0, pyramid cells) "
                                         "as PATH_samples.png, PATH_nonzero.png, PATH_cells.png")
+    r.add_argument("--progressive", action="store_true",
+                   help="progressive refinement (thesis ch. 4): write each frame of the default schedule as "
+                        "numbered images next to -o (out_000.png ...); the last is the full render")
+    r.add_argument("--adaptive", type=_adaptive_step, metavar="WMAX,WMIN,EPS",
+                   help="one adaptively sampled frame (thesis ch. 4): squares WMAX pixels wide, split down to "
+                        "WMIN while a color channel varies by more than EPS (full scale, 0-1) over the corners")
+    r.add_argument("--ray-mask", metavar="PATH",
+                   help="with --adaptive or --progressive: write where rays were cast (F flags, white) as an "
+                        "image (thesis fig. 4.4); numbered per frame with --progressive")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
 
     b = sub.add_parser("bench", help="benchmarks (see bench/RESULTS.md)")
@@ -177,6 +197,8 @@ def cmd_render(args) -> int:
     classification = preset.classification_for(level, width)
     renderer = Renderer(volume)
     sampling = Sampling(step=args.step, epsilon=args.epsilon, method=args.method)
+    if args.progressive or args.adaptive or args.ray_mask:
+        return render_adaptive_cli(args, out, volume, renderer, classification, preset, sampling)
     frames, stats = [], []
     angles = [args.azimuth + 360.0 * i / args.frames for i in range(args.frames)]
     iterator = angles
@@ -218,6 +240,52 @@ def cmd_render(args) -> int:
                         "rays": int(sum(s["rays"] for s in stats)), "samples": int(sum(s["samples"] for s in stats)),
                         "samples_nonzero": int(sum(s["samples_nonzero"] for s in stats)),
                         "cells": int(sum(s["cells"] for s in stats))},
+        })
+    if not args.quiet:
+        print(f"wrote {written[0]}" + (f" (+{len(written) - 1} more)" if len(written) > 1 else ""), file=sys.stderr)
+    return 0
+
+
+def render_adaptive_cli(args, out, volume, renderer, classification, preset, sampling) -> int:
+    """``render --progressive`` / ``--adaptive`` / ``--ray-mask``: adaptive image sampling (ch. 4)."""
+    from volrend.adaptive import AdaptiveSampler, default_schedule, ray_mask_image
+    from volrend.camera import orbit_camera
+    from volrend.output import frame_paths, write_image, write_json
+    from volrend.scene import Scene
+
+    if args.progressive and args.adaptive:
+        raise CLIError("--progressive and --adaptive exclude each other")
+    if not (args.progressive or args.adaptive):
+        raise CLIError("--ray-mask needs --adaptive WMAX,WMIN,EPS or --progressive")
+    if args.frames != 1 or out.suffix.lower() in (".gif", ".mp4"):
+        raise CLIError("--progressive/--adaptive render one view to still images (no --frames, .gif or .mp4)")
+    camera = orbit_camera(volume, azimuth=args.azimuth, elevation=args.elevation, zoom=args.zoom,
+                          perspective=args.perspective, view_angle=args.view_angle)
+    scene = Scene(classification, camera, shading=preset.shading, image_size=args.size,
+                  sampling=sampling, background=args.background)
+    sampler = AdaptiveSampler(renderer, scene)
+    if args.adaptive:
+        images = [sampler.frame(args.adaptive)]
+        paths = [out]
+        masks = [args.ray_mask] if args.ray_mask else []
+    else:
+        images = list(sampler.refine(default_schedule(*args.size)))
+        paths = frame_paths(out, len(images))
+        masks = frame_paths(args.ray_mask, len(images)) if args.ray_mask else []
+    written = [write_image(p, img.to_uint8()) for p, img in zip(paths, images)]
+    for p, img in zip(masks, images):
+        write_image(p, ray_mask_image(img))
+    if args.cost_image:
+        write_cost_images(args.cost_image, images[-1])
+    if args.stats_json:
+        keep = ("frame", "wmax", "wmin", "eps", "rays_added", "rays_total", "pixels", "percent_rays",
+                "incremental_ms", "elapsed_ms", "rays_ms", "bookkeeping_ms", "levels", "leaves", "interpolated",
+                "complete", "samples", "samples_nonzero", "cells")
+        write_json(args.stats_json, {
+            "input": str(args.input), "preset": preset.name, "size": list(args.size),
+            "window": list(classification.window), "method": args.method, "step": args.step,
+            "epsilon": args.epsilon, "mode": "adaptive" if args.adaptive else "progressive",
+            "progressive": [{k: img.stats[k] for k in keep} for img in images],
         })
     if not args.quiet:
         print(f"wrote {written[0]}" + (f" (+{len(written) - 1} more)" if len(written) > 1 else ""), file=sys.stderr)

@@ -358,3 +358,45 @@ def test_ray_mask_image_and_error_helpers():
     b[0, 0, 1] = 0.5
     e = image_error(a, b)
     assert e["rmse"] == pytest.approx(np.sqrt(0.25 / 12)) and e["off_fraction"] == 0.25 and e["max_abs"] == 0.5
+
+
+# --------------------------------------------------------------------------- CLI
+def test_cli_progressive_and_ray_mask(tmp_path, sphere):
+    from PIL import Image as PILImage
+
+    from volrend_app.cli import main
+
+    path = tmp_path / "sphere.npy"
+    np.save(path, sphere.data)
+    out = tmp_path / "img.png"
+    stats = tmp_path / "stats.json"
+    mask = tmp_path / "mask.png"
+    rc = main(["render", str(path), "-o", str(out), "--size", "40x30", "--preset", "ct-bone", "--level", "60",
+               "--width", "80", "--progressive", "--ray-mask", str(mask), "--stats-json", str(stats), "--quiet"])
+    assert rc == 0
+    frames = sorted(tmp_path.glob("img_*.png"))
+    assert len(frames) == len(default_schedule(40, 30))
+    data = json.loads(stats.read_text())
+    prog = data["progressive"]
+    assert [f["rays_total"] for f in prog][-1] == 40 * 30
+    assert all(b["rays_total"] >= a["rays_total"] for a, b in zip(prog, prog[1:]))
+    masks = sorted(tmp_path.glob("mask_*.png"))
+    assert len(masks) == len(frames)
+    first_mask = np.asarray(PILImage.open(masks[0]))
+    assert first_mask.shape == (30, 40) and set(np.unique(first_mask)) <= {0, 255}
+    assert (first_mask == 255).sum() == prog[0]["rays_total"] < 40 * 30
+    assert (np.asarray(PILImage.open(masks[-1])) == 255).all()
+    # the final refinement frame is the full render
+    full = tmp_path / "full.png"
+    assert main(["render", str(path), "-o", str(full), "--size", "40x30", "--preset", "ct-bone", "--level", "60",
+                 "--width", "80", "--quiet"]) == 0
+    assert np.array_equal(np.asarray(PILImage.open(frames[-1])), np.asarray(PILImage.open(full)))
+    # one-shot adaptive frame
+    one = tmp_path / "one.png"
+    assert main(["render", str(path), "-o", str(one), "--size", "40x30", "--preset", "ct-bone", "--level", "60",
+                 "--width", "80", "--adaptive", "8,2,0.1", "--ray-mask", str(mask), "--quiet"]) == 0
+    assert one.exists() and (np.asarray(PILImage.open(mask)) == 255).sum() < 40 * 30
+    with pytest.raises(SystemExit) as exc:
+        main(["render", str(path), "-o", str(one), "--adaptive", "8,16,0.1", "--quiet"])
+    assert exc.value.code == 2
+    assert main(["render", str(path), "-o", str(one), "--ray-mask", str(mask), "--quiet"]) == 2
