@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from volrend import classify
-from volrend._kernels.voxel import gradient_kernel, shade_kernel
+from volrend._kernels.voxel import gradient_kernel, shade_kernel, surface_attributes_kernel
 from volrend.render import Renderer, support_voxels
 from volrend.scene import (Isosurface, IsovalueContours, Light, RegionBoundaries, Shading, Tissue)
 from volrend.volume import Volume
@@ -118,9 +118,11 @@ def _shade_one(gradient, light_dir, halfway, ka=0.2, kd=0.6, ks=0.3, n=10.0, bas
     data = np.zeros((1, 1, 1), np.float32)
     grad = np.array(gradient, np.float32).reshape(1, 1, 1, 3)
     lut = np.full((2, 1), base, np.float32)
+    normals = np.empty((1, 3), np.float32)
+    base_col = np.empty((1, 1), np.float32)
+    surface_attributes_kernel(data, grad, np.array([0], np.int64), lut, 0.0, 1.0, normals, base_col)
     out = np.zeros((3, 3, 3, 1), np.float32)
-    idx = np.array([0], np.int64)
-    shade_kernel(data, grad, idx, np.array([13], np.int64), lut, 0.0, 1.0,
+    shade_kernel(normals, base_col, np.array([13], np.int64),
                  np.array([light_dir], float), np.ones((1, 3)), np.array([halfway], float),
                  np.full(3, ambient), ka, kd, ks, n, int(n) if float(n).is_integer() else 0, out)
     return float(out[1, 1, 1, 0])

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, strategies as st
 
 from volrend.camera import Camera, orbit_camera
-from volrend.render import Renderer, build_pyramid
+from volrend.render import Renderer, build_pyramid, pyramid_levels
 from volrend.scene import (Isosurface, IsovalueContours, Light, RegionBoundaries, Sampling, Scene,
                            Shading, Tissue)
 from volrend.volume import Volume
@@ -127,20 +127,20 @@ def test_anisotropic_spacing_keeps_world_shape():
 def test_pyramid_levels_are_or_of_children():
     rng = np.random.default_rng(0)
     a = (rng.random((5, 7, 9)) > 0.97).astype(np.float32)
-    flat, dims, offs = build_pyramid(a)
-    assert tuple(dims[0]) == (6, 8, 10)
-    assert tuple(dims[-1]) == (1, 1, 1)
-    lvl0 = flat[offs[0]:offs[0] + np.prod(dims[0])].reshape(dims[0])
+    levels = pyramid_levels(build_pyramid(a), a.shape)
+    assert levels[0].shape == (6, 8, 10)
+    assert levels[-1].shape == (1, 1, 1)
     # eq. 3.1a: cell c has corners c-1 and c (clamped)
     pad = np.pad(a > 0, 1, mode="edge")
-    for cz, cy, cx in [(0, 0, 0), (3, 4, 5), (5, 7, 9), (2, 0, 9)]:
-        assert lvl0[cz, cy, cx] == pad[cz:cz + 2, cy:cy + 2, cx:cx + 2].any()
-    for m in range(1, len(dims)):
-        prev = flat[offs[m - 1]:offs[m - 1] + np.prod(dims[m - 1])].reshape(dims[m - 1])
-        cur = flat[offs[m]:offs[m] + np.prod(dims[m])].reshape(dims[m])
-        padded = np.zeros(tuple(2 * d for d in dims[m]), np.uint8)
+    for cz in range(6):
+        for cy in range(8):
+            for cx in range(10):
+                assert levels[0][cz, cy, cx] == pad[cz:cz + 2, cy:cy + 2, cx:cx + 2].any()
+    for m in range(1, len(levels)):
+        prev, cur = levels[m - 1], levels[m]
+        padded = np.zeros(tuple(2 * d for d in cur.shape), np.uint8)
         padded[:prev.shape[0], :prev.shape[1], :prev.shape[2]] = prev
-        expect = padded.reshape(dims[m][0], 2, dims[m][1], 2, dims[m][2], 2).max(axis=(1, 3, 5))
+        expect = padded.reshape(cur.shape[0], 2, cur.shape[1], 2, cur.shape[2], 2).max(axis=(1, 3, 5))
         np.testing.assert_array_equal(cur, expect)  # eq. 3.1b
 
 

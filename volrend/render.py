@@ -21,14 +21,17 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import classify
-from ._kernels.pyramid import coarsen_kernel, level0_kernel
+from ._kernels.pyramid import coarsen_kernel, level0_kernel, ray_bounds_kernel
 from ._kernels.raycast import cast_rays_kernel
-from ._kernels.voxel import gradient_kernel, gradient_magnitude_kernel, shade_kernel, support_mask_kernel
+from ._kernels.voxel import (gradient_kernel, gradient_magnitude_kernel, lighting_table_kernel,
+                             normal_codes_kernel, shade_kernel, shade_table_kernel, support_mask_kernel,
+                             surface_attributes_kernel)
 from .errors import SceneError
 from .scene import Scene
 from .volume import Volume
 
 BLOCK = 32  # rays per parallel work item
+NORMAL_TABLE_RES = 256  # octahedral normal map: 65,536 directions, about 0.4° apart
 
 
 @dataclass
@@ -179,13 +182,19 @@ class Renderer:
         alpha = alpha_padded[1:-1, 1:-1, 1:-1]
         visible = self._stage("visible_voxels", okey, lambda: support_voxels(alpha), report)
 
+        w, h = scene.image_size
         if scene.sampling.method == "pyramid":
             pyramid = self._stage("pyramid", okey, lambda: build_pyramid(alpha), report)
+            bkey = (okey, scene.camera, scene.image_size)
+            bounds = self._stage("ray_bounds", bkey, lambda: self._ray_bounds(pyramid, scene.camera, w, h), report)
         else:
             report["pyramid"] = "skipped"
+            report["ray_bounds"] = "skipped"
             pyramid = _EMPTY_PYRAMID
+            bounds = _NO_BOUNDS
 
         sh = scene.shading
+        quantized = sh.quantized_normals
         light_dirs = np.array([l.world_direction(scene.camera) for l in sh.lights], dtype=np.float64).reshape(-1, 3)
         fwd, _, _ = scene.camera.basis()
         view = -fwd
@@ -196,22 +205,67 @@ class Renderer:
         if sh.lights and sh.specular > 0:
             view_key = tuple(np.round(halfways, 12).ravel())
         light_key = tuple(np.round(light_dirs, 12).ravel())
-        ckey = (okey, nc, classify.color_key(cls), sh.ambient, sh.diffuse, sh.specular, sh.specular_power,
+        ckey = (okey, nc, classify.color_key(cls), quantized, sh.ambient, sh.diffuse, sh.specular, sh.specular_power,
                 sh.ambient_color, tuple(l.color for l in sh.lights), light_key, view_key)
 
-        def compute_color():
+        def compute_surface():
             clut, v0, vs = classify.build_color_lut(cls, vrange, self.lut_bins[0], gray=gray)
+            normals = np.empty((visible[0].size, 3), dtype=np.float32)
+            base = np.empty((visible[0].size, nc), dtype=np.float32)
+            surface_attributes_kernel(vol.data, grad, visible[0], clut, v0, vs, normals, base)
+            codes = None
+            if quantized:
+                codes = np.empty(visible[0].size, dtype=np.uint32)
+                normal_codes_kernel(normals, NORMAL_TABLE_RES, codes)
+            # padding cells whose source voxel is shaded: copied after each shading pass
+            dst, src = border_pairs(vol.shape)
+            keep = np.isin(src, visible[1], assume_unique=False)
+            return normals, base, codes, (dst[keep], src[keep])
+
+        normals, base, codes, border = self._stage("surface", (okey, nc, classify.color_key(cls), quantized),
+                                           compute_surface, report)
+
+        def compute_color():
             lcol = np.array([l.color for l in sh.lights], dtype=np.float64).reshape(-1, 3)
-            shade_kernel(vol.data, grad, visible[0], visible[1], clut, v0, vs, light_dirs, lcol, halfways,
-                         np.asarray(sh.ambient_color, dtype=np.float64), sh.ambient, sh.diffuse,
-                         sh.specular, sh.specular_power,
-                         int(sh.specular_power) if float(sh.specular_power).is_integer() and sh.specular_power <= 1024 else 0,
-                         color)  # eq. 2.1
-            pad_edges(color)
+            n = sh.specular_power
+            n_int = int(n) if float(n).is_integer() and n <= 1024 else 0
+            if quantized:
+                table_d = np.empty((NORMAL_TABLE_RES ** 2 + 1, nc), dtype=np.float32)
+                table_s = np.empty_like(table_d)
+                lighting_table_kernel(NORMAL_TABLE_RES, light_dirs, lcol, halfways, sh.diffuse, sh.specular,
+                                      n, n_int, table_d, table_s)  # eq. 2.1, per normal direction
+                ambient = sh.ambient * np.asarray(sh.ambient_color[:nc], dtype=np.float64)
+                shade_table_kernel(codes, base, visible[1], ambient, table_d, table_s, color)
+            else:
+                shade_kernel(normals, base, visible[1], light_dirs, lcol, halfways,
+                             np.asarray(sh.ambient_color, dtype=np.float64), sh.ambient, sh.diffuse,
+                             sh.specular, n, n_int, color)  # eq. 2.1, per voxel
+            flat = color.reshape(-1, nc)
+            flat[border[0]] = flat[border[1]]  # the one-voxel padding, only where it can be read
             return color
 
         self._stage("color", ckey, compute_color, report)
-        return {"alpha": alpha_padded, "color": color, "pyramid": pyramid, "report": report}
+        return {"alpha": alpha_padded, "color": color, "pyramid": pyramid, "bounds": bounds, "report": report}
+
+    def _ray_bounds(self, pyramid, camera, width, height):
+        """Per-pixel depth range of the occupied cells of a coarse pyramid level."""
+        levels = pyramid[3]
+        m = 2
+        while m + 1 < len(levels) and np.count_nonzero(levels[m]) > 40_000:
+            m += 1
+        m = min(m, len(levels) - 1)
+        dmin = np.full(width * height, np.inf, dtype=np.float32)
+        dmax = np.full(width * height, -np.inf, dtype=np.float32)
+        nz, ny, nx = self.volume.shape
+        i2w = self.volume.index_to_world_matrix()
+        i2w_padded = i2w.copy()
+        i2w_padded[:3, 3] -= i2w[:3, :3] @ np.ones(3)  # padded index p' = p + 1
+        ray_bounds_kernel(levels[m], float(1 << m), np.array([nx + 0.5, ny + 0.5, nz + 0.5]),
+                          np.ascontiguousarray(i2w_padded[:3]), camera.ray_parameters(width, height),
+                          width, height, dmin, dmax)
+        # float32 storage: widen by a relative hair so rounding never cuts a sample
+        slack = 1e-5 * (np.abs(dmin[np.isfinite(dmin)]).max(initial=0.0) + 1.0)
+        return dmin - slack, dmax + slack
 
     # ------------------------------------------------------------------ rays
     def pixel_order(self, width, height):
@@ -243,12 +297,14 @@ class Renderer:
         rgba = np.empty((n, 4), dtype=np.float32)
         depth = np.empty(n, dtype=np.float32)
         counts = np.empty((n, 3), dtype=np.int32)
-        flat, dims, offs = prepared["pyramid"]
+        flat, dims, offs = prepared["pyramid"][:3]
+        bmin, bmax = prepared["bounds"]
         cam = scene.camera
         step_world = scene.sampling.step * self.reference_spacing
         w2i = np.ascontiguousarray(self.volume.world_to_index_matrix()[:3], dtype=np.float64)
         cue = self.depth_cue_parameters(scene)
         cast_rays_kernel(prepared["alpha"], prepared["color"], flat, dims, offs, scene.sampling.method == "pyramid",
+                         bmin, bmax,
                          cam.ray_parameters(w, h), w2i, w, h, pixels,
                          step_world, scene.sampling.step, scene.sampling.epsilon,
                          np.asarray(scene.background, dtype=np.float64), cue,
@@ -308,7 +364,8 @@ def _stats(report, counts, t_start, t_prep, t_end):
     }
 
 
-_EMPTY_PYRAMID = (np.zeros(1, dtype=np.uint8), np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64))
+_EMPTY_PYRAMID = (np.zeros(1, dtype=np.uint8), np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64), [])
+_NO_BOUNDS = (np.zeros(0, dtype=np.float32), np.zeros(0, dtype=np.float32))
 
 
 def support_voxels(alpha: np.ndarray) -> np.ndarray:
@@ -325,6 +382,22 @@ def support_voxels(alpha: np.ndarray) -> np.ndarray:
     k, j, i = np.unravel_index(flat, alpha.shape)
     ny, nx = alpha.shape[1] + 2, alpha.shape[2] + 2
     return flat, ((k + 1) * ny + (j + 1)) * nx + (i + 1)
+
+
+def border_pairs(shape):
+    """(dst, src) flat indices of the padded border of a (nz, ny, nx) volume.
+
+    ``padded.flat[dst] = padded.flat[src]`` does what :func:`pad_edges` does; ``src`` is
+    always an interior (real) voxel, so callers can keep only the pairs they need.
+    """
+    nz, ny, nx = shape
+    kk, jj, ii = np.meshgrid(np.arange(nz + 2), np.arange(ny + 2), np.arange(nx + 2), indexing="ij")
+    border = (kk == 0) | (kk == nz + 1) | (jj == 0) | (jj == ny + 1) | (ii == 0) | (ii == nx + 1)
+    k, j, i = kk[border], jj[border], ii[border]
+    sk, sj, si = np.clip(k, 1, nz), np.clip(j, 1, ny), np.clip(i, 1, nx)
+    dst = (k * (ny + 2) + j) * (nx + 2) + i
+    src = (sk * (ny + 2) + sj) * (nx + 2) + si
+    return dst.astype(np.int64), src.astype(np.int64)
 
 
 def pad_edges(padded: np.ndarray) -> None:
@@ -351,10 +424,18 @@ def build_pyramid(alpha: np.ndarray):
     Returns
     -------
     flat : (total,) uint8
-        Levels one after another, coarsest last (a single cell).
-    dims : (L, 3) int64
-        Cells (z, y, x) per level; level 0 has (nz + 1, ny + 1, nx + 1).
+        Levels one after another, coarsest (a single cell) last; each level stored as
+        4x4x4 bricks of cells, 64 bytes each (cache-line sized).
+    bricks : (L, 3) int64
+        Bricks (z, y, x) per level.
     offsets : (L,) int64
+        Start of each level in ``flat``.
+    levels : list of (Dz, Dy, Dx) uint8
+        The same levels unbricked (for the ray-bounds projection).
+
+    Level 0 has (nz + 1, ny + 1, nx + 1) cells (:func:`pyramid_levels` unpacks them);
+    cell c spans index coordinates [c - 1, c], clamped to the volume like the ray
+    caster's interpolation, so sizes need not be 2^M + 1.
     """
     levels = []
     lvl = np.empty((alpha.shape[0] + 1, alpha.shape[1] + 1, alpha.shape[2] + 1), dtype=np.uint8)
@@ -365,7 +446,34 @@ def build_pyramid(alpha: np.ndarray):
         coarsen_kernel(lvl, nxt)  # eq. 3.1b
         levels.append(nxt)
         lvl = nxt
-    dims = np.array([l.shape for l in levels], dtype=np.int64)
-    offs = np.concatenate([[0], np.cumsum([l.size for l in levels])[:-1]]).astype(np.int64)
-    flat = np.concatenate([l.ravel() for l in levels])
-    return flat, dims, offs
+    bricked = [_to_bricks(l) for l in levels]
+    bricks = np.array([b.shape[:3] for b in bricked], dtype=np.int64)
+    offs = np.concatenate([[0], np.cumsum([b.size for b in bricked])[:-1]]).astype(np.int64)
+    flat = np.concatenate([b.ravel() for b in bricked])
+    return flat, bricks, offs, levels
+
+
+def _to_bricks(level: np.ndarray) -> np.ndarray:
+    """(Dz, Dy, Dx) → (Bz, By, Bx, 4, 4, 4) with zero padding, C order."""
+    b = [(d + 3) // 4 for d in level.shape]
+    padded = np.zeros(tuple(4 * v for v in b), dtype=np.uint8)
+    padded[:level.shape[0], :level.shape[1], :level.shape[2]] = level
+    return np.ascontiguousarray(padded.reshape(b[0], 4, b[1], 4, b[2], 4).transpose(0, 2, 4, 1, 3, 5))
+
+
+def pyramid_levels(pyramid, shape):
+    """Unpack :func:`build_pyramid`'s output into a list of (Dz, Dy, Dx) uint8 levels.
+
+    ``shape`` is the opacity volume's (nz, ny, nx).
+    """
+    flat, bricks, offs = pyramid[:3]
+    dims = [tuple(s + 1 for s in shape)]
+    while max(dims[-1]) > 1:
+        dims.append(tuple((s + 1) // 2 for s in dims[-1]))
+    out = []
+    for m, d in enumerate(dims):
+        bz, by, bx = bricks[m]
+        block = flat[offs[m]:offs[m] + bz * by * bx * 64].reshape(bz, by, bx, 4, 4, 4)
+        full = block.transpose(0, 3, 1, 4, 2, 5).reshape(4 * bz, 4 * by, 4 * bx)
+        out.append(full[:d[0], :d[1], :d[2]])
+    return out

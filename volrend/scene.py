@@ -267,6 +267,12 @@ class Shading:
     lights : sequence of Light
     depth_cue : (k1, k2)
         ``k1 > 0``, ``k2 >= 0``; (1, 0) disables depth cueing.
+    quantized_normals : bool
+        Look the light sums up in a table over 65,536 normal directions (an
+        octahedral map, cells about 0.4° apart; colors within about 2/255 of exact
+        shading), rebuilt per frame in about a millisecond, instead of evaluating
+        eq. 2.1 at every voxel.  ``False`` shades every voxel exactly (slower when
+        the camera or a head light moves).
     """
 
     ambient: float = 0.15
@@ -276,8 +282,10 @@ class Shading:
     ambient_color: tuple = (1.0, 1.0, 1.0)
     lights: tuple = (Light(direction=(-0.3, 0.4, 1.0)),)
     depth_cue: tuple = (1.0, 0.0)
+    quantized_normals: bool = True
 
     def __post_init__(self):
+        object.__setattr__(self, "quantized_normals", bool(self.quantized_normals))
         for name in ("ambient", "diffuse", "specular"):
             v = float(getattr(self, name))
             if not (v >= 0 and math.isfinite(v)):

@@ -15,6 +15,16 @@ import numpy as np
 
 
 @nb.njit(cache=True, inline="always")
+def _brick_index(cz, cy, cx, bricks_y, bricks_x):
+    """Offset of cell (cz, cy, cx) in a level stored as 4x4x4 bricks (64 bytes each).
+
+    A brick is one cache line, so a ray moving along any axis finds its next cells
+    in the line it already has.
+    """
+    return ((((cz >> 2) * bricks_y + (cy >> 2)) * bricks_x + (cx >> 2)) << 6) | (((cz & 3) << 4) | ((cy & 3) << 2) | (cx & 3))
+
+
+@nb.njit(cache=True, inline="always")
 def _slab(o, d, lo, hi, t0, t1):
     """Intersect [t0, t1] with the parameter interval where lo <= o + t d <= hi."""
     if d == 0.0:
@@ -33,11 +43,11 @@ def _slab(o, d, lo, hi, t0, t1):
 
 
 @nb.njit(cache=True, inline="always")
-def _cell_exit(o, d, lo, hi):
+def _cell_exit(o, d, inv_d, lo, hi):
     if d > 0.0:
-        return (hi - o) / d
+        return (hi - o) * inv_d
     if d < 0.0:
-        return (lo - o) / d
+        return (lo - o) * inv_d
     return np.inf
 
 
@@ -45,7 +55,7 @@ _FAST = {"contract", "arcp", "nsz", "reassoc"}  # no nnan/ninf: the kernel compa
 
 
 @nb.njit(parallel=True, cache=True, fastmath=_FAST)
-def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr,
+def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bounds_max,
                      cam, w2i, width, height, pixels,
                      step, step_exp, eps, bg, cue,
                      out_rgba, out_depth, out_counts, block):
@@ -60,13 +70,18 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr,
         Shaded color per voxel, padded likewise; nc = 1 (gray) or 3 (RGB).  Read only
         where α > 0.
     pyr : (total,) uint8
-        All pyramid levels, flattened one after the other (eqs. 3.1a-b).
+        All pyramid levels one after the other (eqs. 3.1a-b), each stored as 4x4x4
+        bricks of cells (see ``_brick_index``).
     pdims : (L, 3) int64
-        Cell counts (z, y, x) of each level; level 0 has n + 1 cells per axis.
+        Bricks (z, y, x) of each level; level 0 has n + 1 cells per axis.
     poffs : (L,) int64
         Offset of each level in ``pyr``.
     use_pyr : bool
         Hierarchical enumeration on (True) or brute force (False).
+    bounds_min, bounds_max : (height * width,) float32
+        Per-pixel perpendicular depth range of the occupied coarse cells (from
+        ``ray_bounds_kernel``), used with ``use_pyr`` only; ``inf``/``-inf`` where a
+        pixel sees no occupied cell.  Empty arrays: no bounds.
     cam : (15,) float64
         Eye/plane position (3), forward (3), right (3), up (3), half width, half height
         (world units, or tangents at unit distance for perspective), perspective flag.
@@ -119,6 +134,8 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr,
         drange = 1.0
     use_cue = k2c != 0.0 or k1c != 1.0
     term = 1.0 - eps
+    inv_step = 1.0 / step
+    use_bounds = use_pyr and bounds_min.shape[0] == width * height
     for b in nb.prange(nblocks):
         col = np.zeros(3)
         for r in range(b * block, min(npix, (b + 1) * block)):
@@ -153,11 +170,22 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr,
             dx = w2i[0, 0] * dw0 + w2i[0, 1] * dw1 + w2i[0, 2] * dw2
             dy = w2i[1, 0] * dw0 + w2i[1, 1] * dw1 + w2i[1, 2] * dw2
             dz = w2i[2, 0] * dw0 + w2i[2, 1] * dw1 + w2i[2, 2] * dw2
+            inv_dx = 1.0 / dx if dx != 0.0 else 0.0
+            inv_dy = 1.0 / dy if dy != 0.0 else 0.0
+            inv_dz = 1.0 / dz if dz != 0.0 else 0.0
             t0 = 0.0
             t1 = np.inf
             t0, t1 = _slab(ox, dx, 0.5, nx + 0.5, t0, t1)
             t0, t1 = _slab(oy, dy, 0.5, ny + 0.5, t0, t1)
             t0, t1 = _slab(oz, dz, 0.5, nz + 0.5, t0, t1)
+            if use_bounds:
+                # skip the empty space before the first and after the last occupied cell
+                tb0 = bounds_min[pix] / cosf
+                tb1 = bounds_max[pix] / cosf
+                if tb0 > t0:
+                    t0 = tb0
+                if tb1 < t1:
+                    t1 = tb1
             col[0] = 0.0
             col[1] = 0.0
             col[2] = 0.0
@@ -175,19 +203,8 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr,
                     sx = ox + t * dx
                     sy = oy + t * dy
                     sz = oz + t * dz
-                    # clamp against rounding at the box faces; inside, int() is floor
-                    if sx < 0.5:
-                        sx = 0.5
-                    elif sx > nx + 0.5:
-                        sx = nx + 0.5
-                    if sy < 0.5:
-                        sy = 0.5
-                    elif sy > ny + 0.5:
-                        sy = ny + 0.5
-                    if sz < 0.5:
-                        sz = 0.5
-                    elif sz > nz + 0.5:
-                        sz = nz + 0.5
+                    # inside the box [0.5, n + 0.5] int() is floor; rounding just outside
+                    # a face still lands in the one-voxel padding, so no clamp is needed
                     ix = int(sx)
                     iy = int(sy)
                     iz = int(sz)
@@ -196,44 +213,50 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr,
                         cx = ix >> m
                         cy = iy >> m
                         cz = iz >> m
-                        occ = pyr[poffs[m] + (cz * pdims[m, 1] + cy) * pdims[m, 2] + cx]
+                        occ = pyr[poffs[m] + _brick_index(cz, cy, cx, pdims[m, 1], pdims[m, 2])]
                         n_cells += 1
                         while occ != 0 and m > 0:
                             m -= 1
                             cx = ix >> m
                             cy = iy >> m
                             cz = iz >> m
-                            occ = pyr[poffs[m] + (cz * pdims[m, 1] + cy) * pdims[m, 2] + cx]
+                            occ = pyr[poffs[m] + _brick_index(cz, cy, cx, pdims[m, 1], pdims[m, 2])]
                             n_cells += 1
                         if occ == 0:
+                            if m == 0 and pyr[poffs[1] + _brick_index(cz >> 1, cy >> 1, cx >> 1, pdims[1, 1], pdims[1, 2])] != 0:
+                                # an empty voxel cell inside an occupied parent: the next
+                                # sample is at most one cell away, so just step to it
+                                n_cells += 1
+                                k += 1
+                                continue
                             while m + 1 < nlev:
                                 px2 = cx >> 1
                                 py2 = cy >> 1
                                 pz2 = cz >> 1
                                 n_cells += 1
-                                if pyr[poffs[m + 1] + (pz2 * pdims[m + 1, 1] + py2) * pdims[m + 1, 2] + px2] != 0:
+                                if pyr[poffs[m + 1] + _brick_index(pz2, py2, px2, pdims[m + 1, 1], pdims[m + 1, 2])] != 0:
                                     break
                                 m += 1
                                 cx = px2
                                 cy = py2
                                 cz = pz2
                             size = 1 << m
-                            te = _cell_exit(ox, dx, cx * size, (cx + 1) * size)
-                            ty = _cell_exit(oy, dy, cy * size, (cy + 1) * size)
+                            te = _cell_exit(ox, dx, inv_dx, cx * size, (cx + 1) * size)
+                            ty = _cell_exit(oy, dy, inv_dy, cy * size, (cy + 1) * size)
                             if ty < te:
                                 te = ty
-                            tz = _cell_exit(oz, dz, cz * size, (cz + 1) * size)
+                            tz = _cell_exit(oz, dz, inv_dz, cz * size, (cz + 1) * size)
                             if tz < te:
                                 te = tz
-                            kn = int(math.ceil(te / step))
+                            kn = int(math.ceil(te * inv_step))
                             if kn <= k:
                                 kn = k + 1
                             k = kn
                             continue
                     n_drawn += 1
-                    wx = sx - ix
-                    wy = sy - iy
-                    wz = sz - iz
+                    wx = np.float32(sx - ix)
+                    wy = np.float32(sy - iy)
+                    wz = np.float32(sz - iz)
                     i000 = np.uint64((iz * (ny + 2) + iy) * (nx + 2) + ix)
                     i010 = i000 + sy_
                     i001 = i000 + sz_

@@ -100,33 +100,19 @@ def lut2d_lookup_kernel(data, gmag, lut, v0, v_scale, g_scale, out):
 
 
 @nb.njit(parallel=True, cache=True)
-def shade_kernel(data, grad, voxels, voxels_padded, color_lut, v0, v_scale,
-                 light_dirs, light_colors, halfways, ambient_color,
-                 ka, kd, ks, n_spec, n_int, out):
-    """Phong shading of the listed voxels (eq. 2.1 without the depth cue).
+def surface_attributes_kernel(data, grad, voxels, color_lut, v0, v_scale, normals, base):
+    """Unit normals and tissue colors of the listed voxels (camera-independent).
 
-    Two-sided lighting: |N·L| and |N·H|, since the sign of a scalar field's gradient is
-    arbitrary.  Voxels with zero gradient get the ambient term only.  Colors are
-    clamped to [0, 1].
-
-    data: (nz, ny, nx) float32; grad: (nz, ny, nx, 3) float32;
-    voxels: (m,) int64 flat indices into data of the voxels to shade (those the ray
-    caster can read, §2.3); voxels_padded: (m,) int64 the same voxels' flat indices in
-    the padded volume;
-    color_lut: (nv, nc) tissue color by value; light_dirs, light_colors, halfways: (S, 3);
-    ambient_color: (3,); out: (nz + 2, ny + 2, nx + 2, nc) float32, padded by one voxel.
-    For nc = 1 only the first channel of the light and ambient colors is used.
-    n_int: the specular exponent when it is a whole number (faster), else 0.
+    data: (nz, ny, nx) float32; grad: (nz, ny, nx, 3) float32; voxels: (m,) int64 flat
+    indices; color_lut: (nv, nc) base color by value, table row ``(f - v0) * v_scale``;
+    normals: (m, 3) float32 out, ``∇f / |∇f|`` or 0 where the gradient is 0 (§2.2.1);
+    base: (m, nc) float32 out.
     """
     nv, nc = color_lut.shape
-    ns = light_dirs.shape[0]
-    m = voxels.shape[0]
     df = data.reshape(-1)
     gf = grad.reshape(-1)
-    of = out.reshape(-1)
-    for q in nb.prange(m):
+    for q in nb.prange(voxels.shape[0]):
         flat = voxels[q]
-        dst = voxels_padded[q] * nc
         a = (np.float64(df[flat]) - v0) * v_scale
         if a <= 0.0:
             a = 0.0
@@ -135,27 +121,59 @@ def shade_kernel(data, grad, voxels, voxels_padded, color_lut, v0, v_scale,
         ia = min(int(a), nv - 2) if nv > 1 else 0
         fa = a - ia
         ia1 = min(ia + 1, nv - 1)
+        for c in range(nc):
+            base[q, c] = color_lut[ia, c] * (1.0 - fa) + color_lut[ia1, c] * fa
         gx = np.float64(gf[3 * flat])
         gy = np.float64(gf[3 * flat + 1])
         gz = np.float64(gf[3 * flat + 2])
         gm = np.sqrt(gx * gx + gy * gy + gz * gz)
+        if gm > 0.0:
+            normals[q, 0] = gx / gm
+            normals[q, 1] = gy / gm
+            normals[q, 2] = gz / gm
+        else:
+            normals[q, 0] = 0.0
+            normals[q, 1] = 0.0
+            normals[q, 2] = 0.0
+
+
+@nb.njit(parallel=True, cache=True, fastmath={"contract", "arcp", "nsz", "reassoc"})
+def shade_kernel(normals, base, voxels_padded, light_dirs, light_colors, halfways, ambient_color,
+                 ka, kd, ks, n_spec, n_int, out):
+    """Phong shading of the listed voxels (eq. 2.1 without the depth cue).
+
+    ``C = ka Ca Cobj + Σ_s Cs (kd Cobj |N·Ls| + ks |N·Hs|^n)``, clamped to [0, 1].
+    Two-sided lighting (|N·L|, |N·H|): the sign of a scalar field's gradient is
+    arbitrary.  A zero normal (zero gradient) gives the ambient term only.
+
+    normals: (m, 3) float32; base: (m, nc) float32 tissue colors; voxels_padded: (m,)
+    int64 flat indices into the padded color volume; light_dirs, light_colors,
+    halfways: (S, 3); ambient_color: (3,); n_int: the specular exponent when it is a
+    whole number (repeated multiplication, faster), else 0;
+    out: (nz + 2, ny + 2, nx + 2, nc) float32.  For nc = 1 only the first channel of
+    the light and ambient colors is used.
+    """
+    m, nc = base.shape
+    ns = light_dirs.shape[0]
+    of = out.reshape(-1)
+    for q in nb.prange(m):
+        dst = voxels_padded[q] * nc
+        nx_ = np.float64(normals[q, 0])
+        ny_ = np.float64(normals[q, 1])
+        nz_ = np.float64(normals[q, 2])
         for c in range(nc):
-            base = color_lut[ia, c] * (1.0 - fa) + color_lut[ia1, c] * fa
-            val = ka * ambient_color[c] * base
-            if gm > 0.0:
-                nx_ = gx / gm
-                ny_ = gy / gm
-                nz_ = gz / gm
-                for s in range(ns):
-                    ndl = abs(nx_ * light_dirs[s, 0] + ny_ * light_dirs[s, 1] + nz_ * light_dirs[s, 2])
-                    term = kd * base * ndl
-                    if ks > 0.0:
-                        ndh = abs(nx_ * halfways[s, 0] + ny_ * halfways[s, 1] + nz_ * halfways[s, 2])
-                        if n_int > 0:
-                            term += ks * ndh ** n_int  # integer power: repeated multiplication
-                        else:
-                            term += ks * ndh ** n_spec
-                    val += light_colors[s, c] * term
+            b = np.float64(base[q, c])
+            val = ka * ambient_color[c] * b
+            for s in range(ns):
+                ndl = abs(nx_ * light_dirs[s, 0] + ny_ * light_dirs[s, 1] + nz_ * light_dirs[s, 2])
+                term = kd * b * ndl
+                if ks > 0.0:
+                    ndh = abs(nx_ * halfways[s, 0] + ny_ * halfways[s, 1] + nz_ * halfways[s, 2])
+                    if n_int > 0:
+                        term += ks * ndh ** n_int
+                    else:
+                        term += ks * ndh ** n_spec
+                val += light_colors[s, c] * term
             if val > 1.0:
                 val = 1.0
             of[dst + c] = val
@@ -193,3 +211,99 @@ def support_mask_kernel(alpha, out):
                     if v:
                         break
                 out[k, j, i] = v
+
+
+@nb.njit(cache=True, inline="always")
+def _octa_encode(nx_, ny_, nz_, res):
+    """Octahedral map cell of a unit normal: an index in [0, res*res)."""
+    s = abs(nx_) + abs(ny_) + abs(nz_)
+    x = nx_ / s
+    y = ny_ / s
+    if nz_ < 0.0:
+        ox = (1.0 - abs(y)) * (1.0 if x >= 0.0 else -1.0)
+        oy = (1.0 - abs(x)) * (1.0 if y >= 0.0 else -1.0)
+        x = ox
+        y = oy
+    iu = int((x + 1.0) * 0.5 * (res - 1) + 0.5)
+    iv = int((y + 1.0) * 0.5 * (res - 1) + 0.5)
+    return iv * res + iu
+
+
+@nb.njit(parallel=True, cache=True)
+def normal_codes_kernel(normals, res, out):
+    """Octahedral codes of unit normals; zero normals get the extra code res*res.
+
+    normals: (m, 3) float32; out: (m,) uint32.
+    """
+    for q in nb.prange(normals.shape[0]):
+        x = np.float64(normals[q, 0])
+        y = np.float64(normals[q, 1])
+        z = np.float64(normals[q, 2])
+        if x == 0.0 and y == 0.0 and z == 0.0:
+            out[q] = res * res
+        else:
+            out[q] = _octa_encode(x, y, z, res)
+
+
+@nb.njit(parallel=True, cache=True)
+def lighting_table_kernel(res, light_dirs, light_colors, halfways, kd, ks, n_spec, n_int, diffuse, specular):
+    """Diffuse and specular light per octahedral normal cell (eq. 2.1's sums).
+
+    ``diffuse[c, ch] = Σ_s Cs kd |N·Ls|`` and ``specular[c, ch] = Σ_s Cs ks |N·Hs|^n``
+    at the centre normal of each cell c; the extra last row (zero normal) is 0.
+    diffuse, specular: (res*res + 1, nc) float32.
+    """
+    nc = diffuse.shape[1]
+    ns = light_dirs.shape[0]
+    for iv in nb.prange(res):
+        for iu in range(res):
+            x = 2.0 * iu / (res - 1) - 1.0
+            y = 2.0 * iv / (res - 1) - 1.0
+            z = 1.0 - abs(x) - abs(y)
+            if z < 0.0:
+                ox = (1.0 - abs(y)) * (1.0 if x >= 0.0 else -1.0)
+                oy = (1.0 - abs(x)) * (1.0 if y >= 0.0 else -1.0)
+                x = ox
+                y = oy
+            norm = np.sqrt(x * x + y * y + z * z)
+            x /= norm
+            y /= norm
+            z /= norm
+            cell = iv * res + iu
+            for c in range(nc):
+                dsum = 0.0
+                ssum = 0.0
+                for s in range(ns):
+                    ndl = abs(x * light_dirs[s, 0] + y * light_dirs[s, 1] + z * light_dirs[s, 2])
+                    dsum += light_colors[s, c] * kd * ndl
+                    if ks > 0.0:
+                        ndh = abs(x * halfways[s, 0] + y * halfways[s, 1] + z * halfways[s, 2])
+                        if n_int > 0:
+                            ssum += light_colors[s, c] * ks * ndh ** n_int
+                        else:
+                            ssum += light_colors[s, c] * ks * ndh ** n_spec
+                diffuse[cell, c] = dsum
+                specular[cell, c] = ssum
+    for c in range(nc):
+        diffuse[res * res, c] = 0.0
+        specular[res * res, c] = 0.0
+
+
+@nb.njit(parallel=True, cache=True)
+def shade_table_kernel(codes, base, voxels_padded, ambient, diffuse, specular, out):
+    """Eq. 2.1 per voxel from the lighting table: ``C = Cobj (ka Ca + D[N]) + S[N]``.
+
+    codes: (m,) uint32 octahedral normal codes; base: (m, nc) float32 tissue colors;
+    voxels_padded: (m,) int64; ambient: (nc,) float64 ``ka Ca``; diffuse, specular:
+    (res*res + 1, nc) float32; out: padded (nz + 2, ny + 2, nx + 2, nc) float32.
+    """
+    m, nc = base.shape
+    of = out.reshape(-1)
+    for q in nb.prange(m):
+        code = codes[q]
+        dst = voxels_padded[q] * nc
+        for c in range(nc):
+            val = base[q, c] * (ambient[c] + diffuse[code, c]) + specular[code, c]
+            if val > 1.0:
+                val = 1.0
+            of[dst + c] = val

@@ -1,0 +1,176 @@
+"""Benchmarks: volrend's ch. 2 and ch. 3 paths against VTK's CPU ray caster.
+
+``volrend bench vtk`` renders turntables of the bundled head CT (bone; skin over
+bone) and the electron-density map at three resolutions with
+
+* brute force (ch. 2: every sample, no termination),
+* hierarchical enumeration (§3.2.1, ε = 0),
+* enumeration + adaptive termination (§3.2.2, ε = 0.05),
+* ``vtkFixedPointVolumeRayCastMapper`` (2 threads, same image size, sample distance,
+  linear interpolation, shading on, and volrend's own opacity volume as its input so
+  that both cast through exactly the same opacities),
+
+all in one process, side by side, and prints tables in the form of thesis tables
+3.1–3.2 (samples drawn, samples with α > 0, median ms per frame, speed-ups).
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+METHODS = (("brute", "brute", 0.0), ("enumeration", "pyramid", 0.0), ("enum+term", "pyramid", 0.05))
+
+
+def turntable(volume, views, elevation=0.0, zoom=1.0):
+    """``views`` orbit cameras evenly spaced in azimuth around the volume."""
+    from volrend.camera import orbit_camera
+
+    return [orbit_camera(volume, azimuth=360.0 * i / views, elevation=elevation, zoom=zoom) for i in range(views)]
+
+
+def resample(volume, factor):
+    """The volume resampled by ``factor`` along each axis (trilinear, VTK)."""
+    import vtk
+    from vtkmodules.util.numpy_support import numpy_to_vtk, vtk_to_numpy
+
+    from volrend.volume import Volume
+
+    img = vtk.vtkImageData()
+    nz, ny, nx = volume.shape
+    img.SetDimensions(nx, ny, nz)
+    img.SetSpacing(*volume.spacing)
+    img.GetPointData().SetScalars(numpy_to_vtk(volume.data.ravel(), deep=True))
+    rs = vtk.vtkImageResample()
+    rs.SetInputData(img)
+    rs.SetInterpolationModeToLinear()
+    for axis in range(3):
+        rs.SetAxisMagnificationFactor(axis, factor)
+    rs.Update()
+    out = rs.GetOutput()
+    dx, dy, dz = out.GetDimensions()
+    data = vtk_to_numpy(out.GetPointData().GetScalars()).reshape(dz, dy, dx)
+    return Volume(data.copy(), spacing=out.GetSpacing(), origin=volume.origin, direction=volume.direction,
+                  units=volume.units, modality=volume.modality, name=f"{volume.name} x{factor:g}")
+
+
+def run_case(volume, classification, shading, size, views, with_vtk=True, threads=2):
+    """Median ms per frame and counters of each method on one turntable.
+
+    Returns a dict: method name → {ms, rays_ms, samples, samples_nonzero, cells}
+    (medians over the views), plus ``vtk`` → {ms} when ``with_vtk``.
+    """
+    from volrend.render import Renderer
+    from volrend.scene import Sampling, Scene
+
+    renderer = Renderer(volume)
+    cams = turntable(volume, views)
+    rows = {}
+    scene0 = Scene(classification, cams[0], shading=shading, image_size=size)
+    renderer.render(scene0)  # compile and build the data-only stages outside the timings
+    renderer.render(scene0.replace(sampling=Sampling(method="brute")))
+    for name, method, eps in METHODS:
+        ms, rays_ms, samples, nonzero, cells = [], [], [], [], []
+        for cam in cams:
+            scene = Scene(classification, cam, shading=shading, image_size=size,
+                          sampling=Sampling(step=1.0, epsilon=eps, method=method))
+            t = time.perf_counter()
+            img = renderer.render(scene)
+            ms.append(1e3 * (time.perf_counter() - t))
+            rays_ms.append(img.stats["rays_ms"])
+            samples.append(img.stats["samples"])
+            nonzero.append(img.stats["samples_nonzero"])
+            cells.append(img.stats["cells"])
+        rows[name] = {"ms": statistics.median(ms), "rays_ms": statistics.median(rays_ms),
+                      "samples": int(statistics.median(samples)), "samples_nonzero": int(statistics.median(nonzero)),
+                      "cells": int(statistics.median(cells))}
+    if with_vtk:
+        from volrend_app.vtkref import FixedPointReference
+
+        alpha = renderer.prepare(scene0)["alpha"][1:-1, 1:-1, 1:-1]
+        ref = FixedPointReference(volume, size, renderer.reference_spacing, scalars=alpha, threads=threads)
+        ref.set_opacity_identity(renderer.reference_spacing)
+        ref.set_shading(shading)
+        ref.render(cams[0])  # first render builds VTK's gradient/normal tables
+        ms = [ref.render(cam)[1] for cam in cams]
+        rows["vtk"] = {"ms": statistics.median(ms)}
+    return rows
+
+
+def _table(title, cases):
+    lines = [f"### {title}", "",
+             "| case | samples (brute) | samples α>0 | brute ms | enum ms | enum+term ms | VTK ms | "
+             "brute/enum | brute/enum+term | VTK / enum+term | VTK / brute |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for label, rows in cases:
+        b, e, t = rows["brute"]["ms"], rows["enumeration"]["ms"], rows["enum+term"]["ms"]
+        v = rows.get("vtk", {}).get("ms")
+        lines.append(
+            f"| {label} | {rows['brute']['samples']:,} | {rows['brute']['samples_nonzero']:,} | {b:.0f} | {e:.0f} | "
+            f"{t:.0f} | {'' if v is None else f'{v:.0f}'} | {b / e:.1f} | {b / t:.1f} | "
+            f"{'' if v is None else f'{v / t:.1f}'} | {'' if v is None else f'{v / b:.2f}'} |")
+    return "\n".join(lines)
+
+
+def main_vtk(args) -> int:
+    """``volrend bench vtk``: the ch. 3 tables and the VTK comparison."""
+    from volrend import data
+    from volrend.registry import get_preset
+
+    size = tuple(args.size)
+    views = int(args.views)
+    ct = data.load_ct_head() if args.input is None else None
+    if ct is None:
+        from volrend.registry import load_volume
+
+        ct, _ = load_volume(args.input)
+    results = {"machine": platform.processor() or platform.machine(), "size": list(size), "views": views,
+               "cases": {}}
+    cases_ct = []
+    for preset_name in ("ct-bone", "ct-skin-bone"):
+        p = get_preset(preset_name)
+        rows = run_case(ct, p.classification, p.shading, size, views)
+        label = f"CT head {'x'.join(map(str, ct.dims))}, {preset_name}, {size[0]}x{size[1]}"
+        cases_ct.append((label, rows))
+        results["cases"][label] = rows
+        print(label, json.dumps(rows), file=sys.stderr)
+    # how cost grows: image side doubled, volume side doubled (bone)
+    p = get_preset("ct-bone")
+    half = resample(ct, 0.5)
+    scaling = []
+    for label, vol, sz in [(f"CT x0.5 ({'x'.join(map(str, half.dims))}), {size[0] // 2}²", half, (size[0] // 2, size[1] // 2)),
+                           (f"CT x0.5, {size[0]}²", half, size),
+                           (f"CT x1, {size[0] // 2}²", ct, (size[0] // 2, size[1] // 2))]:
+        rows = run_case(vol, p.classification, p.shading, sz, views)
+        scaling.append((label, rows))
+        results["cases"][label] = rows
+        print(label, json.dumps(rows), file=sys.stderr)
+    scaling.append((cases_ct[0][0], cases_ct[0][1]))
+    em = data.load_electron_density()
+    pe = get_preset("em-contours")
+    cases_em = []
+    for factor in (1.0, 2.0, 3.0):
+        vol = em if factor == 1.0 else resample(em, factor)
+        rows = run_case(vol, pe.classification, pe.shading, size, views)
+        label = f"EM map {'x'.join(map(str, vol.dims))} (x{factor:g}), {size[0]}x{size[1]}"
+        cases_em.append((label, rows))
+        results["cases"][label] = rows
+        print(label, json.dumps(rows), file=sys.stderr)
+    text = "\n\n".join([
+        _table("CT head, 12-view turntable", cases_ct),
+        _table("How cost grows (CT bone): image side and volume side doubled", scaling),
+        _table("Electron-density map at three resolutions", cases_em),
+    ])
+    print(text)
+    results["markdown"] = text
+    if args.output:
+        from volrend.output import write_json
+
+        write_json(Path(args.output), results)
+    return 0
