@@ -2,8 +2,11 @@
 
 Stages (thesis §2.4)::
 
-    gradient ─► opacity_lut ─► opacity ─► pyramid
-         └──────────────────────┴──► color ─► rays
+    gradient ─► opacity_lut ─► opacity ─► roi ─► pyramid ─► ray_bounds ─┐
+        │                         └─► visible_voxels ─► surface ─► color ─┴─► rays
+
+``roi`` scales opacities in a box (skipped without one); ``color`` depends on the
+camera only through specular highlights and head lights (``Shading.view_dependent``).
 
 Each stage is keyed by exactly the parameters it depends on.  A stage whose key did
 not change is reused; one the scene does not call for is skipped and not allocated.
@@ -23,6 +26,7 @@ import numpy as np
 from . import classify
 from ._kernels.pyramid import coarsen_kernel, level0_kernel, ray_bounds_kernel
 from ._kernels.raycast import cast_rays_kernel
+from ._kernels.roi import cap_zone_kernel, roi_scale_kernel
 from ._kernels.voxel import (gradient_kernel, gradient_magnitude_kernel, lighting_table_kernel,
                              normal_codes_kernel, shade_kernel, shade_table_kernel, support_mask_kernel,
                              surface_attributes_kernel)
@@ -182,10 +186,20 @@ class Renderer:
         alpha = alpha_padded[1:-1, 1:-1, 1:-1]
         visible = self._stage("visible_voxels", okey, lambda: support_voxels(alpha), report)
 
+        roi = scene.roi
+        if roi is not None:
+            rkey = (okey, roi, nc)
+            alpha_render, cap = self._stage("roi", rkey, lambda: self._roi(roi, alpha, lut, cls, vrange, gray,
+                                                                          scene.shading.quantized_normals), report)
+            pkey = rkey
+        else:
+            report["roi"] = "skipped"
+            alpha_render, cap, pkey, rkey = alpha_padded, None, okey, None
+
         w, h = scene.image_size
         if scene.sampling.method == "pyramid":
-            pyramid = self._stage("pyramid", okey, lambda: build_pyramid(alpha), report)
-            bkey = (okey, scene.camera, scene.image_size)
+            pyramid = self._stage("pyramid", pkey, lambda: build_pyramid(alpha_render[1:-1, 1:-1, 1:-1]), report)
+            bkey = (pkey, scene.camera, scene.image_size)
             bounds = self._stage("ray_bounds", bkey, lambda: self._ray_bounds(pyramid, scene.camera, w, h), report)
         else:
             report["pyramid"] = "skipped"
@@ -205,7 +219,7 @@ class Renderer:
         if sh.lights and sh.specular > 0:
             view_key = tuple(np.round(halfways, 12).ravel())
         light_key = tuple(np.round(light_dirs, 12).ravel())
-        ckey = (okey, nc, classify.color_key(cls), quantized, sh.ambient, sh.diffuse, sh.specular, sh.specular_power,
+        ckey = (okey, rkey if cap is not None else None, nc, classify.color_key(cls), quantized, sh.ambient, sh.diffuse, sh.specular, sh.specular_power,
                 sh.ambient_color, tuple(l.color for l in sh.lights), light_key, view_key)
 
         def compute_surface():
@@ -240,12 +254,63 @@ class Renderer:
                 shade_kernel(normals, base, visible[1], light_dirs, lcol, halfways,
                              np.asarray(sh.ambient_color, dtype=np.float64), sh.ambient, sh.diffuse,
                              sh.specular, n, n_int, color)  # eq. 2.1, per voxel
-            flat = color.reshape(-1, nc)
-            flat[border[0]] = flat[border[1]]  # the one-voxel padding, only where it can be read
+            if cap is not None:
+                self._shade_cap(cap, light_dirs, lcol, halfways, sh, n, n_int, color,
+                                table_d if quantized else None, table_s if quantized else None)
+                pad_edges(color)
+            else:
+                flat = color.reshape(-1, nc)
+                flat[border[0]] = flat[border[1]]  # the one-voxel padding, only where it can be read
             return color
 
         self._stage("color", ckey, compute_color, report)
-        return {"alpha": alpha_padded, "color": color, "pyramid": pyramid, "bounds": bounds, "report": report}
+        return {"alpha": alpha_render, "color": color, "pyramid": pyramid, "bounds": bounds, "report": report}
+
+    def _roi(self, roi, alpha, lut, cls, vrange, gray, quantized):
+        """Opacities scaled by the region of interest, and the cap-off zone (§2.4)."""
+        vol = self.volume
+        padded = np.empty(tuple(n + 2 for n in vol.shape), dtype=np.float32)
+        zone = np.empty(vol.shape, dtype=np.uint8)
+        i2w = np.ascontiguousarray(vol.index_to_world_matrix()[:3])
+        width = roi.transition * self.reference_spacing
+        reach = 0.5 * width + 1.5 * max(vol.spacing)
+        bmin, bmax = np.asarray(roi.box_min), np.asarray(roi.box_max)
+        roi_scale_kernel(alpha, i2w, bmin, bmax, width, roi.scale, roi.inside, reach,
+                         padded[1:-1, 1:-1, 1:-1], zone)
+        cap = None
+        if roi.cap:
+            # the zone and one voxel around it: every voxel whose color a capped sample reads
+            grown = np.empty(vol.shape, dtype=np.uint8)
+            support_mask_kernel(zone.astype(np.float32), grown)
+            idx = np.flatnonzero(grown).astype(np.int64)
+            table, v0, vs, gs = lut
+            clut, c0, cs = classify.build_color_lut(cls, vrange, self.lut_bins[0], gray=gray)
+            normals = np.empty((idx.size, 3), dtype=np.float32)
+            base = np.empty((idx.size, clut.shape[1]), dtype=np.float32)
+            sx, sy, sz = vol.spacing
+            cap_zone_kernel(vol.data, idx, i2w, bmin, bmax, width, roi.scale, roi.inside, vrange[0], sx, sy, sz,
+                            self.reference_spacing, table, v0, vs, gs, clut, c0, cs,
+                            padded[1:-1, 1:-1, 1:-1], normals, base)
+            k, j, i = np.unravel_index(idx, vol.shape)
+            idx_padded = ((k + 1) * (vol.shape[1] + 2) + j + 1) * (vol.shape[2] + 2) + i + 1
+            codes = None
+            if quantized:
+                codes = np.empty(idx.size, dtype=np.uint32)
+                normal_codes_kernel(normals, NORMAL_TABLE_RES, codes)
+            cap = (idx, idx_padded, normals, base, codes)
+        pad_edges(padded)
+        return padded, cap
+
+    @staticmethod
+    def _shade_cap(cap, light_dirs, lcol, halfways, sh, n, n_int, color, table_d, table_s):
+        idx, idx_padded, normals, base, codes = cap
+        if table_d is not None:
+            ambient = sh.ambient * np.asarray(sh.ambient_color[:base.shape[1]], dtype=np.float64)
+            shade_table_kernel(codes, base, idx_padded, ambient, table_d, table_s, color)
+        else:
+            shade_kernel(normals, base, idx_padded, light_dirs, lcol, halfways,
+                         np.asarray(sh.ambient_color, dtype=np.float64), sh.ambient, sh.diffuse,
+                         sh.specular, n, n_int, color)
 
     def _ray_bounds(self, pyramid, camera, width, height):
         """Per-pixel depth range of the occupied cells of a coarse pyramid level."""

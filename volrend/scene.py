@@ -312,6 +312,66 @@ class Shading:
         return bool(self.lights) and (self.specular > 0 or any(l.follow_camera for l in self.lights))
 
 
+# --------------------------------------------------------------------------- region of interest
+@dataclass(frozen=True)
+class RegionOfInterest:
+    """Opacity scaling inside or outside a box (thesis §2.4, figures 2.13–2.14).
+
+    Each voxel's opacity is multiplied by ``1 + (scale - 1) w`` where ``w`` is 1 well
+    inside the selected region and 0 well outside it, rising smoothly (smoothstep of
+    the signed distance to the box) across a transition zone ``transition`` voxels wide
+    centred on the box faces, so the cut does not alias.
+
+    Parameters
+    ----------
+    box_min, box_max : 3 floats
+        Opposite corners of the box, world coordinates (axis-aligned in world space).
+    scale : float
+        Opacity factor in the selected region (>= 0): 0 peels it away, 1 does
+        nothing, values in between make it translucent.
+    inside : bool
+        The factor applies inside the box (True) or outside it (False).
+    transition : float
+        Width of the transition zone in reference voxels (>= 0; 0 is a hard edge).
+    cap : bool
+        Shade the transition zone as if the removed region held air (data blended
+        toward the volume's minimum value there), which caps off structures where
+        they enter the region with a surface along the cut (figure 2.14).
+    """
+
+    box_min: tuple
+    box_max: tuple
+    scale: float = 0.0
+    inside: bool = True
+    transition: float = 3.0
+    cap: bool = False
+
+    def __post_init__(self):
+        lo = np.asarray(self.box_min, dtype=np.float64)
+        hi = np.asarray(self.box_max, dtype=np.float64)
+        if lo.shape != (3,) or hi.shape != (3,) or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+            raise SceneError(f"region of interest corners must be 3 finite numbers each, got {self.box_min!r}, {self.box_max!r}")
+        if np.any(hi <= lo):
+            raise SceneError(f"region of interest box_max must exceed box_min on every axis, got {lo.tolist()} and {hi.tolist()}")
+        object.__setattr__(self, "box_min", tuple(float(v) for v in lo))
+        object.__setattr__(self, "box_max", tuple(float(v) for v in hi))
+        sc = float(self.scale)
+        if not (sc >= 0 and math.isfinite(sc)):
+            raise SceneError(f"region of interest scale must be >= 0, got {self.scale!r}")
+        object.__setattr__(self, "scale", sc)
+        tr = float(self.transition)
+        if not (tr >= 0 and math.isfinite(tr)):
+            raise SceneError(f"region of interest transition must be >= 0 voxels, got {self.transition!r}")
+        object.__setattr__(self, "transition", tr)
+        object.__setattr__(self, "inside", bool(self.inside))
+        object.__setattr__(self, "cap", bool(self.cap))
+
+    def moved(self, offset) -> "RegionOfInterest":
+        """The same box translated by ``offset`` (world units)."""
+        off = np.asarray(offset, dtype=np.float64)
+        return replace(self, box_min=tuple(np.add(self.box_min, off)), box_max=tuple(np.add(self.box_max, off)))
+
+
 # --------------------------------------------------------------------------- sampling, scene
 METHODS = ("pyramid", "brute")
 
@@ -363,6 +423,8 @@ class Scene:
     sampling : Sampling
     background : gray or (r, g, b)
         The opaque background behind the data.
+    roi : RegionOfInterest or None
+        Opacity scaling in a box.
     """
 
     classification: object
@@ -371,8 +433,11 @@ class Scene:
     image_size: tuple = (512, 512)
     sampling: Sampling = field(default_factory=Sampling)
     background: tuple = (0.0, 0.0, 0.0)
+    roi: RegionOfInterest | None = None
 
     def __post_init__(self):
+        if self.roi is not None and not isinstance(self.roi, RegionOfInterest):
+            raise SceneError(f"roi must be a RegionOfInterest or None, got {type(self.roi).__name__}")
         if not isinstance(self.classification, (RegionBoundaries, IsovalueContours)):
             raise SceneError(f"classification must be RegionBoundaries or IsovalueContours, got {type(self.classification).__name__}")
         if not isinstance(self.camera, Camera):

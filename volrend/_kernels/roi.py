@@ -1,0 +1,150 @@
+"""Region-of-interest opacity scaling and cap-off shading (thesis §2.4, figs. 2.13-2.14)."""
+
+import numba as nb
+import numpy as np
+
+
+@nb.njit(cache=True, inline="always")
+def _box_distance(x, y, z, bmin, bmax):
+    """Signed distance from (x, y, z) to an axis-aligned box: negative inside."""
+    qx = max(bmin[0] - x, x - bmax[0])
+    qy = max(bmin[1] - y, y - bmax[1])
+    qz = max(bmin[2] - z, z - bmax[2])
+    outside = np.sqrt(max(qx, 0.0) ** 2 + max(qy, 0.0) ** 2 + max(qz, 0.0) ** 2)
+    inside = min(max(qx, max(qy, qz)), 0.0)
+    return outside + inside
+
+
+@nb.njit(cache=True, inline="always")
+def region_weight(sd, width):
+    """Weight of the selected side: 1 inside, 0 outside, smoothstep across ``width``."""
+    if width <= 0.0:
+        return 1.0 if sd <= 0.0 else 0.0
+    t = 0.5 - sd / width
+    if t <= 0.0:
+        return 0.0
+    if t >= 1.0:
+        return 1.0
+    return t * t * (3.0 - 2.0 * t)
+
+
+@nb.njit(parallel=True, cache=True)
+def roi_scale_kernel(alpha, i2w, bmin, bmax, width, scale, inside, zone_reach, out, zone):
+    """Scale opacities by ``1 + (scale - 1) w`` (§2.4) and mark the transition zone.
+
+    alpha: (nz, ny, nx) float32 base opacity; i2w: (3, 4) index → world; bmin, bmax:
+    (3,) world box; width: transition width (world units); inside: scale inside (True)
+    or outside the box; zone_reach: distance from the box surface (world units) within
+    which a voxel counts as zone; out: (nz, ny, nx) float32 (a view of a padded
+    volume is fine); zone: (nz, ny, nx) uint8 out.
+    """
+    nz, ny, nx = alpha.shape
+    for ku in nb.prange(nz):
+        k = np.int64(ku)
+        for j in range(ny):
+            for i in range(nx):
+                x = i2w[0, 0] * i + i2w[0, 1] * j + i2w[0, 2] * k + i2w[0, 3]
+                y = i2w[1, 0] * i + i2w[1, 1] * j + i2w[1, 2] * k + i2w[1, 3]
+                z = i2w[2, 0] * i + i2w[2, 1] * j + i2w[2, 2] * k + i2w[2, 3]
+                sd = _box_distance(x, y, z, bmin, bmax)
+                w = region_weight(sd, width)
+                if not inside:
+                    w = 1.0 - w
+                a = alpha[k, j, i] * (1.0 + (scale - 1.0) * w)
+                if a > 1.0:
+                    a = 1.0
+                out[k, j, i] = a
+                zone[k, j, i] = 1 if abs(sd) <= zone_reach else 0
+
+
+@nb.njit(parallel=True, cache=True)
+def cap_zone_kernel(data, zone, i2w, bmin, bmax, width, scale, inside, f_air, sx, sy, sz, ref,
+                    lut, v0, v_scale, g_scale, clut, c0, c_scale, out_alpha, normals, base):
+    """Classify and prepare for shading the zone voxels as if the removed region held air.
+
+    The data are blended toward ``f_air`` by the removed fraction
+    ``r = (1 - scale) w``: ``f' = (1 - r) f + r f_air``; each zone voxel's gradient of
+    ``f'`` (central differences, one-sided on the border, divided by spacing), its
+    opacity from the 2-D table at ``(f', |∇f'| ref)`` and its tissue color from ``clut``
+    at ``f'`` are what shading and compositing then use there (fig. 2.14).
+
+    data: (nz, ny, nx) float32; zone: (m,) int64 flat indices; lut, v0, v_scale,
+    g_scale: the opacity table; clut, c0, c_scale: the color table (nv, nc);
+    out_alpha: (nz, ny, nx) float32 view to write; normals: (m, 3) float32 out;
+    base: (m, nc) float32 out.
+    """
+    nz, ny, nx = data.shape
+    nv, ng = lut.shape
+    ncv, nc = clut.shape
+    for q in nb.prange(zone.shape[0]):
+        flat = zone[q]
+        k = flat // (ny * nx)
+        rem = flat - k * (ny * nx)
+        j = rem // nx
+        i = rem - j * nx
+        fc = _blended(data, k, j, i, i2w, bmin, bmax, width, scale, inside, f_air)
+        gx = _blend_diff(data, k, j, i, 2, nx, i2w, bmin, bmax, width, scale, inside, f_air, fc) / sx
+        gy = _blend_diff(data, k, j, i, 1, ny, i2w, bmin, bmax, width, scale, inside, f_air, fc) / sy
+        gz = _blend_diff(data, k, j, i, 0, nz, i2w, bmin, bmax, width, scale, inside, f_air, fc) / sz
+        gm = np.sqrt(gx * gx + gy * gy + gz * gz)
+        a = (fc - v0) * v_scale
+        b = gm * ref * g_scale
+        a = min(max(a, 0.0), nv - 1.0)
+        b = min(max(b, 0.0), ng - 1.0)
+        ia = min(int(a), nv - 2) if nv > 1 else 0
+        ib = min(int(b), ng - 2) if ng > 1 else 0
+        fa = a - ia
+        fb = b - ib
+        ia1 = min(ia + 1, nv - 1)
+        ib1 = min(ib + 1, ng - 1)
+        val = (lut[ia, ib] * (1 - fa) * (1 - fb) + lut[ia1, ib] * fa * (1 - fb)
+               + lut[ia, ib1] * (1 - fa) * fb + lut[ia1, ib1] * fa * fb)
+        out_alpha[k, j, i] = min(max(val, 0.0), 1.0)
+        if gm > 0.0:
+            normals[q, 0] = gx / gm
+            normals[q, 1] = gy / gm
+            normals[q, 2] = gz / gm
+        else:
+            normals[q, 0] = 0.0
+            normals[q, 1] = 0.0
+            normals[q, 2] = 0.0
+        ca = min(max((fc - c0) * c_scale, 0.0), ncv - 1.0)
+        ic = min(int(ca), ncv - 2) if ncv > 1 else 0
+        fcw = ca - ic
+        ic1 = min(ic + 1, ncv - 1)
+        for c in range(nc):
+            base[q, c] = clut[ic, c] * (1 - fcw) + clut[ic1, c] * fcw
+
+
+@nb.njit(cache=True, inline="always")
+def _blended(data, k, j, i, i2w, bmin, bmax, width, scale, inside, f_air):
+    x = i2w[0, 0] * i + i2w[0, 1] * j + i2w[0, 2] * k + i2w[0, 3]
+    y = i2w[1, 0] * i + i2w[1, 1] * j + i2w[1, 2] * k + i2w[1, 3]
+    z = i2w[2, 0] * i + i2w[2, 1] * j + i2w[2, 2] * k + i2w[2, 3]
+    w = region_weight(_box_distance(x, y, z, bmin, bmax), width)
+    if not inside:
+        w = 1.0 - w
+    r = (1.0 - scale) * w
+    if r < 0.0:
+        r = 0.0
+    return (1.0 - r) * np.float64(data[k, j, i]) + r * f_air
+
+
+@nb.njit(cache=True, inline="always")
+def _blend_diff(data, k, j, i, axis, n, i2w, bmin, bmax, width, scale, inside, f_air, fc):
+    """Derivative of the blended data along one index axis (per voxel)."""
+    if n == 1:
+        return 0.0
+    c = (k, j, i)[axis]
+    lo = c - 1 if c > 0 else c
+    hi = c + 1 if c < n - 1 else c
+    if axis == 0:
+        f_lo = _blended(data, lo, j, i, i2w, bmin, bmax, width, scale, inside, f_air) if lo != c else fc
+        f_hi = _blended(data, hi, j, i, i2w, bmin, bmax, width, scale, inside, f_air) if hi != c else fc
+    elif axis == 1:
+        f_lo = _blended(data, k, lo, i, i2w, bmin, bmax, width, scale, inside, f_air) if lo != c else fc
+        f_hi = _blended(data, k, hi, i, i2w, bmin, bmax, width, scale, inside, f_air) if hi != c else fc
+    else:
+        f_lo = _blended(data, k, j, lo, i2w, bmin, bmax, width, scale, inside, f_air) if lo != c else fc
+        f_hi = _blended(data, k, j, hi, i2w, bmin, bmax, width, scale, inside, f_air) if hi != c else fc
+    return (f_hi - f_lo) / (hi - lo)
