@@ -2,11 +2,15 @@
 
 Stages (thesis §2.4)::
 
-    gradient ─► opacity_lut ─► opacity ─► roi ─► pyramid ─► ray_bounds ─┐
-        │                         └─► visible_voxels ─► surface ─► color ─┴─► rays
+    supersample ─► gradient ─► opacity_lut ─► opacity ─► opacity_blur ─► roi ─► pyramid ─► ray_bounds ─┐
+                       │                                     └─► visible_voxels ─► surface ─► color ─┴─► rays
 
-``roi`` scales opacities in a box (skipped without one); ``color`` depends on the
-camera only through specular highlights and head lights (``Shading.view_dependent``).
+``supersample`` (finer slices, ``Sampling.supersample_z``) and ``opacity_blur``
+(``Sampling.opacity_blur``) are the image-quality pre-stages of §2.5, skipped by
+default; ``roi`` scales opacities in a box (skipped without one); ``color`` depends on
+the camera only through specular highlights and head lights
+(``Shading.view_dependent``).  ``specular`` and ``depth_cue`` are reported too:
+the first is part of ``color``, the second is applied per sample by the ray caster.
 
 Each stage is keyed by exactly the parameters it depends on.  A stage whose key did
 not change is reused; one the scene does not call for is skipped and not allocated.
@@ -95,7 +99,8 @@ class Renderer:
     def __init__(self, volume: Volume, lut_bins=(4096, 512)):
         if not isinstance(volume, Volume):
             raise TypeError(f"Renderer needs a Volume, got {type(volume).__name__}")
-        self.volume = volume
+        self.source = volume  # the volume as given
+        self.volume = volume  # the volume the stages work on: the source, or its supersampled copy
         self.lut_bins = tuple(int(b) for b in lut_bins)
         self._keys: dict = {}
         self._vals: dict = {}
@@ -148,7 +153,7 @@ class Renderer:
     def _color_buffer(self, nc):
         """The shaded color volume, padded: (nz + 2, ny + 2, nx + 2, nc) float32, reused."""
         cur = self._vals.get("_color")
-        if cur is None or cur.shape[-1] != nc:
+        if cur is None or cur.shape[-1] != nc or cur.shape[:3] != tuple(n + 2 for n in self.volume.shape):
             cur = np.zeros(tuple(n + 2 for n in self.volume.shape) + (nc,), dtype=np.float32)
             self._vals["_color"] = cur
             self.invalidate("color")
@@ -164,9 +169,19 @@ class Renderer:
             raise SceneError(f"render needs a Scene, got {type(scene).__name__}")
         report = {} if report is None else report
         cls = scene.classification
+        smp = scene.sampling
+        if smp.supersample_z > 1:  # thesis §2.5, fig. 2.12: finer slices before classification
+            from .resample import supersample_z
+            self.volume = self._stage("supersample", (self.source.uid, smp.supersample_z, smp.supersample_method),
+                                      lambda: supersample_z(self.source, smp.supersample_z,
+                                                            smp.supersample_method), report)
+        else:
+            report["supersample"] = "skipped"
+            self.volume = self.source
         vol = self.volume
         grad, gmag, g_max, g_auto = self._gradient(report)
-        vrange = vol.value_range if "_vrange" not in self._vals else self._vals["_vrange"]
+        # the source's range, whatever the stages work on (cubic supersampling can overshoot it)
+        vrange = self.source.value_range if "_vrange" not in self._vals else self._vals["_vrange"]
         self._vals["_vrange"] = vrange
         okey = (vol.uid, classify.opacity_key(cls))
         lut = self._stage("opacity_lut", okey, lambda: classify.build_opacity_lut(
@@ -183,6 +198,19 @@ class Renderer:
             return padded
 
         alpha_padded = self._stage("opacity", okey, compute_opacity, report)
+        if smp.opacity_blur > 0:  # thesis §2.5: blur opacities (never colors)
+            from .resample import gaussian_blur
+
+            def compute_blur():
+                out = np.empty_like(alpha_padded)
+                gaussian_blur(alpha_padded[1:-1, 1:-1, 1:-1], smp.opacity_blur, out=out[1:-1, 1:-1, 1:-1])
+                pad_edges(out)
+                return out
+
+            okey = (okey, ("blur", smp.opacity_blur))  # every stage after this one sees the blurred opacities
+            alpha_padded = self._stage("opacity_blur", okey, compute_blur, report)
+        else:
+            report["opacity_blur"] = "skipped"
         alpha = alpha_padded[1:-1, 1:-1, 1:-1]
         visible = self._stage("visible_voxels", okey, lambda: support_voxels(alpha), report)
 
@@ -264,7 +292,11 @@ class Renderer:
             return color
 
         self._stage("color", ckey, compute_color, report)
-        return {"alpha": alpha_render, "color": color, "pyramid": pyramid, "bounds": bounds, "report": report}
+        # effects folded into other stages, listed so that stats show what a scene called for
+        report["specular"] = report["color"] if (sh.lights and sh.specular > 0) else "skipped"
+        report["depth_cue"] = "computed" if tuple(sh.depth_cue) != (1.0, 0.0) else "skipped"  # per sample, eq. 2.1
+        return {"alpha": alpha_render, "color": color, "pyramid": pyramid, "bounds": bounds, "report": report,
+                "volume": vol}
 
     def _roi(self, roi, alpha, lut, cls, vrange, gray, quantized):
         """Opacities scaled by the region of interest, and the cap-off zone (§2.4)."""
@@ -366,14 +398,15 @@ class Renderer:
         bmin, bmax = prepared["bounds"]
         cam = scene.camera
         step_world = scene.sampling.step * self.reference_spacing
-        w2i = np.ascontiguousarray(self.volume.world_to_index_matrix()[:3], dtype=np.float64)
+        w2i = np.ascontiguousarray(prepared.get("volume", self.volume).world_to_index_matrix()[:3], dtype=np.float64)
         cue = self.depth_cue_parameters(scene)
         cast_rays_kernel(prepared["alpha"], prepared["color"], flat, dims, offs, scene.sampling.method == "pyramid",
                          bmin, bmax,
                          cam.ray_parameters(w, h), w2i, w, h, pixels,
                          step_world, scene.sampling.step, scene.sampling.epsilon,
                          np.asarray(scene.background, dtype=np.float64), cue,
-                         rgba, depth, counts, BLOCK)
+                         rgba, depth, counts, BLOCK, scene.sampling.interpolation == "nearest",
+                         _PRECISION_PROTO[scene.sampling.precision])
         return rgba, depth, counts
 
     def depth_cue_parameters(self, scene: Scene) -> np.ndarray:
@@ -408,6 +441,7 @@ class Renderer:
         depth[order] = depth_f
         counts[order] = counts_f
         report["rays"] = "computed"
+        report["adaptive"] = "skipped"  # every pixel ray-cast (ch. 4 sampling: volrend.adaptive)
         t_end = time.perf_counter()
         return Image(rgba.reshape(h, w, 4), depth.reshape(h, w), counts.reshape(h, w, 3),
                      _stats(report, counts_f, t_start, t_prep, t_end))
@@ -431,6 +465,8 @@ def _stats(report, counts, t_start, t_prep, t_end):
 
 _EMPTY_PYRAMID = (np.zeros(1, dtype=np.uint8), np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64), [])
 _NO_BOUNDS = (np.zeros(0, dtype=np.float32), np.zeros(0, dtype=np.float32))
+# the kernel's arithmetic precision is selected by the dtype of this one-element array
+_PRECISION_PROTO = {"float32": np.zeros(1, np.float32), "float64": np.zeros(1, np.float64)}
 
 
 def support_voxels(alpha: np.ndarray) -> np.ndarray:

@@ -212,6 +212,220 @@ def _window(value) -> tuple:
     return (level, width)
 
 
+# --------------------------------------------------------------------------- arrays as parameters
+def _frozen_array(value, name, dtype, shape_tail=None, ndim=None):
+    arr = np.array(value, dtype=dtype, copy=True)
+    if ndim is not None and arr.ndim != ndim:
+        raise SceneError(f"{name} must be a {ndim}-D array, got shape {arr.shape}")
+    if shape_tail is not None and arr.shape[arr.ndim - len(shape_tail):] != shape_tail:
+        raise SceneError(f"{name} must have shape (n, {', '.join(str(t) for t in shape_tail)}), got {arr.shape}")
+    if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
+        raise SceneError(f"{name} holds non-finite values")
+    arr = np.ascontiguousarray(arr)
+    arr.setflags(write=False)
+    return arr
+
+
+def _digest(*parts) -> str:
+    import hashlib
+
+    h = hashlib.sha1()
+    for part in parts:
+        if isinstance(part, np.ndarray):
+            h.update(str(part.shape).encode())
+            h.update(str(part.dtype).encode())
+            h.update(part.tobytes())
+        else:
+            h.update(repr(part).encode())
+    return h.hexdigest()
+
+
+def _texture_image(value, name):
+    img = _frozen_array(value, name, np.float32)
+    if img.ndim == 2:
+        img = np.ascontiguousarray(np.repeat(img[:, :, None], 3, axis=2))
+    if img.ndim != 3 or img.shape[2] not in (1, 3) or img.shape[0] < 1 or img.shape[1] < 1:
+        raise SceneError(f"{name} must be (height, width) gray or (height, width, 3) RGB, got shape {img.shape}")
+    if img.shape[2] == 1:
+        img = np.ascontiguousarray(np.repeat(img, 3, axis=2))
+    if img.min() < 0 or img.max() > 1:
+        raise SceneError(f"{name} values must lie in [0, 1], got {float(img.min()):g}..{float(img.max()):g}")
+    img.setflags(write=False)
+    return img
+
+
+class _DigestEq:
+    """Equality and hashing by a digest of the parameters (arrays included)."""
+
+    def __eq__(self, other):
+        return type(other) is type(self) and other.digest == self.digest
+
+    def __hash__(self):
+        return hash(self.digest)
+
+
+@dataclass(frozen=True, eq=False)
+class ProjectedTexture(_DigestEq):
+    """A 2-D image of initial light strengths projected from a light (thesis §5.3.2, fig. 5.9).
+
+    The image lies in the plane perpendicular to the light's direction, centred on the
+    volume's centre, and repeats (tiles) over the plane: each illumination ray starts
+    with the strength the image has where the ray crosses that plane, so the pattern is
+    projected through the data onto every lit surface.
+
+    Parameters
+    ----------
+    image : (height, width) or (height, width, 3) float array in [0, 1]
+        Initial light strengths β (gray; the mean of the channels is used for RGB).
+    size : float
+        World units covered by one copy of the image along each axis of the plane.
+    """
+
+    image: np.ndarray
+    size: float = 20.0
+    digest: str = field(default="", compare=False)
+
+    def __post_init__(self):
+        img = _texture_image(self.image, "projected texture image")
+        gray = np.ascontiguousarray(img.mean(axis=2, dtype=np.float64).astype(np.float32))
+        gray.setflags(write=False)
+        object.__setattr__(self, "image", gray)
+        size = float(self.size)
+        if not (size > 0 and math.isfinite(size)):
+            raise SceneError(f"projected texture size must be positive (world units), got {self.size!r}")
+        object.__setattr__(self, "size", size)
+        object.__setattr__(self, "digest", _digest(gray, size))
+
+
+@dataclass(frozen=True, eq=False)
+class Mesh(_DigestEq):
+    """A triangle mesh placed in world coordinates (thesis ch. 5).
+
+    Build one from PyVista/VTK polydata or a file with :mod:`volrend.polygons`.  Equal
+    meshes (same arrays and settings) compare and hash equal, so stages keyed by the
+    scene's polygons are reused.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float array
+        Vertex positions, world units.
+    triangles : (m, 3) int array
+        Vertex indices of each triangle.
+    color : gray or (r, g, b)
+        Base color in [0, 1].
+    opacity : float
+        Opacity αp of the surface in [0, 1].
+    uv : (n, 2) float array or None
+        Texture coordinates per vertex (the texture repeats outside [0, 1]).
+    texture : (height, width[, 3]) float array in [0, 1] or None
+        Texture image; multiplies ``color`` at each ray hit in the hybrid ray tracer
+        (§5.3.2).  Needs ``uv``.  Row 0 is v = 1 (the top of the image).
+    name : str
+        A label for messages.
+    """
+
+    vertices: np.ndarray
+    triangles: np.ndarray
+    color: tuple = (1.0, 1.0, 1.0)
+    opacity: float = 1.0
+    uv: np.ndarray | None = None
+    texture: np.ndarray | None = None
+    name: str = ""
+    digest: str = field(default="", compare=False)
+
+    def __post_init__(self):
+        label = f"mesh {self.name!r}" if self.name else "mesh"
+        verts = _frozen_array(self.vertices, f"{label} vertices", np.float64, shape_tail=(3,), ndim=2)
+        tris = np.asarray(self.triangles)
+        if tris.dtype.kind not in "iu":
+            raise SceneError(f"{label} triangles must be integer vertex indices, got dtype {tris.dtype}")
+        tris = _frozen_array(tris, f"{label} triangles", np.int64, shape_tail=(3,), ndim=2)
+        if tris.shape[0] == 0:
+            raise SceneError(f"{label} has no triangles")
+        if tris.min() < 0 or tris.max() >= verts.shape[0]:
+            raise SceneError(f"{label} triangles index vertices 0..{verts.shape[0] - 1}, got {int(tris.min())}..{int(tris.max())}")
+        object.__setattr__(self, "vertices", verts)
+        object.__setattr__(self, "triangles", tris)
+        object.__setattr__(self, "color", _color(self.color, f"{label} color"))
+        object.__setattr__(self, "opacity", _fraction(self.opacity, f"{label} opacity"))
+        uv = None
+        if self.uv is not None:
+            uv = _frozen_array(self.uv, f"{label} uv", np.float64, shape_tail=(2,), ndim=2)
+            if uv.shape[0] != verts.shape[0]:
+                raise SceneError(f"{label} uv needs one (u, v) per vertex: {verts.shape[0]}, got {uv.shape[0]}")
+        object.__setattr__(self, "uv", uv)
+        tex = None
+        if self.texture is not None:
+            if uv is None:
+                raise SceneError(f"{label} texture needs texture coordinates (uv)")
+            tex = _texture_image(self.texture, f"{label} texture")
+        object.__setattr__(self, "texture", tex)
+        object.__setattr__(self, "name", str(self.name))
+        object.__setattr__(self, "digest", _digest(verts, tris, self.color, self.opacity, uv, tex))
+
+    @property
+    def n_triangles(self) -> int:
+        return int(self.triangles.shape[0])
+
+    def __repr__(self) -> str:
+        return (f"Mesh(name={self.name!r}, vertices={self.vertices.shape[0]}, triangles={self.n_triangles}, "
+                f"color={self.color}, opacity={self.opacity}, textured={self.texture is not None})")
+
+
+POLYGON_METHODS = ("hybrid", "scan")
+MATTES = ("over", "under")
+
+
+@dataclass(frozen=True)
+class PolygonRendering:
+    """How a scene's polygons are rendered with its volume (thesis §5.2).
+
+    Parameters
+    ----------
+    method : str
+        ``"hybrid"``: rays intersect polygons and volume together, splitting the sample
+        slab a polygon cuts (§5.2.1, eq. 5.2), with adaptive supersampling of visible
+        polygon edges.  ``"scan"``: polygons are shaded, filtered with a 3-D Bartlett
+        window, sampled onto the voxel grid and matted with the volume (§5.2.2); the
+        result renders with the ordinary ray caster.  Only scan-converted polygons
+        cast shadows into the light-strength buffer (§5.3.1).
+    filter_width : float
+        Full width of the Bartlett (tent) window of the scan conversion, in reference
+        voxels (default 4).
+    matte : str
+        Scan conversion: the polygons go ``"over"`` (in front of, in the thesis' volume
+        matting sense) or ``"under"`` the volume data in each voxel.
+    supersample : int
+        Hybrid: sub-rays per axis (``supersample²`` per pixel, on a regular grid) cast
+        where polygon edges are visible; 1 disables supersampling.
+    supersample_epsilon : float
+        Hybrid: a pixel is supersampled where the ranges of both ``Cg`` (polygons
+        alone) and ``Ca`` (polygons attenuated by the volume) over its 3x3
+        neighbourhood exceed this (full scale 1).
+    """
+
+    method: str = "hybrid"
+    filter_width: float = 4.0
+    matte: str = "over"
+    supersample: int = 3
+    supersample_epsilon: float = 0.02
+
+    def __post_init__(self):
+        if self.method not in POLYGON_METHODS:
+            raise SceneError(f"unknown polygon method {self.method!r}; valid: {', '.join(POLYGON_METHODS)}")
+        if self.matte not in MATTES:
+            raise SceneError(f"unknown matte {self.matte!r}; valid: {', '.join(MATTES)}")
+        fw = float(self.filter_width)
+        if not (1.0 <= fw <= 16.0):
+            raise SceneError(f"filter_width must be between 1 and 16 voxels, got {self.filter_width!r}")
+        object.__setattr__(self, "filter_width", fw)
+        if isinstance(self.supersample, bool) or not isinstance(self.supersample, (int, np.integer)) \
+                or not 1 <= int(self.supersample) <= 8:
+            raise SceneError(f"supersample must be an integer from 1 to 8, got {self.supersample!r}")
+        object.__setattr__(self, "supersample", int(self.supersample))
+        object.__setattr__(self, "supersample_epsilon", _fraction(self.supersample_epsilon, "supersample_epsilon"))
+
+
 # --------------------------------------------------------------------------- shading
 @dataclass(frozen=True)
 class Light:
@@ -225,16 +439,41 @@ class Light:
     color : gray or (r, g, b)
     follow_camera : bool
         The light moves with the camera (a head light).
+    shadows : bool
+        The light casts shadows through the volume: a 3-D light-strength buffer is
+        computed for it (thesis §5.3.1, eqs. 5.4-5.5).
+    shadow_bias : float
+        The light-strength buffer is shifted this many reference voxels away from the
+        light, so surfaces do not shadow themselves (§5.3.1).
+    texture : ProjectedTexture or None
+        Initial light strengths projected from the light through the data onto all lit
+        surfaces (§5.3.2, fig. 5.9).  Needs a light-strength buffer, which is computed
+        for the light even without ``shadows`` (then without attenuation).
     """
 
     direction: tuple = (0.0, 0.0, 1.0)
     color: tuple = (1.0, 1.0, 1.0)
     follow_camera: bool = True
+    shadows: bool = False
+    shadow_bias: float = 2.0
+    texture: ProjectedTexture | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "direction", _unit(self.direction, "light direction"))
         object.__setattr__(self, "color", _color(self.color, "light color"))
         object.__setattr__(self, "follow_camera", bool(self.follow_camera))
+        object.__setattr__(self, "shadows", bool(self.shadows))
+        bias = float(self.shadow_bias)
+        if not (0.0 <= bias <= 32.0):
+            raise SceneError(f"shadow_bias must be between 0 and 32 voxels, got {self.shadow_bias!r}")
+        object.__setattr__(self, "shadow_bias", bias)
+        if self.texture is not None and not isinstance(self.texture, ProjectedTexture):
+            raise SceneError(f"light texture must be a ProjectedTexture or None, got {type(self.texture).__name__}")
+
+    @property
+    def light_buffer(self) -> bool:
+        """True when the light needs a light-strength buffer (shadows or a projected texture)."""
+        return self.shadows or self.texture is not None
 
     def world_direction(self, camera: Camera) -> np.ndarray:
         """Direction toward the light in world coordinates, shape (3,)."""
@@ -374,6 +613,9 @@ class RegionOfInterest:
 
 # --------------------------------------------------------------------------- sampling, scene
 METHODS = ("pyramid", "brute")
+INTERPOLATIONS = ("trilinear", "nearest")
+PRECISIONS = ("float32", "float64")
+SUPERSAMPLE_METHODS = ("cubic", "linear")
 
 
 @dataclass(frozen=True)
@@ -390,11 +632,35 @@ class Sampling:
         ``1 - epsilon`` (§3.2.2).  0 disables termination short of full opacity.
     method : str
         ``"pyramid"`` (hierarchical enumeration, §3.2.1) or ``"brute"`` (ch. 2).
+    interpolation : str
+        How color and opacity are resampled at each ray sample: ``"trilinear"``
+        (ch. 2, the default) or ``"nearest"`` (the nearest voxel: one fetch instead of
+        eight, blocky surfaces).
+    precision : str
+        Arithmetic of the per-sample interpolation and of the compositing sums
+        (eq. 2.11): ``"float32"`` (the default; volumes are stored in float32 either
+        way) or ``"float64"``.
+    supersample_z : int
+        Resample the data along its coarsest axis (the slice axis of CT/MR) to this
+        many times as many slices before classification (thesis §2.5, fig. 2.12);
+        1 (the default) leaves the data as it is.  See :mod:`volrend.resample`.
+    supersample_method : str
+        Interpolation used by ``supersample_z``: ``"cubic"`` (an interpolating cubic
+        B-spline, the default) or ``"linear"``.
+    opacity_blur : float
+        Standard deviation, in voxels, of a 3-D Gaussian blur of the opacity volume
+        (thesis §2.5: softens over-sharp silhouettes); 0 (the default) disables it.
+        At most 4.
     """
 
     step: float = 1.0
     epsilon: float = 0.05
     method: str = "pyramid"
+    interpolation: str = "trilinear"
+    precision: str = "float32"
+    supersample_z: int = 1
+    supersample_method: str = "cubic"
+    opacity_blur: float = 0.0
 
     def __post_init__(self):
         st = float(self.step)
@@ -407,6 +673,21 @@ class Sampling:
         object.__setattr__(self, "epsilon", eps)
         if self.method not in METHODS:
             raise SceneError(f"unknown sampling method {self.method!r}; valid: {', '.join(METHODS)}")
+        if self.interpolation not in INTERPOLATIONS:
+            raise SceneError(f"unknown sampling interpolation {self.interpolation!r}; valid: {', '.join(INTERPOLATIONS)}")
+        if self.precision not in PRECISIONS:
+            raise SceneError(f"unknown sampling precision {self.precision!r}; valid: {', '.join(PRECISIONS)}")
+        if isinstance(self.supersample_z, bool) or not isinstance(self.supersample_z, (int, np.integer)) \
+                or not 1 <= int(self.supersample_z) <= 8:
+            raise SceneError(f"supersample_z must be an integer from 1 to 8, got {self.supersample_z!r}")
+        object.__setattr__(self, "supersample_z", int(self.supersample_z))
+        if self.supersample_method not in SUPERSAMPLE_METHODS:
+            raise SceneError(f"unknown supersample_method {self.supersample_method!r}; "
+                             f"valid: {', '.join(SUPERSAMPLE_METHODS)}")
+        blur = float(self.opacity_blur)
+        if not (0.0 <= blur <= 4.0):
+            raise SceneError(f"opacity_blur must be a standard deviation from 0 to 4 voxels, got {self.opacity_blur!r}")
+        object.__setattr__(self, "opacity_blur", blur)
 
 
 @dataclass(frozen=True)
@@ -425,6 +706,11 @@ class Scene:
         The opaque background behind the data.
     roi : RegionOfInterest or None
         Opacity scaling in a box.
+    polygons : sequence of Mesh
+        Triangle meshes in world coordinates rendered with the volume (ch. 5).
+    polygon_rendering : PolygonRendering
+        Which method renders them (hybrid ray tracer or 3-D scan conversion) and its
+        settings.
     """
 
     classification: object
@@ -434,10 +720,21 @@ class Scene:
     sampling: Sampling = field(default_factory=Sampling)
     background: tuple = (0.0, 0.0, 0.0)
     roi: RegionOfInterest | None = None
+    polygons: tuple = ()
+    polygon_rendering: PolygonRendering = field(default_factory=PolygonRendering)
 
     def __post_init__(self):
         if self.roi is not None and not isinstance(self.roi, RegionOfInterest):
             raise SceneError(f"roi must be a RegionOfInterest or None, got {type(self.roi).__name__}")
+        if isinstance(self.polygons, Mesh):
+            object.__setattr__(self, "polygons", (self.polygons,))
+        polys = tuple(self.polygons)
+        for p in polys:
+            if not isinstance(p, Mesh):
+                raise SceneError(f"polygons must be Mesh objects, got {type(p).__name__}")
+        object.__setattr__(self, "polygons", polys)
+        if not isinstance(self.polygon_rendering, PolygonRendering):
+            raise SceneError(f"polygon_rendering must be a PolygonRendering, got {type(self.polygon_rendering).__name__}")
         if not isinstance(self.classification, (RegionBoundaries, IsovalueContours)):
             raise SceneError(f"classification must be RegionBoundaries or IsovalueContours, got {type(self.classification).__name__}")
         if not isinstance(self.camera, Camera):

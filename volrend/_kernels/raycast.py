@@ -12,6 +12,22 @@ import math
 
 import numba as nb
 import numpy as np
+from numba import types
+from numba.extending import overload
+
+
+def _like(x, proto):
+    """``x`` converted to the floating type of ``proto`` (compiled: see the overload)."""
+    return type(proto)(x)
+
+
+@overload(_like, inline="always")
+def _like_overload(x, proto):
+    # resolved at compile time: the kernel's arithmetic precision follows the type of
+    # its ``fp`` argument (float32 or float64), with no run-time test per sample
+    if proto == types.float32:
+        return lambda x, proto: np.float32(x)
+    return lambda x, proto: np.float64(x)
 
 
 @nb.njit(cache=True, inline="always")
@@ -58,7 +74,7 @@ _FAST = {"contract", "arcp", "nsz", "reassoc"}  # no nnan/ninf: the kernel compa
 def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bounds_max,
                      cam, w2i, width, height, pixels,
                      step, step_exp, eps, bg, cue,
-                     out_rgba, out_depth, out_counts, block):
+                     out_rgba, out_depth, out_counts, block, nearest, fp):
     """Cast the rays of ``pixels`` and composite them front to back (eq. 2.11).
 
     Parameters (arrays and scalars only)
@@ -110,6 +126,13 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bound
         Samples drawn, samples with α > 0, pyramid cells visited.
     block : int
         Rays per parallel work item.
+    nearest : bool
+        Nearest-voxel resampling (one fetch per sample) instead of trilinear.  The
+        nearest voxel is a corner of the sample's level-0 pyramid cell, so skipping
+        empty cells stays exact.
+    fp : (1,) float32 or float64
+        Its dtype selects the precision of the interpolation and of the compositing
+        sums (compiled separately for each dtype); its value is ignored.
     """
     nz = alpha.shape[0] - 2
     ny = alpha.shape[1] - 2
@@ -133,11 +156,15 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bound
     if drange <= 0.0:
         drange = 1.0
     use_cue = k2c != 0.0 or k1c != 1.0
-    term = 1.0 - eps
+    proto = fp[0]
+    zero = _like(0.0, proto)
+    unit = _like(1.0, proto)
+    half = _like(0.5, proto)
+    term = _like(1.0 - eps, proto)
     inv_step = 1.0 / step
     use_bounds = use_pyr and bounds_min.shape[0] == width * height
     for b in nb.prange(nblocks):
-        col = np.zeros(3)
+        col = np.zeros(3, fp.dtype)
         for r in range(b * block, min(npix, (b + 1) * block)):
             pix = pixels[r]
             py = pix // width
@@ -186,10 +213,10 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bound
                     t0 = tb0
                 if tb1 < t1:
                     t1 = tb1
-            col[0] = 0.0
-            col[1] = 0.0
-            col[2] = 0.0
-            acc = 0.0
+            col[0] = zero
+            col[1] = zero
+            col[2] = zero
+            acc = zero
             depth = np.inf
             n_drawn = 0
             n_nonzero = 0
@@ -254,55 +281,65 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bound
                             k = kn
                             continue
                     n_drawn += 1
-                    wx = np.float32(sx - ix)
-                    wy = np.float32(sy - iy)
-                    wz = np.float32(sz - iz)
+                    wx = _like(sx - ix, proto)
+                    wy = _like(sy - iy, proto)
+                    wz = _like(sz - iz, proto)
                     i000 = np.uint64((iz * (ny + 2) + iy) * (nx + 2) + ix)
                     i010 = i000 + sy_
                     i001 = i000 + sz_
                     i011 = i001 + sy_
-                    # trilinear opacity (7 lerps)
-                    a00 = af[i000] + wx * (af[i000 + one] - af[i000])
-                    a10 = af[i010] + wx * (af[i010 + one] - af[i010])
-                    a01 = af[i001] + wx * (af[i001 + one] - af[i001])
-                    a11 = af[i011] + wx * (af[i011 + one] - af[i011])
-                    a0 = a00 + wy * (a10 - a00)
-                    a1 = a01 + wy * (a11 - a01)
-                    a = a0 + wz * (a1 - a0)
-                    if a > 0.0:
+                    if nearest:
+                        # the nearest of the cell's 8 corners: one opacity fetch
+                        i000 = i000 + (one if wx >= half else np.uint64(0))
+                        i000 = i000 + (sy_ if wy >= half else np.uint64(0))
+                        i000 = i000 + (sz_ if wz >= half else np.uint64(0))
+                        a = _like(af[i000], proto)
+                    else:
+                        # trilinear opacity (7 lerps)
+                        a00 = _like(af[i000], proto) + wx * (_like(af[i000 + one], proto) - _like(af[i000], proto))
+                        a10 = _like(af[i010], proto) + wx * (_like(af[i010 + one], proto) - _like(af[i010], proto))
+                        a01 = _like(af[i001], proto) + wx * (_like(af[i001 + one], proto) - _like(af[i001], proto))
+                        a11 = _like(af[i011], proto) + wx * (_like(af[i011 + one], proto) - _like(af[i011], proto))
+                        a0 = a00 + wy * (a10 - a00)
+                        a1 = a01 + wy * (a11 - a01)
+                        a = a0 + wz * (a1 - a0)
+                    if a > zero:
                         n_nonzero += 1
                         if depth == np.inf:
                             depth = t * cosf
-                        if a >= 1.0:
-                            a = 1.0
+                        if a >= unit:
+                            a = unit
                         elif step_exp != 1.0:
-                            a = -math.expm1(step_exp * math.log1p(-a))  # eq. 5.1
-                        wgt = a * (1.0 - acc)
+                            a = _like(-math.expm1(step_exp * math.log1p(-a)), proto)  # eq. 5.1
+                        wgt = a * (unit - acc)
                         if use_cue:
-                            wgt /= k1c + k2c * ((t * cosf - dnear) / drange)  # eq. 2.1 depth cue
+                            wgt = _like(wgt / (k1c + k2c * ((t * cosf - dnear) / drange)), proto)  # eq. 2.1 depth cue
                         for c in range(nc):
                             cu = np.uint64(c)
                             j000 = i000 * ncu + cu
+                            if nearest:
+                                col[c] += _like(cf[j000], proto) * wgt  # eq. 2.11
+                                continue
                             j010 = i010 * ncu + cu
                             j001 = i001 * ncu + cu
                             j011 = i011 * ncu + cu
-                            c00 = cf[j000] + wx * (cf[j000 + ncu] - cf[j000])
-                            c10 = cf[j010] + wx * (cf[j010 + ncu] - cf[j010])
-                            c01 = cf[j001] + wx * (cf[j001 + ncu] - cf[j001])
-                            c11 = cf[j011] + wx * (cf[j011 + ncu] - cf[j011])
+                            c00 = _like(cf[j000], proto) + wx * (_like(cf[j000 + ncu], proto) - _like(cf[j000], proto))
+                            c10 = _like(cf[j010], proto) + wx * (_like(cf[j010 + ncu], proto) - _like(cf[j010], proto))
+                            c01 = _like(cf[j001], proto) + wx * (_like(cf[j001 + ncu], proto) - _like(cf[j001], proto))
+                            c11 = _like(cf[j011], proto) + wx * (_like(cf[j011 + ncu], proto) - _like(cf[j011], proto))
                             c0 = c00 + wy * (c10 - c00)
                             c1 = c01 + wy * (c11 - c01)
                             col[c] += (c0 + wz * (c1 - c0)) * wgt  # eq. 2.11
-                        acc += a * (1.0 - acc)  # eq. 2.11
+                        acc += a * (unit - acc)  # eq. 2.11
                         if acc >= term:
                             break
                     k += 1
             if nc == 1:
                 col[1] = col[0]
                 col[2] = col[0]
-            rem = 1.0 - acc
+            rem = 1.0 - np.float64(acc)
             for c in range(3):
-                val = col[c] + rem * bg[c]
+                val = np.float64(col[c]) + rem * bg[c]
                 if val > 1.0:
                     val = 1.0
                 if val < 0.0:
