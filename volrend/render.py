@@ -32,7 +32,8 @@ from ._kernels.pyramid import coarsen_kernel, level0_kernel, ray_bounds_kernel
 from ._kernels.raycast import cast_rays_kernel
 from ._kernels.roi import cap_zone_kernel, roi_scale_kernel
 from ._kernels.voxel import (gradient_kernel, gradient_magnitude_kernel, lighting_table_kernel,
-                             normal_codes_kernel, shade_kernel, shade_table_kernel, support_mask_kernel,
+                             normal_codes_kernel, shade_kernel, shade_shadow_kernel, shade_table_kernel,
+                             shade_table_shadow_kernel, support_mask_kernel,
                              surface_attributes_kernel)
 from .errors import SceneError
 from .scene import Scene
@@ -186,7 +187,8 @@ class Renderer:
         okey = (vol.uid, classify.opacity_key(cls))
         lut = self._stage("opacity_lut", okey, lambda: classify.build_opacity_lut(
             cls, vrange, g_max, g_auto, self.lut_bins), report)
-        gray = classify.is_gray(cls, scene.shading)
+        # scan-converted polygons are matted into the color volume: it needs their RGB
+        gray = classify.is_gray(cls, scene.shading) and not (scene.polygons and scene.polygon_rendering.method == "scan")
         nc = 1 if gray else 3
         color = self._color_buffer(nc)
 
@@ -224,6 +226,28 @@ class Renderer:
             report["roi"] = "skipped"
             alpha_render, cap, pkey, rkey = alpha_padded, None, okey, None
 
+        # polygons (ch. 5): a BVH for the hybrid ray tracer, or scan conversion and matting
+        polys, prend = scene.polygons, scene.polygon_rendering
+        alpha_volume = alpha_render  # the volume's own opacity (after the ROI), for the color matte
+        grid = geometry = gkey = None
+        if polys:
+            from . import polygons as _polygons
+
+            if prend.method == "scan":
+                gkey = (vol.uid, polys, "scan", prend.filter_width)
+                grid = self._stage("polygons", gkey, lambda: _polygons.scan_convert(
+                    vol, polys, prend.filter_width, self.reference_spacing), report)  # §5.2.2
+                pkey = (pkey, gkey)  # pyramid and light buffers see the composite opacities
+                alpha_render = self._stage("matte", pkey, lambda: _polygons.composite_opacity(alpha_volume, grid),
+                                           report)
+            else:
+                gkey = (vol.uid, polys, "hybrid")
+                geometry = self._stage("polygons", gkey, lambda: _polygons.build_geometry(vol, polys), report)
+                report["matte"] = "skipped"
+        else:
+            report["polygons"] = "skipped"
+            report["matte"] = "skipped"
+
         w, h = scene.image_size
         if scene.sampling.method == "pyramid":
             pyramid = self._stage("pyramid", pkey, lambda: build_pyramid(alpha_render[1:-1, 1:-1, 1:-1]), report)
@@ -247,8 +271,20 @@ class Renderer:
         if sh.lights and sh.specular > 0:
             view_key = tuple(np.round(halfways, 12).ravel())
         light_key = tuple(np.round(light_dirs, 12).ravel())
+        # light-strength buffers (§5.3.1): keyed by the opacities and the lights, not the camera
+        buffered = [s for s, l in enumerate(sh.lights) if l.light_buffer]
+        lbkey = None
+        strengths = None
+        if buffered:
+            lbkey = (pkey, tuple((s, tuple(np.round(light_dirs[s], 12)), sh.lights[s].shadows, sh.lights[s].shadow_bias,
+                                  sh.lights[s].texture) for s in buffered))
+            strengths = self._stage("light_buffer", lbkey, lambda: self._light_buffers(
+                scene, light_dirs, buffered, alpha_render, visible, cap, grid), report)
+        else:
+            report["light_buffer"] = "skipped"
         ckey = (okey, rkey if cap is not None else None, nc, classify.color_key(cls), quantized, sh.ambient, sh.diffuse, sh.specular, sh.specular_power,
-                sh.ambient_color, tuple(l.color for l in sh.lights), light_key, view_key)
+                sh.ambient_color, tuple(l.color for l in sh.lights), light_key, view_key, lbkey,
+                (pkey, prend.matte) if grid is not None else None)
 
         def compute_surface():
             clut, v0, vs = classify.build_color_lut(cls, vrange, self.lut_bins[0], gray=gray)
@@ -271,32 +307,130 @@ class Renderer:
             lcol = np.array([l.color for l in sh.lights], dtype=np.float64).reshape(-1, 3)
             n = sh.specular_power
             n_int = int(n) if float(n).is_integer() and n <= 1024 else 0
-            if quantized:
-                table_d = np.empty((NORMAL_TABLE_RES ** 2 + 1, nc), dtype=np.float32)
-                table_s = np.empty_like(table_d)
-                lighting_table_kernel(NORMAL_TABLE_RES, light_dirs, lcol, halfways, sh.diffuse, sh.specular,
-                                      n, n_int, table_d, table_s)  # eq. 2.1, per normal direction
-                ambient = sh.ambient * np.asarray(sh.ambient_color[:nc], dtype=np.float64)
-                shade_table_kernel(codes, base, visible[1], ambient, table_d, table_s, color)
-            else:
-                shade_kernel(normals, base, visible[1], light_dirs, lcol, halfways,
-                             np.asarray(sh.ambient_color, dtype=np.float64), sh.ambient, sh.diffuse,
-                             sh.specular, n, n_int, color)  # eq. 2.1, per voxel
+            tables = self._lighting_tables(sh, light_dirs, lcol, halfways, n, n_int, nc, strengths) if quantized else None
+            beta = strengths["visible"] if strengths is not None else None
+            self._shade_voxels(sh, light_dirs, lcol, halfways, n, n_int, normals, base, codes, visible[1], beta,
+                               tables, color)  # eq. 2.1 (eq. 5.5 with light buffers), per voxel or per normal
             if cap is not None:
-                self._shade_cap(cap, light_dirs, lcol, halfways, sh, n, n_int, color,
-                                table_d if quantized else None, table_s if quantized else None)
+                idx, idx_padded, cnormals, cbase, ccodes = cap
+                self._shade_voxels(sh, light_dirs, lcol, halfways, n, n_int, cnormals, cbase, ccodes, idx_padded,
+                                   strengths["cap"] if strengths is not None else None, tables, color)
                 pad_edges(color)
             else:
                 flat = color.reshape(-1, nc)
                 flat[border[0]] = flat[border[1]]  # the one-voxel padding, only where it can be read
+            if grid is not None and grid.idx.size:
+                from . import polygons as _polygons
+
+                # shade the scan-converted polygons, then matte them with the volume (§5.2.2)
+                m = grid.idx.size
+                pcolor = np.empty((m, 1, 1, nc), dtype=np.float32)
+                gcodes = None
+                if quantized:
+                    gcodes = np.empty(m, dtype=np.uint32)
+                    normal_codes_kernel(grid.normals, NORMAL_TABLE_RES, gcodes)
+                self._shade_voxels(sh, light_dirs, lcol, halfways, n, n_int, grid.normals, grid.base[:, :nc],
+                                   gcodes, np.arange(m, dtype=np.int64),
+                                   strengths["polygons"] if strengths is not None else None, tables, pcolor)
+                in_volume = np.zeros(int(np.prod(vol.shape)), dtype=np.uint8)
+                in_volume[visible[0]] = 1
+                _polygons.matte_colors(alpha_volume, grid, in_volume[grid.idx], pcolor.reshape(m, nc),
+                                       prend.matte == "over", color)
             return color
 
         self._stage("color", ckey, compute_color, report)
         # effects folded into other stages, listed so that stats show what a scene called for
         report["specular"] = report["color"] if (sh.lights and sh.specular > 0) else "skipped"
         report["depth_cue"] = "computed" if tuple(sh.depth_cue) != (1.0, 0.0) else "skipped"  # per sample, eq. 2.1
-        return {"alpha": alpha_render, "color": color, "pyramid": pyramid, "bounds": bounds, "report": report,
-                "volume": vol}
+        prepared = {"alpha": alpha_render, "color": color, "pyramid": pyramid, "bounds": bounds, "report": report,
+                    "volume": vol, "geometry": geometry}
+        if geometry is not None:
+            from . import polygons as _polygons
+
+            prepared["polygon_shading"] = _polygons.polygon_shading(scene, light_dirs, halfways)
+            prepared["light_strength"] = self._polygon_strengths(strengths, len(sh.lights))
+        return prepared
+
+    # ------------------------------------------------------------------ shadows (§5.3.1)
+    def _light_buffers(self, scene, light_dirs, buffered, alpha_render, visible, cap, grid):
+        """Light-strength buffers of the listed lights and β at every voxel that is shaded.
+
+        Returns a dict: ``buffers`` (B, nz, ny, nx) float32 (eq. 5.4), ``index`` (S,) int64
+        buffer of each light (-1: none), ``shift`` (S, 3) bias offsets (index units), and
+        ``visible`` / ``cap`` / ``polygons``: (m, S) float32 strengths (1 for lights without
+        a buffer) at the volume's shaded voxels, the ROI cap zone and the scan-converted
+        polygon voxels.
+        """
+        from . import shadows
+
+        vol = self.volume
+        lights = scene.shading.lights
+        S = len(lights)
+        alpha = alpha_render[1:-1, 1:-1, 1:-1]
+        buffers = np.empty((len(buffered),) + vol.shape, dtype=np.float32)
+        index = np.full(S, -1, dtype=np.int64)
+        shift = np.zeros((S, 3), dtype=np.float64)
+        for b, s in enumerate(buffered):
+            light = lights[s]
+            buffers[b] = shadows.light_buffer(vol, alpha, light_dirs[s], self.reference_spacing,
+                                              attenuate=light.shadows, texture=light.texture)  # eq. 5.4
+            index[s] = b
+            shift[s] = shadows.bias_shift(vol, light_dirs[s], light.shadow_bias, self.reference_spacing)
+
+        def at(voxels):
+            out = np.ones((voxels.shape[0], S), dtype=np.float32)
+            for b, s in enumerate(buffered):
+                out[:, s] = shadows.strengths_at(buffers[b], voxels, shift[s])
+            return out
+
+        return {"buffers": buffers, "index": index, "shift": shift, "visible": at(visible[0]),
+                "cap": at(cap[0]) if cap is not None else None,
+                "polygons": at(grid.idx) if grid is not None else None}
+
+    @staticmethod
+    def _polygon_strengths(strengths, n_lights):
+        """(buffers, index, shift) for the hybrid kernel's polygon shading."""
+        if strengths is None:
+            return (np.ones((1, 1, 1, 1), dtype=np.float32), np.full(n_lights, -1, dtype=np.int64),
+                    np.zeros((n_lights, 3)))
+        return strengths["buffers"], strengths["index"], strengths["shift"]
+
+    @staticmethod
+    def _lighting_tables(sh, light_dirs, lcol, halfways, n, n_int, nc, strengths):
+        """Octahedral lighting tables: summed over lights, or one per light with light buffers."""
+        rows = NORMAL_TABLE_RES ** 2 + 1
+        if strengths is None:
+            table_d = np.empty((rows, nc), dtype=np.float32)
+            table_s = np.empty_like(table_d)
+            lighting_table_kernel(NORMAL_TABLE_RES, light_dirs, lcol, halfways, sh.diffuse, sh.specular,
+                                  n, n_int, table_d, table_s)  # eq. 2.1, per normal direction
+            return table_d, table_s
+        S = light_dirs.shape[0]
+        table_d = np.empty((S, rows, nc), dtype=np.float32)
+        table_s = np.empty_like(table_d)
+        for s in range(S):  # eq. 5.3: each light's term separately
+            lighting_table_kernel(NORMAL_TABLE_RES, light_dirs[s:s + 1], lcol[s:s + 1], halfways[s:s + 1],
+                                  sh.diffuse, sh.specular, n, n_int, table_d[s], table_s[s])
+        return table_d, table_s
+
+    @staticmethod
+    def _shade_voxels(sh, light_dirs, lcol, halfways, n, n_int, normals, base, codes, idx_padded, beta, tables, out):
+        """Shade listed voxels into ``out`` (eq. 2.1; eq. 5.5 when ``beta`` is given)."""
+        nc = base.shape[1]
+        if tables is not None:
+            ambient = sh.ambient * np.asarray(sh.ambient_color[:nc], dtype=np.float64)
+            if beta is None:
+                shade_table_kernel(codes, base, idx_padded, ambient, tables[0], tables[1], out)
+            else:
+                shade_table_shadow_kernel(codes, base, idx_padded, ambient, tables[0], tables[1], beta, out)
+        elif beta is None:
+            shade_kernel(normals, base, idx_padded, light_dirs, lcol, halfways,
+                         np.asarray(sh.ambient_color, dtype=np.float64), sh.ambient, sh.diffuse,
+                         sh.specular, n, n_int, out)
+        else:
+            shade_shadow_kernel(normals, base, idx_padded, light_dirs, lcol, halfways,
+                                np.asarray(sh.ambient_color, dtype=np.float64), sh.ambient, sh.diffuse,
+                                sh.specular, n, n_int, beta, out)
 
     def _roi(self, roi, alpha, lut, cls, vrange, gray, quantized):
         """Opacities scaled by the region of interest, and the cap-off zone (§2.4)."""
@@ -332,17 +466,6 @@ class Renderer:
             cap = (idx, idx_padded, normals, base, codes)
         pad_edges(padded)
         return padded, cap
-
-    @staticmethod
-    def _shade_cap(cap, light_dirs, lcol, halfways, sh, n, n_int, color, table_d, table_s):
-        idx, idx_padded, normals, base, codes = cap
-        if table_d is not None:
-            ambient = sh.ambient * np.asarray(sh.ambient_color[:base.shape[1]], dtype=np.float64)
-            shade_table_kernel(codes, base, idx_padded, ambient, table_d, table_s, color)
-        else:
-            shade_kernel(normals, base, idx_padded, light_dirs, lcol, halfways,
-                         np.asarray(sh.ambient_color, dtype=np.float64), sh.ambient, sh.diffuse,
-                         sh.specular, n, n_int, color)
 
     def _ray_bounds(self, pyramid, camera, width, height):
         """Per-pixel depth range of the occupied cells of a coarse pyramid level."""
@@ -390,6 +513,13 @@ class Renderer:
         pixels = np.ascontiguousarray(pixels, dtype=np.int64)
         if pixels.size and (pixels.min() < 0 or pixels.max() >= w * h):
             raise SceneError(f"pixel indices must lie in [0, {w * h}) for a {w}x{h} image")
+        if prepared.get("geometry") is not None:  # polygons in the scene: the hybrid ray tracer (§5.2.1)
+            from .polygons import cast_hybrid
+
+            py, px = np.divmod(pixels, w)
+            xy = np.stack([px + 0.5, py + 0.5], axis=1).astype(np.float64)
+            rgba, depth, counts4, _, _ = cast_hybrid(self, scene, prepared, xy, pixels)
+            return rgba, depth, np.ascontiguousarray(counts4[:, :3])
         n = pixels.shape[0]
         rgba = np.empty((n, 4), dtype=np.float32)
         depth = np.empty(n, dtype=np.float32)
@@ -431,6 +561,11 @@ class Renderer:
         report = {}
         prepared = self.prepare(scene, report)
         t_prep = time.perf_counter()
+        if prepared.get("geometry") is not None:  # hybrid ray tracer with edge supersampling (§5.2.1)
+            from .polygons import render_hybrid
+
+            report["adaptive"] = "skipped"
+            return render_hybrid(self, scene, prepared, report, t_start, t_prep)
         w, h = scene.image_size
         order = self.pixel_order(w, h)
         rgba_f, depth_f, counts_f = self.cast(scene, order, prepared)

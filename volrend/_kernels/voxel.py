@@ -307,3 +307,66 @@ def shade_table_kernel(codes, base, voxels_padded, ambient, diffuse, specular, o
             if val > 1.0:
                 val = 1.0
             of[dst + c] = val
+
+
+@nb.njit(parallel=True, cache=True, fastmath={"contract", "arcp", "nsz", "reassoc"})
+def shade_shadow_kernel(normals, base, voxels_padded, light_dirs, light_colors, halfways, ambient_color,
+                        ka, kd, ks, n_spec, n_int, beta, out):
+    """Phong shading with light strengths (eqs. 5.3 and 5.5, without the depth cue).
+
+    ``C = ka Ca Cobj + Σ_s βs Cs (kd Cobj |N·Ls| + ks |N·Hs|^n)``, clamped to [0, 1]:
+    :func:`shade_kernel` with each light's term (eq. 5.3) weighted by the strength of
+    that light at the voxel.  beta: (m, S) float32, 1 for lights without a buffer;
+    other parameters as :func:`shade_kernel`.
+    """
+    m, nc = base.shape
+    ns = light_dirs.shape[0]
+    of = out.reshape(-1)
+    for q in nb.prange(m):
+        dst = voxels_padded[q] * nc
+        nx_ = np.float64(normals[q, 0])
+        ny_ = np.float64(normals[q, 1])
+        nz_ = np.float64(normals[q, 2])
+        for c in range(nc):
+            b = np.float64(base[q, c])
+            val = ka * ambient_color[c] * b
+            for s in range(ns):
+                ndl = abs(nx_ * light_dirs[s, 0] + ny_ * light_dirs[s, 1] + nz_ * light_dirs[s, 2])
+                term = kd * b * ndl
+                if ks > 0.0:
+                    ndh = abs(nx_ * halfways[s, 0] + ny_ * halfways[s, 1] + nz_ * halfways[s, 2])
+                    if n_int > 0:
+                        term += ks * ndh ** n_int
+                    else:
+                        term += ks * ndh ** n_spec
+                val += light_colors[s, c] * term * beta[q, s]  # eq. 5.5
+            if val > 1.0:
+                val = 1.0
+            of[dst + c] = val
+
+
+@nb.njit(parallel=True, cache=True)
+def shade_table_shadow_kernel(codes, base, voxels_padded, ambient, diffuse, specular, beta, out):
+    """Eq. 5.5 per voxel from per-light lighting tables.
+
+    ``C = Cobj (ka Ca + Σ_s βs D_s[N]) + Σ_s βs S_s[N]``.  diffuse, specular:
+    (S, res*res + 1, nc) float32, one :func:`lighting_table_kernel` table per light;
+    beta: (m, S) float32; other parameters as :func:`shade_table_kernel`.
+    """
+    m, nc = base.shape
+    ns = diffuse.shape[0]
+    of = out.reshape(-1)
+    for q in nb.prange(m):
+        code = codes[q]
+        dst = voxels_padded[q] * nc
+        for c in range(nc):
+            d = ambient[c]
+            sp = 0.0
+            for s in range(ns):
+                bs = beta[q, s]
+                d += bs * diffuse[s, code, c]
+                sp += bs * specular[s, code, c]
+            val = base[q, c] * d + sp
+            if val > 1.0:
+                val = 1.0
+            of[dst + c] = val

@@ -1,0 +1,230 @@
+"""3-D scan conversion of polygons onto the voxel grid (thesis §5.2.2).
+
+Each polygon is represented by points spread evenly over its area (the caller makes
+them); each point carries ``τ dA`` (the polygon's optical depth times the area it
+stands for).  Convolving the polygon sheet with a 3-D Bartlett (tent) window ``K``
+that integrates to 1 gives an optical density per voxel,
+
+    σ(i) = Σ_points τ dA K(x_i - y),
+
+whose integral across the sheet is ``τ = -ln(1 - αp)``: a ray crossing the sheet
+perpendicularly keeps ``e^-τ = 1 - αp`` of its light (slanted rays see a thicker
+slab, like a real sheet of gel).  Cost is proportional to polygon area.
+
+The voxels are processed slice by slice (parallel over z slices), each slice reading
+only the points within reach, so no two threads write the same voxel.
+"""
+
+import math
+
+import numba as nb
+import numpy as np
+
+
+@nb.njit(cache=True, inline="always")
+def _tent(d, h):
+    """Bartlett window of half width h at offset d (peak 1)."""
+    a = abs(d) / h
+    return 1.0 - a if a < 1.0 else 0.0
+
+
+@nb.njit(parallel=True, cache=True)
+def reach_mask_kernel(pts, slice_start, slice_end, reach, out):
+    """Mark the voxels within ``reach`` (index units per axis, (3,) x, y, z) of any point.
+
+    pts: (P, 3) float64 (x, y, z) unpadded index coordinates, sorted by z;
+    slice_start, slice_end: (nz,) int64 point range that can reach each slice;
+    out: (nz, ny, nx) uint8, set to 1 where reached (not cleared first).
+    """
+    nz, ny, nx = out.shape
+    for k in nb.prange(nz):
+        for p in range(slice_start[k], slice_end[k]):
+            x = pts[p, 0]
+            y = pts[p, 1]
+            if abs(pts[p, 2] - k) >= reach[2]:
+                continue
+            i0 = max(0, int(math.ceil(x - reach[0])))
+            i1 = min(nx - 1, int(math.floor(x + reach[0])))
+            j0 = max(0, int(math.ceil(y - reach[1])))
+            j1 = min(ny - 1, int(math.floor(y + reach[1])))
+            for j in range(j0, j1 + 1):
+                for i in range(i0, i1 + 1):
+                    out[k, j, i] = 1
+
+
+@nb.njit(parallel=True, cache=True)
+def splat_kernel(pts, weight, ptri, tri_col, tri_n, slice_start, slice_end, half, half_wide, spacing,
+                 index_map, sigma, csum, tensor, wsum):
+    """Accumulate optical density, colors and normal tensors of the points per voxel.
+
+    Parameters
+    ----------
+    pts : (P, 3) float64
+        Points on the polygons, unpadded index coordinates (x, y, z), sorted by z.
+    weight : (P,) float64
+        ``τ dA`` of each point (world area units).
+    ptri : (P,) int64
+        Triangle of each point; tri_col : (T, 3) base colors; tri_n : (T, 3) unit normals.
+    slice_start, slice_end : (nz,) int64
+        Point range that can reach each z slice (with the wide window).
+    half : float
+        Half width of the Bartlett window, world units.
+    half_wide : (3,) float64
+        Half width (index units per axis) of the wider window used for colors and
+        normals, so that every voxel a ray can read next to the sheet has them.
+    spacing : (3,) float64
+        Voxel spacing x, y, z (world units).
+    index_map : (nz, ny, nx) int64
+        Compact index of each voxel (-1 outside the reached set).
+    sigma : (m,) float64
+        Optical density per world unit (accumulated).
+    csum : (m, 3), tensor : (m, 6), wsum : (m,) float64
+        Weighted color sums, weighted normal outer products (xx, yy, zz, xy, xz, yz),
+        and weights (accumulated).
+    """
+    nz, ny, nx = index_map.shape
+    norm = 1.0 / (half * half * half)  # the tent of half width h integrates to h per axis
+    for k in nb.prange(nz):
+        for p in range(slice_start[k], slice_end[k]):
+            dzw = (k - pts[p, 2]) * spacing[2]
+            if abs(k - pts[p, 2]) >= half_wide[2]:
+                continue
+            wz = _tent(dzw, half)
+            wzc = _tent(k - pts[p, 2], half_wide[2])
+            x = pts[p, 0]
+            y = pts[p, 1]
+            i0 = max(0, int(math.ceil(x - half_wide[0])))
+            i1 = min(nx - 1, int(math.floor(x + half_wide[0])))
+            j0 = max(0, int(math.ceil(y - half_wide[1])))
+            j1 = min(ny - 1, int(math.floor(y + half_wide[1])))
+            tri = ptri[p]
+            w = weight[p]
+            n0 = tri_n[tri, 0]
+            n1 = tri_n[tri, 1]
+            n2 = tri_n[tri, 2]
+            for j in range(j0, j1 + 1):
+                wy = _tent((j - y) * spacing[1], half)
+                wyc = _tent(j - y, half_wide[1])
+                for i in range(i0, i1 + 1):
+                    q = index_map[k, j, i]
+                    if q < 0:
+                        continue
+                    wx = _tent((i - x) * spacing[0], half)
+                    wxc = _tent(i - x, half_wide[0])
+                    sigma[q] += w * norm * wx * wy * wz  # σ = τ ∫ K dA, Bartlett window
+                    wc = w * wxc * wyc * wzc
+                    if wc > 0.0:
+                        wsum[q] += wc
+                        csum[q, 0] += wc * tri_col[tri, 0]
+                        csum[q, 1] += wc * tri_col[tri, 1]
+                        csum[q, 2] += wc * tri_col[tri, 2]
+                        tensor[q, 0] += wc * n0 * n0
+                        tensor[q, 1] += wc * n1 * n1
+                        tensor[q, 2] += wc * n2 * n2
+                        tensor[q, 3] += wc * n0 * n1
+                        tensor[q, 4] += wc * n0 * n2
+                        tensor[q, 5] += wc * n1 * n2
+
+
+@nb.njit(parallel=True, cache=True)
+def finish_kernel(sigma, csum, tensor, wsum, ref_spacing, alpha, base, normals):
+    """Per reached voxel: opacity per reference voxel, mean color, dominant normal.
+
+    ``α = 1 - exp(-σ · ref_spacing)``; the normal is the principal eigenvector of the
+    weighted normal tensor (the sign of a polygon's normal does not matter: lighting
+    is two-sided), found by power iteration.  alpha: (m,) float32; base, normals:
+    (m, 3) float32.
+    """
+    for q in nb.prange(sigma.shape[0]):
+        alpha[q] = 1.0 - math.exp(-sigma[q] * ref_spacing)
+        w = wsum[q]
+        if w > 0.0:
+            for c in range(3):
+                base[q, c] = csum[q, c] / w
+            a = tensor[q, 0]
+            b = tensor[q, 1]
+            c_ = tensor[q, 2]
+            d = tensor[q, 3]
+            e = tensor[q, 4]
+            f = tensor[q, 5]
+            # start from the tensor's largest diagonal column
+            if a >= b and a >= c_:
+                x, y, z = a, d, e
+            elif b >= c_:
+                x, y, z = d, b, f
+            else:
+                x, y, z = e, f, c_
+            for _ in range(12):
+                nx_ = a * x + d * y + e * z
+                ny_ = d * x + b * y + f * z
+                nz_ = e * x + f * y + c_ * z
+                s = math.sqrt(nx_ * nx_ + ny_ * ny_ + nz_ * nz_)
+                if s == 0.0:
+                    break
+                x = nx_ / s
+                y = ny_ / s
+                z = nz_ / s
+            s = math.sqrt(x * x + y * y + z * z)
+            if s > 0.0:
+                normals[q, 0] = x / s
+                normals[q, 1] = y / s
+                normals[q, 2] = z / s
+            else:
+                normals[q, 0] = 0.0
+                normals[q, 1] = 0.0
+                normals[q, 2] = 0.0
+        else:
+            for c in range(3):
+                base[q, c] = 0.0
+                normals[q, c] = 0.0
+
+
+@nb.njit(parallel=True, cache=True)
+def matte_opacity_kernel(alpha_padded, idx_padded, alpha_g, out):
+    """Composite opacity ``αc = αg + αv (1 - αg)`` at the polygon voxels (volume matting).
+
+    The same for "over" and "under" (the over operator's opacity is symmetric).
+    alpha_padded, out: (nz + 2, ny + 2, nx + 2) float32 (out starts as a copy of
+    alpha_padded); idx_padded: (m,) int64; alpha_g: (m,) float32.
+    """
+    af = alpha_padded.reshape(-1)
+    of = out.reshape(-1)
+    for q in nb.prange(idx_padded.shape[0]):
+        p = idx_padded[q]
+        av = af[p]
+        ag = alpha_g[q]
+        of[p] = ag + av * (1.0 - ag)
+
+
+@nb.njit(parallel=True, cache=True)
+def matte_color_kernel(alpha_padded, idx_padded, in_volume, alpha_g, color_g, over, color):
+    """Composite color at the polygon voxels (Porter-Duff over, thesis §5.2.2).
+
+    over: ``Ĉc = αg Cg + (1 - αg) αv Cv``; under: ``Ĉc = αv Cv + (1 - αv) αg Cg``;
+    ``Cc = Ĉc / αc``.  Where ``αc = 0`` the polygon color is kept (a voxel next to the
+    sheet that interpolation still reads).  Voxels outside the volume's shaded set
+    (``in_volume[q] == 0``) take the polygon color.
+
+    alpha_padded: (nz + 2, ny + 2, nx + 2) float32, the volume's opacity (after the
+    region of interest); color: padded (..., nc) float32, updated in place;
+    color_g: (m, nc) float32 shaded polygon colors.
+    """
+    af = alpha_padded.reshape(-1)
+    nc = color.shape[3]
+    cf = color.reshape(-1)
+    for q in nb.prange(idx_padded.shape[0]):
+        p = idx_padded[q]
+        av = np.float64(af[p]) if in_volume[q] else 0.0
+        ag = np.float64(alpha_g[q])
+        ac = ag + av * (1.0 - ag)
+        for c in range(nc):
+            cg = color_g[q, c]
+            if ac <= 0.0:
+                cf[p * nc + c] = cg
+                continue
+            cv = cf[p * nc + c] if in_volume[q] else 0.0
+            if over:
+                val = (ag * cg + (1.0 - ag) * av * cv) / ac
+            else:
+                val = (av * cv + (1.0 - av) * ag * cg) / ac
+            cf[p * nc + c] = min(1.0, val)
