@@ -112,6 +112,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="adaptive ray termination: stop at opacity 1 - epsilon (default 0.05; 0 disables)")
     r.add_argument("--method", choices=("pyramid", "brute"), default="pyramid",
                    help="hierarchical enumeration (default) or brute force")
+    r.add_argument("--interpolation", choices=("trilinear", "nearest"), default="trilinear",
+                   help="resampling at each ray sample (default trilinear)")
+    r.add_argument("--precision", choices=("float32", "float64"), default="float32",
+                   help="arithmetic of interpolation and compositing (default float32)")
+    r.add_argument("--supersample-z", type=int, default=1, metavar="N",
+                   help="resample the data to N times as many slices before classification (default 1: off)")
+    r.add_argument("--opacity-blur", type=float, default=0.0, metavar="SIGMA",
+                   help="Gaussian blur of the opacities, standard deviation in voxels (default 0: off)")
     r.add_argument("--background", type=_color, default=(0.0, 0.0, 0.0), help="background color (default black)")
     r.add_argument("--frames", type=int, default=1, help="render a turntable of N views about the up axis")
     r.add_argument("--fps", type=_positive_float("--fps"), default=12.0, help="frame rate of .gif/.mp4 output")
@@ -130,11 +138,18 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--quiet", action="store_true", help="no progress bar")
 
     b = sub.add_parser("bench", help="benchmarks (see bench/RESULTS.md)")
-    b.add_argument("which", nargs="?", default="vtk", choices=("vtk",), help="which benchmark")
+    b.add_argument("which", nargs="?", default="vtk", choices=("vtk", "accuracy"),
+                   help="which benchmark: vtk (ch. 2-3 paths against VTK) or accuracy (fidelity knobs: "
+                        "error against time)")
     b.add_argument("--input", default=None, help="volume (default: the bundled CT head)")
     b.add_argument("--size", type=_size, default=(512, 512))
-    b.add_argument("--views", type=int, default=12)
+    b.add_argument("--views", type=int, default=None, help="views per case (default: vtk 12, accuracy 3)")
     b.add_argument("--output", default=None, help="write the results as JSON")
+    b.add_argument("--repeats", type=int, default=5, help="accuracy: timed passes over the views (default 5)")
+    b.add_argument("--threads", type=int, default=1, help="accuracy: threads for the timed frames (default 1)")
+    b.add_argument("--plot", default="bench/accuracy.png", help="accuracy: where to write the plot")
+    b.add_argument("--results", default=None,
+                   help="accuracy: a markdown file whose 'Accuracy versus time' section is replaced by the tables")
 
     from volrend_app import info as info_cmd
     info_cmd.add_parser(sub)
@@ -196,7 +211,8 @@ def cmd_render(args) -> int:
     level, width = args.level, args.width
     classification = preset.classification_for(level, width)
     renderer = Renderer(volume)
-    sampling = Sampling(step=args.step, epsilon=args.epsilon, method=args.method)
+    sampling = Sampling(step=args.step, epsilon=args.epsilon, method=args.method, interpolation=args.interpolation,
+                        precision=args.precision, supersample_z=args.supersample_z, opacity_blur=args.opacity_blur)
     if args.progressive or args.adaptive or args.ray_mask:
         return render_adaptive_cli(args, out, volume, renderer, classification, preset, sampling)
     frames, stats = [], []
@@ -309,8 +325,16 @@ def write_cost_images(base, img):
 
 
 def cmd_bench(args) -> int:
+    if args.which == "accuracy":
+        from volrend_app import bench_accuracy
+
+        if args.views is None:
+            args.views = 3
+        return bench_accuracy.main(args)
     from volrend_app import bench
 
+    if args.views is None:
+        args.views = 12
     return bench.main_vtk(args)
 
 
