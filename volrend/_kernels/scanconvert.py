@@ -201,9 +201,11 @@ def matte_color_kernel(alpha_padded, idx_padded, in_volume, alpha_g, color_g, ov
     """Composite color at the polygon voxels (Porter-Duff over, thesis §5.2.2).
 
     over: ``Ĉc = αg Cg + (1 - αg) αv Cv``; under: ``Ĉc = αv Cv + (1 - αv) αg Cg``;
-    ``Cc = Ĉc / αc``.  Where ``αc = 0`` the polygon color is kept (a voxel next to the
-    sheet that interpolation still reads).  Voxels outside the volume's shaded set
-    (``in_volume[q] == 0``) take the polygon color.
+    ``Cc = Ĉc / αc``.  Where ``αc = 0`` (a voxel that trilinear interpolation reads
+    next to a surface) the volume's color is kept if the volume shaded it, else the
+    polygon's: the ray caster interpolates colors and opacities separately, so such a
+    voxel must carry the color of the surface it borders.  Voxels outside the volume's
+    shaded set (``in_volume[q] == 0``) take the polygon color.
 
     alpha_padded: (nz + 2, ny + 2, nx + 2) float32, the volume's opacity (after the
     region of interest); color: padded (..., nc) float32, updated in place;
@@ -220,8 +222,9 @@ def matte_color_kernel(alpha_padded, idx_padded, in_volume, alpha_g, color_g, ov
         for c in range(nc):
             cg = color_g[q, c]
             if ac <= 0.0:
-                cf[p * nc + c] = cg
-                continue
+                if not in_volume[q]:
+                    cf[p * nc + c] = cg  # read only next to the sheet: its color
+                continue  # next to the volume's surfaces: keep the volume's color
             cv = cf[p * nc + c] if in_volume[q] else 0.0
             if over:
                 val = (ag * cg + (1.0 - ag) * av * cv) / ac
