@@ -233,7 +233,7 @@ def plot(results, path) -> Path:
         ax.set_ylabel("RMSE vs reference, % of full scale")
         ax.set_title(f"{res['name']} ({res['volume']}, {res['preset']})", fontsize=10)
         ax.grid(True, which="both", lw=0.3, alpha=0.5)
-        ax.legend(fontsize=7, loc="upper right")
+        ax.legend(fontsize=7, loc="lower left")
     fig.suptitle("Accuracy versus time: each knob swept away from the default (★)", fontsize=11)
     fig.tight_layout()
     path = Path(path)
