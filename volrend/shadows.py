@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._kernels.lightbuffer import light_sweep_kernel, sample_buffer_kernel
+from ._kernels.lightbuffer import light_rays_kernel, sample_buffer_kernel
 
 
 def _plane_axes(direction):
@@ -95,7 +95,21 @@ def light_buffer(volume, alpha, direction, reference_spacing, attenuate=True, te
             tmap[row] = lin
             tmap[row, 3] = (e @ (to_world[:3, 3] - c)) / texture.size + 0.5
     out = np.empty_like(sweep)
-    light_sweep_kernel(sweep, float(back[1]), float(back[2]), float(path_exp), bool(attenuate), tex, tmap, out)
+    # the sheared ray grid: ray (a, b) is at (r_first + a - s back_r, c_first + b - s back_c)
+    # in slice s; it must cover every voxel of every slice
+    n1, n2 = sweep.shape[1:]
+    span_r = (n0 - 1) * back[1]
+    span_c = (n0 - 1) * back[2]
+    r_first = min(0.0, span_r) - 1.0  # ray a meets voxel row r of slice s at a = r + s back_r - r_first
+    c_first = min(0.0, span_c) - 1.0
+    na = int(np.ceil(n1 + abs(span_r))) + 3
+    nb = int(np.ceil(n2 + abs(span_c))) + 3
+    rays = np.empty((n0, na, nb), dtype=np.float32) if attenuate else np.empty((1, 1, 1), dtype=np.float32)
+    if attenuate:
+        light_rays_kernel(sweep, float(back[1]), float(back[2]), r_first, c_first, float(path_exp), True, tex, tmap,
+                          rays, out)
+    else:
+        light_rays_kernel(sweep, 0.0, 0.0, 0.0, 0.0, float(path_exp), False, tex, tmap, rays, out)
     if flip:
         out = out[::-1]
     return np.ascontiguousarray(np.transpose(out, np.argsort(perm)))

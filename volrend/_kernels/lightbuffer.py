@@ -1,14 +1,17 @@
 """The 3-D light-strength buffer of a light source (thesis §5.3.1, eq. 5.4).
 
 Parallel illumination rays leave the light; along each ``β_out = β_in (1 - α)``
-(eq. 5.4).  Instead of tracing every ray, the buffer is swept slice by slice along the
-light's dominant axis: a voxel's incoming strength is the previous slice's strength
-resampled bilinearly at the point one slice back toward the light, which is where its
-illumination ray crossed that slice.  Rays that enter through a side face of the
-volume start with their initial strength: 1, or a projected texture (§5.3.2).
+(eq. 5.4).  The rays step one slice at a time along the light's dominant axis, on a
+grid sheared with the light (one ray per voxel column of the sheared grid), so a
+ray's strength is never resampled on its way: opacities are resampled where it
+crosses each slice, and the strengths once more at the voxels.  (Resampling the
+previous slice's strengths at every slice instead would blur the shadows more with
+every slice, a binomial blur of about sqrt(slices)/2 voxels.)  Rays that enter
+through a side face start with their initial strength: 1, or a projected texture
+(§5.3.2).
 
 The caller permutes (and flips) the axes so that the light sits on the side of slice
-0 and the sweep runs over increasing slice index; each slice is parallel over rows.
+0; the rays run in parallel.
 """
 
 import math
@@ -43,9 +46,32 @@ def _initial(tex, tmap, s, r, c):
             + (tex[y1, x0] * (1 - wx) + tex[y1, x1] * wx) * wy)
 
 
+@nb.njit(cache=True, inline="always")
+def _bilinear0(img, s, r, c):
+    """Bilinear value of slice s of img at (r, c); 0 outside the slice."""
+    n1 = img.shape[1]
+    n2 = img.shape[2]
+    if r < 0.0 or c < 0.0 or r > n1 - 1.0 or c > n2 - 1.0:
+        return 0.0
+    r0 = min(int(r), n1 - 2) if n1 > 1 else 0
+    c0 = min(int(c), n2 - 2) if n2 > 1 else 0
+    r1 = min(r0 + 1, n1 - 1)
+    c1 = min(c0 + 1, n2 - 1)
+    fr = r - r0
+    fc = c - c0
+    return ((img[s, r0, c0] * (1 - fc) + img[s, r0, c1] * fc) * (1 - fr)
+            + (img[s, r1, c0] * (1 - fc) + img[s, r1, c1] * fc) * fr)
+
+
 @nb.njit(parallel=True, cache=True)
-def light_sweep_kernel(alpha, back_r, back_c, path_exp, attenuate, tex, tmap, out):
-    """Light strengths on the voxel grid, swept from the light's side (eq. 5.4).
+def light_rays_kernel(alpha, back_r, back_c, r_first, c_first, path_exp, attenuate, tex, tmap, rays, out):
+    """Light strengths on the voxel grid from parallel illumination rays (eq. 5.4).
+
+    One ray per point of a grid sheared along the light: ray (a, b) crosses slice s at
+    ``(r, c) = (r_first + a - s back_r, c_first + b - s back_c)``, so it moves one
+    slice away from the light per step and its strength is never resampled on the
+    way (no blur accumulates over distance).  Opacities are resampled bilinearly at
+    each crossing; the strengths are resampled once more, bilinearly, at each voxel.
 
     Parameters
     ----------
@@ -53,6 +79,8 @@ def light_sweep_kernel(alpha, back_r, back_c, path_exp, attenuate, tex, tmap, ou
         Opacity per reference voxel, axes permuted so the light lies before slice 0.
     back_r, back_c : float
         Offset (rows, columns) of the point one slice back toward the light.
+    r_first, c_first : float
+        Row and column of ray (0, 0) in slice 0.
     path_exp : float
         Length of the illumination ray between slices in reference voxels: the
         opacity correction exponent (eq. 5.1).
@@ -61,36 +89,44 @@ def light_sweep_kernel(alpha, back_r, back_c, path_exp, attenuate, tex, tmap, ou
         without shadows).
     tex : (h, w) float32, tmap : (2, 4) float64
         Initial strengths (see ``_initial``); a (1, 1) texture is a constant.
+    rays : (n0, na, nb) float32
+        Work space: each ray's strength after each slice (unused without ``attenuate``).
     out : (n0, n1, n2) float32
-        β after each voxel's own attenuation.
+        β at every voxel: the light left after passing it.
     """
     n0, n1, n2 = alpha.shape
+    na = rays.shape[1] if attenuate else 0  # without attenuation no ray is traced
+    nb_ = rays.shape[2]
+    for a in nb.prange(na):
+        for b in range(nb_):
+            r = r_first + a
+            c = c_first + b
+            beta = _initial(tex, tmap, -1.0, r + back_r, c + back_c)
+            for s in range(n0):
+                if attenuate:
+                    al = _bilinear0(alpha, s, r - s * back_r, c - s * back_c)
+                    if al >= 1.0:
+                        beta = 0.0
+                    elif al > 0.0:
+                        beta *= math.exp(path_exp * math.log1p(-al))  # eq. 5.4 with eq. 5.1
+                rays[s, a, b] = beta
     for s in range(n0):
         for r in nb.prange(n1):
-            qr = r + back_r
             for c in range(n2):
                 if not attenuate:
                     out[s, r, c] = _initial(tex, tmap, s, r, c)
                     continue
-                qc = c + back_c
-                if s == 0 or qr < 0.0 or qr > n1 - 1.0 or qc < 0.0 or qc > n2 - 1.0:
-                    b_in = _initial(tex, tmap, s - 1.0, qr, qc)
-                else:
-                    r0 = min(int(qr), n1 - 2) if n1 > 1 else 0
-                    c0 = min(int(qc), n2 - 2) if n2 > 1 else 0
-                    r1 = min(r0 + 1, n1 - 1)
-                    c1 = min(c0 + 1, n2 - 1)
-                    fr = qr - r0
-                    fc = qc - c0
-                    b_in = ((out[s - 1, r0, c0] * (1 - fc) + out[s - 1, r0, c1] * fc) * (1 - fr)
-                            + (out[s - 1, r1, c0] * (1 - fc) + out[s - 1, r1, c1] * fc) * fr)
-                a = np.float64(alpha[s, r, c])
-                if a >= 1.0:
-                    out[s, r, c] = 0.0
-                elif a > 0.0:
-                    out[s, r, c] = b_in * math.exp(path_exp * math.log1p(-a))  # eq. 5.4 with eq. 5.1
-                else:
-                    out[s, r, c] = b_in
+                # this voxel's ray, in the sheared grid
+                fa = r + s * back_r - r_first
+                fb = c + s * back_c - c_first
+                a0 = min(max(int(math.floor(fa)), 0), na - 2) if na > 1 else 0
+                b0 = min(max(int(math.floor(fb)), 0), nb_ - 2) if nb_ > 1 else 0
+                a1 = min(a0 + 1, na - 1)
+                b1 = min(b0 + 1, nb_ - 1)
+                wa = min(max(fa - a0, 0.0), 1.0)
+                wb = min(max(fb - b0, 0.0), 1.0)
+                out[s, r, c] = ((rays[s, a0, b0] * (1 - wb) + rays[s, a0, b1] * wb) * (1 - wa)
+                                + (rays[s, a1, b0] * (1 - wb) + rays[s, a1, b1] * wb) * wa)
 
 
 @nb.njit(parallel=True, cache=True)
