@@ -152,7 +152,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="accuracy: a markdown file whose 'Accuracy versus time' section is replaced by the tables")
 
     from volrend_app import info as info_cmd
+    from volrend_app import viewer as viewer_cmd
+
     info_cmd.add_parser(sub)
+    viewer_cmd.add_parser(sub)
     return parser
 
 
@@ -346,6 +349,9 @@ def main(argv=None) -> int:
     from volrend_app import info as info_cmd
 
     handlers["info"] = info_cmd.run
+    from volrend_app import viewer as viewer_cmd
+
+    handlers["view"] = viewer_cmd.run
     try:
         return handlers[args.command](args)
     except VolrendError as exc:

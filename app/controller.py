@@ -1,0 +1,272 @@
+"""The viewer's controller: the interactive state, and what each event recomputes.
+
+The PyVista window only forwards events here; this object turns them into scenes,
+asks the core for frames and keeps the refinement going.  It never touches VTK, so
+tests drive it directly.  Frames follow thesis ch. 6: during an interaction each
+event yields one cheap adaptively sampled frame (ch. 4, one-shot); once events stop,
+:meth:`refine_step` sharpens the picture one refinement frame at a time until every
+pixel is ray-cast, and any new event abandons the refinement at once.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from volrend.adaptive import AdaptiveSampler, RefinementStep, default_schedule
+from volrend.camera import Camera, orbit_camera
+from volrend.errors import SceneError
+from volrend.registry import Preset, available_presets, get_preset
+from volrend.render import Renderer
+from volrend.scene import Light, RegionBoundaries, RegionOfInterest, Scene, Tissue
+
+MODALITY_PRESETS = {"CT": "ct-skin-bone", "MR": "mr-head", "EM": "em-contours"}
+
+
+def default_preset(volume) -> Preset:
+    """The preset for a volume's modality, else one built from its histogram.
+
+    The histogram preset puts a semi-transparent boundary at the 60th percentile of
+    the values and an opaque one at the 95th, with the window spanning the 50th to
+    the 99.5th percentile.
+    """
+    presets = available_presets()
+    name = MODALITY_PRESETS.get(volume.modality.upper())
+    if name in presets:
+        return presets[name]
+    return histogram_preset(volume)
+
+
+def histogram_preset(volume) -> Preset:
+    """A region-boundary classification placed by the data's percentiles."""
+    sample = volume.data.ravel()[:: max(1, volume.data.size // 1_000_000)]
+    p50, p60, p95, p995 = np.percentile(sample, [50, 60, 95, 99.5])
+    lo, hi = float(p50), float(max(p995, p50 + 1e-6))
+    mid = float(np.clip(p60, lo + 1e-6 * (hi - lo + 1), hi))
+    top = float(np.clip(p95, mid + 1e-6 * (hi - lo + 1), hi + 1e-3 * (hi - lo + 1)))
+    if not lo < mid < top:
+        lo, mid, top = lo, lo + (hi - lo) / 3 + 1e-9, lo + 2 * (hi - lo) / 3 + 2e-9
+    cls = RegionBoundaries((Tissue(lo, 0.0, 0.8), Tissue(mid, 0.3, (0.9, 0.8, 0.7)), Tissue(top, 1.0, 1.0)),
+                           window=(0.5 * (lo + top), top - lo))
+    return Preset(name="histogram", classification=cls, description="placed by the data's percentiles")
+
+
+class ViewerController:
+    """State of one viewing session and the frames it produces.
+
+    Parameters
+    ----------
+    volume : Volume
+    preset : Preset or str, optional
+        Default: :func:`default_preset`.
+    size : (width, height)
+        Image size in pixels.
+    camera : Camera, optional
+        Default: an orbit camera framing the volume.
+
+    Attributes
+    ----------
+    level, width : float
+        The two-knob window (data units).
+    last_image : Image or None
+        The most recent frame.
+    last_stats : dict
+        Its stats, plus ``stage`` ("interactive", "refine i/n" or "done").
+    """
+
+    #: data-units of window change per pixel of mouse drag, as a fraction of the data span
+    DRAG_GAIN = 1.0 / 500.0
+
+    def __init__(self, volume, preset=None, size=(512, 512), camera=None):
+        self.volume = volume
+        self.renderer = Renderer(volume)
+        if isinstance(preset, str):
+            preset = get_preset(preset)
+        self.preset = preset or default_preset(volume)
+        self.size = (int(size[0]), int(size[1]))
+        level, width = volume.default_window or self.preset.classification.window
+        self.level, self.width = float(level), float(width)
+        self.camera = camera or orbit_camera(volume)
+        self.shading = self.preset.shading
+        self.roi_box = None
+        self.roi_enabled = False
+        self.roi_inside = True
+        self.roi_scale = 0.0
+        self.roi_cap = False
+        self.generation = 0
+        self._sampler = None
+        self._schedule = default_schedule(*self.size)
+        self._step = 0
+        self.last_image = None
+        self.last_stats = {}
+
+    # ------------------------------------------------------------------ scene
+    def scene(self) -> Scene:
+        """The scene for the current state."""
+        roi = None
+        if self.roi_enabled and self.roi_box is not None:
+            roi = RegionOfInterest(self.roi_box[0], self.roi_box[1], scale=self.roi_scale,
+                                   inside=self.roi_inside, cap=self.roi_cap)
+        return Scene(self.preset.classification_for(self.level, self.width), self.camera, shading=self.shading,
+                     image_size=self.size, roi=roi)
+
+    def _changed(self):
+        """Any event: abandon the refinement in progress."""
+        self.generation += 1
+        self._step = 0
+
+    # ------------------------------------------------------------------ events
+    def set_window(self, level=None, width=None):
+        """Set the two-knob window (data units); ``None`` keeps a knob."""
+        if level is not None:
+            self.level = float(level)
+        if width is not None:
+            if not width > 0:
+                raise SceneError(f"window width must be positive, got {width}")
+            self.width = float(width)
+        self._changed()
+
+    def drag_window(self, dx: float, dy: float):
+        """A mouse drag with the window modifier: horizontal moves the level, vertical
+        changes the width (pixels; right and up increase them), as radiology viewers."""
+        lo, hi = self.volume.value_range
+        gain = max(hi - lo, 1e-6) * self.DRAG_GAIN
+        self.level += dx * gain
+        self.width = max(self.width + dy * gain, gain)
+        self._changed()
+
+    def set_camera(self, camera: Camera):
+        self.camera = camera
+        self._changed()
+
+    def toggle_projection(self):
+        """Switch between orthographic and perspective projection."""
+        self.camera = replace(self.camera, parallel_projection=not self.camera.parallel_projection)
+        self._changed()
+
+    def reset_view(self):
+        self.camera = orbit_camera(self.volume, perspective=not self.camera.parallel_projection)
+        self._changed()
+
+    def set_roi_box(self, box_min, box_max):
+        """Place the region of interest (world coordinates) and turn it on."""
+        self.roi_box = (tuple(float(v) for v in box_min), tuple(float(v) for v in box_max))
+        self.roi_enabled = True
+        self._changed()
+
+    def enable_roi(self, on: bool = True):
+        self.roi_enabled = bool(on)
+        self._changed()
+
+    def toggle_roi_inside(self):
+        """Apply the scale inside the box, or outside it."""
+        self.roi_inside = not self.roi_inside
+        self._changed()
+
+    def set_roi_scale(self, scale: float):
+        if not scale >= 0:
+            raise SceneError(f"region-of-interest scale must be >= 0, got {scale}")
+        self.roi_scale = float(scale)
+        self._changed()
+
+    def toggle_roi_cap(self):
+        self.roi_cap = not self.roi_cap
+        self._changed()
+
+    def set_light_direction(self, direction):
+        """Point the (first) light along ``direction`` (world, toward the light)."""
+        d = np.asarray(direction, dtype=np.float64)
+        lights = list(self.shading.lights) or [Light()]
+        lights[0] = replace(lights[0], direction=tuple(d), follow_camera=False)
+        self.shading = replace(self.shading, lights=tuple(lights))
+        self._changed()
+
+    def light_direction(self) -> np.ndarray:
+        """World direction toward the first light, (3,)."""
+        if not self.shading.lights:
+            return -self.camera.basis()[0]
+        return self.shading.lights[0].world_direction(self.camera)
+
+    def set_preset(self, name: str):
+        """Switch classification and shading; the window resets to the preset's."""
+        self.preset = get_preset(name)
+        self.shading = self.preset.shading
+        self.level, self.width = self.preset.classification.window
+        self._changed()
+
+    def set_size(self, width: int, height: int):
+        self.size = (int(width), int(height))
+        self._schedule = default_schedule(*self.size)
+        self._sampler = None
+        self._changed()
+
+    # ------------------------------------------------------------------ frames
+    def interactive_frame(self):
+        """The cheap frame for the current state (first step of the schedule).
+
+        Returns
+        -------
+        AdaptiveImage
+        """
+        t = time.perf_counter()
+        scene = self.scene()
+        if self._sampler is None:
+            self._sampler = AdaptiveSampler(self.renderer, scene)
+        else:
+            self._sampler.reset(scene)
+        self._sampler_generation = self.generation
+        step = self._schedule[0]
+        img = self._sampler.frame(step, copy=True)
+        self._step = 1
+        self._finish(img, "interactive", t)
+        return img
+
+    @property
+    def refining(self) -> bool:
+        """True while refinement frames remain for the current state."""
+        return (self._sampler is not None and getattr(self, "_sampler_generation", -1) == self.generation
+                and 0 < self._step < len(self._schedule))
+
+    def refine_step(self, cancel=None):
+        """The next refinement frame, or None when there is nothing left to refine.
+
+        ``cancel`` (callable → bool) is polled between subdivision levels.
+        """
+        if not self.refining:
+            return None
+        t = time.perf_counter()
+        step = self._schedule[self._step]
+        gen = self.generation
+        img = self._sampler.frame(step, cancel=lambda: (cancel is not None and cancel()) or gen != self.generation,
+                                  copy=True)
+        if img is None:
+            return None
+        self._step += 1
+        stage = "done" if self._step == len(self._schedule) else f"refine {self._step}/{len(self._schedule)}"
+        self._finish(img, stage, t)
+        return img
+
+    def refine_all(self):
+        """Run the refinement to the end; returns the final (full) frame."""
+        img = self.last_image if self.last_image is not None and not self.refining else None
+        while self.refining:
+            img = self.refine_step()
+        return img
+
+    def _finish(self, img, stage, t):
+        self.last_image = img
+        self.last_stats = dict(img.stats, stage=stage, frame_ms=1e3 * (time.perf_counter() - t),
+                               level=self.level, width=self.width)
+
+    def status_line(self) -> str:
+        """One line for the window: stage, frame time, window, ROI."""
+        s = self.last_stats
+        units = f" {self.volume.units}" if self.volume.units else ""
+        roi = ""
+        if self.roi_enabled and self.roi_box is not None:
+            roi = f" | ROI {'inside' if self.roi_inside else 'outside'} x{self.roi_scale:g}{' cap' if self.roi_cap else ''}"
+        proj = "ortho" if self.camera.parallel_projection else "persp"
+        return (f"{s.get('stage', '-')} | {s.get('frame_ms', 0):.0f} ms | {s.get('percent_rays', 0):.0f}% rays | "
+                f"L {self.level:.0f}{units} W {self.width:.0f}{units} | {self.preset.name} | {proj}{roi}")

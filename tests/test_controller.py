@@ -1,0 +1,119 @@
+"""The viewer's controller: what each interaction recomputes (no window needed)."""
+
+import numpy as np
+import pytest
+
+from volrend.scene import Light, Shading
+from volrend.volume import Volume
+from volrend_app.controller import ViewerController, default_preset, histogram_preset
+
+from phantoms import sphere_phantom
+
+
+@pytest.fixture
+def ctl():
+    data = sphere_phantom(24, value=600.0).data.copy()
+    data[3:8, 3:8, 14:20] = 1200.0
+    vol = Volume(data, modality="CT", units="HU")
+    c = ViewerController(vol, preset="ct-bone", size=(48, 40))
+    # world-fixed light, no specular: colors do not depend on the camera
+    c.shading = Shading(specular=0.0, lights=(Light(direction=(0, -1, 1), follow_camera=False),))
+    c.interactive_frame()
+    return c
+
+
+def _stages(c):
+    return c.last_stats["stages"]
+
+
+def test_knob_change_recomputes_the_table_and_nothing_upstream(ctl):
+    ctl.set_window(level=ctl.level + 50)
+    ctl.interactive_frame()
+    st = _stages(ctl)
+    assert st["gradient"] == "reused"
+    assert st["opacity_lut"] == "computed" and st["opacity"] == "computed"
+    assert ctl.renderer.counters["gradient"] == 1
+
+
+def test_box_move_recomputes_opacities_and_pyramid_only(ctl):
+    ctl.set_roi_box((-1, -1, -1), (12, 12, 12))
+    ctl.interactive_frame()
+    ctl.set_roi_box((2, -1, -1), (15, 12, 12))
+    ctl.interactive_frame()
+    st = _stages(ctl)
+    assert st["roi"] == "computed" and st["pyramid"] == "computed"
+    for name in ("gradient", "opacity_lut", "opacity", "visible_voxels", "surface", "color"):
+        assert st[name] == "reused", name
+
+
+def test_camera_move_without_specular_recomputes_rays_only(ctl):
+    ctl.set_camera(ctl.camera.azimuth(25))
+    ctl.interactive_frame()
+    st = _stages(ctl)
+    for name in ("gradient", "opacity_lut", "opacity", "visible_voxels", "surface", "color", "pyramid"):
+        assert st[name] == "reused", name
+    assert st["ray_bounds"] == "computed"  # the per-ray entry bounds belong to the rays
+
+
+def test_interaction_during_refinement_stops_it(ctl):
+    assert ctl.refining
+    first = ctl.refine_step()
+    assert first is not None and ctl.refining
+    ctl.set_window(width=ctl.width * 1.5)  # the user moves a knob mid-refinement
+    assert not ctl.refining
+    assert ctl.refine_step() is None
+    ctl.interactive_frame()
+    assert ctl.refining
+    assert ctl.refine_step(cancel=lambda: True) is None  # cancelled inside a frame
+
+
+def test_refinement_ends_with_the_full_render(ctl):
+    final = ctl.refine_all()
+    assert ctl.last_stats["stage"] == "done" and not ctl.refining
+    full = ctl.renderer.render(ctl.scene())
+    np.testing.assert_array_equal(final.rgba, full.rgba)
+
+
+def test_drag_moves_level_horizontally_and_width_vertically(ctl):
+    l0, w0 = ctl.level, ctl.width
+    ctl.drag_window(10, 0)
+    assert ctl.level > l0 and ctl.width == w0
+    ctl.drag_window(0, -5)
+    assert ctl.width < w0
+    ctl.drag_window(0, -1e6)
+    assert ctl.width > 0
+
+
+def test_light_and_roi_toggles(ctl):
+    ctl.set_light_direction((1, 0, 0))
+    np.testing.assert_allclose(ctl.light_direction(), [1, 0, 0])
+    ctl.set_roi_box((0, 0, 0), (5, 5, 5))
+    assert ctl.scene().roi.inside and ctl.scene().roi.scale == 0.0
+    ctl.toggle_roi_inside()
+    ctl.set_roi_scale(0.5)
+    roi = ctl.scene().roi
+    assert not roi.inside and roi.scale == 0.5
+    ctl.enable_roi(False)
+    assert ctl.scene().roi is None
+    proj = ctl.camera.parallel_projection
+    ctl.toggle_projection()
+    assert ctl.camera.parallel_projection != proj
+    assert "ortho" in ctl.status_line() or "persp" in ctl.status_line()
+
+
+def test_defaults_from_dicom_window_and_modality():
+    vol = Volume(np.zeros((4, 4, 4)), modality="CT", default_window=(40, 400))
+    c = ViewerController(vol, size=(8, 8))
+    assert (c.level, c.width) == (40.0, 400.0)
+    assert c.preset.name == "ct-skin-bone"
+    assert default_preset(Volume(np.zeros((3, 3, 3)), modality="EM")).name == "em-contours"
+
+
+def test_histogram_preset_for_unknown_data():
+    rng = np.random.default_rng(0)
+    vol = Volume(rng.gamma(2.0, 10.0, (16, 16, 16)))
+    p = default_preset(vol)
+    assert p.name == "histogram"
+    values = [t.value for t in p.classification.tissues]
+    assert values == sorted(values) and vol.value_range[0] <= values[0] < values[-1] <= vol.value_range[1]
+    assert histogram_preset(Volume(np.full((3, 3, 3), 5.0))).classification.window[1] > 0

@@ -1,0 +1,89 @@
+"""The PyVista viewer, end to end (in subprocesses: VTK needs an OpenGL window)."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from conftest import SAMPLE_CT
+
+OFFSCREEN = textwrap.dedent("""
+    import json, sys
+    import numpy as np
+    from volrend import data
+    from volrend.registry import load_volume
+    from volrend_app.controller import ViewerController
+    from volrend_app.viewer import Viewer
+
+    vol, _ = load_volume(sys.argv[1])
+    c = ViewerController(vol, preset="ct-skin-bone", size=(160, 128))
+    v = Viewer(c, off_screen=True)
+    v.refine_all()
+    before = c.renderer.counters.copy()
+    # a window drag (Ctrl + mouse), a box move and a light move, through the callbacks
+    v.on_window_drag(40, -25)
+    centre = vol.center
+    v.on_box([centre[0] - 40, centre[0] + 40, centre[1] - 200, centre[1], centre[2] - 30, centre[2] + 60])
+    v.on_light(centre + np.array([80.0, -60.0, 40.0]))
+    v.refine_all()
+    # hide the overlays, then compare the window with the batch renderer's image
+    for w in (v.box_widget, v.light_widget, v.level_slider, v.width_slider):
+        w.Off()
+    v.outline.SetVisibility(False)
+    for actor in list(v.plotter.renderer.actors.values()):
+        actor.SetVisibility(False)
+    v.plotter.renderer.hide_axes()
+    v.render()
+    shot = v.plotter.screenshot(return_img=True)
+    batch = c.renderer.render(c.scene()).to_uint8()
+    diff = np.abs(shot[..., :3].astype(int) - batch.astype(int))
+    print(json.dumps({
+        "shape": list(shot.shape), "max_diff": int(diff.max()), "mean_diff": float(diff.mean()),
+        "level": c.level, "width": c.width, "roi": c.scene().roi is not None,
+        "light": list(c.light_direction()), "frames": v.frames_shown,
+        "gradient_runs": c.renderer.counters["gradient"] - before["gradient"],
+        "lit_pixels": int((batch.max(axis=2) > 30).sum()),
+    }))
+""")
+
+
+def _run(args, env=None, timeout=600):
+    env = dict(os.environ, **(env or {}))
+    return subprocess.run(args, capture_output=True, text=True, env=env, timeout=timeout)
+
+
+def test_offscreen_viewer_matches_batch_renderer_after_interactions():
+    proc = _run([sys.executable, "-c", OFFSCREEN, str(SAMPLE_CT)],
+                env={"VTK_DEFAULT_OPENGL_WINDOW": "vtkEGLRenderWindow", "DISPLAY": ""})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    res = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert res["shape"][:2] == [128, 160]
+    assert res["roi"] and res["light"][0] > 0.5
+    assert res["level"] > 0 and res["width"] < 1400  # the drag moved both knobs
+    assert res["gradient_runs"] == 0  # interactions never recompute gradients
+    assert res["lit_pixels"] > 2000
+    # the window shows the batch renderer's image pixel for pixel
+    assert res["max_diff"] <= 1, res
+
+
+@pytest.mark.skipif(shutil.which("xvfb-run") is None,
+                    reason="xvfb-run missing: `make test` installs Debian's xvfb; run the suite through it")
+def test_real_window_under_xvfb(tmp_path):
+    out = tmp_path / "shot.png"
+    env = {"VTK_DEFAULT_OPENGL_WINDOW": "vtkXOpenGLRenderWindow"}
+    env.pop("DISPLAY", None)
+    cmd = ["xvfb-run", "-a", "-s", "-screen 0 640x480x24", sys.executable, "-m", "volrend_app.cli", "view",
+           str(SAMPLE_CT), "--size", "256x256", "--screenshot", str(out)]
+    proc = _run(cmd, env=env, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    img = np.asarray(Image.open(out))[..., :3]
+    assert img.shape[:2] == (256, 256)
+    centre = img[64:192, 64:192]
+    # the head (skin and bone, lit) covers most of the centre of the window
+    assert (centre.max(axis=2) > 60).mean() > 0.5
