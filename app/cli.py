@@ -78,8 +78,11 @@ def _adaptive_step(text: str):
         raise argparse.ArgumentTypeError(f"--adaptive must be WMAX,WMIN,EPS (e.g. 16,4,0.03), got {text!r}{detail}") from None
 
 
-def _add_input_options(p):
-    p.add_argument("input", help="volume file or DICOM folder")
+def _add_input_options(p, optional=False):
+    if optional:  # render: the volume may come from --scene instead
+        p.add_argument("input", nargs="?", default=None, help="volume file or DICOM folder (not with --scene)")
+    else:
+        p.add_argument("input", help="volume file or DICOM folder")
     p.add_argument("--reader", help="force a reader plugin by name")
     p.add_argument("--series", help="DICOM Series Instance UID to load when a folder holds several")
     p.add_argument("--strict", action="store_true", default=None,
@@ -94,7 +97,10 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     r = sub.add_parser("render", help="render a volume to an image, a turntable or an animation")
-    _add_input_options(r)
+    _add_input_options(r, optional=True)
+    r.add_argument("--scene", metavar="FILE",
+                   help="render a scene file (TOML or JSON: volume, preset, camera, lights, meshes, ROI; thesis ch. 5) "
+                        "instead of INPUT; --stats-json applies"),
     r.add_argument("-o", "--output", required=True, help="output image (.png, ...); with --frames also .gif or .mp4")
     r.add_argument("--preset", default="ct-skin-bone", help="classification and shading preset (default ct-skin-bone)")
     r.add_argument("--level", type=float, help="window level (data units, e.g. HU): moves the tissue ramps")
@@ -184,10 +190,21 @@ def _triple(text, name, kind):
 
 
 def load_input(args):
-    """Read the input volume named on the command line; returns (Volume, ReaderSpec)."""
+    """Read the input volume named on the command line; returns (Volume, ReaderSpec).
+
+    Reader warnings (skipped files, resampled slices) are printed to stderr as
+    ``volrend: warning: ...`` lines.
+    """
+    import warnings
+
     from volrend.registry import load_volume
 
-    return load_volume(args.input, reader=args.reader, **_input_options(args))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        loaded = load_volume(args.input, reader=args.reader, **_input_options(args))
+    for w in caught:
+        print(f"volrend: warning: {w.message}", file=sys.stderr)
+    return loaded
 
 
 def cmd_render(args) -> int:
@@ -197,6 +214,10 @@ def cmd_render(args) -> int:
     from volrend.render import Renderer
     from volrend.scene import Sampling, Scene
 
+    if args.scene:
+        return render_scene_cli(args)
+    if args.input is None:
+        raise CLIError("render needs an INPUT volume or --scene FILE")
     if args.frames < 1:
         raise CLIError(f"--frames must be at least 1, got {args.frames}")
     if not 0.0 <= args.epsilon < 1.0:
@@ -262,6 +283,37 @@ def cmd_render(args) -> int:
         })
     if not args.quiet:
         print(f"wrote {written[0]}" + (f" (+{len(written) - 1} more)" if len(written) > 1 else ""), file=sys.stderr)
+    return 0
+
+
+def render_scene_cli(args) -> int:
+    """``render --scene FILE``: a scene file with meshes, lights and camera (thesis ch. 5)."""
+    from volrend.output import write_image, write_json
+    from volrend.render import Renderer
+    from volrend.scenefile import load_scene_file
+
+    if args.input is not None:
+        raise CLIError("give either an INPUT volume or --scene FILE, not both")
+    out = Path(args.output)
+    if not out.suffix or out.suffix.lower() in (".gif", ".mp4"):
+        raise CLIError(f"{out}: --scene renders one still image (.png, ...)")
+    if not out.parent.exists() and str(out.parent):
+        raise CLIError(f"output folder {out.parent} does not exist")
+    sf = load_scene_file(args.scene)
+    t = time.perf_counter()
+    img = Renderer(sf.volume).render(sf.scene)
+    ms = 1e3 * (time.perf_counter() - t)
+    written = write_image(out, img.to_uint8())
+    if args.stats_json:
+        s = img.stats
+        keep = ("rays", "samples", "samples_nonzero", "cells", "prepare_ms", "rays_ms", "total_ms", "stage_ms",
+                "supersampled_pixels", "supersample_rays", "polygon_hits", "triangles", "bvh_nodes")
+        write_json(args.stats_json, {"scene": str(args.scene), "size": list(sf.scene.image_size), "ms": ms,
+                                     "polygon_method": sf.scene.polygon_rendering.method,
+                                     "meshes": [m.name for m in sf.scene.polygons], "stages": s["stages"],
+                                     **{k: s[k] for k in keep if k in s}})
+    if not args.quiet:
+        print(f"wrote {written}", file=sys.stderr)
     return 0
 
 

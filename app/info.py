@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import sys
-import warnings
 
 
 def add_parser(sub):
@@ -93,11 +92,7 @@ def run(args) -> int:
     """Run ``volrend info``; returns the exit status (errors propagate to ``main``)."""
     from volrend_app.cli import load_input
 
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        volume, spec = load_input(args)
-    for w in caught:
-        print(f"volrend: warning: {w.message}", file=sys.stderr)
+    volume, spec = load_input(args)
     record = describe(volume, spec)
     if args.json:
         print(json.dumps(record, indent=2, ensure_ascii=False))
