@@ -174,3 +174,63 @@ def main_vtk(args) -> int:
 
         write_json(Path(args.output), results)
     return 0
+
+
+def main_interactive(args) -> int:
+    """``volrend bench interactive``: the viewer's cheap frames (thesis ch. 6).
+
+    Drives :class:`ViewerController` as a user would — a rotation drag (2° per
+    event), a window-knob drag, a region-of-interest box drag and a light drag — and
+    reports the median and 90th-percentile wall time of the interactive frame each
+    event produces (the first step of the adaptive schedule, ch. 4), plus the time of
+    the full refinement when the mouse stops.
+    """
+    from volrend import data
+    from volrend_app.controller import ViewerController
+
+    size = tuple(args.size)
+    if args.input is None:
+        vol = data.load_ct_head()
+    else:
+        from volrend.registry import load_volume
+
+        vol, _ = load_volume(args.input)
+    c = ViewerController(vol, size=size)
+    c.interactive_frame()  # compile and build the data-only stages first
+    c.refine_all()
+    events = int(args.views) * 2
+    centre = vol.center
+    half = 0.2 * vol.diagonal
+    results = {}
+
+    def timed(name, action):
+        ms = []
+        for i in range(events):
+            action(i)
+            t = time.perf_counter()
+            c.interactive_frame()
+            ms.append(1e3 * (time.perf_counter() - t))
+        ms.sort()
+        results[name] = {"median_ms": statistics.median(ms), "p90_ms": ms[int(0.9 * (len(ms) - 1))],
+                         "events": len(ms)}
+
+    timed("rotate (2°/event)", lambda i: c.set_camera(c.camera.azimuth(2.0)))
+    timed("window drag", lambda i: c.drag_window(4.0, -2.0 if i % 2 else 2.0))
+    timed("ROI box drag", lambda i: c.set_roi_box(centre - half + [2.0 * i, 0, 0], centre + half + [2.0 * i, 0, 0]))
+    timed("light drag", lambda i: c.set_light_direction((np.cos(0.05 * i), -1.0, np.sin(0.05 * i))))
+    t = time.perf_counter()
+    c.refine_all()
+    results["refine to full (after the last event)"] = {"median_ms": 1e3 * (time.perf_counter() - t),
+                                                        "p90_ms": float("nan"), "events": 1}
+    lines = [f"### Interactive frames, {vol.name or 'volume'} {size[0]}x{size[1]}, preset {c.preset.name}", "",
+             "| event | frames | median ms | 90th pct ms |", "|---|---:|---:|---:|"]
+    for name, r in results.items():
+        p90 = "" if r["p90_ms"] != r["p90_ms"] else f"{r['p90_ms']:.0f}"
+        lines.append(f"| {name} | {r['events']} | {r['median_ms']:.0f} | {p90} |")
+    text = "\n".join(lines)
+    print(text)
+    if args.output:
+        from volrend.output import write_json
+
+        write_json(Path(args.output), {"size": list(size), "results": results, "markdown": text})
+    return 0

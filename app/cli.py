@@ -144,9 +144,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--quiet", action="store_true", help="no progress bar")
 
     b = sub.add_parser("bench", help="benchmarks (see bench/RESULTS.md)")
-    b.add_argument("which", nargs="?", default="vtk", choices=("vtk", "accuracy"),
-                   help="which benchmark: vtk (ch. 2-3 paths against VTK) or accuracy (fidelity knobs: "
-                        "error against time)")
+    b.add_argument("which", nargs="?", default="vtk", choices=("vtk", "accuracy", "interactive"),
+                   help="which benchmark: vtk (ch. 2-3 paths against VTK), accuracy (fidelity knobs: "
+                        "error against time) or interactive (the viewer's frames per event)")
     b.add_argument("--input", default=None, help="volume (default: the bundled CT head)")
     b.add_argument("--size", type=_size, default=(512, 512))
     b.add_argument("--views", type=int, default=None, help="views per case (default: vtk 12, accuracy 3)")
@@ -390,6 +390,8 @@ def cmd_bench(args) -> int:
 
     if args.views is None:
         args.views = 12
+    if args.which == "interactive":
+        return bench.main_interactive(args)
     return bench.main_vtk(args)
 
 

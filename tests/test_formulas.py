@@ -159,11 +159,18 @@ def test_shaded_color_clamped_to_one():
 def test_support_voxels_cover_every_corner_of_non_empty_cells():
     a = np.zeros((5, 5, 5), np.float32)
     a[2, 2, 2] = 0.5
-    flat, padded = support_voxels(a)
-    assert len(flat) == 27
+    flat, padded, mask = support_voxels(a)
+    assert len(flat) == 27 and mask.sum() == 27 and mask[1:4, 1:4, 1:4].all()
     k, j, i = np.unravel_index(flat, a.shape)
     assert set(k) == {1, 2, 3}
     np.testing.assert_array_equal(padded, ((k + 1) * 7 + j + 1) * 7 + i + 1)
+    # the separable dilation equals the 26-neighbourhood test on random data
+    from volrend._kernels.voxel import support_mask_kernel
+    rng = np.random.default_rng(5)
+    b = (rng.random((7, 9, 11)) > 0.95).astype(np.float32)
+    ref = np.empty(b.shape, np.uint8)
+    support_mask_kernel(b, ref)
+    np.testing.assert_array_equal(support_voxels(b)[2], ref)
 
 
 def test_light_following_camera_points_toward_viewer():

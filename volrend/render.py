@@ -20,6 +20,7 @@ not change is reused; one the scene does not call for is skipped and not allocat
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections import Counter
@@ -30,6 +31,7 @@ import numpy as np
 from . import classify
 from ._kernels.pyramid import coarsen_kernel, level0_kernel, ray_bounds_kernel
 from ._kernels.raycast import cast_rays_kernel
+from ._kernels.support import compact_kernel, support_mask_separable_kernel
 from ._kernels.roi import cap_zone_kernel, roi_scale_kernel
 from ._kernels.voxel import (gradient_kernel, gradient_magnitude_kernel, lighting_table_kernel,
                              normal_codes_kernel, shade_kernel, shade_shadow_kernel, shade_table_kernel,
@@ -296,8 +298,8 @@ class Renderer:
                 codes = np.empty(visible[0].size, dtype=np.uint32)
                 normal_codes_kernel(normals, NORMAL_TABLE_RES, codes)
             # padding cells whose source voxel is shaded: copied after each shading pass
-            dst, src = border_pairs(vol.shape)
-            keep = np.isin(src, visible[1], assume_unique=False)
+            dst, src, plain = border_pairs(vol.shape)
+            keep = visible[2].reshape(-1)[plain] != 0
             return normals, base, codes, (dst[keep], src[keep])
 
         normals, base, codes, border = self._stage("surface", (okey, nc, classify.color_key(cls), quantized),
@@ -604,27 +606,33 @@ _NO_BOUNDS = (np.zeros(0, dtype=np.float32), np.zeros(0, dtype=np.float32))
 _PRECISION_PROTO = {"float32": np.zeros(1, np.float32), "float64": np.zeros(1, np.float64)}
 
 
-def support_voxels(alpha: np.ndarray) -> np.ndarray:
-    """Flat indices of the voxels whose color can be read: α > 0 or a neighbour's is.
+def support_voxels(alpha: np.ndarray):
+    """The voxels whose color can be read: α > 0 or a neighbour's is.
 
-    alpha: (nz, ny, nx) float32 view; returns two (m,) int64 arrays, the indices in the
-    volume and in the one-voxel-padded volume.  Only these are shaded
-    (the thesis shades non-empty voxels only, §2.3; their neighbours are needed too,
-    since trilinear interpolation reads all 8 corners of a cell).
+    alpha: (nz, ny, nx) float32 view.  Returns the voxels' flat indices in the
+    volume and in the one-voxel-padded volume ((m,) int64 each, increasing), and the
+    (nz, ny, nx) uint8 mask.  Only these are shaded (the thesis shades non-empty
+    voxels only, §2.3; their neighbours are needed too, since trilinear
+    interpolation reads all 8 corners of a cell).
     """
     mask = np.empty(alpha.shape, dtype=np.uint8)
-    support_mask_kernel(alpha, mask)
-    flat = np.flatnonzero(mask).astype(np.int64)
-    k, j, i = np.unravel_index(flat, alpha.shape)
-    ny, nx = alpha.shape[1] + 2, alpha.shape[2] + 2
-    return flat, ((k + 1) * ny + (j + 1)) * nx + (i + 1)
+    tmp = np.empty(alpha.shape, dtype=np.uint8)
+    support_mask_separable_kernel(alpha, tmp, mask)
+    per_slice = mask.reshape(mask.shape[0], -1).sum(axis=1, dtype=np.int64)
+    counts = np.concatenate([[0], np.cumsum(per_slice)]).astype(np.int64)
+    flat = np.empty(counts[-1], dtype=np.int64)
+    padded = np.empty(counts[-1], dtype=np.int64)
+    compact_kernel(mask, counts, flat, padded)
+    return flat, padded, mask
 
 
+@functools.lru_cache(maxsize=4)
 def border_pairs(shape):
-    """(dst, src) flat indices of the padded border of a (nz, ny, nx) volume.
+    """(dst, src, src_plain) flat indices of the padded border of a (nz, ny, nx) volume.
 
     ``padded.flat[dst] = padded.flat[src]`` does what :func:`pad_edges` does; ``src`` is
-    always an interior (real) voxel, so callers can keep only the pairs they need.
+    always an interior (real) voxel, whose index in the unpadded volume is
+    ``src_plain``, so callers can keep only the pairs they need.  Cached per shape.
     """
     nz, ny, nx = shape
     kk, jj, ii = np.meshgrid(np.arange(nz + 2), np.arange(ny + 2), np.arange(nx + 2), indexing="ij")
@@ -633,7 +641,11 @@ def border_pairs(shape):
     sk, sj, si = np.clip(k, 1, nz), np.clip(j, 1, ny), np.clip(i, 1, nx)
     dst = (k * (ny + 2) + j) * (nx + 2) + i
     src = (sk * (ny + 2) + sj) * (nx + 2) + si
-    return dst.astype(np.int64), src.astype(np.int64)
+    plain = ((sk - 1) * ny + sj - 1) * nx + si - 1
+    out = dst.astype(np.int64), src.astype(np.int64), plain.astype(np.int64)
+    for a in out:
+        a.setflags(write=False)
+    return out
 
 
 def pad_edges(padded: np.ndarray) -> None:
