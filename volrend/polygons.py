@@ -106,9 +106,12 @@ def sphere(center, radius, color=(1.0, 1.0, 1.0), opacity=1.0, resolution=32, na
 
 def cylinder(start, end, radius, color=(1.0, 1.0, 1.0), opacity=1.0, resolution=32, capped=True,
              name="cylinder") -> Mesh:
-    """A cylinder (e.g. a treatment beam) from ``start`` to ``end`` (world points)."""
-    import pyvista as pv
+    """A cylinder (e.g. a treatment beam) from ``start`` to ``end`` (world points).
 
+    The side is cut along the axis into segments about as long as the sides of its
+    ``resolution``-gon, so its triangles are well shaped (scan conversion then costs
+    what its area does).
+    """
     start = np.asarray(start, dtype=np.float64)
     end = np.asarray(end, dtype=np.float64)
     axis = end - start
@@ -117,9 +120,31 @@ def cylinder(start, end, radius, color=(1.0, 1.0, 1.0), opacity=1.0, resolution=
         raise SceneError("cylinder start and end coincide")
     if not radius > 0:
         raise SceneError(f"cylinder radius must be positive, got {radius!r}")
-    cyl = pv.Cylinder(center=tuple(0.5 * (start + end)), direction=tuple(axis / height), radius=float(radius),
-                      height=height, resolution=int(resolution), capping=bool(capped))
-    return mesh_from_polydata(cyl, color, opacity, name=name)
+    res = max(3, int(resolution))
+    a = axis / height
+    ref = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(a, ref)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(a, e1)
+    ang = 2 * np.pi * np.arange(res) / res
+    ring = float(radius) * (np.cos(ang)[:, None] * e1 + np.sin(ang)[:, None] * e2)  # (res, 3)
+    side = 2 * np.pi * float(radius) / res
+    nseg = max(1, int(np.ceil(height / side)))
+    ts = np.linspace(0.0, 1.0, nseg + 1)
+    verts = (start[None, None, :] + ts[:, None, None] * axis[None, None, :] + ring[None, :, :]).reshape(-1, 3)
+    k, j = np.meshgrid(np.arange(nseg), np.arange(res), indexing="ij")
+    v00 = k * res + j
+    v01 = k * res + (j + 1) % res
+    v10 = v00 + res
+    v11 = v01 + res
+    tris = [np.stack([v00, v01, v11], -1).reshape(-1, 3), np.stack([v00, v11, v10], -1).reshape(-1, 3)]
+    if capped:
+        for end_i, centre in ((0, start), (nseg, end)):
+            c = verts.shape[0]
+            verts = np.vstack([verts, centre[None, :]])
+            base = end_i * res
+            tris.append(np.stack([np.full(res, c), base + np.arange(res), base + (np.arange(res) + 1) % res], -1))
+    return Mesh(verts, np.concatenate(tris).astype(np.int64), color=color, opacity=opacity, name=name)
 
 
 def plane(center, normal, size, color=(1.0, 1.0, 1.0), opacity=1.0, texture=None, repeat=1.0, resolution=1,
@@ -508,9 +533,13 @@ class ScanGrid:
 def _surface_points(v_world, v_idx, spacing_world):
     """Points spread evenly over each triangle: centroids of a regular subdivision.
 
-    v_world, v_idx: (T, 3, 3) world and (unpadded) index vertices.  Returns points in
-    index space (P, 3), their area in world units (P,), and their triangle (P,).
+    A triangle gets ``n²`` points, ``n`` = its longest edge / ``spacing_world``: the cost
+    is proportional to area for well-shaped triangles (long thin ones cost more, which
+    is why :func:`cylinder` subdivides its sides).  v_world, v_idx: (T, 3, 3) world and
+    (unpadded) index vertices.  Returns points in index space (P, 3), the world area
+    each stands for (P,), and their triangle (P,).
     """
+    src = np.arange(v_world.shape[0])
     e = np.stack([v_world[:, 1] - v_world[:, 0], v_world[:, 2] - v_world[:, 1], v_world[:, 0] - v_world[:, 2]], 1)
     longest = np.linalg.norm(e, axis=2).max(axis=1)
     nsub = np.maximum(1, np.ceil(longest / spacing_world)).astype(np.int64)
@@ -528,7 +557,7 @@ def _surface_points(v_world, v_idx, spacing_world):
              + b2[None, :, None] * (v[:, None, 2] - v[:, None, 0]))
         pts.append(p.reshape(-1, 3))
         areas.append(np.repeat(area[sel] / (n * n), b1.size))
-        tris.append(np.repeat(sel, b1.size))
+        tris.append(np.repeat(src[sel], b1.size))
     return np.concatenate(pts), np.concatenate(areas), np.concatenate(tris)
 
 

@@ -330,6 +330,7 @@ def cast_hybrid_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bou
     inv_step = 1.0 / step
     half = 0.5 * step
     use_bounds = use_pyr and bounds_min.shape[0] == width * height
+    mfine = min(2, nlev - 1)  # the finest pyramid level consulted, as in cast_rays_kernel
     for b in nb.prange(nblocks):
         col = np.zeros(3)
         cg = np.zeros(3)
@@ -436,12 +437,14 @@ def cast_hybrid_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bou
                         ix = int(ox + t * dx)
                         iy = int(oy + t * dy)
                         iz = int(oz + t * dz)
+                        if m < mfine:
+                            m = mfine
                         cx = ix >> m
                         cy = iy >> m
                         cz = iz >> m
                         occ = pyr[poffs[m] + _brick_index(cz, cy, cx, pdims[m, 1], pdims[m, 2])]
                         n_cells += 1
-                        while occ != 0 and m > 0:
+                        while occ != 0 and m > mfine:
                             m -= 1
                             cx = ix >> m
                             cy = iy >> m
@@ -449,10 +452,6 @@ def cast_hybrid_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bou
                             occ = pyr[poffs[m] + _brick_index(cz, cy, cx, pdims[m, 1], pdims[m, 2])]
                             n_cells += 1
                         if occ == 0:
-                            if m == 0 and pyr[poffs[1] + _brick_index(cz >> 1, cy >> 1, cx >> 1, pdims[1, 1], pdims[1, 2])] != 0:
-                                n_cells += 1
-                                k += 1
-                                continue
                             while m + 1 < nlev:
                                 px2 = cx >> 1
                                 py2 = cy >> 1

@@ -231,3 +231,4 @@ def matte_color_kernel(alpha_padded, idx_padded, in_volume, alpha_g, color_g, ov
             else:
                 val = (av * cv + (1.0 - av) * ag * cg) / ac
             cf[p * nc + c] = min(1.0, val)
+
