@@ -30,7 +30,7 @@ SHADOWED = Shading(specular=0.0, lights=(Light(direction=(0.3, -0.5, 0.8), follo
 ROI = RegionOfInterest(box_min=(-1, -1, -1), box_max=(8, 8, 20), scale=0.0)
 PLANE = polygons.plane(center=tuple(VOL.center), normal=(0, 0, 1), size=12.0, color=(0.2, 0.4, 1.0), opacity=0.8)
 
-DATA_STAGES = {"gradient", "opacity_lut", "opacity", "visible_voxels", "surface"}
+DATA_STAGES = {"gradient", "normal_codes", "opacity_lut", "opacity", "visible_voxels", "surface"}
 
 
 def _scene(**kw):
@@ -70,8 +70,8 @@ CHANGES = [
     ("opacity blur on", {}, lambda s: s.replace(sampling=Sampling(opacity_blur=0.8)),
      {"opacity_blur", "visible_voxels", "surface", "color", "pyramid", "ray_bounds"}),
     ("supersample z on", {}, lambda s: s.replace(sampling=Sampling(supersample_z=2)),
-     {"supersample", "gradient", "opacity_lut", "opacity", "visible_voxels", "surface", "color", "pyramid",
-      "ray_bounds"}),
+     {"supersample", "gradient", "normal_codes", "opacity_lut", "opacity", "visible_voxels", "surface", "color",
+      "pyramid", "ray_bounds"}),
     ("epsilon", {}, lambda s: s.replace(sampling=Sampling(epsilon=0.0)), set()),
     ("interpolation, precision", {}, lambda s: s.replace(sampling=Sampling(interpolation="nearest",
                                                                            precision="float64")), set()),

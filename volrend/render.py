@@ -29,10 +29,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import classify
-from ._kernels.pyramid import coarsen_kernel, level0_kernel, ray_bounds_kernel
+from ._kernels.pyramid import coarsen_kernel, level0_kernel, ray_bounds_kernel, to_bricks_kernel
 from ._kernels.raycast import cast_rays_kernel
-from ._kernels.support import compact_kernel, support_mask_separable_kernel
-from ._kernels.roi import cap_zone_kernel, roi_scale_kernel
+from ._kernels.support import (compact_kernel, gather_surface_kernel, support_mask_separable_kernel,
+                               volume_normal_codes_kernel)
+from ._kernels.roi import cap_zone_kernel, roi_scale_kernel, roi_scale_list_kernel
 from ._kernels.voxel import (gradient_kernel, gradient_magnitude_kernel, lighting_table_kernel,
                              normal_codes_kernel, shade_kernel, shade_shadow_kernel, shade_table_kernel,
                              shade_table_shadow_kernel, support_mask_kernel,
@@ -221,7 +222,7 @@ class Renderer:
         roi = scene.roi
         if roi is not None:
             rkey = (okey, roi, nc)
-            alpha_render, cap = self._stage("roi", rkey, lambda: self._roi(roi, alpha, lut, cls, vrange, gray,
+            alpha_render, cap = self._stage("roi", rkey, lambda: self._roi(roi, alpha, visible, lut, cls, vrange, gray,
                                                                           scene.shading.quantized_normals), report)
             pkey = rkey
         else:
@@ -290,13 +291,16 @@ class Renderer:
 
         def compute_surface():
             clut, v0, vs = classify.build_color_lut(cls, vrange, self.lut_bins[0], gray=gray)
-            normals = np.empty((visible[0].size, 3), dtype=np.float32)
             base = np.empty((visible[0].size, nc), dtype=np.float32)
-            surface_attributes_kernel(vol.data, grad, visible[0], clut, v0, vs, normals, base)
-            codes = None
+            normals = codes = None
             if quantized:
+                # normal codes are data-only: one pass per volume, then a gather per window
+                codes_all = self._stage("normal_codes", vol.uid, lambda: self._normal_codes(grad), report)
                 codes = np.empty(visible[0].size, dtype=np.uint32)
-                normal_codes_kernel(normals, NORMAL_TABLE_RES, codes)
+                gather_surface_kernel(vol.data, codes_all, visible[0], clut, v0, vs, codes, base)
+            else:
+                normals = np.empty((visible[0].size, 3), dtype=np.float32)
+                surface_attributes_kernel(vol.data, grad, visible[0], clut, v0, vs, normals, base)
             # padding cells whose source voxel is shaded: copied after each shading pass
             dst, src, plain = border_pairs(vol.shape)
             keep = visible[2].reshape(-1)[plain] != 0
@@ -416,6 +420,12 @@ class Renderer:
         return table_d, table_s
 
     @staticmethod
+    def _normal_codes(grad):
+        codes = np.empty(grad.shape[:3], dtype=np.uint32)
+        volume_normal_codes_kernel(grad, NORMAL_TABLE_RES, codes)
+        return codes
+
+    @staticmethod
     def _shade_voxels(sh, light_dirs, lcol, halfways, n, n_int, normals, base, codes, idx_padded, beta, tables, out):
         """Shade listed voxels into ``out`` (eq. 2.1; eq. 5.5 when ``beta`` is given)."""
         nc = base.shape[1]
@@ -434,17 +444,24 @@ class Renderer:
                                 np.asarray(sh.ambient_color, dtype=np.float64), sh.ambient, sh.diffuse,
                                 sh.specular, n, n_int, beta, out)
 
-    def _roi(self, roi, alpha, lut, cls, vrange, gray, quantized):
+    def _roi(self, roi, alpha, visible, lut, cls, vrange, gray, quantized):
         """Opacities scaled by the region of interest, and the cap-off zone (§2.4)."""
         vol = self.volume
-        padded = np.empty(tuple(n + 2 for n in vol.shape), dtype=np.float32)
-        zone = np.empty(vol.shape, dtype=np.uint8)
         i2w = np.ascontiguousarray(vol.index_to_world_matrix()[:3])
         width = roi.transition * self.reference_spacing
         reach = 0.5 * width + 1.5 * max(vol.spacing)
         bmin, bmax = np.asarray(roi.box_min), np.asarray(roi.box_max)
-        roi_scale_kernel(alpha, i2w, bmin, bmax, width, roi.scale, roi.inside, reach,
-                         padded[1:-1, 1:-1, 1:-1], zone)
+        if roi.cap:
+            padded = np.empty(tuple(n + 2 for n in vol.shape), dtype=np.float32)
+            zone = np.empty(vol.shape, dtype=np.uint8)
+            roi_scale_kernel(alpha, i2w, bmin, bmax, width, roi.scale, roi.inside, reach,
+                             padded[1:-1, 1:-1, 1:-1], zone)
+        else:
+            # only voxels that can have α > 0 need scaling (α = 0 stays 0)
+            padded = np.empty(tuple(n + 2 for n in vol.shape), dtype=np.float32)
+            padded.fill(0.0)  # touch every page now, not in the pyramid pass
+            roi_scale_list_kernel(alpha, visible[0], visible[1], i2w, bmin, bmax, width, roi.scale, roi.inside,
+                                  padded.reshape(-1))
         cap = None
         if roi.cap:
             # the zone and one voxel around it: every voxel whose color a capped sample reads
@@ -694,19 +711,13 @@ def build_pyramid(alpha: np.ndarray):
         coarsen_kernel(lvl, nxt)  # eq. 3.1b
         levels.append(nxt)
         lvl = nxt
-    bricked = [_to_bricks(l) for l in levels]
-    bricks = np.array([b.shape[:3] for b in bricked], dtype=np.int64)
-    offs = np.concatenate([[0], np.cumsum([b.size for b in bricked])[:-1]]).astype(np.int64)
-    flat = np.concatenate([b.ravel() for b in bricked])
+    bricks = np.array([[(d + 3) // 4 for d in l.shape] for l in levels], dtype=np.int64)
+    sizes = bricks.prod(axis=1) * 64
+    offs = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+    flat = np.zeros(int(sizes.sum()), dtype=np.uint8)
+    for m, l in enumerate(levels):
+        to_bricks_kernel(l, bricks[m, 1], bricks[m, 2], flat[offs[m]:offs[m] + sizes[m]])
     return flat, bricks, offs, levels
-
-
-def _to_bricks(level: np.ndarray) -> np.ndarray:
-    """(Dz, Dy, Dx) → (Bz, By, Bx, 4, 4, 4) with zero padding, C order."""
-    b = [(d + 3) // 4 for d in level.shape]
-    padded = np.zeros(tuple(4 * v for v in b), dtype=np.uint8)
-    padded[:level.shape[0], :level.shape[1], :level.shape[2]] = level
-    return np.ascontiguousarray(padded.reshape(b[0], 4, b[1], 4, b[2], 4).transpose(0, 2, 4, 1, 3, 5))
 
 
 def pyramid_levels(pyramid, shape):

@@ -151,3 +151,19 @@ def ray_bounds_kernel(level, size, nbox, i2w, cam, width, height, dmin, dmax):
                             dmin[row + px] = near
                         if far > dmax[row + px]:
                             dmax[row + px] = far
+
+
+@nb.njit(parallel=True, cache=True)
+def to_bricks_kernel(level, bricks_y, bricks_x, out):
+    """Store a (Dz, Dy, Dx) level as 4x4x4 bricks in ``out`` (zero-filled by the caller).
+
+    out: (Bz * By * Bx * 64,) uint8; the cell (z, y, x) goes to brick
+    ((z >> 2) * By + (y >> 2)) * Bx + (x >> 2), offset ((z & 3) << 4) | ((y & 3) << 2) | (x & 3).
+    """
+    dz, dy, dx = level.shape
+    for zu in nb.prange(dz):
+        z = np.int64(zu)
+        for y in range(dy):
+            for x in range(dx):
+                out[((((z >> 2) * bricks_y + (y >> 2)) * bricks_x + (x >> 2)) << 6)
+                    | (((z & 3) << 4) | ((y & 3) << 2) | (x & 3))] = level[z, y, x]

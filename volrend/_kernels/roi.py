@@ -148,3 +148,30 @@ def _blend_diff(data, k, j, i, axis, n, i2w, bmin, bmax, width, scale, inside, f
         f_lo = _blended(data, k, j, lo, i2w, bmin, bmax, width, scale, inside, f_air) if lo != c else fc
         f_hi = _blended(data, k, j, hi, i2w, bmin, bmax, width, scale, inside, f_air) if hi != c else fc
     return (f_hi - f_lo) / (hi - lo)
+
+
+@nb.njit(parallel=True, cache=True)
+def roi_scale_list_kernel(alpha, voxels, voxels_padded, i2w, bmin, bmax, width, scale, inside, out):
+    """:func:`roi_scale_kernel` over a list of voxels (those that can have α > 0).
+
+    alpha: (nz, ny, nx) float32; voxels, voxels_padded: (m,) int64 flat indices in the
+    volume and in the one-voxel-padded output; out: padded volume, flattened (the
+    caller zero-fills it, since α = 0 stays 0 whatever the scale).
+    """
+    nz, ny, nx = alpha.shape
+    for q in nb.prange(voxels.shape[0]):
+        flat = voxels[q]
+        k = flat // (ny * nx)
+        rem = flat - k * (ny * nx)
+        j = rem // nx
+        i = rem - j * nx
+        x = i2w[0, 0] * i + i2w[0, 1] * j + i2w[0, 2] * k + i2w[0, 3]
+        y = i2w[1, 0] * i + i2w[1, 1] * j + i2w[1, 2] * k + i2w[1, 3]
+        z = i2w[2, 0] * i + i2w[2, 1] * j + i2w[2, 2] * k + i2w[2, 3]
+        w = region_weight(_box_distance(x, y, z, bmin, bmax), width)
+        if not inside:
+            w = 1.0 - w
+        a = alpha[k, j, i] * (1.0 + (scale - 1.0) * w)
+        if a > 1.0:
+            a = 1.0
+        out[voxels_padded[q]] = a

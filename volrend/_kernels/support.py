@@ -59,3 +59,60 @@ def compact_kernel(mask, counts, flat, padded):
                     flat[pos] = (k * ny + j) * nx + i
                     padded[pos] = ((k + 1) * (ny + 2) + j + 1) * (nx + 2) + i + 1
                     pos += 1
+
+
+@nb.njit(parallel=True, cache=True)
+def volume_normal_codes_kernel(grad, res, out):
+    """Octahedral normal code of every voxel's gradient direction (data-only).
+
+    grad: (nz, ny, nx, 3) float32; out: (nz, ny, nx) uint32; zero gradients get the
+    extra code ``res * res`` (ambient only, §2.2.1).
+    """
+    nz, ny, nx, _ = grad.shape
+    for ku in nb.prange(nz):
+        k = np.int64(ku)
+        for j in range(ny):
+            for i in range(nx):
+                x = np.float64(grad[k, j, i, 0])
+                y = np.float64(grad[k, j, i, 1])
+                z = np.float64(grad[k, j, i, 2])
+                s = abs(x) + abs(y) + abs(z)
+                if s == 0.0:
+                    out[k, j, i] = res * res
+                    continue
+                u = x / s
+                v = y / s
+                if z < 0.0:
+                    ou = (1.0 - abs(v)) * (1.0 if u >= 0.0 else -1.0)
+                    ov = (1.0 - abs(u)) * (1.0 if v >= 0.0 else -1.0)
+                    u = ou
+                    v = ov
+                iu = int((u + 1.0) * 0.5 * (res - 1) + 0.5)
+                iv = int((v + 1.0) * 0.5 * (res - 1) + 0.5)
+                out[k, j, i] = iv * res + iu
+
+
+@nb.njit(parallel=True, cache=True)
+def gather_surface_kernel(data, codes_all, voxels, color_lut, v0, v_scale, codes, base):
+    """Tissue colors by value and normal codes of the listed voxels.
+
+    data: (nz, ny, nx) float32; codes_all: (nz, ny, nx) uint32; voxels: (m,) int64;
+    color_lut: (nv, nc), row ``(f - v0) * v_scale``; codes: (m,) uint32 out;
+    base: (m, nc) float32 out.
+    """
+    nv, nc = color_lut.shape
+    df = data.reshape(-1)
+    cf = codes_all.reshape(-1)
+    for q in nb.prange(voxels.shape[0]):
+        flat = voxels[q]
+        codes[q] = cf[flat]
+        a = (np.float64(df[flat]) - v0) * v_scale
+        if a <= 0.0:
+            a = 0.0
+        if a >= nv - 1:
+            a = nv - 1.0
+        ia = min(int(a), nv - 2) if nv > 1 else 0
+        fa = a - ia
+        ia1 = min(ia + 1, nv - 1)
+        for c in range(nc):
+            base[q, c] = color_lut[ia, c] * (1.0 - fa) + color_lut[ia1, c] * fa
