@@ -31,7 +31,8 @@ import numpy as np
 from . import classify
 from ._kernels.pyramid import coarsen_kernel, level0_kernel, ray_bounds_kernel, to_bricks_kernel
 from ._kernels.raycast import cast_rays_kernel
-from ._kernels.support import (compact_kernel, gather_surface_kernel, support_mask_separable_kernel,
+from ._kernels.support import (compact_kernel, gather_surface_kernel, lut2d_lookup_padded_kernel,
+                               support_mask_separable_kernel,
                                volume_normal_codes_kernel)
 from ._kernels.roi import cap_zone_kernel, roi_scale_kernel, roi_scale_list_kernel
 from ._kernels.voxel import (gradient_kernel, gradient_magnitude_kernel, lighting_table_kernel,
@@ -198,7 +199,10 @@ class Renderer:
         def compute_opacity():
             table, v0, vs, gs = lut
             padded = np.empty(tuple(n + 2 for n in vol.shape), dtype=np.float32)
-            classify.lookup_opacity(vol.data, gmag, table, v0, vs, gs, out=padded[1:-1, 1:-1, 1:-1])
+            if table.shape[0] >= 2 and table.shape[1] >= 2:
+                lut2d_lookup_padded_kernel(vol.data, gmag, table, v0, vs, gs, padded)
+            else:
+                classify.lookup_opacity(vol.data, gmag, table, v0, vs, gs, out=padded[1:-1, 1:-1, 1:-1])
             pad_edges(padded)
             return padded
 

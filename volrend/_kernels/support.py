@@ -116,3 +116,46 @@ def gather_surface_kernel(data, codes_all, voxels, color_lut, v0, v_scale, codes
         ia1 = min(ia + 1, nv - 1)
         for c in range(nc):
             base[q, c] = color_lut[ia, c] * (1.0 - fa) + color_lut[ia1, c] * fa
+
+
+@nb.njit(parallel=True, cache=True, fastmath={"contract", "arcp", "nsz", "reassoc"})
+def lut2d_lookup_padded_kernel(data, gmag, lut, v0, v_scale, g_scale, out):
+    """Bilinear lookup of the (value, gradient magnitude) opacity table, eqs. 2.2–2.4.
+
+    Same as ``voxel.lut2d_lookup_kernel`` but writes the interior of a one-voxel
+    padded, C-contiguous ``out`` (nz + 2, ny + 2, nx + 2) directly, in float32.
+    data, gmag: (nz, ny, nx) float32 C-contiguous; lut: (nv, ng) float32 with
+    nv, ng >= 2.
+    """
+    nz, ny, nx = data.shape
+    nv, ng = lut.shape
+    amax = np.float32(nv - 1)
+    bmax = np.float32(ng - 1)
+    v0f = np.float32(v0)
+    vsf = np.float32(v_scale)
+    gsf = np.float32(g_scale)
+    one = np.float32(1.0)
+    zero = np.float32(0.0)
+    df = data.reshape(-1)
+    gf = gmag.reshape(-1)
+    lf = lut.reshape(-1)
+    of = out.reshape(-1)
+    for ku in nb.prange(nz):
+        k = np.int64(ku)
+        for j in range(ny):
+            src = (k * ny + j) * nx
+            dst = ((k + 1) * (ny + 2) + j + 1) * (nx + 2) + 1
+            for i in range(nx):
+                a = (df[src + i] - v0f) * vsf
+                b = gf[src + i] * gsf
+                a = min(max(a, zero), amax)
+                b = min(max(b, zero), bmax)
+                ia = min(int(a), nv - 2)
+                ib = min(int(b), ng - 2)
+                fa = a - np.float32(ia)
+                fb = b - np.float32(ib)
+                p = ia * ng + ib
+                lo = lf[p] + fb * (lf[p + 1] - lf[p])
+                hi = lf[p + ng] + fb * (lf[p + ng + 1] - lf[p + ng])
+                v = lo + fa * (hi - lo)
+                of[dst + i] = min(max(v, zero), one)
