@@ -260,6 +260,28 @@ class ViewerController:
         self.last_stats = dict(img.stats, stage=stage, frame_ms=1e3 * (time.perf_counter() - t),
                                level=self.level, width=self.width)
 
+    PATIENT_MODALITIES = ("CT", "MR", "PT", "NM", "US", "CR", "DX", "XA")
+
+    def orientation_labels(self):
+        """Patient directions at the image edges, as radiology viewers show them.
+
+        World coordinates are patient LPS (x toward the patient's left, y posterior,
+        z superior).  Returns ``{"left", "right", "top", "bottom"}`` → letters such as
+        ``"R"`` or ``"LP"`` (obliques: the components above 30 % of the direction,
+        largest first), or None when the volume is not in a patient frame.
+        """
+        if self.volume.modality.upper() not in self.PATIENT_MODALITIES:
+            return None
+        _, right, up = self.camera.basis()
+
+        def letters(v):
+            names = (("L", "R"), ("P", "A"), ("S", "I"))
+            order = np.argsort(-np.abs(v))
+            out = [names[a][0 if v[a] > 0 else 1] for a in order if abs(v[a]) > 0.3 * np.abs(v).max()]
+            return "".join(out[:2])
+
+        return {"right": letters(right), "left": letters(-right), "top": letters(up), "bottom": letters(-up)}
+
     def status_line(self) -> str:
         """One line for the window: stage, frame time, window, ROI."""
         s = self.last_stats

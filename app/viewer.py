@@ -134,9 +134,16 @@ class Viewer:
         self._update_status()
 
     def _update_status(self):
-        if self.widgets:
-            self.plotter.add_text(self.c.status_line(), position="upper_left", font_size=8, color="white",
-                                  name="status")
+        if not self.widgets:
+            return
+        self.plotter.add_text(self.c.status_line(), position="upper_left", font_size=8, color="white",
+                              name="status")
+        labels = self.c.orientation_labels()
+        if labels is not None:
+            for edge, key in (("left_edge", "left"), ("right_edge", "right"), ("upper_edge", "top"),
+                              ("lower_edge", "bottom")):
+                self.plotter.add_text(labels[key], position=edge, font_size=10, color="yellow",
+                                      name=f"orient_{key}")
 
     def _add_keys(self):
         p, c = self.plotter, self.c

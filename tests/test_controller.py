@@ -117,3 +117,16 @@ def test_histogram_preset_for_unknown_data():
     values = [t.value for t in p.classification.tissues]
     assert values == sorted(values) and vol.value_range[0] <= values[0] < values[-1] <= vol.value_range[1]
     assert histogram_preset(Volume(np.full((3, 3, 3), 5.0))).classification.window[1] > 0
+
+
+def test_orientation_labels_follow_the_camera(ctl):
+    # default view: from the patient's front (camera on -y looking +y, up +z)
+    labels = ctl.orientation_labels()
+    assert labels == {"right": "L", "left": "R", "top": "S", "bottom": "I"}
+    ctl.set_camera(ctl.camera.azimuth(90))
+    labels = ctl.orientation_labels()
+    assert {labels["left"], labels["right"]} == {"A", "P"} and labels["top"] == "S"
+    ctl.set_camera(ctl.camera.azimuth(-45))
+    assert len(ctl.orientation_labels()["right"]) == 2  # an oblique view: two letters
+    em = ViewerController(Volume(np.zeros((4, 4, 4)), modality="EM"), size=(8, 8))
+    assert em.orientation_labels() is None
