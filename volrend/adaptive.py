@@ -155,8 +155,10 @@ def as_schedule(steps: Iterable) -> tuple:
 # under 2% of full scale).  wmin sets the error floor (every square of wmin pixels is
 # interpolated), eps matters little once wmin = 4.  Later frames: each roughly doubles the
 # time spent so far and at least halves the RMSE; the last casts the remaining rays.
+# Re-measured after the faster ch. 3 kernel (full CT frame 97 -> 75 ms): (16, 4, 0.03) went
+# to 20-26% of a full frame, (16, 4, 0.06) takes 16% at RMSE 1.96% (sweep of 2026-12-13).
 _SCHEDULE_256 = ((8, 4, 0.03), (4, 2, 0.03), (2, 1, 0.02), (1, 1, 0.0))
-_SCHEDULE_512 = ((16, 4, 0.03), (8, 2, 0.03), (4, 1, 0.02), (1, 1, 0.0))
+_SCHEDULE_512 = ((16, 4, 0.06), (8, 2, 0.03), (4, 1, 0.02), (1, 1, 0.0))
 
 
 def default_schedule(width: int, height: int) -> tuple:
