@@ -24,7 +24,7 @@ import math
 import numba as nb
 import numpy as np
 
-from .raycast import _brick_index, _cell_exit, _slab
+from .raycast import _slab, pyramid_skip
 
 MAX_HITS = 64  # ray-polygon intersections kept per ray (the nearest)
 _FAST = {"contract", "arcp", "nsz", "reassoc"}
@@ -437,43 +437,10 @@ def cast_hybrid_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bou
                         ix = int(ox + t * dx)
                         iy = int(oy + t * dy)
                         iz = int(oz + t * dz)
-                        if m < mfine:
-                            m = mfine
-                        cx = ix >> m
-                        cy = iy >> m
-                        cz = iz >> m
-                        occ = pyr[poffs[m] + _brick_index(cz, cy, cx, pdims[m, 1], pdims[m, 2])]
-                        n_cells += 1
-                        while occ != 0 and m > mfine:
-                            m -= 1
-                            cx = ix >> m
-                            cy = iy >> m
-                            cz = iz >> m
-                            occ = pyr[poffs[m] + _brick_index(cz, cy, cx, pdims[m, 1], pdims[m, 2])]
-                            n_cells += 1
-                        if occ == 0:
-                            while m + 1 < nlev:
-                                px2 = cx >> 1
-                                py2 = cy >> 1
-                                pz2 = cz >> 1
-                                n_cells += 1
-                                if pyr[poffs[m + 1] + _brick_index(pz2, py2, px2, pdims[m + 1, 1], pdims[m + 1, 2])] != 0:
-                                    break
-                                m += 1
-                                cx = px2
-                                cy = py2
-                                cz = pz2
-                            size = 1 << m
-                            te = _cell_exit(ox, dx, inv_dx, cx * size, (cx + 1) * size)
-                            ty = _cell_exit(oy, dy, inv_dy, cy * size, (cy + 1) * size)
-                            if ty < te:
-                                te = ty
-                            tz = _cell_exit(oz, dz, inv_dz, cz * size, (cz + 1) * size)
-                            if tz < te:
-                                te = tz
-                            kn = int(math.ceil(te * inv_step))
-                            if kn <= k:
-                                kn = k + 1
+                        kn, m, visited = pyramid_skip(pyr, pdims, poffs, nlev, mfine, m, ix, iy, iz, ox, oy, oz,
+                                                      dx, dy, dz, inv_dx, inv_dy, inv_dz, inv_step, k)
+                        n_cells += visited
+                        if kn != k:
                             k = kn
                             continue
                     sx = ox + t * dx

@@ -67,6 +67,61 @@ def _cell_exit(o, d, inv_d, lo, hi):
     return np.inf
 
 
+@nb.njit(cache=True, inline="always")
+def pyramid_skip(pyr, pdims, poffs, nlev, mfine, m, ix, iy, iz, ox, oy, oz, dx, dy, dz,
+                 inv_dx, inv_dy, inv_dz, inv_step, k):
+    """One step of hierarchical enumeration (§3.2.1) for the sample ``k`` in voxel cell
+    (ix, iy, iz) (padded coordinates: level-0 cell c spans [c, c + 1]).
+
+    Starting from level ``m`` (the ray's current level, at least ``mfine``), descend
+    while the cell is occupied, else climb while the parent is empty.  Returns
+    ``(k_next, m, cells_visited)``: ``k_next == k`` when the sample's cell is occupied
+    (draw it), else the first lattice index past the exit of the largest empty cell
+    holding the sample.  Shared by the volume and hybrid ray casters so both walk
+    the pyramid identically.
+    """
+    visited = 0
+    if m < mfine:
+        m = mfine
+    cx = ix >> m
+    cy = iy >> m
+    cz = iz >> m
+    occ = pyr[poffs[m] + _brick_index(cz, cy, cx, pdims[m, 1], pdims[m, 2])]
+    visited += 1
+    while occ != 0 and m > mfine:
+        m -= 1
+        cx = ix >> m
+        cy = iy >> m
+        cz = iz >> m
+        occ = pyr[poffs[m] + _brick_index(cz, cy, cx, pdims[m, 1], pdims[m, 2])]
+        visited += 1
+    if occ != 0:
+        return k, m, visited
+    while m + 1 < nlev:
+        px2 = cx >> 1
+        py2 = cy >> 1
+        pz2 = cz >> 1
+        visited += 1
+        if pyr[poffs[m + 1] + _brick_index(pz2, py2, px2, pdims[m + 1, 1], pdims[m + 1, 2])] != 0:
+            break
+        m += 1
+        cx = px2
+        cy = py2
+        cz = pz2
+    size = 1 << m
+    te = _cell_exit(ox, dx, inv_dx, cx * size, (cx + 1) * size)
+    ty = _cell_exit(oy, dy, inv_dy, cy * size, (cy + 1) * size)
+    if ty < te:
+        te = ty
+    tz = _cell_exit(oz, dz, inv_dz, cz * size, (cz + 1) * size)
+    if tz < te:
+        te = tz
+    kn = int(math.ceil(te * inv_step))
+    if kn <= k:
+        kn = k + 1
+    return kn, m, visited
+
+
 _FAST = {"contract", "arcp", "nsz", "reassoc"}  # no nnan/ninf: the kernel compares with inf
 
 
@@ -241,44 +296,10 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bound
                     iy = int(sy)
                     iz = int(sz)
                     if use_pyr:
-                        # level-0 cell c spans padded coordinates [c, c + 1]
-                        if m < mfine:
-                            m = mfine
-                        cx = ix >> m
-                        cy = iy >> m
-                        cz = iz >> m
-                        occ = pyr[poffs[m] + _brick_index(cz, cy, cx, pdims[m, 1], pdims[m, 2])]
-                        n_cells += 1
-                        while occ != 0 and m > mfine:
-                            m -= 1
-                            cx = ix >> m
-                            cy = iy >> m
-                            cz = iz >> m
-                            occ = pyr[poffs[m] + _brick_index(cz, cy, cx, pdims[m, 1], pdims[m, 2])]
-                            n_cells += 1
-                        if occ == 0:
-                            while m + 1 < nlev:
-                                px2 = cx >> 1
-                                py2 = cy >> 1
-                                pz2 = cz >> 1
-                                n_cells += 1
-                                if pyr[poffs[m + 1] + _brick_index(pz2, py2, px2, pdims[m + 1, 1], pdims[m + 1, 2])] != 0:
-                                    break
-                                m += 1
-                                cx = px2
-                                cy = py2
-                                cz = pz2
-                            size = 1 << m
-                            te = _cell_exit(ox, dx, inv_dx, cx * size, (cx + 1) * size)
-                            ty = _cell_exit(oy, dy, inv_dy, cy * size, (cy + 1) * size)
-                            if ty < te:
-                                te = ty
-                            tz = _cell_exit(oz, dz, inv_dz, cz * size, (cz + 1) * size)
-                            if tz < te:
-                                te = tz
-                            kn = int(math.ceil(te * inv_step))
-                            if kn <= k:
-                                kn = k + 1
+                        kn, m, visited = pyramid_skip(pyr, pdims, poffs, nlev, mfine, m, ix, iy, iz, ox, oy, oz,
+                                                      dx, dy, dz, inv_dx, inv_dy, inv_dz, inv_step, k)
+                        n_cells += visited
+                        if kn != k:
                             k = kn
                             continue
                     n_drawn += 1
