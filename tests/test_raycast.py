@@ -217,3 +217,15 @@ def test_depth_cue_darkens_the_far_side():
     # camera moves do not recompute colors when nothing is view dependent
     st_ = r.render(base.replace(camera=cam.azimuth(10))).stats["stages"]
     assert st_["color"] == "reused"
+
+
+def test_pixel_order_is_a_permutation_with_coherent_runs():
+    from volrend.render import interleave_blocks, tile_order
+    for w, h in [(512, 512), (37, 23), (1, 1), (200, 3)]:
+        order = interleave_blocks(tile_order(w, h), 64)
+        assert np.array_equal(np.sort(order), np.arange(w * h))
+    base = tile_order(64, 64)
+    mixed = interleave_blocks(base, 64)
+    assert not np.array_equal(base, mixed)
+    runs = {tuple(run) for run in mixed[:64 * (base.size // 64)].reshape(-1, 64)}
+    assert runs == {tuple(run) for run in base.reshape(-1, 64)}  # whole runs moved, none split

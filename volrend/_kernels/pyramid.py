@@ -55,102 +55,117 @@ def coarsen_kernel(child, out):
                 out[z, y, x] = v
 
 
-@nb.njit(cache=True)
-def ray_bounds_kernel(level, size, nbox, i2w, cam, width, height, dmin, dmax):
-    """Per-pixel depth range of the occupied cells of one pyramid level.
+@nb.njit(parallel=True, cache=True)
+def project_cells_kernel(cells, size, nbox, i2w, cam, width, height, rects, depths):
+    """Screen rectangle and depth range of each occupied cell of one pyramid level.
 
-    Each occupied cell's box (padded index coordinates [c·size, (c+1)·size], clipped
-    to the volume [0.5, n + 0.5]) is projected; every pixel centre its bounding
-    rectangle covers gets the box's nearest and farthest perpendicular depth.  Rays
-    may start at ``dmin`` and stop at ``dmax`` (divided by the cosine of their angle
-    with the view axis) without missing a sample with α > 0.
-
-    level: (Dz, Dy, Dx) uint8; size: cell side in voxels (2^m); nbox: (3,) float64 the
-    box's upper corner (n + 0.5) in x, y, z; i2w: (3, 4) padded index → world;
-    cam: (15,) as for the ray caster; dmin, dmax: (height * width,) float32, filled
-    with +inf / -inf by the caller.
+    cells: (m, 3) int64 (cz, cy, cx); each cell's box (padded index coordinates
+    [c·size, (c+1)·size], clipped to the volume [0.5, n + 0.5]) is projected with the
+    ray caster's camera ``cam`` (15,); nbox: (3,) the box's upper corner (n + 0.5) in
+    x, y, z; i2w: (3, 4) padded index → world.  rects: (m, 4) int64 out, the pixel
+    rectangle x0, x1, y0, y1 (inclusive, widened by a pixel; x0 > x1 when the cell
+    is behind the camera or empty); depths: (m, 2) float64 out, nearest and farthest
+    perpendicular depth of the box.
     """
-    dz_n, dy_n, dx_n = level.shape
     persp = cam[14] > 0.5
     hw = cam[12]
     hh = cam[13]
-    corner = np.empty(3)
-    for cz in range(dz_n):
-        for cy in range(dy_n):
-            for cx in range(dx_n):
-                if level[cz, cy, cx] == 0:
+    for q in nb.prange(cells.shape[0]):
+        cz = cells[q, 0]
+        cy = cells[q, 1]
+        cx = cells[q, 2]
+        lo_x = max(cx * size, 0.5)
+        hi_x = min((cx + 1) * size, nbox[0])
+        lo_y = max(cy * size, 0.5)
+        hi_y = min((cy + 1) * size, nbox[1])
+        lo_z = max(cz * size, 0.5)
+        hi_z = min((cz + 1) * size, nbox[2])
+        rects[q, 0] = 1
+        rects[q, 1] = 0
+        rects[q, 2] = 1
+        rects[q, 3] = 0
+        if lo_x > hi_x or lo_y > hi_y or lo_z > hi_z:
+            continue
+        umin = np.inf
+        umax = -np.inf
+        vmin = np.inf
+        vmax = -np.inf
+        near = np.inf
+        far = -np.inf
+        behind = False
+        for corner in range(8):
+            px_ = hi_x if corner & 1 else lo_x
+            py_ = hi_y if corner & 2 else lo_y
+            pz_ = hi_z if corner & 4 else lo_z
+            wx = i2w[0, 0] * px_ + i2w[0, 1] * py_ + i2w[0, 2] * pz_ + i2w[0, 3] - cam[0]
+            wy = i2w[1, 0] * px_ + i2w[1, 1] * py_ + i2w[1, 2] * pz_ + i2w[1, 3] - cam[1]
+            wz = i2w[2, 0] * px_ + i2w[2, 1] * py_ + i2w[2, 2] * pz_ + i2w[2, 3] - cam[2]
+            d = wx * cam[3] + wy * cam[4] + wz * cam[5]
+            xr = wx * cam[6] + wy * cam[7] + wz * cam[8]
+            yu = wx * cam[9] + wy * cam[10] + wz * cam[11]
+            near = min(near, d)
+            far = max(far, d)
+            if persp:
+                if d <= 1e-9:
+                    behind = True
                     continue
-                lo_x = max(cx * size, 0.5)
-                hi_x = min((cx + 1) * size, nbox[0])
-                lo_y = max(cy * size, 0.5)
-                hi_y = min((cy + 1) * size, nbox[1])
-                lo_z = max(cz * size, 0.5)
-                hi_z = min((cz + 1) * size, nbox[2])
-                if lo_x > hi_x or lo_y > hi_y or lo_z > hi_z:
-                    continue
-                umin = np.inf
-                umax = -np.inf
-                vmin = np.inf
-                vmax = -np.inf
-                near = np.inf
-                far = -np.inf
-                behind = False
-                for q in range(8):
-                    corner[0] = hi_x if q & 1 else lo_x
-                    corner[1] = hi_y if q & 2 else lo_y
-                    corner[2] = hi_z if q & 4 else lo_z
-                    wx = i2w[0, 0] * corner[0] + i2w[0, 1] * corner[1] + i2w[0, 2] * corner[2] + i2w[0, 3] - cam[0]
-                    wy = i2w[1, 0] * corner[0] + i2w[1, 1] * corner[1] + i2w[1, 2] * corner[2] + i2w[1, 3] - cam[1]
-                    wz = i2w[2, 0] * corner[0] + i2w[2, 1] * corner[1] + i2w[2, 2] * corner[2] + i2w[2, 3] - cam[2]
-                    d = wx * cam[3] + wy * cam[4] + wz * cam[5]
-                    xr = wx * cam[6] + wy * cam[7] + wz * cam[8]
-                    yu = wx * cam[9] + wy * cam[10] + wz * cam[11]
-                    if d < near:
-                        near = d
-                    if d > far:
-                        far = d
-                    if persp:
-                        if d <= 1e-9:
-                            behind = True
-                            continue
-                        xr /= d
-                        yu /= d
-                    u = xr / hw
-                    v = yu / hh
-                    if u < umin:
-                        umin = u
-                    if u > umax:
-                        umax = u
-                    if v < vmin:
-                        vmin = v
-                    if v > vmax:
-                        vmax = v
-                if far < 0.0:
-                    continue
-                if behind:
-                    # the cell straddles the eye plane: it may cover any pixel
-                    x0, x1, y0, y1 = 0, width - 1, 0, height - 1
-                else:
-                    # pixel centre px has u = (px + 0.5) / width * 2 - 1; v grows upward
-                    x0 = int(np.floor((umin + 1.0) * 0.5 * width - 0.5)) - 1
-                    x1 = int(np.ceil((umax + 1.0) * 0.5 * width - 0.5)) + 1
-                    y0 = int(np.floor((1.0 - vmax) * 0.5 * height - 0.5)) - 1
-                    y1 = int(np.ceil((1.0 - vmin) * 0.5 * height - 0.5)) + 1
-                    if x0 < 0:
-                        x0 = 0
-                    if y0 < 0:
-                        y0 = 0
-                    if x1 > width - 1:
-                        x1 = width - 1
-                    if y1 > height - 1:
-                        y1 = height - 1
-                for py in range(y0, y1 + 1):
-                    row = py * width
-                    for px in range(x0, x1 + 1):
-                        if near < dmin[row + px]:
-                            dmin[row + px] = near
-                        if far > dmax[row + px]:
-                            dmax[row + px] = far
+                xr /= d
+                yu /= d
+            u = xr / hw
+            v = yu / hh
+            umin = min(umin, u)
+            umax = max(umax, u)
+            vmin = min(vmin, v)
+            vmax = max(vmax, v)
+        if far < 0.0:
+            continue
+        depths[q, 0] = near
+        depths[q, 1] = far
+        if behind:
+            # the cell straddles the eye plane: it may cover any pixel
+            rects[q, 0] = 0
+            rects[q, 1] = width - 1
+            rects[q, 2] = 0
+            rects[q, 3] = height - 1
+            continue
+        # pixel centre px has u = (px + 0.5) / width * 2 - 1; v grows upward
+        rects[q, 0] = max(int(np.floor((umin + 1.0) * 0.5 * width - 0.5)) - 1, 0)
+        rects[q, 1] = min(int(np.ceil((umax + 1.0) * 0.5 * width - 0.5)) + 1, width - 1)
+        rects[q, 2] = max(int(np.floor((1.0 - vmax) * 0.5 * height - 0.5)) - 1, 0)
+        rects[q, 3] = min(int(np.ceil((1.0 - vmin) * 0.5 * height - 0.5)) + 1, height - 1)
+
+
+@nb.njit(parallel=True, cache=True)
+def rasterize_bounds_kernel(rects, depths, width, height, bands, dmin, dmax):
+    """Per-pixel depth range of the occupied cells (the ray bounds), band by band.
+
+    Every pixel centre inside a cell's rectangle gets the cell's nearest and farthest
+    depth; rays may start at ``dmin`` and stop at ``dmax`` (divided by the cosine of
+    their angle with the view axis) without missing a sample with α > 0.  Parallel over
+    ``bands`` horizontal bands of rows, so no two threads write one pixel.
+    rects: (m, 4) int64, depths: (m, 2) float64 from :func:`project_cells_kernel`;
+    dmin, dmax: (height * width,) float32, pre-filled with +inf / -inf.
+    """
+    rows = (height + bands - 1) // bands
+    for b in nb.prange(bands):
+        r0 = b * rows
+        r1 = min(height - 1, r0 + rows - 1)
+        for q in range(rects.shape[0]):
+            x0 = rects[q, 0]
+            x1 = rects[q, 1]
+            y0 = max(rects[q, 2], r0)
+            y1 = min(rects[q, 3], r1)
+            if x0 > x1 or y0 > y1:
+                continue
+            near = np.float32(depths[q, 0])
+            far = np.float32(depths[q, 1])
+            for py in range(y0, y1 + 1):
+                row = py * width
+                for px in range(x0, x1 + 1):
+                    if near < dmin[row + px]:
+                        dmin[row + px] = near
+                    if far > dmax[row + px]:
+                        dmax[row + px] = far
 
 
 @nb.njit(parallel=True, cache=True)

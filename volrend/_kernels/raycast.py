@@ -151,7 +151,7 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bound
         Hierarchical enumeration on (True) or brute force (False).
     bounds_min, bounds_max : (height * width,) float32
         Per-pixel perpendicular depth range of the occupied coarse cells (from
-        ``ray_bounds_kernel``), used with ``use_pyr`` only; ``inf``/``-inf`` where a
+        ``rasterize_bounds_kernel``), used with ``use_pyr`` only; ``inf``/``-inf`` where a
         pixel sees no occupied cell.  Empty arrays: no bounds.
     cam : (15,) float64
         Eye/plane position (3), forward (3), right (3), up (3), half width, half height
@@ -227,6 +227,16 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bound
         col = np.zeros(3, fp.dtype)
         for r in range(b * block, min(npix, (b + 1) * block)):
             pix = pixels[r]
+            if use_bounds and bounds_min[pix] == np.inf:
+                # no occupied cell projects onto this pixel: background, no ray
+                for c in range(3):
+                    out_rgba[r, c] = bg[c]
+                out_rgba[r, 3] = 0.0
+                out_depth[r] = np.inf
+                out_counts[r, 0] = 0
+                out_counts[r, 1] = 0
+                out_counts[r, 2] = 0
+                continue
             py = pix // width
             px = pix - py * width
             u = ((px + 0.5) / width) * 2.0 - 1.0
