@@ -400,3 +400,25 @@ def test_cli_progressive_and_ray_mask(tmp_path, sphere):
         main(["render", str(path), "-o", str(one), "--adaptive", "8,16,0.1", "--quiet"])
     assert exc.value.code == 2
     assert main(["render", str(path), "-o", str(one), "--ray-mask", str(mask), "--quiet"]) == 2
+
+
+def test_progressive_runs_reuse_the_sampler_buffers(sphere):
+    from volrend.adaptive import progressive
+    from volrend.render import Renderer
+
+    r = Renderer(sphere)
+    a, b = _scene(sphere), _scene(sphere, azimuth=70.0)
+    frames_a = list(progressive(r, a))
+    spare = r._spare_sampler
+    assert spare is not None
+    # a run abandoned half-way also hands its buffers back
+    gen = progressive(r, b)
+    next(gen)
+    assert getattr(r, "_spare_sampler", None) is None  # in use by the live run
+    gen.close()
+    assert r._spare_sampler is spare
+    frames_b = list(progressive(r, b))
+    assert r._spare_sampler is spare
+    np.testing.assert_array_equal(frames_b[-1].rgba, r.render(b).rgba)
+    # frames already yielded are copies: the later runs did not touch them
+    np.testing.assert_array_equal(frames_a[-1].rgba, r.render(a).rgba)

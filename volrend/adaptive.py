@@ -514,8 +514,17 @@ def progressive(renderer: Renderer, scene: Scene, schedule=None, *, cancel: Call
     steps = as_schedule(schedule) if schedule is not None else default_schedule(*scene.image_size)
     if cancel is not None and cancel():
         return
-    sampler = AdaptiveSampler(renderer, scene, prepared)
-    yield from sampler.refine(steps, cancel=cancel)
+    # Reuse the image buffers of an earlier, finished run on this renderer: frames are
+    # yielded as copies, so a finished sampler is free; a run still going keeps its own.
+    sampler = renderer.__dict__.pop("_spare_sampler", None)
+    if sampler is None:
+        sampler = AdaptiveSampler(renderer, scene, prepared)
+    else:
+        sampler.reset(scene, prepared)
+    try:
+        yield from sampler.refine(steps, cancel=cancel)
+    finally:
+        renderer._spare_sampler = sampler
 
 
 # --------------------------------------------------------------------------- helpers

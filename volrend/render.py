@@ -108,6 +108,13 @@ class Renderer:
     lut_bins : (int, int)
         Resolution of the opacity table over (value, gradient magnitude).
 
+    Notes
+    -----
+    A renderer holds one set of stage buffers, reused from scene to scene: the dict
+    :meth:`prepare` returns is valid until the next ``prepare`` or ``render`` for a
+    different scene.  Render interleaved scenes (two views at once) with one renderer
+    each.
+
     Examples
     --------
     >>> r = Renderer(volume)                       # doctest: +SKIP
