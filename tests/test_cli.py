@@ -111,3 +111,14 @@ def test_failed_write_leaves_nothing_behind(tmp_path, npz, monkeypatch):
     with pytest.raises(OSError):
         main(["render", str(npz), "-o", str(tmp_path / "x.png"), "--size", "8x8", "--quiet"])
     assert list(tmp_path.iterdir()) == [npz]
+
+
+def test_outputs_get_the_usual_file_mode(tmp_path, npz):
+    import os
+    out = tmp_path / "m.png"
+    old = os.umask(0o022)
+    try:
+        assert main(["render", str(npz), "-o", str(out), "--size", "8x8", "--quiet"]) == 0
+    finally:
+        os.umask(old)
+    assert (out.stat().st_mode & 0o777) == 0o644
