@@ -578,6 +578,12 @@ class Renderer:
             rgba, depth, counts4, _, _ = cast_hybrid(self, scene, prepared, xy, pixels)
             return rgba, depth, np.ascontiguousarray(counts4[:, :3])
         n = pixels.shape[0]
+        regroup = None
+        if BLOCK * 3 <= n < (w * h) // 4:
+            # a sparse batch (adaptive sampling) comes in image order: deal its blocks out
+            # strided, as for full frames, so each thread gets rays from all over the image
+            regroup = interleave_blocks(np.arange(n, dtype=np.int64), BLOCK)
+            pixels = np.ascontiguousarray(pixels[regroup])
         rgba = np.empty((n, 4), dtype=np.float32)
         depth = np.empty(n, dtype=np.float32)
         counts = np.empty((n, 3), dtype=np.int32)
@@ -594,6 +600,10 @@ class Renderer:
                          np.asarray(scene.background, dtype=np.float64), cue,
                          rgba, depth, counts, BLOCK, scene.sampling.interpolation == "nearest",
                          _PRECISION_PROTO[scene.sampling.precision])
+        if regroup is not None:
+            back = np.empty_like(regroup)
+            back[regroup] = np.arange(n)
+            return rgba[back], depth[back], counts[back]
         return rgba, depth, counts
 
     def depth_cue_parameters(self, scene: Scene) -> np.ndarray:
