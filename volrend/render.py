@@ -149,6 +149,45 @@ class Renderer:
         report.setdefault("_times", {})[name] = 1e3 * (time.perf_counter() - t)
         return value
 
+    def _reusable(self, name, shape, dtype, part=None):
+        """The stale array of stage ``name`` to overwrite (its key just changed), or a new one.
+
+        Reusing a stage's buffer avoids faulting in fresh pages on every parameter
+        change (a window drag rebuilds the opacities each event); the renderer's buffers
+        are only valid until the next ``prepare`` for a different scene anyway.
+        ``part`` picks an element when the stage's value is a tuple.
+        """
+        old = self._vals.get(name)
+        if old is not None and part is not None:
+            old = old[part] if isinstance(old, tuple) and len(old) > part else None
+        if shape is None:
+            return old
+        if isinstance(old, np.ndarray) and old.shape == shape and old.dtype == dtype:
+            return old
+        return np.empty(shape, dtype=dtype)
+
+    def _grow(self, name, n, dtype, columns=None):
+        """A view of ``n`` rows of a persistent buffer that only ever grows.
+
+        Per-voxel lists change length with every window move; carving them out of one
+        buffer per list spares the page faults of a fresh allocation each time.  The
+        view is overwritten the next time the same list is built.
+        """
+        key = "_grow_" + name
+        buf = self._vals.get(key)
+        shape_tail = () if columns is None else (columns,)
+        if buf is None or buf.shape[0] < n or buf.dtype != dtype or buf.shape[1:] != shape_tail:
+            buf = np.empty((max(n, int(1.25 * n)),) + shape_tail, dtype=dtype)
+            self._vals[key] = buf
+        return buf[:n]
+
+    def _scratch(self, shape):
+        buf = self._vals.get("_scratch_u8")
+        if buf is None or buf.shape != shape:
+            buf = np.empty(shape, dtype=np.uint8)
+            self._vals["_scratch_u8"] = buf
+        return buf
+
     def invalidate(self, name=None):
         """Forget one cached stage (or all when ``name`` is None)."""
         if name is None:
@@ -220,7 +259,7 @@ class Renderer:
 
         def compute_opacity():
             table, v0, vs, gs = lut
-            padded = np.empty(tuple(n + 2 for n in vol.shape), dtype=np.float32)
+            padded = self._reusable("opacity", tuple(n + 2 for n in vol.shape), np.float32)
             if table.shape[0] >= 2 and table.shape[1] >= 2:
                 lut2d_lookup_padded_kernel(vol.data, gmag, table, v0, vs, gs, padded)
             else:
@@ -243,7 +282,9 @@ class Renderer:
         else:
             report["opacity_blur"] = "skipped"
         alpha = alpha_padded[1:-1, 1:-1, 1:-1]
-        visible = self._stage("visible_voxels", okey, lambda: support_voxels(alpha), report)
+        visible = self._stage("visible_voxels", okey, lambda: support_voxels(
+            alpha, self._reusable("visible_voxels", None, None, part=2), self._scratch(alpha.shape),
+            lambda name, m: self._grow(name, m, np.int64)), report)
 
         roi = scene.roi
         if roi is not None:
@@ -279,7 +320,8 @@ class Renderer:
 
         w, h = scene.image_size
         if scene.sampling.method == "pyramid":
-            pyramid = self._stage("pyramid", pkey, lambda: build_pyramid(alpha_render[1:-1, 1:-1, 1:-1]), report)
+            pyramid = self._stage("pyramid", pkey, lambda: build_pyramid(alpha_render[1:-1, 1:-1, 1:-1],
+                                                                         reuse=self._vals.get("pyramid")), report)
             bkey = (pkey, scene.camera, scene.image_size)
             bounds = self._stage("ray_bounds", bkey, lambda: self._ray_bounds(pyramid, scene.camera, w, h), report)
         else:
@@ -317,12 +359,12 @@ class Renderer:
 
         def compute_surface():
             clut, v0, vs = classify.build_color_lut(cls, vrange, self.lut_bins[0], gray=gray)
-            base = np.empty((visible[0].size, nc), dtype=np.float32)
+            base = self._grow("surface_base", visible[0].size, np.float32, nc)
             normals = codes = None
             if quantized:
                 # normal codes are data-only: one pass per volume, then a gather per window
                 codes_all = self._stage("normal_codes", vol.uid, lambda: self._normal_codes(grad), report)
-                codes = np.empty(visible[0].size, dtype=np.uint32)
+                codes = self._grow("surface_codes", visible[0].size, np.uint32)
                 gather_surface_kernel(vol.data, codes_all, visible[0], clut, v0, vs, codes, base)
             else:
                 normals = np.empty((visible[0].size, 3), dtype=np.float32)
@@ -671,22 +713,28 @@ _NO_BOUNDS = (np.zeros(0, dtype=np.float32), np.zeros(0, dtype=np.float32))
 _PRECISION_PROTO = {"float32": np.zeros(1, np.float32), "float64": np.zeros(1, np.float64)}
 
 
-def support_voxels(alpha: np.ndarray):
+def support_voxels(alpha: np.ndarray, mask=None, tmp=None, alloc=None):
     """The voxels whose color can be read: α > 0 or a neighbour's is.
 
     alpha: (nz, ny, nx) float32 view.  Returns the voxels' flat indices in the
     volume and in the one-voxel-padded volume ((m,) int64 each, increasing), and the
     (nz, ny, nx) uint8 mask.  Only these are shaded (the thesis shades non-empty
     voxels only, §2.3; their neighbours are needed too, since trilinear
-    interpolation reads all 8 corners of a cell).
+    interpolation reads all 8 corners of a cell).  ``mask`` and ``tmp`` are optional
+    (nz, ny, nx) uint8 buffers to reuse; ``alloc(name, n)`` may supply the int64 index
+    arrays.
     """
-    mask = np.empty(alpha.shape, dtype=np.uint8)
-    tmp = np.empty(alpha.shape, dtype=np.uint8)
+    if mask is None or mask.shape != alpha.shape:
+        mask = np.empty(alpha.shape, dtype=np.uint8)
+    if tmp is None or tmp.shape != alpha.shape:
+        tmp = np.empty(alpha.shape, dtype=np.uint8)
     support_mask_separable_kernel(alpha, tmp, mask)
     per_slice = mask.reshape(mask.shape[0], -1).sum(axis=1, dtype=np.int64)
     counts = np.concatenate([[0], np.cumsum(per_slice)]).astype(np.int64)
-    flat = np.empty(counts[-1], dtype=np.int64)
-    padded = np.empty(counts[-1], dtype=np.int64)
+    n = int(counts[-1])
+    alloc = alloc or (lambda name, m: np.empty(m, dtype=np.int64))
+    flat = alloc("support_flat", n)
+    padded = alloc("support_padded", n)
     compact_kernel(mask, counts, flat, padded)
     return flat, padded, mask
 
@@ -727,12 +775,14 @@ def pad_edges(padded: np.ndarray) -> None:
     padded[-1] = padded[-2]
 
 
-def build_pyramid(alpha: np.ndarray):
+def build_pyramid(alpha: np.ndarray, reuse=None):
     """The complete pyramid of binary volumes over an opacity volume (eqs. 3.1a–b).
 
     Parameters
     ----------
     alpha : (nz, ny, nx) float32
+    reuse : tuple, optional
+        An outdated pyramid of the same volume whose buffers may be overwritten.
 
     Returns
     -------
@@ -750,19 +800,30 @@ def build_pyramid(alpha: np.ndarray):
     cell c spans index coordinates [c - 1, c], clamped to the volume like the ray
     caster's interpolation, so sizes need not be 2^M + 1.
     """
+    old_levels = list(reuse[3]) if reuse is not None and len(reuse) > 3 else []
+
+    def buffer(shape):  # an outdated pyramid's level of the same shape, else a new one
+        if old_levels and old_levels[0].shape == shape:
+            return old_levels.pop(0)
+        old_levels.clear()
+        return np.empty(shape, dtype=np.uint8)
+
     levels = []
-    lvl = np.empty((alpha.shape[0] + 1, alpha.shape[1] + 1, alpha.shape[2] + 1), dtype=np.uint8)
+    lvl = buffer((alpha.shape[0] + 1, alpha.shape[1] + 1, alpha.shape[2] + 1))
     level0_kernel(alpha, lvl)  # eq. 3.1a
     levels.append(lvl)
     while max(lvl.shape) > 1:
-        nxt = np.empty(tuple((s + 1) // 2 for s in lvl.shape), dtype=np.uint8)
+        nxt = buffer(tuple((s + 1) // 2 for s in lvl.shape))
         coarsen_kernel(lvl, nxt)  # eq. 3.1b
         levels.append(nxt)
         lvl = nxt
     bricks = np.array([[(d + 3) // 4 for d in l.shape] for l in levels], dtype=np.int64)
     sizes = bricks.prod(axis=1) * 64
     offs = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
-    flat = np.zeros(int(sizes.sum()), dtype=np.uint8)
+    if reuse is not None and reuse[0].size == int(sizes.sum()) and np.array_equal(reuse[1], bricks):
+        flat = reuse[0]  # brick padding cells were zeroed when it was made and are never written
+    else:
+        flat = np.zeros(int(sizes.sum()), dtype=np.uint8)
     for m, l in enumerate(levels):
         to_bricks_kernel(l, bricks[m, 1], bricks[m, 2], flat[offs[m]:offs[m] + sizes[m]])
     return flat, bricks, offs, levels
