@@ -24,7 +24,7 @@ import math
 import numba as nb
 import numpy as np
 
-from .raycast import _slab, pyramid_skip
+from .raycast import _slab, camera_ray, pyramid_skip
 
 MAX_HITS = 64  # ray-polygon intersections kept per ray (the nearest)
 _FAST = {"contract", "arcp", "nsz", "reassoc"}
@@ -318,7 +318,6 @@ def cast_hybrid_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bou
     nlev = pdims.shape[0]
     npix = rays_xy.shape[0]
     nblocks = (npix + block - 1) // block
-    persp = cam[14] > 0.5
     k1c = cue[0]
     k2c = cue[1]
     dnear = cue[2]
@@ -343,33 +342,8 @@ def cast_hybrid_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bou
         stack = np.empty(128, dtype=np.int64)
         for r in range(b * block, min(npix, (b + 1) * block)):
             pix = ray_pixel[r]
-            u = (rays_xy[r, 0] / width) * 2.0 - 1.0
-            v = 1.0 - (rays_xy[r, 1] / height) * 2.0
-            if persp:
-                ow0 = cam[0]
-                ow1 = cam[1]
-                ow2 = cam[2]
-                dw0 = cam[3] + u * cam[12] * cam[6] + v * cam[13] * cam[9]
-                dw1 = cam[4] + u * cam[12] * cam[7] + v * cam[13] * cam[10]
-                dw2 = cam[5] + u * cam[12] * cam[8] + v * cam[13] * cam[11]
-                dn = math.sqrt(dw0 * dw0 + dw1 * dw1 + dw2 * dw2)
-                dw0 /= dn
-                dw1 /= dn
-                dw2 /= dn
-            else:
-                ow0 = cam[0] + u * cam[12] * cam[6] + v * cam[13] * cam[9]
-                ow1 = cam[1] + u * cam[12] * cam[7] + v * cam[13] * cam[10]
-                ow2 = cam[2] + u * cam[12] * cam[8] + v * cam[13] * cam[11]
-                dw0 = cam[3]
-                dw1 = cam[4]
-                dw2 = cam[5]
-            cosf = dw0 * cam[3] + dw1 * cam[4] + dw2 * cam[5]
-            ox = w2i[0, 0] * ow0 + w2i[0, 1] * ow1 + w2i[0, 2] * ow2 + w2i[0, 3] + 1.0
-            oy = w2i[1, 0] * ow0 + w2i[1, 1] * ow1 + w2i[1, 2] * ow2 + w2i[1, 3] + 1.0
-            oz = w2i[2, 0] * ow0 + w2i[2, 1] * ow1 + w2i[2, 2] * ow2 + w2i[2, 3] + 1.0
-            dx = w2i[0, 0] * dw0 + w2i[0, 1] * dw1 + w2i[0, 2] * dw2
-            dy = w2i[1, 0] * dw0 + w2i[1, 1] * dw1 + w2i[1, 2] * dw2
-            dz = w2i[2, 0] * dw0 + w2i[2, 1] * dw1 + w2i[2, 2] * dw2
+            ox, oy, oz, dx, dy, dz, cosf = camera_ray(cam, w2i, (rays_xy[r, 0] / width) * 2.0 - 1.0,
+                                                      1.0 - (rays_xy[r, 1] / height) * 2.0)
             inv_dx = 1.0 / dx if dx != 0.0 else 0.0
             inv_dy = 1.0 / dy if dy != 0.0 else 0.0
             inv_dz = 1.0 / dz if dz != 0.0 else 0.0

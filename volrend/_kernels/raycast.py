@@ -68,6 +68,43 @@ def _cell_exit(o, d, inv_d, lo, hi):
 
 
 @nb.njit(cache=True, inline="always")
+def camera_ray(cam, w2i, u, v):
+    """The ray through image-plane point (u, v) in [-1, 1]² (v up), in padded index space.
+
+    cam: (15,) as for :func:`cast_rays_kernel`; w2i: (3, 4) world → index.  Returns
+    origin (ox, oy, oz) and velocity (dx, dy, dz) per world unit in padded index
+    coordinates (p' = p + 1: the volume box is [0.5, n + 0.5]), and the cosine of the
+    ray with the view axis (1 for orthographic rays).
+    """
+    if cam[14] > 0.5:
+        ow0 = cam[0]
+        ow1 = cam[1]
+        ow2 = cam[2]
+        dw0 = cam[3] + u * cam[12] * cam[6] + v * cam[13] * cam[9]
+        dw1 = cam[4] + u * cam[12] * cam[7] + v * cam[13] * cam[10]
+        dw2 = cam[5] + u * cam[12] * cam[8] + v * cam[13] * cam[11]
+        dn = math.sqrt(dw0 * dw0 + dw1 * dw1 + dw2 * dw2)
+        dw0 /= dn
+        dw1 /= dn
+        dw2 /= dn
+    else:
+        ow0 = cam[0] + u * cam[12] * cam[6] + v * cam[13] * cam[9]
+        ow1 = cam[1] + u * cam[12] * cam[7] + v * cam[13] * cam[10]
+        ow2 = cam[2] + u * cam[12] * cam[8] + v * cam[13] * cam[11]
+        dw0 = cam[3]
+        dw1 = cam[4]
+        dw2 = cam[5]
+    cosf = dw0 * cam[3] + dw1 * cam[4] + dw2 * cam[5]
+    ox = w2i[0, 0] * ow0 + w2i[0, 1] * ow1 + w2i[0, 2] * ow2 + w2i[0, 3] + 1.0
+    oy = w2i[1, 0] * ow0 + w2i[1, 1] * ow1 + w2i[1, 2] * ow2 + w2i[1, 3] + 1.0
+    oz = w2i[2, 0] * ow0 + w2i[2, 1] * ow1 + w2i[2, 2] * ow2 + w2i[2, 3] + 1.0
+    dx = w2i[0, 0] * dw0 + w2i[0, 1] * dw1 + w2i[0, 2] * dw2
+    dy = w2i[1, 0] * dw0 + w2i[1, 1] * dw1 + w2i[1, 2] * dw2
+    dz = w2i[2, 0] * dw0 + w2i[2, 1] * dw1 + w2i[2, 2] * dw2
+    return ox, oy, oz, dx, dy, dz, cosf
+
+
+@nb.njit(cache=True, inline="always")
 def pyramid_skip(pyr, pdims, poffs, nlev, mfine, m, ix, iy, iz, ox, oy, oz, dx, dy, dz,
                  inv_dx, inv_dy, inv_dz, inv_step, k):
     """One step of hierarchical enumeration (§3.2.1) for the sample ``k`` in voxel cell
@@ -203,7 +240,6 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bound
     nlev = pdims.shape[0]
     npix = pixels.shape[0]
     nblocks = (npix + block - 1) // block
-    persp = cam[14] > 0.5
     k1c = cue[0]
     k2c = cue[1]
     dnear = cue[2]
@@ -239,34 +275,8 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bound
                 continue
             py = pix // width
             px = pix - py * width
-            u = ((px + 0.5) / width) * 2.0 - 1.0
-            v = 1.0 - ((py + 0.5) / height) * 2.0
-            if persp:
-                ow0 = cam[0]
-                ow1 = cam[1]
-                ow2 = cam[2]
-                dw0 = cam[3] + u * cam[12] * cam[6] + v * cam[13] * cam[9]
-                dw1 = cam[4] + u * cam[12] * cam[7] + v * cam[13] * cam[10]
-                dw2 = cam[5] + u * cam[12] * cam[8] + v * cam[13] * cam[11]
-                dn = math.sqrt(dw0 * dw0 + dw1 * dw1 + dw2 * dw2)
-                dw0 /= dn
-                dw1 /= dn
-                dw2 /= dn
-            else:
-                ow0 = cam[0] + u * cam[12] * cam[6] + v * cam[13] * cam[9]
-                ow1 = cam[1] + u * cam[12] * cam[7] + v * cam[13] * cam[10]
-                ow2 = cam[2] + u * cam[12] * cam[8] + v * cam[13] * cam[11]
-                dw0 = cam[3]
-                dw1 = cam[4]
-                dw2 = cam[5]
-            cosf = dw0 * cam[3] + dw1 * cam[4] + dw2 * cam[5]
-            # ray in padded index space: p' = p + 1, so the volume box is [0.5, n + 0.5]
-            ox = w2i[0, 0] * ow0 + w2i[0, 1] * ow1 + w2i[0, 2] * ow2 + w2i[0, 3] + 1.0
-            oy = w2i[1, 0] * ow0 + w2i[1, 1] * ow1 + w2i[1, 2] * ow2 + w2i[1, 3] + 1.0
-            oz = w2i[2, 0] * ow0 + w2i[2, 1] * ow1 + w2i[2, 2] * ow2 + w2i[2, 3] + 1.0
-            dx = w2i[0, 0] * dw0 + w2i[0, 1] * dw1 + w2i[0, 2] * dw2
-            dy = w2i[1, 0] * dw0 + w2i[1, 1] * dw1 + w2i[1, 2] * dw2
-            dz = w2i[2, 0] * dw0 + w2i[2, 1] * dw1 + w2i[2, 2] * dw2
+            ox, oy, oz, dx, dy, dz, cosf = camera_ray(cam, w2i, ((px + 0.5) / width) * 2.0 - 1.0,
+                                                      1.0 - ((py + 0.5) / height) * 2.0)
             inv_dx = 1.0 / dx if dx != 0.0 else 0.0
             inv_dy = 1.0 / dy if dy != 0.0 else 0.0
             inv_dz = 1.0 / dz if dz != 0.0 else 0.0
