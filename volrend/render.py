@@ -46,6 +46,8 @@ from .volume import Volume
 
 BLOCK = 32  # rays per parallel work item
 NORMAL_TABLE_RES = 256  # octahedral normal map: 65,536 directions, about 0.4° apart
+BOUNDS_LEVEL = 2  # pyramid level whose occupied cells bound each ray (4x4x4-voxel cells)
+BOUNDS_MAX_CELLS = 40_000  # ... or a coarser one when that level has more occupied cells
 
 
 @dataclass
@@ -557,8 +559,8 @@ class Renderer:
     def _ray_bounds(self, pyramid, camera, width, height):
         """Per-pixel depth range of the occupied cells of a coarse pyramid level."""
         levels = pyramid[3]
-        m = 2
-        while m + 1 < len(levels) and np.count_nonzero(levels[m]) > 40_000:
+        m = BOUNDS_LEVEL
+        while m + 1 < len(levels) and np.count_nonzero(levels[m]) > BOUNDS_MAX_CELLS:
             m += 1
         m = min(m, len(levels) - 1)
         dmin = np.full(width * height, np.inf, dtype=np.float32)
