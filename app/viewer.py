@@ -334,8 +334,13 @@ class Viewer:
 
 def run(args) -> int:
     """``volrend view INPUT``: open the viewer (or, with --screenshot, save one and exit)."""
-    from volrend_app.cli import load_input
+    from volrend_app.cli import CLIError, load_input
 
+    if not args.offscreen and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise CLIError("volrend view needs a display (DISPLAY is not set); run it under X11 or xvfb-run, "
+                       "or use --offscreen --screenshot PATH")
+    if args.offscreen and not args.screenshot:
+        raise CLIError("--offscreen needs --screenshot PATH (an off-screen window cannot be looked at)")
     volume, _ = load_input(args)
     controller = ViewerController(volume, preset=args.preset, size=args.size)
     if args.level is not None or args.width is not None:

@@ -130,3 +130,15 @@ def test_orientation_labels_follow_the_camera(ctl):
     assert len(ctl.orientation_labels()["right"]) == 2  # an oblique view: two letters
     em = ViewerController(Volume(np.zeros((4, 4, 4)), modality="EM"), size=(8, 8))
     assert em.orientation_labels() is None
+
+
+def test_view_without_a_display_is_a_clear_error(monkeypatch, capsys):
+    from conftest import SAMPLE_CT
+    from volrend_app.cli import main
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert main(["view", str(SAMPLE_CT)]) == 2
+    assert "needs a display" in capsys.readouterr().err
+    assert main(["view", str(SAMPLE_CT), "--offscreen"]) == 2
+    assert "--offscreen needs --screenshot" in capsys.readouterr().err
