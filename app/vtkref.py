@@ -2,8 +2,9 @@
 
 ``vtkFixedPointVolumeRayCastMapper`` is what a VTK user would otherwise pick on a
 machine without a GPU.  These helpers set it up with the same camera, image size,
-sample distance, interpolation and (as far as VTK allows) the same classification and
-shading as a volrend scene.  VTK's OpenGL window is needed even for the CPU mapper; a
+sample distance, interpolation and shading as a volrend scene, and give it volrend's own
+opacity volume as input (an identity opacity map), so both cast through exactly the same
+opacities.  VTK's OpenGL window is needed even for the CPU mapper; a
 missing GL library crashes the process, so callers that may lack one run these in a
 subprocess.
 """
@@ -101,34 +102,6 @@ class FixedPointReference:
         self.prop.SetColor(ctf)
         self.prop.SetScalarOpacityUnitDistance(float(unit_distance))
         self.prop.ShadeOff()
-
-    def set_region_boundaries(self, classification, gradient_scale, reference_spacing, shading):
-        """The nearest VTK equivalent of eq. 2.4: scalar ramp times a gradient ramp.
-
-        VTK multiplies a 1-D opacity over value by a 1-D opacity over gradient
-        magnitude (data units per world unit); volrend clamps the product of the two
-        instead, so the two agree wherever the product stays below 1.
-        """
-        import vtk
-
-        otf = vtk.vtkPiecewiseFunction()
-        ctf = vtk.vtkColorTransferFunction()
-        tissues = classification.tissues
-        otf.AddPoint(tissues[0].value - 1e-3, 0.0)
-        for t in tissues:
-            otf.AddPoint(t.value, t.opacity)
-            ctf.AddRGBPoint(t.value, *t.color)
-        otf.AddPoint(tissues[-1].value + 1e-3, 0.0)
-        gtf = vtk.vtkPiecewiseFunction()
-        g_world = gradient_scale / reference_spacing
-        gtf.AddPoint(0.0, 0.0)
-        gtf.AddPoint(g_world, 1.0)
-        gtf.AddPoint(max(1e9, 10 * g_world), 1.0)
-        self.prop.SetScalarOpacity(otf)
-        self.prop.SetGradientOpacity(gtf)
-        self.prop.SetColor(ctf)
-        self.prop.SetScalarOpacityUnitDistance(float(reference_spacing))
-        self.set_shading(shading)
 
     def set_shading(self, shading):
         """Phong coefficients and the scene's lights as VTK camera or scene lights."""
