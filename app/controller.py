@@ -15,7 +15,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from volrend.adaptive import AdaptiveSampler, RefinementStep, default_schedule
+from volrend.adaptive import AdaptiveSampler, default_schedule
 from volrend.camera import Camera, orbit_camera
 from volrend.errors import SceneError
 from volrend.registry import Preset, available_presets, get_preset

@@ -9,7 +9,6 @@ window.  Reader warnings (skipped files, resampled slices) are printed to stderr
 from __future__ import annotations
 
 import json
-import sys
 
 
 def add_parser(sub):
@@ -83,7 +82,7 @@ def format_text(record: dict) -> str:
         "direction:   " + "\n             ".join(_fmt(row, 4) for row in d) + "  (columns: i, j, k axes)",
         f"range:       {record['range'][0]:.6g} .. {record['range'][1]:.6g} {units}",
         f"units:       {record['units'] or '-'}",
-        f"window:      " + (f"level {window[0]:.6g}, width {window[1]:.6g}" if window else "-"),
+        "window:      " + (f"level {window[0]:.6g}, width {window[1]:.6g}" if window else "-"),
     ]
     return "\n".join(lines)
 

@@ -57,9 +57,7 @@ def run(scene, volume, repeats):
     pre, frame, moved, stats = [], [], [], None
     for _ in range(repeats):
         r = Renderer(volume)
-        t = time.perf_counter()
         img = r.render(scene)
-        total = time.perf_counter() - t
         stats = img.stats
         pre.append(stats["prepare_ms"])
         frame.append(stats["rays_ms"])
@@ -86,8 +84,8 @@ def main(argv=None):
     # warm the compiled kernels once (numba caches them on disk, but the first call loads them)
     for _, sc in variants(sf):
         Renderer(sf.volume).render(replace(sc, image_size=(32, 32)))
-    print(f"| variant | triangles | preprocessing ms (shade+classify / polygons / pyramid / light buffer) "
-          f"| frame ms | frame after camera move ms | rays per pixel | supersampled pixels |")
+    print("| variant | triangles | preprocessing ms (shade+classify / polygons / pyramid / light buffer) "
+          "| frame ms | frame after camera move ms | rays per pixel | supersampled pixels |")
     print("|---|---:|---|---:|---:|---:|---:|")
     for name, sc in variants(sf):
         res = run(sc, sf.volume, args.repeats)

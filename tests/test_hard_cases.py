@@ -11,7 +11,6 @@ Bounds used throughout (documented where used):
 * ``EXACT = 1e-6``: closed-form answers (slab transmittance, eq. 2.8 / 5.1) in float64.
 """
 
-import math
 
 import numpy as np
 import pytest

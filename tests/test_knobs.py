@@ -1,7 +1,6 @@
 """The fidelity knobs of issue 8: nearest/trilinear interpolation, float32/float64
 arithmetic, supersampling along z (§2.5, fig. 2.12) and opacity blurring (§2.5)."""
 
-import math
 
 import numpy as np
 import pytest

@@ -8,7 +8,7 @@ from hypothesis import given, strategies as st
 
 from volrend.camera import Camera, orbit_camera
 from volrend.render import Renderer, build_pyramid, pyramid_levels
-from volrend.scene import (Isosurface, IsovalueContours, Light, RegionBoundaries, Sampling, Scene,
+from volrend.scene import (Isosurface, IsovalueContours, RegionBoundaries, Sampling, Scene,
                            Shading, Tissue)
 from volrend.volume import Volume
 

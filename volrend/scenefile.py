@@ -187,7 +187,7 @@ def load_scene_file(path, size=None) -> SceneFile:
     """
     from .camera import orbit_camera
     from .registry import get_preset, load_volume
-    from .scene import Light, PolygonRendering, RegionOfInterest, Sampling, Scene, Shading
+    from .scene import Light, PolygonRendering, RegionOfInterest, Sampling, Scene
 
     path = Path(path)
     doc = _read(path)
