@@ -3,6 +3,8 @@
 import numba as nb
 import numpy as np
 
+from .voxel import table2d, table_rows
+
 
 @nb.njit(cache=True, inline="always")
 def _box_distance(x, y, z, bmin, bmax):
@@ -74,8 +76,6 @@ def cap_zone_kernel(data, zone, i2w, bmin, bmax, width, scale, inside, f_air, sx
     base: (m, nc) float32 out.
     """
     nz, ny, nx = data.shape
-    nv, ng = lut.shape
-    ncv, nc = clut.shape
     for q in nb.prange(zone.shape[0]):
         flat = zone[q]
         k = flat // (ny * nx)
@@ -87,19 +87,7 @@ def cap_zone_kernel(data, zone, i2w, bmin, bmax, width, scale, inside, f_air, sx
         gy = _blend_diff(data, k, j, i, 1, ny, i2w, bmin, bmax, width, scale, inside, f_air, fc) / sy
         gz = _blend_diff(data, k, j, i, 0, nz, i2w, bmin, bmax, width, scale, inside, f_air, fc) / sz
         gm = np.sqrt(gx * gx + gy * gy + gz * gz)
-        a = (fc - v0) * v_scale
-        b = gm * ref * g_scale
-        a = min(max(a, 0.0), nv - 1.0)
-        b = min(max(b, 0.0), ng - 1.0)
-        ia = min(int(a), nv - 2) if nv > 1 else 0
-        ib = min(int(b), ng - 2) if ng > 1 else 0
-        fa = a - ia
-        fb = b - ib
-        ia1 = min(ia + 1, nv - 1)
-        ib1 = min(ib + 1, ng - 1)
-        val = (lut[ia, ib] * (1 - fa) * (1 - fb) + lut[ia1, ib] * fa * (1 - fb)
-               + lut[ia, ib1] * (1 - fa) * fb + lut[ia1, ib1] * fa * fb)
-        out_alpha[k, j, i] = min(max(val, 0.0), 1.0)
+        out_alpha[k, j, i] = table2d(lut, (fc - v0) * v_scale, gm * ref * g_scale)
         if gm > 0.0:
             normals[q, 0] = gx / gm
             normals[q, 1] = gy / gm
@@ -108,12 +96,7 @@ def cap_zone_kernel(data, zone, i2w, bmin, bmax, width, scale, inside, f_air, sx
             normals[q, 0] = 0.0
             normals[q, 1] = 0.0
             normals[q, 2] = 0.0
-        ca = min(max((fc - c0) * c_scale, 0.0), ncv - 1.0)
-        ic = min(int(ca), ncv - 2) if ncv > 1 else 0
-        fcw = ca - ic
-        ic1 = min(ic + 1, ncv - 1)
-        for c in range(nc):
-            base[q, c] = clut[ic, c] * (1 - fcw) + clut[ic1, c] * fcw
+        table_rows(clut, (fc - c0) * c_scale, q, base)
 
 
 @nb.njit(cache=True, inline="always")

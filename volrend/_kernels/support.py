@@ -3,6 +3,8 @@
 import numba as nb
 import numpy as np
 
+from .voxel import table_rows
+
 
 @nb.njit(parallel=True, cache=True)
 def support_mask_separable_kernel(alpha, tmp, out):
@@ -100,22 +102,12 @@ def gather_surface_kernel(data, codes_all, voxels, color_lut, v0, v_scale, codes
     color_lut: (nv, nc), row ``(f - v0) * v_scale``; codes: (m,) uint32 out;
     base: (m, nc) float32 out.
     """
-    nv, nc = color_lut.shape
     df = data.reshape(-1)
     cf = codes_all.reshape(-1)
     for q in nb.prange(voxels.shape[0]):
         flat = voxels[q]
         codes[q] = cf[flat]
-        a = (np.float64(df[flat]) - v0) * v_scale
-        if a <= 0.0:
-            a = 0.0
-        if a >= nv - 1:
-            a = nv - 1.0
-        ia = min(int(a), nv - 2) if nv > 1 else 0
-        fa = a - ia
-        ia1 = min(ia + 1, nv - 1)
-        for c in range(nc):
-            base[q, c] = color_lut[ia, c] * (1.0 - fa) + color_lut[ia1, c] * fa
+        table_rows(color_lut, (np.float64(df[flat]) - v0) * v_scale, q, base)
 
 
 @nb.njit(parallel=True, cache=True, fastmath={"contract", "arcp", "nsz", "reassoc"})

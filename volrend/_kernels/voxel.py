@@ -62,6 +62,35 @@ def gradient_magnitude_kernel(grad, scale, out):
                 out[k, j, i] = np.sqrt(gx * gx + gy * gy + gz * gz) * scale
 
 
+@nb.njit(cache=True, inline="always")
+def table_cell(coord, n):
+    """Clamp a table coordinate to [0, n - 1]; return lower index, upper index, fraction."""
+    if coord <= 0.0:
+        coord = 0.0
+    if coord >= n - 1:
+        coord = n - 1.0
+    i = min(int(coord), n - 2) if n > 1 else 0
+    return i, min(i + 1, n - 1), coord - i
+
+
+@nb.njit(cache=True, inline="always")
+def table2d(lut, a, b):
+    """Bilinear value of the (nv, ng) table ``lut`` at coordinates (a, b), clamped to [0, 1]."""
+    ia, ia1, fa = table_cell(a, lut.shape[0])
+    ib, ib1, fb = table_cell(b, lut.shape[1])
+    v = (lut[ia, ib] * (1.0 - fa) * (1.0 - fb) + lut[ia1, ib] * fa * (1.0 - fb)
+         + lut[ia, ib1] * (1.0 - fa) * fb + lut[ia1, ib1] * fa * fb)
+    return min(max(v, 0.0), 1.0)
+
+
+@nb.njit(cache=True, inline="always")
+def table_rows(lut, coord, out_row, out):
+    """``out[out_row, :]`` = the (nv, nc) table ``lut`` interpolated at row ``coord``."""
+    i, i1, f = table_cell(coord, lut.shape[0])
+    for c in range(lut.shape[1]):
+        out[out_row, c] = lut[i, c] * (1.0 - f) + lut[i1, c] * f
+
+
 @nb.njit(parallel=True, cache=True)
 def lut2d_lookup_kernel(data, gmag, lut, v0, v_scale, g_scale, out):
     """Bilinear lookup of a 2-D table over (value, gradient magnitude).
@@ -70,32 +99,10 @@ def lut2d_lookup_kernel(data, gmag, lut, v0, v_scale, g_scale, out):
     Outside the table the nearest entry is used.  out: (nz, ny, nx) float32.
     """
     nz, ny, nx = data.shape
-    nv, ng = lut.shape
     for k in nb.prange(nz):
         for j in range(ny):
             for i in range(nx):
-                a = (np.float64(data[k, j, i]) - v0) * v_scale
-                b = np.float64(gmag[k, j, i]) * g_scale
-                if a <= 0.0:
-                    a = 0.0
-                if a >= nv - 1:
-                    a = nv - 1.0
-                if b <= 0.0:
-                    b = 0.0
-                if b >= ng - 1:
-                    b = ng - 1.0
-                ia = min(int(a), nv - 2) if nv > 1 else 0
-                ib = min(int(b), ng - 2) if ng > 1 else 0
-                fa = a - ia
-                fb = b - ib
-                ia1 = min(ia + 1, nv - 1)
-                ib1 = min(ib + 1, ng - 1)
-                v = (lut[ia, ib] * (1.0 - fa) * (1.0 - fb) + lut[ia1, ib] * fa * (1.0 - fb)
-                     + lut[ia, ib1] * (1.0 - fa) * fb + lut[ia1, ib1] * fa * fb)
-                if v < 0.0:
-                    v = 0.0
-                if v > 1.0:
-                    v = 1.0
+                v = table2d(lut, (np.float64(data[k, j, i]) - v0) * v_scale, np.float64(gmag[k, j, i]) * g_scale)
                 out[k, j, i] = v
 
 
@@ -108,21 +115,11 @@ def surface_attributes_kernel(data, grad, voxels, color_lut, v0, v_scale, normal
     normals: (m, 3) float32 out, ``∇f / |∇f|`` or 0 where the gradient is 0 (§2.2.1);
     base: (m, nc) float32 out.
     """
-    nv, nc = color_lut.shape
     df = data.reshape(-1)
     gf = grad.reshape(-1)
     for q in nb.prange(voxels.shape[0]):
         flat = voxels[q]
-        a = (np.float64(df[flat]) - v0) * v_scale
-        if a <= 0.0:
-            a = 0.0
-        if a >= nv - 1:
-            a = nv - 1.0
-        ia = min(int(a), nv - 2) if nv > 1 else 0
-        fa = a - ia
-        ia1 = min(ia + 1, nv - 1)
-        for c in range(nc):
-            base[q, c] = color_lut[ia, c] * (1.0 - fa) + color_lut[ia1, c] * fa
+        table_rows(color_lut, (np.float64(df[flat]) - v0) * v_scale, q, base)
         gx = np.float64(gf[3 * flat])
         gy = np.float64(gf[3 * flat + 1])
         gz = np.float64(gf[3 * flat + 2])
