@@ -175,6 +175,30 @@ def _buffer_at(lb, b, x, y, z):
     return c0 * (1 - fz) + c1 * fz
 
 
+@nb.njit(cache=True, inline="always")
+def _composite_polygon(pc, ap, cuef, hit_depth, term, col, ca, cg, acc, accg, depth):
+    """Composite one polygon hit over the ray so far (eq. 2.11) into the three colors.
+
+    ``col`` is the picture, ``ca`` the polygons attenuated by the volume and ``cg`` the
+    polygons alone (§5.2.1; ``cg`` stops at its own termination, §5.4).  pc: (6,) the
+    hit's color with and without texture; ap: its opacity; cuef: depth-cue factor;
+    hit_depth: its perpendicular depth.  Returns the updated (acc, accg, depth).
+    """
+    if ap > 0.0 and depth == np.inf:
+        depth = hit_depth
+    wgt = ap * (1.0 - acc) * cuef
+    for c in range(3):
+        col[c] += pc[c] * wgt
+        ca[c] += pc[3 + c] * wgt
+    acc += ap * (1.0 - acc)
+    if accg < term:
+        wg = ap * (1.0 - accg) * cuef
+        for c in range(3):
+            cg[c] += pc[3 + c] * wg
+        accg += ap * (1.0 - accg)
+    return acc, accg, depth
+
+
 @nb.njit(cache=True)
 def _poly_color(tri, bu, bv, px, py, pz, tri_n, tri_col, tri_uv, tri_tex, tex_flat, tex_offs, tex_dims,
                 light_dirs, light_colors, halfways, amb, kd, ks, n_spec, lb, lb_index, lb_shift, out):
@@ -387,22 +411,9 @@ def cast_hybrid_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bou
                         _poly_color(tri, hu[ih], hv[ih], ox + th * dx, oy + th * dy, oz + th * dz, tri_n, tri_col,
                                     tri_uv, tri_tex, tex_flat, tex_offs, tex_dims, light_dirs, light_colors,
                                     halfways, amb, kd, ks, n_spec, lb, lb_index, lb_shift, pc)
-                        ap = tri_alpha[tri]
-                        cuef = 1.0
-                        if use_cue:
-                            cuef = 1.0 / (k1c + k2c * ((th * cosf - dnear) / drange))
-                        if ap > 0.0 and depth == np.inf:
-                            depth = th * cosf
-                        wgt = ap * (1.0 - acc) * cuef
-                        for c in range(3):
-                            col[c] += pc[c] * wgt
-                            ca[c] += pc[3 + c] * wgt
-                        acc += ap * (1.0 - acc)
-                        if accg < term:
-                            wg = ap * (1.0 - accg) * cuef
-                            for c in range(3):
-                                cg[c] += pc[3 + c] * wg
-                            accg += ap * (1.0 - accg)
+                        cuef = 1.0 / (k1c + k2c * ((th * cosf - dnear) / drange)) if use_cue else 1.0
+                        acc, accg, depth = _composite_polygon(pc, tri_alpha[tri], cuef, th * cosf, term,
+                                                              col, ca, cg, acc, accg, depth)
                         n_hits += 1
                         ih += 1
                     if acc >= term:
@@ -517,22 +528,9 @@ def cast_hybrid_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bou
                         _poly_color(tri, hu[ih], hv[ih], ox + th * dx, oy + th * dy, oz + th * dz, tri_n, tri_col,
                                     tri_uv, tri_tex, tex_flat, tex_offs, tex_dims, light_dirs, light_colors,
                                     halfways, amb, kd, ks, n_spec, lb, lb_index, lb_shift, pc)
-                        ap = tri_alpha[tri]
-                        cuef = 1.0
-                        if use_cue:
-                            cuef = 1.0 / (k1c + k2c * ((th * cosf - dnear) / drange))
-                        if ap > 0.0 and depth == np.inf:
-                            depth = th * cosf
-                        wgt = ap * (1.0 - acc) * cuef
-                        for c in range(3):
-                            col[c] += pc[c] * wgt
-                            ca[c] += pc[3 + c] * wgt
-                        acc += ap * (1.0 - acc)
-                        if accg < term:
-                            wg = ap * (1.0 - accg) * cuef
-                            for c in range(3):
-                                cg[c] += pc[3 + c] * wg
-                            accg += ap * (1.0 - accg)
+                        cuef = 1.0 / (k1c + k2c * ((th * cosf - dnear) / drange)) if use_cue else 1.0
+                        acc, accg, depth = _composite_polygon(pc, tri_alpha[tri], cuef, th * cosf, term,
+                                                              col, ca, cg, acc, accg, depth)
                         n_hits += 1
                         ih += 1
                         lo = th

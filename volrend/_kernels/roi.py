@@ -30,6 +30,25 @@ def region_weight(sd, width):
     return t * t * (3.0 - 2.0 * t)
 
 
+@nb.njit(cache=True, inline="always")
+def side_weight(i, j, k, i2w, bmin, bmax, width, inside):
+    """Weight of the selected side of the box at voxel (i, j, k): 1 well inside it."""
+    x = i2w[0, 0] * i + i2w[0, 1] * j + i2w[0, 2] * k + i2w[0, 3]
+    y = i2w[1, 0] * i + i2w[1, 1] * j + i2w[1, 2] * k + i2w[1, 3]
+    z = i2w[2, 0] * i + i2w[2, 1] * j + i2w[2, 2] * k + i2w[2, 3]
+    sd = _box_distance(x, y, z, bmin, bmax)
+    w = region_weight(sd, width)
+    return (w if inside else 1.0 - w), sd
+
+
+@nb.njit(cache=True, inline="always")
+def _unflatten(flat, ny, nx):
+    k = flat // (ny * nx)
+    rem = flat - k * (ny * nx)
+    j = rem // nx
+    return k, j, rem - j * nx
+
+
 @nb.njit(parallel=True, cache=True)
 def roi_scale_kernel(alpha, i2w, bmin, bmax, width, scale, inside, zone_reach, out, zone):
     """Scale opacities by ``1 + (scale - 1) w`` (§2.4) and mark the transition zone.
@@ -45,13 +64,7 @@ def roi_scale_kernel(alpha, i2w, bmin, bmax, width, scale, inside, zone_reach, o
         k = np.int64(ku)
         for j in range(ny):
             for i in range(nx):
-                x = i2w[0, 0] * i + i2w[0, 1] * j + i2w[0, 2] * k + i2w[0, 3]
-                y = i2w[1, 0] * i + i2w[1, 1] * j + i2w[1, 2] * k + i2w[1, 3]
-                z = i2w[2, 0] * i + i2w[2, 1] * j + i2w[2, 2] * k + i2w[2, 3]
-                sd = _box_distance(x, y, z, bmin, bmax)
-                w = region_weight(sd, width)
-                if not inside:
-                    w = 1.0 - w
+                w, sd = side_weight(i, j, k, i2w, bmin, bmax, width, inside)
                 a = alpha[k, j, i] * (1.0 + (scale - 1.0) * w)
                 if a > 1.0:
                     a = 1.0
@@ -77,11 +90,7 @@ def cap_zone_kernel(data, zone, i2w, bmin, bmax, width, scale, inside, f_air, sx
     """
     nz, ny, nx = data.shape
     for q in nb.prange(zone.shape[0]):
-        flat = zone[q]
-        k = flat // (ny * nx)
-        rem = flat - k * (ny * nx)
-        j = rem // nx
-        i = rem - j * nx
+        k, j, i = _unflatten(zone[q], ny, nx)
         fc = _blended(data, k, j, i, i2w, bmin, bmax, width, scale, inside, f_air)
         gx = _blend_diff(data, k, j, i, 2, nx, i2w, bmin, bmax, width, scale, inside, f_air, fc) / sx
         gy = _blend_diff(data, k, j, i, 1, ny, i2w, bmin, bmax, width, scale, inside, f_air, fc) / sy
@@ -101,12 +110,7 @@ def cap_zone_kernel(data, zone, i2w, bmin, bmax, width, scale, inside, f_air, sx
 
 @nb.njit(cache=True, inline="always")
 def _blended(data, k, j, i, i2w, bmin, bmax, width, scale, inside, f_air):
-    x = i2w[0, 0] * i + i2w[0, 1] * j + i2w[0, 2] * k + i2w[0, 3]
-    y = i2w[1, 0] * i + i2w[1, 1] * j + i2w[1, 2] * k + i2w[1, 3]
-    z = i2w[2, 0] * i + i2w[2, 1] * j + i2w[2, 2] * k + i2w[2, 3]
-    w = region_weight(_box_distance(x, y, z, bmin, bmax), width)
-    if not inside:
-        w = 1.0 - w
+    w, _ = side_weight(i, j, k, i2w, bmin, bmax, width, inside)
     r = (1.0 - scale) * w
     if r < 0.0:
         r = 0.0
@@ -143,17 +147,8 @@ def roi_scale_list_kernel(alpha, voxels, voxels_padded, i2w, bmin, bmax, width, 
     """
     nz, ny, nx = alpha.shape
     for q in nb.prange(voxels.shape[0]):
-        flat = voxels[q]
-        k = flat // (ny * nx)
-        rem = flat - k * (ny * nx)
-        j = rem // nx
-        i = rem - j * nx
-        x = i2w[0, 0] * i + i2w[0, 1] * j + i2w[0, 2] * k + i2w[0, 3]
-        y = i2w[1, 0] * i + i2w[1, 1] * j + i2w[1, 2] * k + i2w[1, 3]
-        z = i2w[2, 0] * i + i2w[2, 1] * j + i2w[2, 2] * k + i2w[2, 3]
-        w = region_weight(_box_distance(x, y, z, bmin, bmax), width)
-        if not inside:
-            w = 1.0 - w
+        k, j, i = _unflatten(voxels[q], ny, nx)
+        w, _ = side_weight(i, j, k, i2w, bmin, bmax, width, inside)
         a = alpha[k, j, i] * (1.0 + (scale - 1.0) * w)
         if a > 1.0:
             a = 1.0

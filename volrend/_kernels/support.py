@@ -3,7 +3,7 @@
 import numba as nb
 import numpy as np
 
-from .voxel import table_rows
+from .voxel import _octa_encode, table_rows
 
 
 @nb.njit(parallel=True, cache=True)
@@ -78,20 +78,10 @@ def volume_normal_codes_kernel(grad, res, out):
                 x = np.float64(grad[k, j, i, 0])
                 y = np.float64(grad[k, j, i, 1])
                 z = np.float64(grad[k, j, i, 2])
-                s = abs(x) + abs(y) + abs(z)
-                if s == 0.0:
+                if x == 0.0 and y == 0.0 and z == 0.0:
                     out[k, j, i] = res * res
-                    continue
-                u = x / s
-                v = y / s
-                if z < 0.0:
-                    ou = (1.0 - abs(v)) * (1.0 if u >= 0.0 else -1.0)
-                    ov = (1.0 - abs(u)) * (1.0 if v >= 0.0 else -1.0)
-                    u = ou
-                    v = ov
-                iu = int((u + 1.0) * 0.5 * (res - 1) + 0.5)
-                iv = int((v + 1.0) * 0.5 * (res - 1) + 0.5)
-                out[k, j, i] = iv * res + iu
+                else:
+                    out[k, j, i] = _octa_encode(x, y, z, res)
 
 
 @nb.njit(parallel=True, cache=True)
