@@ -34,6 +34,10 @@ class CountingRenderer(Renderer):
         self.cast_log.append(np.array(pixels, dtype=np.int64, copy=True))
         return super().cast(scene, pixels, prepared)
 
+    def cast_into(self, scene, pixels, rgba, depth, counts, prepared=None):
+        self.cast_log.append(np.array(pixels, dtype=np.int64, copy=True))
+        return super().cast_into(scene, pixels, rgba, depth, counts, prepared)
+
     def all_cast(self):
         return np.concatenate(self.cast_log) if self.cast_log else np.zeros(0, np.int64)
 
@@ -162,10 +166,13 @@ def test_reset_reuses_the_sampler_for_a_new_scene(sphere):
     b = _scene(sphere, (40, 40), azimuth=70.0)
     r = Renderer(sphere)
     sampler = AdaptiveSampler(r, a)
-    sampler.frame(8, 2, 0.05)
-    buf = sampler._rgba
+    sampler.frame(8, 2, 0.05)                     # its image is dropped at once ...
+    buf = id(sampler._rgba)
+    sampler.reset(b)                              # ... so the buffers it was lent are reused
+    assert sampler.rays_total == 0 and not sampler.ray_mask.any() and id(sampler._rgba) == buf
+    kept = sampler.frame(8, 2, 0.05)              # an image still alive keeps its buffers
     sampler.reset(b)
-    assert sampler.rays_total == 0 and not sampler.ray_mask.any() and sampler._rgba is buf
+    assert not np.shares_memory(sampler._rgba, kept.rgba) and not kept.rgba.flags.writeable
     fresh = AdaptiveSampler(r, b).frame(8, 2, 0.05)
     again = sampler.frame(8, 2, 0.05)
     np.testing.assert_array_equal(again.rgba, fresh.rgba)

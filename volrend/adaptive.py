@@ -55,6 +55,7 @@ next scene (a viewer keeps one)::
 from __future__ import annotations
 
 import math
+import sys
 import time
 from dataclasses import dataclass
 from typing import Callable, Iterable, Iterator
@@ -159,6 +160,7 @@ def as_schedule(steps: Iterable) -> tuple:
 # to 20-26% of a full frame, (16, 4, 0.06) takes 16% at RMSE 1.96% (sweep of 2026-12-13).
 _SCHEDULE_256 = ((8, 4, 0.03), (4, 2, 0.03), (2, 1, 0.02), (1, 1, 0.0))
 _SCHEDULE_512 = ((16, 4, 0.06), (8, 2, 0.03), (4, 1, 0.02), (1, 1, 0.0))
+_SPARE_SETS = 6  # image buffer sets kept for reuse once the frames they were lent to are gone
 
 
 def default_schedule(width: int, height: int) -> tuple:
@@ -256,6 +258,7 @@ class AdaptiveSampler:
             raise TypeError(f"AdaptiveSampler needs a Renderer, got {type(renderer).__name__}")
         self.renderer = renderer
         self.width = self.height = self.pixels = 0
+        self._lent = False
         self.reset(scene, prepared)
 
     def reset(self, scene: Scene, prepared=None) -> "AdaptiveSampler":
@@ -294,7 +297,11 @@ class AdaptiveSampler:
             self._rgba = np.zeros((n, 4), dtype=np.float32)
             self._depth = np.full(n, np.nan, dtype=np.float32)
             self._counts = np.zeros((n, 3), dtype=np.int32)
+            self._spares = []
         else:
+            if self._lent:  # a frame still shows the current buffers: switch to others
+                self._rgba, self._depth, self._counts = self._take_buffers()
+                self._lent = False
             self._cast.fill(0)
             self._depth.fill(np.nan)
             self._counts.fill(0)
@@ -318,19 +325,55 @@ class AdaptiveSampler:
     def _cast_batch(self, pix: np.ndarray, acc: dict):
         t = time.perf_counter()
         try:
-            rgba, depth, counts = self.renderer.cast(self.scene, pix, self.prepared)
+            # the kernel writes each ray's results straight into the sampler's buffers
+            self.renderer.cast_into(self.scene, pix, self._rgba, self._depth, self._counts, self.prepared)
         except BaseException:
             self._cast[pix] = 0  # these rays were queued but never cast
             raise
-        self._rgba[pix] = rgba
-        self._depth[pix] = depth
-        self._counts[pix] = counts
-        tot = counts.sum(axis=0, dtype=np.int64)
+        tot = self._counts[pix].sum(axis=0, dtype=np.int64)
         acc["samples"] += int(tot[0])
         acc["samples_nonzero"] += int(tot[1])
         acc["cells"] += int(tot[2])
         acc["rays_ms"] += 1e3 * (time.perf_counter() - t)
         acc["rays_added"] += int(pix.shape[0])
+
+    def _detach(self):
+        """Give the sampler its own buffers again after a frame lent them out.
+
+        A frame returned with ``copy=True`` holds read-only views of the buffers as
+        they were (no copy on the way out: the first frame of a schedule comes sooner);
+        the sampler copies them here, before it next writes, so those views never change.
+        """
+        if self._lent:
+            rgba, depth, counts = self._take_buffers()
+            np.copyto(rgba, self._rgba)
+            np.copyto(depth, self._depth)
+            np.copyto(counts, self._counts)
+            self._rgba, self._depth, self._counts = rgba, depth, counts
+            self._lent = False
+
+    def _take_buffers(self):
+        """A set of image buffers no frame refers to any more, or a new one.
+
+        The sets lent to frames are kept (at most ``_SPARE_SETS``); one whose arrays have
+        no view left outside the sampler (reference count: numpy views keep their base
+        alive) is reused, which saves faulting in fresh pages on every frame.
+        """
+        current = (self._rgba, self._depth, self._counts)
+        # no views left when only the sampler's attribute, ``current``, the generator's ``a``
+        # and getrefcount's argument refer to an array (numpy views keep their base alive)
+        if all(sys.getrefcount(a) <= 4 for a in current):  # the frame is gone already: keep them
+            return current
+        self._spares.append(current)
+        for i, bufs in enumerate(self._spares[:-1]):
+            # free when only the spare tuple, ``a`` and getrefcount's argument refer to it
+            if all(sys.getrefcount(a) <= 3 for a in bufs):
+                del self._spares[i]
+                return bufs
+        del self._spares[:-_SPARE_SETS]
+        n = self.pixels
+        return (np.empty((n, 4), dtype=np.float32), np.empty(n, dtype=np.float32),
+                np.empty((n, 3), dtype=np.int32))
 
     # ---------------------------------------------------------------- one frame
     def frame(self, wmax: int, wmin: int = 1, eps: float = 0.0, *, cancel: Callable | None = None,
@@ -349,9 +392,11 @@ class AdaptiveSampler:
             Polled after each subdivision level; when it returns True the frame is
             abandoned and None returned.  Rays already cast are kept for later frames.
         copy : bool
-            Return arrays independent of the sampler (needed when more frames follow).
-            ``False`` returns views of the sampler's buffers, which the next frame
-            overwrites.
+            Return arrays independent of the sampler (needed when more frames follow):
+            read-only arrays that later frames never change (the sampler lends its
+            buffers and copies them only when it next writes, so the frame itself
+            costs no copy).  ``False`` returns writeable views of the sampler's
+            buffers, which the next frame overwrites.
 
         Returns
         -------
@@ -361,6 +406,7 @@ class AdaptiveSampler:
         t0 = time.perf_counter()
         w, h = self.width, self.height
         acc = {"samples": 0, "samples_nonzero": 0, "cells": 0, "rays_ms": 0.0, "rays_added": 0}
+        self._detach()
         self._interp[:] = 0  # clear G: interpolated pixels are recomputed every frame
         levels = 0
         nleaves = 0
@@ -407,10 +453,13 @@ class AdaptiveSampler:
 
     def _image(self, step, acc, t0, levels, nleaves, copy):
         w, h = self.width, self.height
-        conv = np.copy if copy else (lambda a: a)
-        rgba = conv(self._rgba).reshape(h, w, 4)
-        depth = conv(self._depth).reshape(h, w)
-        counts = conv(self._counts).reshape(h, w, 3)
+        rgba = self._rgba.reshape(h, w, 4)
+        depth = self._depth.reshape(h, w)
+        counts = self._counts.reshape(h, w, 3)
+        if copy:  # lent, read-only: the sampler copies its buffers before it next writes
+            for a in (rgba, depth, counts):
+                a.flags.writeable = False
+            self._lent = True
         mask = self._cast.reshape(h, w).astype(bool)
         interp = self._interp.reshape(h, w).astype(bool)
         inc = self._account(acc, t0)

@@ -615,12 +615,7 @@ class Renderer:
         if pixels.size and (pixels.min() < 0 or pixels.max() >= w * h):
             raise SceneError(f"pixel indices must lie in [0, {w * h}) for a {w}x{h} image")
         if prepared.get("geometry") is not None:  # polygons in the scene: the hybrid ray tracer (§5.2.1)
-            from .polygons import cast_hybrid
-
-            py, px = np.divmod(pixels, w)
-            xy = np.stack([px + 0.5, py + 0.5], axis=1).astype(np.float64)
-            rgba, depth, counts4, _, _ = cast_hybrid(self, scene, prepared, xy, pixels)
-            return rgba, depth, np.ascontiguousarray(counts4[:, :3])
+            return self._cast_hybrid(scene, pixels, prepared)
         n = pixels.shape[0]
         regroup = None
         if BLOCK * 3 <= n < (w * h) // 4:
@@ -631,6 +626,65 @@ class Renderer:
         rgba = np.empty((n, 4), dtype=np.float32)
         depth = np.empty(n, dtype=np.float32)
         counts = np.empty((n, 3), dtype=np.int32)
+        self._run_kernel(scene, prepared, pixels, rgba, depth, counts, False)
+        if regroup is not None:
+            back = np.empty_like(regroup)
+            back[regroup] = np.arange(n)
+            return rgba[back], depth[back], counts[back]
+        return rgba, depth, counts
+
+    def cast_into(self, scene: Scene, pixels: np.ndarray, rgba: np.ndarray, depth: np.ndarray,
+                  counts: np.ndarray, prepared=None) -> None:
+        """Cast the rays of the given flat pixel indices into whole-image buffers.
+
+        As :meth:`cast`, but ray ``pixels[i]``'s results are written at row
+        ``pixels[i]`` of the outputs (by the kernel itself: no gather or scatter pass),
+        which is what full frames and the adaptive sampler want.
+
+        Parameters
+        ----------
+        scene : Scene
+        pixels : (n,) int64
+            Flat indices ``y * width + x``, each at most once.
+        rgba : (width * height, 4) float32
+        depth : (width * height,) float32
+        counts : (width * height, 3) int32
+            Written at the rows of ``pixels`` only.
+        prepared : dict, optional
+            ``self.prepare(scene)`` if already run.
+        """
+        prepared = prepared or self.prepare(scene)
+        w, h = scene.image_size
+        pixels = np.ascontiguousarray(pixels, dtype=np.int64)
+        for name, arr, shape, dtype in (("rgba", rgba, (w * h, 4), np.float32), ("depth", depth, (w * h,), np.float32),
+                                        ("counts", counts, (w * h, 3), np.int32)):
+            if arr.shape != shape or arr.dtype != dtype or not arr.flags.c_contiguous or not arr.flags.writeable:
+                raise SceneError(f"cast_into: {name} must be a writeable C-contiguous {np.dtype(dtype).name} array "
+                                 f"of shape {shape}, got {arr.dtype.name} {arr.shape}")
+        if pixels.size and (pixels.min() < 0 or pixels.max() >= w * h):
+            raise SceneError(f"pixel indices must lie in [0, {w * h}) for a {w}x{h} image")
+        if prepared.get("geometry") is not None:  # the hybrid tracer returns per-ray arrays
+            r_, d_, c_ = self._cast_hybrid(scene, pixels, prepared)
+            rgba[pixels] = r_
+            depth[pixels] = d_
+            counts[pixels] = c_
+            return
+        n = pixels.shape[0]
+        if BLOCK * 3 <= n < (w * h) // 4:  # a sparse batch: strided blocks, as in cast()
+            pixels = np.ascontiguousarray(pixels[interleave_blocks(np.arange(n, dtype=np.int64), BLOCK)])
+        self._run_kernel(scene, prepared, pixels, rgba, depth, counts, True)
+
+    def _cast_hybrid(self, scene, pixels, prepared):
+        from .polygons import cast_hybrid
+
+        w = scene.image_size[0]
+        py, px = np.divmod(pixels, w)
+        xy = np.stack([px + 0.5, py + 0.5], axis=1).astype(np.float64)
+        rgba, depth, counts4, _, _ = cast_hybrid(self, scene, prepared, xy, pixels)
+        return rgba, depth, np.ascontiguousarray(counts4[:, :3])
+
+    def _run_kernel(self, scene, prepared, pixels, rgba, depth, counts, scatter):
+        w, h = scene.image_size
         flat, dims, offs = prepared["pyramid"][:3]
         bmin, bmax = prepared["bounds"]
         cam = scene.camera
@@ -643,12 +697,7 @@ class Renderer:
                          step_world, scene.sampling.step, scene.sampling.epsilon,
                          np.asarray(scene.background, dtype=np.float64), cue,
                          rgba, depth, counts, BLOCK, scene.sampling.interpolation == "nearest",
-                         _PRECISION_PROTO[scene.sampling.precision])
-        if regroup is not None:
-            back = np.empty_like(regroup)
-            back[regroup] = np.arange(n)
-            return rgba[back], depth[back], counts[back]
-        return rgba, depth, counts
+                         _PRECISION_PROTO[scene.sampling.precision], scatter)
 
     def depth_cue_parameters(self, scene: Scene) -> np.ndarray:
         """(k1, k2, nearest, farthest perpendicular distance of the volume box), (4,)."""
@@ -679,18 +728,15 @@ class Renderer:
             return render_hybrid(self, scene, prepared, report, t_start, t_prep)
         w, h = scene.image_size
         order = self.pixel_order(w, h)
-        rgba_f, depth_f, counts_f = self.cast(scene, order, prepared)
         rgba = np.empty((w * h, 4), dtype=np.float32)
         depth = np.empty(w * h, dtype=np.float32)
         counts = np.empty((w * h, 3), dtype=np.int32)
-        rgba[order] = rgba_f
-        depth[order] = depth_f
-        counts[order] = counts_f
+        self.cast_into(scene, order, rgba, depth, counts, prepared)
         report["rays"] = "computed"
         report["adaptive"] = "skipped"  # every pixel ray-cast (ch. 4 sampling: volrend.adaptive)
         t_end = time.perf_counter()
         return Image(rgba.reshape(h, w, 4), depth.reshape(h, w), counts.reshape(h, w, 3),
-                     _stats(report, counts_f, t_start, t_prep, t_end))
+                     _stats(report, counts, t_start, t_prep, t_end))
 
 
 def _stats(report, counts, t_start, t_prep, t_end):

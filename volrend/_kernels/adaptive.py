@@ -281,6 +281,26 @@ def _fill_interior_recursive(rgba, cast, interp, width, x0, x1, y0, y1, stack):
                 top += 1
 
 
+@nb.njit(cache=True)
+def _balanced_chunks(leaves, nchunk):
+    """Bounds of at most ``nchunk`` runs of consecutive leaves with about equal areas.
+
+    The leaves come level by level (large squares first), so equal counts would give one
+    thread all the big squares; consecutive leaves lie near each other, so runs keep the
+    threads apart in the image (they share the pixels of common edges).  (k + 1,) int64.
+    """
+    n = leaves.shape[0]
+    cum = np.empty(n + 1, dtype=np.float64)
+    cum[0] = 0.0
+    for s in range(n):
+        cum[s + 1] = cum[s] + (leaves[s, 1] - leaves[s, 0] + 1) * (leaves[s, 3] - leaves[s, 2] + 1)
+    k = max(1, min(n, nchunk))
+    starts = np.empty(k + 1, dtype=np.int64)
+    for ch in range(k + 1):
+        starts[ch] = np.searchsorted(cum[:n], cum[n] * ch / k) if ch < k else n
+    return starts
+
+
 @nb.njit(parallel=True, cache=True)
 def fill_kernel(leaves, width, cast, interp, rgba):
     """Fill every pixel of the leaf squares that was not ray-cast (§4.3).
@@ -309,10 +329,11 @@ def fill_kernel(leaves, width, cast, interp, rgba):
         Cast values in; interpolated values written in place.
     """
     n = leaves.shape[0]
-    nchunk = min(n, 256)
+    starts = _balanced_chunks(leaves, 64)
+    nchunk = starts.shape[0] - 1
     for ch in nb.prange(nchunk):
         stack = np.empty((128, 2), dtype=np.int64)
-        for s in range(ch * n // nchunk, (ch + 1) * n // nchunk):
+        for s in range(starts[ch], starts[ch + 1]):
             x0 = leaves[s, 0]
             x1 = leaves[s, 1]
             y0 = leaves[s, 2]
@@ -325,7 +346,7 @@ def fill_kernel(leaves, width, cast, interp, rgba):
                 _fill_edge(rgba, cast, interp, y0 * width + x1, width, y1 - y0, stack)  # right
     for ch in nb.prange(nchunk):
         stack = np.empty((128, 4), dtype=np.int64)
-        for s in range(ch * n // nchunk, (ch + 1) * n // nchunk):
+        for s in range(starts[ch], starts[ch + 1]):
             x0 = leaves[s, 0]
             x1 = leaves[s, 1]
             y0 = leaves[s, 2]

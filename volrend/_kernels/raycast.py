@@ -166,7 +166,7 @@ _FAST = {"contract", "arcp", "nsz", "reassoc"}  # no nnan/ninf: the kernel compa
 def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bounds_max,
                      cam, w2i, width, height, pixels,
                      step, step_exp, eps, bg, cue,
-                     out_rgba, out_depth, out_counts, block, nearest, fp):
+                     out_rgba, out_depth, out_counts, block, nearest, fp, scatter=False):
     """Cast the rays of ``pixels`` and composite them front to back (eq. 2.11).
 
     Parameters (arrays and scalars only)
@@ -209,12 +209,12 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bound
         Opaque background color.
     cue : (4,) float64
         Depth cue k1, k2, nearest and farthest perpendicular distance (eq. 2.1).
-    out_rgba : (npix, 4) float32
+    out_rgba : (npix, 4) float32, or (height * width, 4) with ``scatter``
         Composited color over the background, and the accumulated volume opacity.
-    out_depth : (npix,) float32
+    out_depth : (npix,) float32, or (height * width,) with ``scatter``
         Perpendicular distance from the camera plane of the first sample with α > 0,
         ``inf`` where there is none.
-    out_counts : (npix, 3) int32
+    out_counts : (npix, 3) int32, or (height * width, 3) with ``scatter``
         Samples drawn, samples with α > 0, pyramid cells visited.
     block : int
         Rays per parallel work item.
@@ -225,6 +225,9 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bound
     fp : (1,) float32 or float64
         Its dtype selects the precision of the interpolation and of the compositing
         sums (compiled separately for each dtype); its value is ignored.
+    scatter : bool
+        Write ray ``r``'s results at row ``pixels[r]`` of whole-image outputs (so a
+        caller needs no scatter pass afterwards) instead of at row ``r``.
     """
     nz = alpha.shape[0] - 2
     ny = alpha.shape[1] - 2
@@ -263,15 +266,16 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bound
         col = np.zeros(3, fp.dtype)
         for r in range(b * block, min(npix, (b + 1) * block)):
             pix = pixels[r]
+            o = pix if scatter else r
             if use_bounds and bounds_min[pix] == np.inf:
                 # no occupied cell projects onto this pixel: background, no ray
                 for c in range(3):
-                    out_rgba[r, c] = bg[c]
-                out_rgba[r, 3] = 0.0
-                out_depth[r] = np.inf
-                out_counts[r, 0] = 0
-                out_counts[r, 1] = 0
-                out_counts[r, 2] = 0
+                    out_rgba[o, c] = bg[c]
+                out_rgba[o, 3] = 0.0
+                out_depth[o] = np.inf
+                out_counts[o, 0] = 0
+                out_counts[o, 1] = 0
+                out_counts[o, 2] = 0
                 continue
             py = pix // width
             px = pix - py * width
@@ -386,9 +390,9 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bound
                     val = 1.0
                 if val < 0.0:
                     val = 0.0
-                out_rgba[r, c] = val
-            out_rgba[r, 3] = acc
-            out_depth[r] = depth
-            out_counts[r, 0] = n_drawn
-            out_counts[r, 1] = n_nonzero
-            out_counts[r, 2] = n_cells
+                out_rgba[o, c] = val
+            out_rgba[o, 3] = acc
+            out_depth[o] = depth
+            out_counts[o, 0] = n_drawn
+            out_counts[o, 1] = n_nonzero
+            out_counts[o, 2] = n_cells
