@@ -55,7 +55,6 @@ next scene (a viewer keeps one)::
 from __future__ import annotations
 
 import math
-import sys
 import time
 from dataclasses import dataclass
 from typing import Callable, Iterable, Iterator
@@ -160,7 +159,6 @@ def as_schedule(steps: Iterable) -> tuple:
 # to 20-26% of a full frame, (16, 4, 0.06) takes 16% at RMSE 1.96% (sweep of 2026-12-13).
 _SCHEDULE_256 = ((8, 4, 0.03), (4, 2, 0.03), (2, 1, 0.02), (1, 1, 0.0))
 _SCHEDULE_512 = ((16, 4, 0.06), (8, 2, 0.03), (4, 1, 0.02), (1, 1, 0.0))
-_SPARE_SETS = 6  # image buffer sets kept for reuse once the frames they were lent to are gone
 
 
 def default_schedule(width: int, height: int) -> tuple:
@@ -294,17 +292,14 @@ class AdaptiveSampler:
             self.pixels = n
             self._cast = np.zeros(n, dtype=np.uint8)
             self._interp = np.zeros(n, dtype=np.uint8)
-            self._rgba = np.zeros((n, 4), dtype=np.float32)
-            self._depth = np.full(n, np.nan, dtype=np.float32)
-            self._counts = np.zeros((n, 3), dtype=np.int32)
-            self._spares = []
-        else:
-            if self._lent:  # a frame still shows the current buffers: switch to others
-                self._rgba, self._depth, self._counts = self._take_buffers()
-                self._lent = False
-            self._cast.fill(0)
-            self._depth.fill(np.nan)
-            self._counts.fill(0)
+            self._rgba, self._depth, self._counts = self.renderer.buffers.take(n)
+        elif self._lent:  # a frame still shows the current buffers: take others
+            self._rgba = self._depth = self._counts = None
+            self._rgba, self._depth, self._counts = self.renderer.buffers.take(self.pixels)
+        self._lent = False
+        self._cast.fill(0)
+        self._depth.fill(np.nan)
+        self._counts.fill(0)
         self.rays_total = 0
         self.frames = 0
         self.prepare_ms = 1e3 * (time.perf_counter() - t0)
@@ -345,35 +340,12 @@ class AdaptiveSampler:
         the sampler copies them here, before it next writes, so those views never change.
         """
         if self._lent:
-            rgba, depth, counts = self._take_buffers()
+            rgba, depth, counts = self.renderer.buffers.take(self.pixels)
             np.copyto(rgba, self._rgba)
             np.copyto(depth, self._depth)
             np.copyto(counts, self._counts)
             self._rgba, self._depth, self._counts = rgba, depth, counts
             self._lent = False
-
-    def _take_buffers(self):
-        """A set of image buffers no frame refers to any more, or a new one.
-
-        The sets lent to frames are kept (at most ``_SPARE_SETS``); one whose arrays have
-        no view left outside the sampler (reference count: numpy views keep their base
-        alive) is reused, which saves faulting in fresh pages on every frame.
-        """
-        current = (self._rgba, self._depth, self._counts)
-        # no views left when only the sampler's attribute, ``current``, the generator's ``a``
-        # and getrefcount's argument refer to an array (numpy views keep their base alive)
-        if all(sys.getrefcount(a) <= 4 for a in current):  # the frame is gone already: keep them
-            return current
-        self._spares.append(current)
-        for i, bufs in enumerate(self._spares[:-1]):
-            # free when only the spare tuple, ``a`` and getrefcount's argument refer to it
-            if all(sys.getrefcount(a) <= 3 for a in bufs):
-                del self._spares[i]
-                return bufs
-        del self._spares[:-_SPARE_SETS]
-        n = self.pixels
-        return (np.empty((n, 4), dtype=np.float32), np.empty(n, dtype=np.float32),
-                np.empty((n, 3), dtype=np.int32))
 
     # ---------------------------------------------------------------- one frame
     def frame(self, wmax: int, wmin: int = 1, eps: float = 0.0, *, cancel: Callable | None = None,

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import functools
 import math
+import sys
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -45,6 +46,10 @@ from .scene import Scene
 from .volume import Volume
 
 BLOCK = 32  # rays per parallel work item
+# Prefetch distance along a ray, in reference voxels (measured on the CT head, skin over
+# bone, 512²: 0 → 8 voxels took a full frame 53 → 49 ms and the first progressive
+# frame's rays 9.5 → 6.7 ms; 6-12 are within noise of each other)
+PREFETCH_VOXELS = 8.0
 NORMAL_TABLE_RES = 256  # octahedral normal map: 65,536 directions, about 0.4° apart
 BOUNDS_LEVEL = 2  # pyramid level whose occupied cells bound each ray (4x4x4-voxel cells)
 BOUNDS_MAX_CELLS = 40_000  # ... or a coarser one when that level has more occupied cells
@@ -85,6 +90,45 @@ def tile_order(width: int, height: int, tile: int = 8) -> np.ndarray:
     key = ((ys // tile) * ((width + tile - 1) // tile) + xs // tile) * tile * tile + (ys % tile) * tile + xs % tile
     flat = (ys * width + xs).ravel()
     return np.ascontiguousarray(flat[np.argsort(key.ravel(), kind="stable")], dtype=np.int64)
+
+
+
+class ImageBuffers:
+    """A pool of whole-image output buffers ``(rgba, depth, counts)`` for frames.
+
+    A frame's arrays are views of one set; once no view of a set is left (numpy
+    views keep their base array alive, so its reference count tells), the pool hands
+    the set out again.  Reusing the pages saves faulting in fresh memory, about 8 MB
+    for a 512² frame, on every frame.  At most ``keep`` sets are remembered.
+
+    Parameters
+    ----------
+    keep : int
+        Sets remembered (the ones beyond are left to their frames and the garbage
+        collector).
+    """
+
+    def __init__(self, keep: int = 6):
+        self.keep = int(keep)
+        self._sets = []
+
+    def take(self, n: int) -> tuple:
+        """A set for ``n`` pixels that nothing else refers to, or a new one.
+
+        Returns
+        -------
+        rgba : (n, 4) float32, depth : (n,) float32, counts : (n, 3) int32
+            Contents undefined.
+        """
+        for bufs in self._sets:
+            # free when only the pool's tuple, ``a`` and getrefcount's argument refer to it
+            if bufs[0].shape[0] == n and all(sys.getrefcount(a) <= 3 for a in bufs):
+                return bufs
+        bufs = (np.empty((n, 4), dtype=np.float32), np.empty(n, dtype=np.float32),
+                np.empty((n, 3), dtype=np.int32))
+        self._sets.append(bufs)
+        del self._sets[:-self.keep]
+        return bufs
 
 
 def interleave_blocks(order: np.ndarray, block: int) -> np.ndarray:
@@ -136,6 +180,7 @@ class Renderer:
         self.counters: Counter = Counter()
         self._order_cache: dict = {}
         self.reference_spacing = min(volume.spacing)
+        self.buffers = ImageBuffers()  # output buffers of full frames and adaptive samplers
 
     # ------------------------------------------------------------------ stage machinery
     def _stage(self, name, key, compute, report):
@@ -697,7 +742,10 @@ class Renderer:
                          step_world, scene.sampling.step, scene.sampling.epsilon,
                          np.asarray(scene.background, dtype=np.float64), cue,
                          rgba, depth, counts, BLOCK, scene.sampling.interpolation == "nearest",
-                         _PRECISION_PROTO[scene.sampling.precision], scatter)
+                         _PRECISION_PROTO[scene.sampling.precision], scatter,
+                         # brute-force rays draw every sample: the hardware prefetcher
+                         # follows them, and the explicit hints only cost (104 → 110 ms)
+                         0.0 if scene.sampling.method == "brute" else PREFETCH_VOXELS * self.reference_spacing)
 
     def depth_cue_parameters(self, scene: Scene) -> np.ndarray:
         """(k1, k2, nearest, farthest perpendicular distance of the volume box), (4,)."""
@@ -728,9 +776,7 @@ class Renderer:
             return render_hybrid(self, scene, prepared, report, t_start, t_prep)
         w, h = scene.image_size
         order = self.pixel_order(w, h)
-        rgba = np.empty((w * h, 4), dtype=np.float32)
-        depth = np.empty(w * h, dtype=np.float32)
-        counts = np.empty((w * h, 3), dtype=np.int32)
+        rgba, depth, counts = self.buffers.take(w * h)
         self.cast_into(scene, order, rgba, depth, counts, prepared)
         report["rays"] = "computed"
         report["adaptive"] = "skipped"  # every pixel ray-cast (ch. 4 sampling: volrend.adaptive)

@@ -13,7 +13,8 @@ import math
 import numba as nb
 import numpy as np
 from numba import types
-from numba.extending import overload
+from llvmlite import ir
+from numba.extending import intrinsic, overload
 
 
 def _like(x, proto):
@@ -28,6 +29,25 @@ def _like_overload(x, proto):
     if proto == types.float32:
         return lambda x, proto: np.float32(x)
     return lambda x, proto: np.float64(x)
+
+
+@intrinsic
+def prefetch(typingctx, arr, idx):
+    """Hint the CPU to fetch element ``idx`` of the 1-D array ``arr`` into cache
+    (LLVM ``llvm.prefetch``: read, high locality; a hint only, it never faults)."""
+    sig = types.void(arr, idx)
+
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(signature.args[0])(context, builder, args[0])
+        ptr = builder.gep(ary.data, [args[1]])
+        i8p = builder.bitcast(ptr, ir.IntType(8).as_pointer())
+        fnty = ir.FunctionType(ir.VoidType(), [i8p.type, ir.IntType(32), ir.IntType(32), ir.IntType(32)])
+        fn = builder.module.declare_intrinsic("llvm.prefetch", [i8p.type], fnty)
+        i32 = ir.IntType(32)
+        builder.call(fn, [i8p, ir.Constant(i32, 0), ir.Constant(i32, 3), ir.Constant(i32, 1)])
+        return context.get_dummy_value()
+
+    return sig, codegen
 
 
 @nb.njit(cache=True, inline="always")
@@ -166,7 +186,7 @@ _FAST = {"contract", "arcp", "nsz", "reassoc"}  # no nnan/ninf: the kernel compa
 def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bounds_max,
                      cam, w2i, width, height, pixels,
                      step, step_exp, eps, bg, cue,
-                     out_rgba, out_depth, out_counts, block, nearest, fp, scatter=False):
+                     out_rgba, out_depth, out_counts, block, nearest, fp, scatter=False, lead=0.0):
     """Cast the rays of ``pixels`` and composite them front to back (eq. 2.11).
 
     Parameters (arrays and scalars only)
@@ -228,6 +248,11 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bound
     scatter : bool
         Write ray ``r``'s results at row ``pixels[r]`` of whole-image outputs (so a
         caller needs no scatter pass afterwards) instead of at row ``r``.
+    lead : float
+        Prefetch distance, world units: at each sample drawn, the cache lines of the
+        opacities and colors at ``lead`` further along the ray are requested, so that
+        the ray finds them in cache (0 disables).  The kernel is bound by memory
+        latency where rays are incoherent (the sparse batches of ch. 4).
     """
     nz = alpha.shape[0] - 2
     ny = alpha.shape[1] - 2
@@ -327,6 +352,24 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bound
                             k = kn
                             continue
                     n_drawn += 1
+                    if lead > 0.0:
+                        tp = t + lead
+                        jx = int(ox + tp * dx)
+                        jy = int(oy + tp * dy)
+                        jz = int(oz + tp * dz)
+                        if 0 <= jx <= nx and 0 <= jy <= ny and 0 <= jz <= nz:
+                            p000 = np.uint64((jz * (ny + 2) + jy) * (nx + 2) + jx)
+                            p010 = p000 + sy_
+                            p001 = p000 + sz_
+                            p011 = p001 + sy_
+                            prefetch(af, p000)
+                            prefetch(af, p010)
+                            prefetch(af, p001)
+                            prefetch(af, p011)
+                            prefetch(cf, p000 * ncu)
+                            prefetch(cf, p010 * ncu)
+                            prefetch(cf, p001 * ncu)
+                            prefetch(cf, p011 * ncu)
                     wx = _like(sx - ix, proto)
                     wy = _like(sy - iy, proto)
                     wz = _like(sz - iz, proto)
