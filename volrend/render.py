@@ -33,7 +33,7 @@ from . import classify
 from ._kernels.pyramid import (coarsen_kernel, level0_kernel, project_cells_kernel, rasterize_bounds_kernel,
                                to_bricks_kernel)
 from ._kernels.raycast import cast_rays_kernel
-from ._kernels.support import (compact_kernel, gather_surface_kernel, lut2d_lookup_padded_kernel,
+from ._kernels.support import (column_sums_kernel, compact_kernel, gather_surface_kernel, lut2d_lookup_padded_kernel,
                                support_mask_separable_kernel,
                                volume_normal_codes_kernel)
 from ._kernels.roi import cap_zone_kernel, roi_scale_kernel, roi_scale_list_kernel
@@ -370,7 +370,8 @@ class Renderer:
             pyramid = self._stage("pyramid", pkey, lambda: build_pyramid(alpha_render[1:-1, 1:-1, 1:-1],
                                                                          reuse=self._vals.get("pyramid")), report)
             bkey = (pkey, scene.camera, scene.image_size)
-            bounds = self._stage("ray_bounds", bkey, lambda: self._ray_bounds(pyramid, scene.camera, w, h), report)
+            bounds = self._stage("ray_bounds", bkey, lambda: self._ray_bounds(pyramid, pkey, scene.camera, w, h),
+                                 report)
         else:
             report["pyramid"] = "skipped"
             report["ray_bounds"] = "skipped"
@@ -601,29 +602,41 @@ class Renderer:
         pad_edges(padded)
         return padded, cap
 
-    def _ray_bounds(self, pyramid, camera, width, height):
+    def _ray_bounds(self, pyramid, pkey, camera, width, height):
         """Per-pixel depth range of the occupied cells of a coarse pyramid level."""
-        levels = pyramid[3]
-        m = BOUNDS_LEVEL
-        while m + 1 < len(levels) and np.count_nonzero(levels[m]) > BOUNDS_MAX_CELLS:
-            m += 1
-        m = min(m, len(levels) - 1)
-        dmin = np.full(width * height, np.inf, dtype=np.float32)
-        dmax = np.full(width * height, -np.inf, dtype=np.float32)
+        cached = self._vals.get("_bound_cells")
+        if cached is not None and cached[0] == pkey:
+            m, cells = cached[1:]
+        else:  # the occupied cells change with the opacities only, not per view
+            levels = pyramid[3]
+            m = BOUNDS_LEVEL
+            while m + 1 < len(levels) and np.count_nonzero(levels[m]) > BOUNDS_MAX_CELLS:
+                m += 1
+            m = min(m, len(levels) - 1)
+            cells = np.argwhere(levels[m]).astype(np.int64)
+            self._vals["_bound_cells"] = (pkey, m, cells)
+        # the previous view's bounds are stale once the key changed: overwrite them in place
+        old = self._vals.get("ray_bounds")
+        if old is not None and old[0].shape == (width * height,):
+            dmin, dmax = old
+        else:
+            dmin = np.empty(width * height, dtype=np.float32)
+            dmax = np.empty(width * height, dtype=np.float32)
+        dmin.fill(np.inf)
+        dmax.fill(-np.inf)
         nz, ny, nx = self.volume.shape
         i2w = self.volume.index_to_world_matrix()
         i2w_padded = i2w.copy()
         i2w_padded[:3, 3] -= i2w[:3, :3] @ np.ones(3)  # padded index p' = p + 1
-        cells = np.argwhere(levels[m]).astype(np.int64)
         rects = np.empty((cells.shape[0], 4), dtype=np.int64)
-        depths = np.empty((cells.shape[0], 2), dtype=np.float64)
+        depths = np.zeros((cells.shape[0], 2), dtype=np.float64)  # cells skipped keep 0: slack stays finite
         project_cells_kernel(cells, float(1 << m), np.array([nx + 0.5, ny + 0.5, nz + 0.5]),
                              np.ascontiguousarray(i2w_padded[:3]), camera.ray_parameters(width, height),
                              width, height, rects, depths)
-        rasterize_bounds_kernel(rects, depths, width, height, max(1, min(height, 32)), dmin, dmax)
         # float32 storage: widen by a relative hair so rounding never cuts a sample
-        slack = 1e-5 * (np.abs(dmin[np.isfinite(dmin)]).max(initial=0.0) + 1.0)
-        return dmin - slack, dmax + slack
+        slack = 1e-5 * (float(np.abs(depths).max(initial=0.0)) + 1.0)
+        rasterize_bounds_kernel(rects, depths, width, height, max(1, min(height, 32)), slack, dmin, dmax)
+        return dmin, dmax
 
     # ------------------------------------------------------------------ rays
     def pixel_order(self, width, height):
@@ -787,7 +800,8 @@ class Renderer:
 
 def _stats(report, counts, t_start, t_prep, t_end):
     times = report.pop("_times", {})
-    tot = counts.sum(axis=0, dtype=np.int64)
+    tot = np.zeros(3, dtype=np.int64)
+    column_sums_kernel(np.ascontiguousarray(counts.reshape(-1, 3)), tot)
     return {
         "stages": dict(report),
         "stage_ms": times,

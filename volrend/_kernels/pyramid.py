@@ -63,7 +63,7 @@ def project_cells_kernel(cells, size, nbox, i2w, cam, width, height, rects, dept
     [c·size, (c+1)·size], clipped to the volume [0.5, n + 0.5]) is projected with the
     ray caster's camera ``cam`` (15,); nbox: (3,) the box's upper corner (n + 0.5) in
     x, y, z; i2w: (3, 4) padded index → world.  rects: (m, 4) int64 out, the pixel
-    rectangle x0, x1, y0, y1 (inclusive, widened by a pixel; x0 > x1 when the cell
+    rectangle x0, x1, y0, y1 (inclusive: the pixels whose centres the box covers; x0 > x1 when the cell
     is behind the camera or empty); depths: (m, 2) float64 out, nearest and farthest
     perpendicular depth of the box.
     """
@@ -128,15 +128,17 @@ def project_cells_kernel(cells, size, nbox, i2w, cam, width, height, rects, dept
             rects[q, 2] = 0
             rects[q, 3] = height - 1
             continue
-        # pixel centre px has u = (px + 0.5) / width * 2 - 1; v grows upward
-        rects[q, 0] = max(int(np.floor((umin + 1.0) * 0.5 * width - 0.5)) - 1, 0)
-        rects[q, 1] = min(int(np.ceil((umax + 1.0) * 0.5 * width - 0.5)) + 1, width - 1)
-        rects[q, 2] = max(int(np.floor((1.0 - vmax) * 0.5 * height - 0.5)) - 1, 0)
-        rects[q, 3] = min(int(np.ceil((1.0 - vmin) * 0.5 * height - 0.5)) + 1, height - 1)
+        # pixel centre px has u = (px + 0.5) / width * 2 - 1; v grows upward.  The pixels
+        # whose centres fall in [umin, umax] are ceil(...) .. floor(...), here widened by
+        # 1e-3 of a pixel against rounding (the projection's error is ~1e-12 pixel)
+        rects[q, 0] = max(int(np.ceil((umin + 1.0) * 0.5 * width - 0.5 - 1e-3)), 0)
+        rects[q, 1] = min(int(np.floor((umax + 1.0) * 0.5 * width - 0.5 + 1e-3)), width - 1)
+        rects[q, 2] = max(int(np.ceil((1.0 - vmax) * 0.5 * height - 0.5 - 1e-3)), 0)
+        rects[q, 3] = min(int(np.floor((1.0 - vmin) * 0.5 * height - 0.5 + 1e-3)), height - 1)
 
 
 @nb.njit(parallel=True, cache=True)
-def rasterize_bounds_kernel(rects, depths, width, height, bands, dmin, dmax):
+def rasterize_bounds_kernel(rects, depths, width, height, bands, slack, dmin, dmax):
     """Per-pixel depth range of the occupied cells (the ray bounds), band by band.
 
     Every pixel centre inside a cell's rectangle gets the cell's nearest and farthest
@@ -144,7 +146,8 @@ def rasterize_bounds_kernel(rects, depths, width, height, bands, dmin, dmax):
     their angle with the view axis) without missing a sample with α > 0.  Parallel over
     ``bands`` horizontal bands of rows, so no two threads write one pixel.
     rects: (m, 4) int64, depths: (m, 2) float64 from :func:`project_cells_kernel`;
-    dmin, dmax: (height * width,) float32, pre-filled with +inf / -inf.
+    slack: depth margin subtracted from the nearest and added to the farthest depth
+    (float32 rounding); dmin, dmax: (height * width,) float32, pre-filled with +inf / -inf.
     """
     rows = (height + bands - 1) // bands
     for b in nb.prange(bands):
@@ -157,8 +160,8 @@ def rasterize_bounds_kernel(rects, depths, width, height, bands, dmin, dmax):
             y1 = min(rects[q, 3], r1)
             if x0 > x1 or y0 > y1:
                 continue
-            near = np.float32(depths[q, 0])
-            far = np.float32(depths[q, 1])
+            near = np.float32(depths[q, 0] - slack)
+            far = np.float32(depths[q, 1] + slack)
             for py in range(y0, y1 + 1):
                 row = py * width
                 for px in range(x0, x1 + 1):

@@ -141,3 +141,26 @@ def lut2d_lookup_padded_kernel(data, gmag, lut, v0, v_scale, g_scale, out):
                 hi = lf[p + ng] + fb * (lf[p + ng + 1] - lf[p + ng])
                 v = lo + fa * (hi - lo)
                 of[dst + i] = min(max(v, zero), one)
+
+
+@nb.njit(parallel=True, cache=True)
+def column_sums_kernel(counts, out):
+    """Column sums of an (n, k) int32 array into ``out`` (k,) int64.
+
+    NumPy's ``counts.sum(axis=0)`` over a narrow array walks it column by column with
+    strided loads (about 3.4 ms for a 512² frame's (262144, 3) ray counters); this is one
+    parallel pass over the rows.
+    """
+    n = counts.shape[0]
+    k = counts.shape[1]
+    nchunk = 64
+    part = np.zeros((nchunk, k), dtype=np.int64)
+    for ch in nb.prange(nchunk):
+        for i in range(ch * n // nchunk, (ch + 1) * n // nchunk):
+            for j in range(k):
+                part[ch, j] += counts[i, j]
+    for j in range(k):
+        s = 0
+        for ch in range(nchunk):
+            s += part[ch, j]
+        out[j] = s
