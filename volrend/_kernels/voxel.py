@@ -253,6 +253,8 @@ def lighting_table_kernel(res, light_dirs, light_colors, halfways, kd, ks, n_spe
     nc = diffuse.shape[1]
     ns = light_dirs.shape[0]
     for iv in nb.prange(res):
+        dsum = np.empty(nc, dtype=np.float64)
+        ssum = np.empty(nc, dtype=np.float64)
         for iu in range(res):
             x = 2.0 * iu / (res - 1) - 1.0
             y = 2.0 * iv / (res - 1) - 1.0
@@ -268,19 +270,21 @@ def lighting_table_kernel(res, light_dirs, light_colors, halfways, kd, ks, n_spe
             z /= norm
             cell = iv * res + iu
             for c in range(nc):
-                dsum = 0.0
-                ssum = 0.0
-                for s in range(ns):
-                    ndl = abs(x * light_dirs[s, 0] + y * light_dirs[s, 1] + z * light_dirs[s, 2])
-                    dsum += light_colors[s, c] * kd * ndl
-                    if ks > 0.0:
-                        ndh = abs(x * halfways[s, 0] + y * halfways[s, 1] + z * halfways[s, 2])
-                        if n_int > 0:
-                            ssum += light_colors[s, c] * ks * ndh ** n_int
-                        else:
-                            ssum += light_colors[s, c] * ks * ndh ** n_spec
-                diffuse[cell, c] = dsum
-                specular[cell, c] = ssum
+                dsum[c] = 0.0
+                ssum[c] = 0.0
+            for s in range(ns):
+                # the dot products and the power once per light, then each channel
+                ndl = kd * abs(x * light_dirs[s, 0] + y * light_dirs[s, 1] + z * light_dirs[s, 2])
+                spec = 0.0
+                if ks > 0.0:
+                    ndh = abs(x * halfways[s, 0] + y * halfways[s, 1] + z * halfways[s, 2])
+                    spec = ks * (ndh ** n_int if n_int > 0 else ndh ** n_spec)
+                for c in range(nc):
+                    dsum[c] += light_colors[s, c] * ndl
+                    ssum[c] += light_colors[s, c] * spec
+            for c in range(nc):
+                diffuse[cell, c] = dsum[c]
+                specular[cell, c] = ssum[c]
     for c in range(nc):
         diffuse[res * res, c] = 0.0
         specular[res * res, c] = 0.0
