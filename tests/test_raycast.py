@@ -7,6 +7,7 @@ import pytest
 from hypothesis import given, strategies as st
 
 from volrend.camera import Camera, orbit_camera
+from volrend.errors import SceneError
 from volrend.render import Renderer, build_pyramid, pyramid_levels
 from volrend.scene import (Isosurface, IsovalueContours, RegionBoundaries, Sampling, Scene,
                            Shading, Tissue)
@@ -173,6 +174,8 @@ def test_pyramid_equals_brute_force_when_epsilon_is_zero(seed, shape, az, el, pe
     fast = r.render(scene.replace(sampling=Sampling(step=step, epsilon=0.0, method="pyramid")))
     assert np.max(np.abs(brute.rgba - fast.rgba)) <= 1e-5
     assert np.array_equal(np.isinf(brute.depth), np.isinf(fast.depth))
+    hit = np.isfinite(brute.depth)  # per-pixel ray bounds never start a ray past its first α > 0 sample
+    np.testing.assert_array_equal(brute.depth[hit], fast.depth[hit])
     assert fast.stats["samples"] <= brute.stats["samples"]
     assert fast.stats["samples_nonzero"] == brute.stats["samples_nonzero"]
 
@@ -202,6 +205,56 @@ def test_cast_subset_equals_full_frame():
     rgba, depth, counts = r.cast(scene, pix)
     np.testing.assert_array_equal(rgba, full.rgba.reshape(-1, 4)[pix])
     np.testing.assert_array_equal(counts, full.counts.reshape(-1, 3)[pix])
+
+
+def test_cast_into_writes_each_ray_at_its_pixel_only():
+    vol = sphere_phantom(16)
+    cls = IsovalueContours((Isosurface(50.0, 0.7, 1.0),))
+    scene = Scene(cls, orbit_camera(vol, azimuth=35), image_size=(20, 16))
+    r = Renderer(vol)
+    full = r.render(scene)
+    pix = np.array([319, 0, 170, 5, 161, 77], np.int64)
+    rgba = np.full((320, 4), -7.0, np.float32)
+    depth = np.full(320, -7.0, np.float32)
+    counts = np.full((320, 3), -7, np.int32)
+    r.cast_into(scene, pix, rgba, depth, counts)
+    np.testing.assert_array_equal(rgba[pix], full.rgba.reshape(-1, 4)[pix])
+    np.testing.assert_array_equal(depth[pix], full.depth.reshape(-1)[pix])
+    np.testing.assert_array_equal(counts[pix], full.counts.reshape(-1, 3)[pix])
+    rest = np.setdiff1d(np.arange(320), pix)
+    assert np.all(rgba[rest] == -7.0) and np.all(depth[rest] == -7.0) and np.all(counts[rest] == -7)
+    with pytest.raises(SceneError, match="rgba must be"):
+        r.cast_into(scene, pix, rgba[:100], depth, counts)
+    with pytest.raises(SceneError, match="pixel indices"):
+        r.cast_into(scene, np.array([320]), rgba, depth, counts)
+
+
+def test_frames_reuse_output_buffers_only_when_no_image_holds_them():
+    vol = sphere_phantom(16)
+    cls = IsovalueContours((Isosurface(50.0, 0.7, 1.0),))
+    a = Scene(cls, orbit_camera(vol, azimuth=10), image_size=(24, 24))
+    b = a.replace(camera=orbit_camera(vol, azimuth=80))
+    r = Renderer(vol)
+    first = r.render(a)
+    kept = first.rgba.copy()
+    second = r.render(b)  # ``first`` is alive: its buffers must not be written
+    assert not np.shares_memory(first.rgba, second.rgba)
+    np.testing.assert_array_equal(first.rgba, kept)
+    base = id(second.rgba.base)  # (an id: holding the array itself would keep it in use)
+    del second
+    third = r.render(a)   # nothing refers to the second frame's buffers any more: reused
+    assert id(third.rgba.base) == base
+    np.testing.assert_array_equal(third.rgba, kept)
+
+
+@given(n=st.integers(0, 300), k=st.integers(1, 4), seed=st.integers(0, 1000))
+def test_column_sums_kernel_matches_numpy(n, k, seed):
+    from volrend._kernels.support import column_sums_kernel
+
+    c = np.random.default_rng(seed).integers(-1000, 1000, (n, k)).astype(np.int32)
+    out = np.empty(k, np.int64)
+    column_sums_kernel(c, out)
+    np.testing.assert_array_equal(out, c.sum(axis=0, dtype=np.int64))
 
 
 def test_depth_cue_darkens_the_far_side():
