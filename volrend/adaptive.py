@@ -61,7 +61,8 @@ from typing import Callable, Iterable, Iterator
 
 import numpy as np
 
-from ._kernels.adaptive import corners_to_cast_kernel, fill_kernel, lattice_squares_kernel, split_kernel
+from ._kernels.adaptive import (clear_frame_kernel, corners_to_cast_kernel, fill_kernel, lattice_squares_kernel,
+                               split_kernel)
 from .errors import SceneError
 from .render import Image, Renderer
 from .scene import Scene
@@ -297,9 +298,7 @@ class AdaptiveSampler:
             self._rgba = self._depth = self._counts = None
             self._rgba, self._depth, self._counts = self.renderer.buffers.take(self.pixels)
         self._lent = False
-        self._cast.fill(0)
-        self._depth.fill(np.nan)
-        self._counts.fill(0)
+        clear_frame_kernel(self._cast, self._depth, self._counts)
         self.rays_total = 0
         self.frames = 0
         self.prepare_ms = 1e3 * (time.perf_counter() - t0)

@@ -181,6 +181,7 @@ class Renderer:
         self._order_cache: dict = {}
         self.reference_spacing = min(volume.spacing)
         self.buffers = ImageBuffers()  # output buffers of full frames and adaptive samplers
+        self._kernel_args = None  # (scene, prepared, the kernel's arguments) of the last cast
 
     # ------------------------------------------------------------------ stage machinery
     def _stage(self, name, key, compute, report):
@@ -742,23 +743,29 @@ class Renderer:
         return rgba, depth, np.ascontiguousarray(counts4[:, :3])
 
     def _run_kernel(self, scene, prepared, pixels, rgba, depth, counts, scatter):
-        w, h = scene.image_size
-        flat, dims, offs = prepared["pyramid"][:3]
-        bmin, bmax = prepared["bounds"]
-        cam = scene.camera
-        step_world = scene.sampling.step * self.reference_spacing
-        w2i = np.ascontiguousarray(prepared.get("volume", self.volume).world_to_index_matrix()[:3], dtype=np.float64)
-        cue = self.depth_cue_parameters(scene)
-        cast_rays_kernel(prepared["alpha"], prepared["color"], flat, dims, offs, scene.sampling.method == "pyramid",
-                         bmin, bmax,
-                         cam.ray_parameters(w, h), w2i, w, h, pixels,
-                         step_world, scene.sampling.step, scene.sampling.epsilon,
-                         np.asarray(scene.background, dtype=np.float64), cue,
-                         rgba, depth, counts, BLOCK, scene.sampling.interpolation == "nearest",
-                         _PRECISION_PROTO[scene.sampling.precision], scatter,
-                         # brute-force rays draw every sample: the hardware prefetcher
-                         # follows them, and the explicit hints only cost (104 → 110 ms)
-                         0.0 if scene.sampling.method == "brute" else PREFETCH_VOXELS * self.reference_spacing)
+        cached = self._kernel_args
+        if cached is not None and cached[0] is scene and cached[1] is prepared:
+            args = cached[2]  # the batches of one adaptive frame: set up once
+        else:
+            w, h = scene.image_size
+            flat, dims, offs = prepared["pyramid"][:3]
+            bmin, bmax = prepared["bounds"]
+            smp = scene.sampling
+            w2i = np.ascontiguousarray(prepared.get("volume", self.volume).world_to_index_matrix()[:3],
+                                       dtype=np.float64)
+            args = (prepared["alpha"], prepared["color"], flat, dims, offs, smp.method == "pyramid", bmin, bmax,
+                    scene.camera.ray_parameters(w, h), w2i, w, h,
+                    smp.step * self.reference_spacing, smp.step, smp.epsilon,
+                    np.asarray(scene.background, dtype=np.float64), self.depth_cue_parameters(scene),
+                    smp.interpolation == "nearest", _PRECISION_PROTO[smp.precision],
+                    # brute-force rays draw every sample: the hardware prefetcher follows
+                    # them, and the explicit hints only cost (104 → 110 ms)
+                    0.0 if smp.method == "brute" else PREFETCH_VOXELS * self.reference_spacing)
+            self._kernel_args = (scene, prepared, args)
+        (alpha, color, flat, dims, offs, use_pyr, bmin, bmax, cam, w2i, w, h, step_world, step, eps, bg, cue,
+         nearest, proto, lead) = args
+        cast_rays_kernel(alpha, color, flat, dims, offs, use_pyr, bmin, bmax, cam, w2i, w, h, pixels,
+                         step_world, step, eps, bg, cue, rgba, depth, counts, BLOCK, nearest, proto, scatter, lead)
 
     def depth_cue_parameters(self, scene: Scene) -> np.ndarray:
         """(k1, k2, nearest, farthest perpendicular distance of the volume box), (4,)."""

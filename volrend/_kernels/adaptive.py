@@ -386,3 +386,21 @@ def fill_kernel(leaves, width, cast, interp, rgba):
                     rgba[q, 2] = l2 + d2 * k
                     rgba[q, 3] = l3 + d3 * k
                     interp[q] = 1
+
+
+@nb.njit(parallel=True, cache=True)
+def clear_frame_kernel(cast, depth, counts):
+    """Start a scene: no pixel ray-cast, no depth (NaN), no ray counters (0).
+
+    One parallel pass instead of three NumPy fills (the first frame's latency counts).
+    cast: (n,) uint8, depth: (n,) float32, counts: (n, 3) int32.
+    """
+    n = cast.shape[0]
+    nchunk = 16
+    for ch in nb.prange(nchunk):
+        for q in range(ch * n // nchunk, (ch + 1) * n // nchunk):
+            cast[q] = 0
+            depth[q] = np.nan
+            counts[q, 0] = 0
+            counts[q, 1] = 0
+            counts[q, 2] = 0
