@@ -247,6 +247,21 @@ def test_frames_reuse_output_buffers_only_when_no_image_holds_them():
     np.testing.assert_array_equal(third.rgba, kept)
 
 
+def test_image_buffer_pool_reuses_free_sets_and_keeps_few_spares():
+    from volrend.render import ImageBuffers
+
+    pool = ImageBuffers(spare=2)
+    held = [pool.take(10) for _ in range(5)]        # all in use: five distinct sets
+    assert len({id(b[0]) for b in held}) == 5
+    ids = [id(b[0]) for b in held]
+    del held                                        # all free now
+    again = pool.take(10)
+    assert id(again[0]) in ids                      # a free set is handed out again ...
+    assert len(pool._sets) <= 1 + 2                 # ... and at most two free ones are kept
+    other = pool.take(7)                            # another size: never a set of the wrong size
+    assert other[0].shape == (7, 4) and other[2].shape == (7, 3)
+
+
 @given(n=st.integers(0, 300), k=st.integers(1, 4), seed=st.integers(0, 1000))
 def test_column_sums_kernel_matches_numpy(n, k, seed):
     from volrend._kernels.support import column_sums_kernel

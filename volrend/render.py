@@ -99,18 +99,29 @@ class ImageBuffers:
     A frame's arrays are views of one set; once no view of a set is left (numpy
     views keep their base array alive, so its reference count tells), the pool hands
     the set out again.  Reusing the pages saves faulting in fresh memory, about 8 MB
-    for a 512² frame, on every frame.  At most ``keep`` sets are remembered.
+    for a 512² frame, on every frame.  The pool follows every set it handed out (they
+    are alive anyway while frames use them) but keeps at most ``spare`` free ones.
 
     Parameters
     ----------
-    keep : int
-        Sets remembered (the ones beyond are left to their frames and the garbage
-        collector).
+    spare : int
+        Free sets kept for reuse; more are released.
+
+    Attributes
+    ----------
+    allocated : int
+        Sets created so far (the others were reused).
     """
 
-    def __init__(self, keep: int = 6):
-        self.keep = int(keep)
+    def __init__(self, spare: int = 2):
+        self.spare = int(spare)
         self._sets = []
+        self.allocated = 0  # sets created so far
+
+    @staticmethod
+    def _free(bufs) -> bool:
+        # free when only the pool's tuple, ``a`` and getrefcount's argument refer to it
+        return all(sys.getrefcount(a) <= 3 for a in bufs)
 
     def take(self, n: int) -> tuple:
         """A set for ``n`` pixels that nothing else refers to, or a new one.
@@ -120,16 +131,21 @@ class ImageBuffers:
         rgba : (n, 4) float32, depth : (n,) float32, counts : (n, 3) int32
             Contents undefined.
         """
-        for bufs in self._sets:
-            # free when only the pool's tuple, ``a`` and getrefcount's argument refer to it
-            if bufs[0].shape[0] == n and all(sys.getrefcount(a) <= 3 for a in bufs):
-                return bufs
-        bufs = (np.empty((n, 4), dtype=np.float32), np.empty(n, dtype=np.float32),
-                np.empty((n, 3), dtype=np.int32))
-        self._sets.append(bufs)
-        del self._sets[:-self.keep]
-        return bufs
-
+        found = None
+        for i, bufs in enumerate(self._sets):
+            if bufs[0].shape[0] == n and self._free(bufs):
+                found = self._sets.pop(i)
+                break
+        new = None
+        if found is None:
+            found = new = (np.empty((n, 4), dtype=np.float32), np.empty(n, dtype=np.float32),
+                           np.empty((n, 3), dtype=np.int32))
+        free = [i for i, bufs in enumerate(self._sets) if self._free(bufs)]
+        for i in reversed(free[:max(0, len(free) - self.spare)]):  # release the oldest free sets
+            del self._sets[i]
+        self._sets.append(found)
+        self.allocated += found is new
+        return found[0], found[1], found[2]  # a tuple of the caller's: holding it counts as a use
 
 def interleave_blocks(order: np.ndarray, block: int) -> np.ndarray:
     """``order`` cut into runs of ``block`` entries, the runs permuted by a stride
