@@ -383,6 +383,12 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bound
                         i000 = i000 + (sy_ if wy >= half else np.uint64(0))
                         i000 = i000 + (sz_ if wz >= half else np.uint64(0))
                         a = _like(af[i000], proto)
+                    elif (af[i000] + af[i000 + one] + af[i010] + af[i010 + one] + af[i001] + af[i001 + one]
+                          + af[i011] + af[i011 + one]) == 0.0:
+                        # all eight corners transparent (α >= 0, so the sum is 0 only then): the
+                        # common case of brute force, decided without the lerps (88 -> 82 ms a
+                        # CT frame)
+                        a = zero
                     else:
                         # trilinear opacity (7 lerps)
                         a00 = _like(af[i000], proto) + wx * (_like(af[i000 + one], proto) - _like(af[i000], proto))
