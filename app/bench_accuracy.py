@@ -187,13 +187,18 @@ def default_place(result) -> str:
         return (f"{result['name']}: the default is NOT on the frontier (dominated by {', '.join(dom)}).")
     k = front.index(d)
     parts = [f"{result['name']}: the default is on the frontier, point {k + 1} of {len(front)} from the fastest"]
-    if k > 0:
-        f = rows[front[k - 1]]
-        parts.append(f"the next cheaper point, {f['label']}, saves {100 * (1 - f['ms'] / dr['ms']):.0f} % of the "
-                     f"time for {f['rmse'] / max(dr['rmse'], 1e-12):.1f}× the RMSE")
-    if k + 1 < len(front):
-        f = rows[front[k + 1]]
-        parts.append(f"the next more accurate point, {f['label']}, costs {f['ms'] / dr['ms']:.1f}× the time for "
+    # neighbours by what they trade: the fastest point that is more accurate, the most
+    # accurate point that is faster (a frontier point slower *and* less accurate than the
+    # default within the timing tolerance is neither)
+    faster = [i for i in front if i != d and rows[i]["ms"] < dr["ms"]]
+    better = [i for i in front if i != d and rows[i]["rmse"] < dr["rmse"]]
+    if faster:
+        f = rows[min(faster, key=lambda i: rows[i]["rmse"])]
+        parts.append(f"the most accurate faster point, {f['label']}, saves {100 * (1 - f['ms'] / dr['ms']):.0f} % of "
+                     f"the time for {f['rmse'] / max(dr['rmse'], 1e-12):.1f}× the RMSE")
+    if better:
+        f = rows[min(better, key=lambda i: rows[i]["ms"])]
+        parts.append(f"the fastest more accurate point, {f['label']}, costs {f['ms'] / dr['ms']:.1f}× the time for "
                      f"{100 * (1 - f['rmse'] / max(dr['rmse'], 1e-12)):.0f} % less RMSE")
     return "; ".join(parts) + "."
 
