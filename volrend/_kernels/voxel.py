@@ -300,6 +300,28 @@ def shade_table_kernel(codes, base, voxels_padded, ambient, diffuse, specular, o
     """
     m, nc = base.shape
     of = out.reshape(-1)
+    if nc == 3:
+        # RGB unrolled on flat unsigned indices, float32 throughout (3.5 -> 2.2 ms for the
+        # 0.86 M bone voxels of the CT head, 13.3 -> 9.0 ms for skin over bone)
+        bf = base.reshape(-1)
+        df = diffuse.reshape(-1)
+        sf = specular.reshape(-1)
+        a0 = np.float32(ambient[0])
+        a1 = np.float32(ambient[1])
+        a2 = np.float32(ambient[2])
+        top = np.float32(1.0)
+        three = np.uint64(3)
+        u1 = np.uint64(1)
+        u2 = np.uint64(2)
+        for qq in nb.prange(m):
+            q = np.uint64(qq)
+            t = np.uint64(codes[q]) * three
+            d = np.uint64(voxels_padded[q]) * three
+            b = q * three
+            of[d] = min(bf[b] * (a0 + df[t]) + sf[t], top)
+            of[d + u1] = min(bf[b + u1] * (a1 + df[t + u1]) + sf[t + u1], top)
+            of[d + u2] = min(bf[b + u2] * (a2 + df[t + u2]) + sf[t + u2], top)
+        return
     for q in nb.prange(m):
         code = codes[q]
         dst = voxels_padded[q] * nc
