@@ -119,13 +119,14 @@ def test_stages_a_scene_does_not_call_for_are_skipped_and_not_allocated():
     r = Renderer(VOL)
     st = r.render(_scene(sampling=Sampling(method="brute"))).stats["stages"]
     skipped = {k for k, v in st.items() if v == "skipped"}
-    assert {"supersample", "opacity_blur", "roi", "pyramid", "ray_bounds", "light_buffer", "polygons", "matte",
+    assert {"supersample", "opacity_blur", "roi", "ray_bounds", "light_buffer", "polygons", "matte",
             "specular", "depth_cue", "adaptive"} <= skipped
     # nothing was computed or held for them
     held = set(r._keys)
-    assert not held & {"supersample", "opacity_blur", "roi", "pyramid", "ray_bounds", "light_buffer", "polygons",
-                       "matte"}
-    assert r.counters["roi"] == r.counters["pyramid"] == r.counters["light_buffer"] == 0
+    assert not held & {"supersample", "opacity_blur", "roi", "ray_bounds", "light_buffer", "polygons", "matte"}
+    assert r.counters["roi"] == r.counters["light_buffer"] == 0
+    # brute force reads level 0 of the pyramid (its per-sample zero test), so it is built
+    assert st["pyramid"] == "computed" and r.counters["pyramid"] == 1
 
 
 def test_switching_a_stage_back_off_skips_it_again():

@@ -178,6 +178,36 @@ def test_pyramid_equals_brute_force_when_epsilon_is_zero(seed, shape, az, el, pe
     np.testing.assert_array_equal(brute.depth[hit], fast.depth[hit])
     assert fast.stats["samples"] <= brute.stats["samples"]
     assert fast.stats["samples_nonzero"] == brute.stats["samples_nonzero"]
+    # brute force decides samples in level-0 cells marked empty from that byte: the same
+    # image, depths and counts as reading the eight opacities of every sample
+    _assert_level0_test_is_exact(r, scene)
+
+
+def _assert_level0_test_is_exact(r, scene):
+    w, h = scene.image_size
+    pixels = np.arange(w * h, dtype=np.int64)
+    prepared = r.prepare(scene)
+    with_test = r.cast(scene, pixels, prepared=prepared)
+    without = dict(prepared)
+    without["pyramid"] = (*prepared["pyramid"][:3], [np.zeros((0, 0, 0), np.uint8)])
+    plain = r.cast(scene, pixels, prepared=without)
+    for a, b in zip(with_test, plain):  # every sample still drawn and counted
+        np.testing.assert_array_equal(a, b)
+    return with_test
+
+
+@pytest.mark.parametrize("interpolation", ["trilinear", "nearest"])
+def test_brute_force_level0_test_is_exact_on_the_ct(interpolation):
+    from volrend import data
+    from volrend.registry import get_preset
+
+    vol = data.load_ct_head()
+    p = get_preset("ct-skin-bone")
+    scene = Scene(p.classification, orbit_camera(vol, azimuth=40, elevation=15), shading=p.shading,
+                  image_size=(48, 40), sampling=Sampling(method="brute", epsilon=0.0, interpolation=interpolation))
+    rgba, _, counts = _assert_level0_test_is_exact(Renderer(vol), scene)
+    assert counts[:, 1].sum() > 0 and counts[:, 0].sum() > 2 * counts[:, 1].sum()  # many empty samples
+    assert rgba[:, 3].max() > 0.9
 
 
 @given(seed=st.integers(0, 10_000), eps=st.sampled_from([0.01, 0.05, 0.2]), az=st.floats(-180, 180))

@@ -383,16 +383,17 @@ class Renderer:
             report["matte"] = "skipped"
 
         w, h = scene.image_size
+        # Both methods build the pyramid (once per set of opacities).  Brute force draws
+        # every sample but reads one byte of level 0 (eq. 3.1a: the sample's 8 voxels all
+        # transparent) before the 8 opacities: the same α, found cheaper.
+        pyramid = self._stage("pyramid", pkey, lambda: build_pyramid(alpha_render[1:-1, 1:-1, 1:-1],
+                                                                     reuse=self._vals.get("pyramid")), report)
         if scene.sampling.method == "pyramid":
-            pyramid = self._stage("pyramid", pkey, lambda: build_pyramid(alpha_render[1:-1, 1:-1, 1:-1],
-                                                                         reuse=self._vals.get("pyramid")), report)
             bkey = (pkey, scene.camera, scene.image_size)
             bounds = self._stage("ray_bounds", bkey, lambda: self._ray_bounds(pyramid, pkey, scene.camera, w, h),
                                  report)
         else:
-            report["pyramid"] = "skipped"
             report["ray_bounds"] = "skipped"
-            pyramid = _EMPTY_PYRAMID
             bounds = _NO_BOUNDS
 
         sh = scene.shading
@@ -769,7 +770,8 @@ class Renderer:
             smp = scene.sampling
             w2i = np.ascontiguousarray(prepared.get("volume", self.volume).world_to_index_matrix()[:3],
                                        dtype=np.float64)
-            args = (prepared["alpha"], prepared["color"], flat, dims, offs, smp.method == "pyramid", bmin, bmax,
+            args = (prepared["alpha"], prepared["color"], flat, dims, offs, smp.method == "pyramid",
+                    prepared["pyramid"][3][0], bmin, bmax,
                     scene.camera.ray_parameters(w, h), w2i, w, h,
                     smp.step * self.reference_spacing, smp.step, smp.epsilon,
                     np.asarray(scene.background, dtype=np.float64), self.depth_cue_parameters(scene),
@@ -778,9 +780,9 @@ class Renderer:
                     # them, and the explicit hints only cost (104 → 110 ms)
                     0.0 if smp.method == "brute" else PREFETCH_VOXELS * self.reference_spacing)
             self._kernel_args = (scene, prepared, args)
-        (alpha, color, flat, dims, offs, use_pyr, bmin, bmax, cam, w2i, w, h, step_world, step, eps, bg, cue,
+        (alpha, color, flat, dims, offs, use_pyr, mask0, bmin, bmax, cam, w2i, w, h, step_world, step, eps, bg, cue,
          nearest, proto, lead) = args
-        cast_rays_kernel(alpha, color, flat, dims, offs, use_pyr, bmin, bmax, cam, w2i, w, h, pixels,
+        cast_rays_kernel(alpha, color, flat, dims, offs, use_pyr, mask0, bmin, bmax, cam, w2i, w, h, pixels,
                          step_world, step, eps, bg, cue, rgba, depth, counts, BLOCK, nearest, proto, scatter, lead)
 
     def depth_cue_parameters(self, scene: Scene) -> np.ndarray:
@@ -838,7 +840,6 @@ def _stats(report, counts, t_start, t_prep, t_end):
     }
 
 
-_EMPTY_PYRAMID = (np.zeros(1, dtype=np.uint8), np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64), [])
 _NO_BOUNDS = (np.zeros(0, dtype=np.float32), np.zeros(0, dtype=np.float32))
 # the kernel's arithmetic precision is selected by the dtype of this one-element array
 _PRECISION_PROTO = {"float32": np.zeros(1, np.float32), "float64": np.zeros(1, np.float64)}

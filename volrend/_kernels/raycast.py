@@ -179,11 +179,35 @@ def pyramid_skip(pyr, pdims, poffs, nlev, mfine, m, ix, iy, iz, ox, oy, oz, dx, 
     return kn, m, visited
 
 
+@nb.njit(cache=True, inline="always")
+def _trilinear(f, j000, j010, j001, j011, stride, wx, wy, wz, proto):
+    """Trilinear interpolation of the flat array ``f`` in the cell whose corners (x, x + 1)
+    are at ``j000 (+ stride)``, ``j010``, ``j001``, ``j011`` (7 lerps), in the precision of ``proto``."""
+    c00 = _like(f[j000], proto) + wx * (_like(f[j000 + stride], proto) - _like(f[j000], proto))
+    c10 = _like(f[j010], proto) + wx * (_like(f[j010 + stride], proto) - _like(f[j010], proto))
+    c01 = _like(f[j001], proto) + wx * (_like(f[j001 + stride], proto) - _like(f[j001], proto))
+    c11 = _like(f[j011], proto) + wx * (_like(f[j011 + stride], proto) - _like(f[j011], proto))
+    c0 = c00 + wy * (c10 - c00)
+    c1 = c01 + wy * (c11 - c01)
+    return c0 + wz * (c1 - c0)
+
+
+@nb.njit(cache=True, inline="always")
+def _over_background(col, rem, bg):
+    """A composited channel over the opaque background (the ``1 - α`` left), clamped to [0, 1]."""
+    val = np.float64(col) + rem * bg
+    if val > 1.0:
+        val = 1.0
+    if val < 0.0:
+        val = 0.0
+    return val
+
+
 _FAST = {"contract", "arcp", "nsz", "reassoc"}  # no nnan/ninf: the kernel compares with inf
 
 
 @nb.njit(parallel=True, cache=True, fastmath=_FAST)
-def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bounds_max,
+def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_min, bounds_max,
                      cam, w2i, width, height, pixels,
                      step, step_exp, eps, bg, cue,
                      out_rgba, out_depth, out_counts, block, nearest, fp, scatter=False, lead=0.0):
@@ -206,6 +230,11 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bound
         Offset of each level in ``pyr``.
     use_pyr : bool
         Hierarchical enumeration on (True) or brute force (False).
+    mask0 : (nz + 1, ny + 1, nx + 1) uint8, or (0, 0, 0)
+        Level 0 of the pyramid unbricked (cell c: any of voxels c - 1, c on each axis has
+        α > 0, eq. 3.1a).  Brute force still draws every sample, but decides a sample in
+        a cell marked 0 (α = 0 there, exactly) from this one byte instead of eight
+        opacities (CT head bone 512²: 82 -> 53 ms of rays).  Empty: no such test.
     bounds_min, bounds_max : (height * width,) float32
         Per-pixel perpendicular depth range of the occupied coarse cells (from
         ``rasterize_bounds_kernel``), used with ``use_pyr`` only; ``inf``/``-inf`` where a
@@ -287,8 +316,11 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bound
     # exactly 0, so descending further saves nothing (measured on the CT head: level
     # 0 48 ms, level 1 42 ms, level 2 39 ms per 512² frame on one core).
     mfine = min(2, nlev - 1)
+    use_mask = (not use_pyr) and mask0.shape[0] > 0
+    m0f = mask0.reshape(-1)
+    m0y = mask0.shape[1]
+    m0x = mask0.shape[2]
     for b in nb.prange(nblocks):
-        col = np.zeros(3, fp.dtype)
         for r in range(b * block, min(npix, (b + 1) * block)):
             pix = pixels[r]
             o = pix if scatter else r
@@ -322,9 +354,9 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bound
                     t0 = tb0
                 if tb1 < t1:
                     t1 = tb1
-            col[0] = zero
-            col[1] = zero
-            col[2] = zero
+            col0 = zero
+            col1 = zero
+            col2 = zero
             acc = zero
             depth = np.inf
             n_drawn = 0
@@ -335,6 +367,22 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bound
                 klast = int(math.floor(t1 / step))
                 m = 0
                 while k <= klast:
+                    if use_mask:
+                        # brute force through transparent cells: every sample is drawn and
+                        # counted, and one byte of level 0 says its α is 0.  A tight loop of
+                        # its own (position, byte, next) costs about 9 cycles a sample, half
+                        # of what the test costs inside the general loop.
+                        while k <= klast:
+                            t = k * step
+                            jx = int(ox + t * dx)
+                            jy = int(oy + t * dy)
+                            jz = int(oz + t * dz)
+                            if m0f[np.uint64((jz * m0y + jy) * m0x + jx)] != 0:
+                                break
+                            n_drawn += 1
+                            k += 1
+                        if k > klast:
+                            break
                     t = k * step
                     sx = ox + t * dx
                     sy = oy + t * dy
@@ -383,6 +431,8 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bound
                         i000 = i000 + (sy_ if wy >= half else np.uint64(0))
                         i000 = i000 + (sz_ if wz >= half else np.uint64(0))
                         a = _like(af[i000], proto)
+                    elif use_mask and pyr[poffs[0] + _brick_index(iz, iy, ix, pdims[0, 1], pdims[0, 2])] == 0:
+                        a = zero
                     elif (af[i000] + af[i000 + one] + af[i010] + af[i010 + one] + af[i001] + af[i001 + one]
                           + af[i011] + af[i011 + one]) == 0.0:
                         # all eight corners transparent (α >= 0, so the sum is 0 only then): the
@@ -409,37 +459,33 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bound
                         wgt = a * (unit - acc)
                         if use_cue:
                             wgt = _like(wgt / (k1c + k2c * ((t * cosf - dnear) / drange)), proto)  # eq. 2.1 depth cue
-                        for c in range(nc):
-                            cu = np.uint64(c)
-                            j000 = i000 * ncu + cu
-                            if nearest:
-                                col[c] += _like(cf[j000], proto) * wgt  # eq. 2.11
-                                continue
-                            j010 = i010 * ncu + cu
-                            j001 = i001 * ncu + cu
-                            j011 = i011 * ncu + cu
-                            c00 = _like(cf[j000], proto) + wx * (_like(cf[j000 + ncu], proto) - _like(cf[j000], proto))
-                            c10 = _like(cf[j010], proto) + wx * (_like(cf[j010 + ncu], proto) - _like(cf[j010], proto))
-                            c01 = _like(cf[j001], proto) + wx * (_like(cf[j001 + ncu], proto) - _like(cf[j001], proto))
-                            c11 = _like(cf[j011], proto) + wx * (_like(cf[j011 + ncu], proto) - _like(cf[j011], proto))
-                            c0 = c00 + wy * (c10 - c00)
-                            c1 = c01 + wy * (c11 - c01)
-                            col[c] += (c0 + wz * (c1 - c0)) * wgt  # eq. 2.11
+                        j000 = i000 * ncu
+                        if nearest:
+                            col0 += _like(cf[j000], proto) * wgt  # eq. 2.11
+                            if nc == 3:
+                                col1 += _like(cf[j000 + one], proto) * wgt
+                                col2 += _like(cf[j000 + one + one], proto) * wgt
+                        else:
+                            j010 = i010 * ncu
+                            j001 = i001 * ncu
+                            j011 = i011 * ncu
+                            col0 += _trilinear(cf, j000, j010, j001, j011, ncu, wx, wy, wz, proto) * wgt  # eq. 2.11
+                            if nc == 3:
+                                col1 += _trilinear(cf, j000 + one, j010 + one, j001 + one, j011 + one, ncu,
+                                                   wx, wy, wz, proto) * wgt
+                                col2 += _trilinear(cf, j000 + one + one, j010 + one + one, j001 + one + one,
+                                                   j011 + one + one, ncu, wx, wy, wz, proto) * wgt
                         acc += a * (unit - acc)  # eq. 2.11
                         if acc >= term:
                             break
                     k += 1
             if nc == 1:
-                col[1] = col[0]
-                col[2] = col[0]
+                col1 = col0
+                col2 = col0
             rem = 1.0 - np.float64(acc)
-            for c in range(3):
-                val = np.float64(col[c]) + rem * bg[c]
-                if val > 1.0:
-                    val = 1.0
-                if val < 0.0:
-                    val = 0.0
-                out_rgba[o, c] = val
+            out_rgba[o, 0] = _over_background(col0, rem, bg[0])
+            out_rgba[o, 1] = _over_background(col1, rem, bg[1])
+            out_rgba[o, 2] = _over_background(col2, rem, bg[2])
             out_rgba[o, 3] = acc
             out_depth[o] = depth
             out_counts[o, 0] = n_drawn
