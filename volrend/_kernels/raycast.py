@@ -431,8 +431,6 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_min
                         i000 = i000 + (sy_ if wy >= half else np.uint64(0))
                         i000 = i000 + (sz_ if wz >= half else np.uint64(0))
                         a = _like(af[i000], proto)
-                    elif use_mask and pyr[poffs[0] + _brick_index(iz, iy, ix, pdims[0, 1], pdims[0, 2])] == 0:
-                        a = zero
                     elif (af[i000] + af[i000 + one] + af[i010] + af[i010 + one] + af[i001] + af[i001 + one]
                           + af[i011] + af[i011 + one]) == 0.0:
                         # all eight corners transparent (α >= 0, so the sum is 0 only then): the
