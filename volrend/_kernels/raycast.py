@@ -431,11 +431,11 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_min
                         i000 = i000 + (sy_ if wy >= half else np.uint64(0))
                         i000 = i000 + (sz_ if wz >= half else np.uint64(0))
                         a = _like(af[i000], proto)
-                    elif (af[i000] + af[i000 + one] + af[i010] + af[i010 + one] + af[i001] + af[i001 + one]
+                    elif not use_mask and (af[i000] + af[i000 + one] + af[i010] + af[i010 + one] + af[i001] + af[i001 + one]
                           + af[i011] + af[i011 + one]) == 0.0:
-                        # all eight corners transparent (α >= 0, so the sum is 0 only then): the
-                        # common case of brute force, decided without the lerps (88 -> 82 ms a
-                        # CT frame)
+                        # all eight corners transparent (α >= 0, so the sum is 0 only then),
+                        # decided without the lerps.  With the level-0 test brute force gets
+                        # here only for occupied cells and skips this (skin over bone 115 -> 106 ms)
                         a = zero
                     else:
                         # trilinear opacity (7 lerps)
