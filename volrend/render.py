@@ -46,9 +46,12 @@ from .scene import Scene
 from .volume import Volume
 
 BLOCK = 32  # rays per parallel work item
-# Prefetch distance along a ray, in reference voxels (measured on the CT head, skin over
-# bone, 512²: 0 → 8 voxels took a full frame 53 → 49 ms and the first progressive
-# frame's rays 9.5 → 6.7 ms; 6-12 are within noise of each other)
+# Prefetch distance along a ray, in reference voxels, for sparse batches of rays (fewer
+# than a quarter of the pixels: the adaptive sampler's).  Measured on the CT head, skin over
+# bone, 512²: the first progressive frame's rays 9.5 → 6.7 ms; 6-12 are within noise of
+# each other.  Dense batches (full frames, tile-ordered) find their neighbours' cache lines
+# and the hints only cost (rays, side by side: bone 15.1 → 15.4 ms, skin 37.9 → 38.5 ms,
+# density map 32.1 → 35.1 ms), so they go without.
 PREFETCH_VOXELS = 8.0
 NORMAL_TABLE_RES = 256  # octahedral normal map: 65,536 directions, about 0.4° apart
 BOUNDS_LEVEL = 2  # pyramid level whose occupied cells bound each ray (4x4x4-voxel cells)
@@ -782,6 +785,8 @@ class Renderer:
             self._kernel_args = (scene, prepared, args)
         (alpha, color, flat, dims, offs, use_pyr, mask0, bmin, bmax, cam, w2i, w, h, step_world, step, eps, bg, cue,
          nearest, proto, lead) = args
+        if 4 * pixels.shape[0] >= w * h:
+            lead = 0.0  # a dense batch: no prefetch hints (see PREFETCH_VOXELS)
         cast_rays_kernel(alpha, color, flat, dims, offs, use_pyr, mask0, bmin, bmax, cam, w2i, w, h, pixels,
                          step_world, step, eps, bg, cue, rgba, depth, counts, BLOCK, nearest, proto, scatter, lead)
 
