@@ -631,7 +631,10 @@ class Sampling:
         Adaptive termination threshold in [0, 1): a ray stops once its opacity reaches
         ``1 - epsilon`` (§3.2.2).  0 disables termination short of full opacity.
     method : str
-        ``"pyramid"`` (hierarchical enumeration, §3.2.1) or ``"brute"`` (ch. 2).
+        ``"pyramid"`` (hierarchical enumeration, §3.2.1) or ``"brute"`` (ch. 2: every
+        sample on the ray is drawn and counted; one whose eight voxels are all
+        transparent, by level 0 of the pyramid, is decided from that byte).  Both give
+        the same image with ``epsilon = 0``.
     interpolation : str
         How color and opacity are resampled at each ray sample: ``"trilinear"``
         (ch. 2, the default) or ``"nearest"`` (the nearest voxel: one fetch instead of
