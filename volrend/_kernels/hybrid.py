@@ -24,7 +24,7 @@ import math
 import numba as nb
 import numpy as np
 
-from .raycast import _slab, camera_ray, pyramid_skip
+from .raycast import camera_ray, ray_interval, ray_inverse, sample_or_skip
 
 MAX_HITS = 64  # ray-polygon intersections kept per ray (the nearest)
 _FAST = {"contract", "arcp", "nsz", "reassoc"}
@@ -368,23 +368,10 @@ def cast_hybrid_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bou
             pix = ray_pixel[r]
             ox, oy, oz, dx, dy, dz, cosf = camera_ray(cam, w2i, (rays_xy[r, 0] / width) * 2.0 - 1.0,
                                                       1.0 - (rays_xy[r, 1] / height) * 2.0)
-            inv_dx = 1.0 / dx if dx != 0.0 else 0.0
-            inv_dy = 1.0 / dy if dy != 0.0 else 0.0
-            inv_dz = 1.0 / dz if dz != 0.0 else 0.0
+            inv_dx, inv_dy, inv_dz = ray_inverse(dx, dy, dz)
             nh, _ = _collect_hits(ox, oy, oz, dx, dy, dz, tri_v, tri_mesh, bvh_min, bvh_max, bvh_left, bvh_right,
                                   bvh_first, bvh_count, stack, ht, htri, hu, hv)
-            t0 = 0.0
-            t1 = np.inf
-            t0, t1 = _slab(ox, dx, 0.5, nx + 0.5, t0, t1)
-            t0, t1 = _slab(oy, dy, 0.5, ny + 0.5, t0, t1)
-            t0, t1 = _slab(oz, dz, 0.5, nz + 0.5, t0, t1)
-            if use_bounds:
-                tb0 = bounds_min[pix] / cosf
-                tb1 = bounds_max[pix] / cosf
-                if tb0 > t0:
-                    t0 = tb0
-                if tb1 < t1:
-                    t1 = tb1
+            t0, t1 = ray_interval(ox, oy, oz, dx, dy, dz, cosf, nx, ny, nz, use_bounds, bounds_min, bounds_max, pix)
             for c in range(3):
                 col[c] = 0.0
                 cg[c] = 0.0
@@ -418,22 +405,13 @@ def cast_hybrid_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bou
                         ih += 1
                     if acc >= term:
                         break
-                    if use_pyr:
-                        ix = int(ox + t * dx)
-                        iy = int(oy + t * dy)
-                        iz = int(oz + t * dz)
-                        kn, m, visited = pyramid_skip(pyr, pdims, poffs, nlev, mfine, m, ix, iy, iz, ox, oy, oz,
-                                                      dx, dy, dz, inv_dx, inv_dy, inv_dz, inv_step, k)
-                        n_cells += visited
-                        if kn != k:
-                            k = kn
-                            continue
-                    sx = ox + t * dx
-                    sy = oy + t * dy
-                    sz = oz + t * dz
-                    ix = int(sx)
-                    iy = int(sy)
-                    iz = int(sz)
+                    sx, sy, sz, ix, iy, iz, kn, m, visited = sample_or_skip(
+                        pyr, pdims, poffs, nlev, mfine, use_pyr, m, k, t, ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz,
+                        inv_step)
+                    n_cells += visited
+                    if kn != k:
+                        k = kn
+                        continue
                     n_drawn += 1
                     wx = np.float32(sx - ix)
                     wy = np.float32(sy - iy)

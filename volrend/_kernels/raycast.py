@@ -125,6 +125,44 @@ def camera_ray(cam, w2i, u, v):
 
 
 @nb.njit(cache=True, inline="always")
+def sample_point(ox, oy, oz, dx, dy, dz, t):
+    """The sample at parameter ``t`` and its voxel cell: (sx, sy, sz, ix, iy, iz).  Inside
+    the box [0.5, n + 0.5] int() is floor; rounding just outside a face still lands in the
+    one-voxel padding, so no clamp is needed."""
+    sx = ox + t * dx
+    sy = oy + t * dy
+    sz = oz + t * dz
+    return sx, sy, sz, int(sx), int(sy), int(sz)
+
+
+@nb.njit(cache=True, inline="always")
+def ray_inverse(dx, dy, dz):
+    """1 / d per axis, 0 where the ray does not move along it (for cell exits)."""
+    return (1.0 / dx if dx != 0.0 else 0.0, 1.0 / dy if dy != 0.0 else 0.0, 1.0 / dz if dz != 0.0 else 0.0)
+
+
+@nb.njit(cache=True, inline="always")
+def ray_interval(ox, oy, oz, dx, dy, dz, cosf, nx, ny, nz, use_bounds, bounds_min, bounds_max, pix):
+    """The ray's parameter interval [t0, t1] inside the volume box [0.5, n + 0.5] (padded
+    index space), narrowed to pixel ``pix``'s depth range of occupied cells when
+    ``use_bounds`` (the empty space before the first and after the last is skipped).
+    Empty when t1 < t0."""
+    t0 = 0.0
+    t1 = np.inf
+    t0, t1 = _slab(ox, dx, 0.5, nx + 0.5, t0, t1)
+    t0, t1 = _slab(oy, dy, 0.5, ny + 0.5, t0, t1)
+    t0, t1 = _slab(oz, dz, 0.5, nz + 0.5, t0, t1)
+    if use_bounds:
+        tb0 = bounds_min[pix] / cosf
+        tb1 = bounds_max[pix] / cosf
+        if tb0 > t0:
+            t0 = tb0
+        if tb1 < t1:
+            t1 = tb1
+    return t0, t1
+
+
+@nb.njit(cache=True, inline="always")
 def pyramid_skip(pyr, pdims, poffs, nlev, mfine, m, ix, iy, iz, ox, oy, oz, dx, dy, dz,
                  inv_dx, inv_dy, inv_dz, inv_step, k):
     """One step of hierarchical enumeration (§3.2.1) for the sample ``k`` in voxel cell
@@ -180,6 +218,21 @@ def pyramid_skip(pyr, pdims, poffs, nlev, mfine, m, ix, iy, iz, ox, oy, oz, dx, 
 
 
 @nb.njit(cache=True, inline="always")
+def sample_or_skip(pyr, pdims, poffs, nlev, mfine, use_pyr, m, k, t, ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz,
+                   inv_step):
+    """Sample ``k`` (at ``t``) and its cell, and with ``use_pyr`` the pyramid's verdict on it
+    (:func:`pyramid_skip`): (sx, sy, sz, ix, iy, iz, k_next, m, cells visited); ``k_next ==
+    k`` means draw the sample.  Shared by the volume and hybrid ray casters."""
+    sx, sy, sz, ix, iy, iz = sample_point(ox, oy, oz, dx, dy, dz, t)
+    kn = k
+    visited = 0
+    if use_pyr:
+        kn, m, visited = pyramid_skip(pyr, pdims, poffs, nlev, mfine, m, ix, iy, iz, ox, oy, oz,
+                                      dx, dy, dz, inv_dx, inv_dy, inv_dz, inv_step, k)
+    return sx, sy, sz, ix, iy, iz, kn, m, visited
+
+
+@nb.njit(cache=True, inline="always")
 def _trilinear(f, j000, j010, j001, j011, stride, wx, wy, wz, proto):
     """Trilinear interpolation of the flat array ``f`` in the cell whose corners (x, x + 1)
     are at ``j000 (+ stride)``, ``j010``, ``j001``, ``j011`` (7 lerps), in the precision of ``proto``."""
@@ -201,6 +254,166 @@ def _over_background(col, rem, bg):
     if val < 0.0:
         val = 0.0
     return val
+
+
+_NO_RAY = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0)
+
+
+@nb.njit(cache=True, inline="always")
+def _ray_state(k, proto):
+    """A ray's march before its first sample ``k``: (k, level, r, g, b, α, depth, samples
+    drawn, samples with α > 0, cells visited)."""
+    zero = _like(0.0, proto)
+    return k, 0, zero, zero, zero, zero, np.inf, 0, 0, 0
+
+
+@nb.njit(cache=True, inline="always")
+def _ray_begin(cam, w2i, bounds_min, bounds_max, bg, out_rgba, out_depth, out_counts, pixels, G, r):
+    """Set up ray ``r`` of ``pixels``: its output row, its constants (R), its first
+    sample and whether it has samples to march.  A ray with none is written out here
+    (background, no samples).  G: the scalars (width, height, nx, ny, nz, step,
+    use_bounds, scatter, nc, zero).  Arrays are passed one by one: numba 0.68 loses
+    writes through arrays held in a tuple inside a parallel loop."""
+    width, height, nx, ny, nz, step, use_bounds, scatter, nc, zero = G
+    pix = pixels[r]
+    o = pix if scatter else r
+    if use_bounds and bounds_min[pix] == np.inf:
+        # no occupied cell projects onto this pixel: background, no ray
+        for c in range(3):
+            out_rgba[o, c] = bg[c]
+        out_rgba[o, 3] = 0.0
+        out_depth[o] = np.inf
+        out_counts[o, 0] = 0
+        out_counts[o, 1] = 0
+        out_counts[o, 2] = 0
+        return o, _NO_RAY, 0, False
+    py = pix // width
+    px = pix - py * width
+    ox, oy, oz, dx, dy, dz, cosf = camera_ray(cam, w2i, ((px + 0.5) / width) * 2.0 - 1.0,
+                                              1.0 - ((py + 0.5) / height) * 2.0)
+    inv_dx, inv_dy, inv_dz = ray_inverse(dx, dy, dz)
+    t0, t1 = ray_interval(ox, oy, oz, dx, dy, dz, cosf, nx, ny, nz, use_bounds, bounds_min, bounds_max, pix)
+    k = 0
+    klast = -1
+    if t1 >= t0:
+        k = int(math.ceil(t0 / step))
+        klast = int(math.floor(t1 / step))
+    R = (ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, cosf, klast)
+    if k > klast:
+        _ray_end(out_rgba, out_depth, out_counts, bg, nc, o, (k, 0, zero, zero, zero, zero, np.inf, 0, 0, 0))
+        return o, R, k, False
+    return o, R, k, True
+
+
+@nb.njit(cache=True, inline="always")
+def _ray_end(out_rgba, out_depth, out_counts, bg, nc, o, S):
+    """Write a finished ray: its color over the background (eq. 2.11), α, depth, counts."""
+    k, m, col0, col1, col2, acc, depth, n_drawn, n_nonzero, n_cells = S
+    if nc == 1:
+        col1 = col0
+        col2 = col0
+    rem = 1.0 - np.float64(acc)
+    out_rgba[o, 0] = _over_background(col0, rem, bg[0])
+    out_rgba[o, 1] = _over_background(col1, rem, bg[1])
+    out_rgba[o, 2] = _over_background(col2, rem, bg[2])
+    out_rgba[o, 3] = acc
+    out_depth[o] = depth
+    out_counts[o, 0] = n_drawn
+    out_counts[o, 1] = n_nonzero
+    out_counts[o, 2] = n_cells
+
+
+@nb.njit(cache=True, inline="always")
+def _march(af, cf, pyr, pdims, poffs, Q, R, S):
+    """One step of a ray's march: a pyramid skip (§3.2.1), or one sample drawn and
+    composited front to back (eq. 2.11).  Returns the new state and whether the ray is done
+    (past its last sample, or terminated, §3.2.2)."""
+    (nlev, mfine, use_pyr, use_mask, nearest, lead, nx, ny, nz, sy_, sz_, ncu, nc,
+     step, inv_step, step_exp, term, use_cue, k1c, k2c, dnear, drange, proto) = Q
+    ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, cosf, klast = R
+    k, m, col0, col1, col2, acc, depth, n_drawn, n_nonzero, n_cells = S
+    zero = _like(0.0, proto)
+    unit = _like(1.0, proto)
+    half = _like(0.5, proto)
+    one = np.uint64(1)
+    t = k * step
+    sx, sy, sz, ix, iy, iz, kn, m, visited = sample_or_skip(pyr, pdims, poffs, nlev, mfine, use_pyr, m, k, t, ox, oy,
+                                                            oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, inv_step)
+    n_cells += visited
+    if kn != k:
+        return (kn, m, col0, col1, col2, acc, depth, n_drawn, n_nonzero, n_cells), kn > klast
+    n_drawn += 1
+    if lead > 0.0:
+        tp = t + lead
+        jx = int(ox + tp * dx)
+        jy = int(oy + tp * dy)
+        jz = int(oz + tp * dz)
+        if 0 <= jx <= nx and 0 <= jy <= ny and 0 <= jz <= nz:
+            p000 = np.uint64((jz * (ny + 2) + jy) * (nx + 2) + jx)
+            p010 = p000 + sy_
+            p001 = p000 + sz_
+            p011 = p001 + sy_
+            prefetch(af, p000)
+            prefetch(af, p010)
+            prefetch(af, p001)
+            prefetch(af, p011)
+            prefetch(cf, p000 * ncu)
+            prefetch(cf, p010 * ncu)
+            prefetch(cf, p001 * ncu)
+            prefetch(cf, p011 * ncu)
+    wx = _like(sx - ix, proto)
+    wy = _like(sy - iy, proto)
+    wz = _like(sz - iz, proto)
+    i000 = np.uint64((iz * (ny + 2) + iy) * (nx + 2) + ix)
+    i010 = i000 + sy_
+    i001 = i000 + sz_
+    i011 = i001 + sy_
+    if nearest:
+        # the nearest of the cell's 8 corners: one opacity fetch
+        i000 = i000 + (one if wx >= half else np.uint64(0))
+        i000 = i000 + (sy_ if wy >= half else np.uint64(0))
+        i000 = i000 + (sz_ if wz >= half else np.uint64(0))
+        a = _like(af[i000], proto)
+    elif not use_mask and (af[i000] + af[i000 + one] + af[i010] + af[i010 + one] + af[i001] + af[i001 + one]
+                           + af[i011] + af[i011 + one]) == 0.0:
+        # all eight corners transparent (α >= 0, so the sum is 0 only then), decided
+        # without the lerps.  With the level-0 test brute force gets here only for
+        # occupied cells and skips this (skin over bone 115 -> 106 ms)
+        a = zero
+    else:
+        a = _trilinear(af, i000, i010, i001, i011, one, wx, wy, wz, proto)  # trilinear opacity
+    if a > zero:
+        n_nonzero += 1
+        if depth == np.inf:
+            depth = t * cosf
+        if a >= unit:
+            a = unit
+        elif step_exp != 1.0:
+            a = _like(-math.expm1(step_exp * math.log1p(-a)), proto)  # eq. 5.1
+        wgt = a * (unit - acc)
+        if use_cue:
+            wgt = _like(wgt / (k1c + k2c * ((t * cosf - dnear) / drange)), proto)  # eq. 2.1 depth cue
+        j000 = i000 * ncu
+        if nearest:
+            col0 += _like(cf[j000], proto) * wgt  # eq. 2.11
+            if nc == 3:
+                col1 += _like(cf[j000 + one], proto) * wgt
+                col2 += _like(cf[j000 + one + one], proto) * wgt
+        else:
+            j010 = i010 * ncu
+            j001 = i001 * ncu
+            j011 = i011 * ncu
+            col0 += _trilinear(cf, j000, j010, j001, j011, ncu, wx, wy, wz, proto) * wgt  # eq. 2.11
+            if nc == 3:
+                col1 += _trilinear(cf, j000 + one, j010 + one, j001 + one, j011 + one, ncu,
+                                   wx, wy, wz, proto) * wgt
+                col2 += _trilinear(cf, j000 + one + one, j010 + one + one, j001 + one + one,
+                                   j011 + one + one, ncu, wx, wy, wz, proto) * wgt
+        acc += a * (unit - acc)  # eq. 2.11
+        if acc >= term:
+            return (k, m, col0, col1, col2, acc, depth, n_drawn, n_nonzero, n_cells), True
+    k += 1
+    return (k, m, col0, col1, col2, acc, depth, n_drawn, n_nonzero, n_cells), k > klast
 
 
 _FAST = {"contract", "arcp", "nsz", "reassoc"}  # no nnan/ninf: the kernel compares with inf
@@ -320,172 +533,37 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_min
     m0f = mask0.reshape(-1)
     m0y = mask0.shape[1]
     m0x = mask0.shape[2]
+    Q = (nlev, mfine, use_pyr, use_mask, nearest, lead, nx, ny, nz, sy_, sz_, ncu, nc,
+         step, inv_step, step_exp, term, use_cue, k1c, k2c, dnear, drange, proto)
+    G = (width, height, nx, ny, nz, step, use_bounds, scatter, nc, zero)
     for b in nb.prange(nblocks):
         for r in range(b * block, min(npix, (b + 1) * block)):
-            pix = pixels[r]
-            o = pix if scatter else r
-            if use_bounds and bounds_min[pix] == np.inf:
-                # no occupied cell projects onto this pixel: background, no ray
-                for c in range(3):
-                    out_rgba[o, c] = bg[c]
-                out_rgba[o, 3] = 0.0
-                out_depth[o] = np.inf
-                out_counts[o, 0] = 0
-                out_counts[o, 1] = 0
-                out_counts[o, 2] = 0
+            o, R, k0, live = _ray_begin(cam, w2i, bounds_min, bounds_max, bg, out_rgba, out_depth, out_counts, pixels, G, r)
+            if not live:
                 continue
-            py = pix // width
-            px = pix - py * width
-            ox, oy, oz, dx, dy, dz, cosf = camera_ray(cam, w2i, ((px + 0.5) / width) * 2.0 - 1.0,
-                                                      1.0 - ((py + 0.5) / height) * 2.0)
-            inv_dx = 1.0 / dx if dx != 0.0 else 0.0
-            inv_dy = 1.0 / dy if dy != 0.0 else 0.0
-            inv_dz = 1.0 / dz if dz != 0.0 else 0.0
-            t0 = 0.0
-            t1 = np.inf
-            t0, t1 = _slab(ox, dx, 0.5, nx + 0.5, t0, t1)
-            t0, t1 = _slab(oy, dy, 0.5, ny + 0.5, t0, t1)
-            t0, t1 = _slab(oz, dz, 0.5, nz + 0.5, t0, t1)
-            if use_bounds:
-                # skip the empty space before the first and after the last occupied cell
-                tb0 = bounds_min[pix] / cosf
-                tb1 = bounds_max[pix] / cosf
-                if tb0 > t0:
-                    t0 = tb0
-                if tb1 < t1:
-                    t1 = tb1
-            col0 = zero
-            col1 = zero
-            col2 = zero
-            acc = zero
-            depth = np.inf
-            n_drawn = 0
-            n_nonzero = 0
-            n_cells = 0
-            if t1 >= t0:
-                k = int(math.ceil(t0 / step))
-                klast = int(math.floor(t1 / step))
-                m = 0
-                while k <= klast:
-                    if use_mask:
-                        # brute force through transparent cells: every sample is drawn and
-                        # counted, and one byte of level 0 says its α is 0.  A tight loop of
-                        # its own (position, byte, next) costs about 9 cycles a sample, half
-                        # of what the test costs inside the general loop.
-                        while k <= klast:
-                            t = k * step
-                            jx = int(ox + t * dx)
-                            jy = int(oy + t * dy)
-                            jz = int(oz + t * dz)
-                            if m0f[np.uint64((jz * m0y + jy) * m0x + jx)] != 0:
-                                break
-                            n_drawn += 1
-                            k += 1
-                        if k > klast:
+            S = _ray_state(k0, proto)
+            klast = R[10]
+            while True:
+                if use_mask:
+                    # brute force through transparent cells: every sample is drawn and
+                    # counted, and one byte of level 0 says its α is 0.  A tight loop of
+                    # its own (position, byte, next) costs about 9 cycles a sample, half
+                    # of what the test costs inside the general loop.
+                    k, m, col0, col1, col2, acc, depth, n_drawn, n_nonzero, n_cells = S
+                    ox, oy, oz, dx, dy, dz = R[0], R[1], R[2], R[3], R[4], R[5]
+                    while k <= klast:
+                        t = k * step
+                        jx = int(ox + t * dx)
+                        jy = int(oy + t * dy)
+                        jz = int(oz + t * dz)
+                        if m0f[np.uint64((jz * m0y + jy) * m0x + jx)] != 0:
                             break
-                    t = k * step
-                    sx = ox + t * dx
-                    sy = oy + t * dy
-                    sz = oz + t * dz
-                    # inside the box [0.5, n + 0.5] int() is floor; rounding just outside
-                    # a face still lands in the one-voxel padding, so no clamp is needed
-                    ix = int(sx)
-                    iy = int(sy)
-                    iz = int(sz)
-                    if use_pyr:
-                        kn, m, visited = pyramid_skip(pyr, pdims, poffs, nlev, mfine, m, ix, iy, iz, ox, oy, oz,
-                                                      dx, dy, dz, inv_dx, inv_dy, inv_dz, inv_step, k)
-                        n_cells += visited
-                        if kn != k:
-                            k = kn
-                            continue
-                    n_drawn += 1
-                    if lead > 0.0:
-                        tp = t + lead
-                        jx = int(ox + tp * dx)
-                        jy = int(oy + tp * dy)
-                        jz = int(oz + tp * dz)
-                        if 0 <= jx <= nx and 0 <= jy <= ny and 0 <= jz <= nz:
-                            p000 = np.uint64((jz * (ny + 2) + jy) * (nx + 2) + jx)
-                            p010 = p000 + sy_
-                            p001 = p000 + sz_
-                            p011 = p001 + sy_
-                            prefetch(af, p000)
-                            prefetch(af, p010)
-                            prefetch(af, p001)
-                            prefetch(af, p011)
-                            prefetch(cf, p000 * ncu)
-                            prefetch(cf, p010 * ncu)
-                            prefetch(cf, p001 * ncu)
-                            prefetch(cf, p011 * ncu)
-                    wx = _like(sx - ix, proto)
-                    wy = _like(sy - iy, proto)
-                    wz = _like(sz - iz, proto)
-                    i000 = np.uint64((iz * (ny + 2) + iy) * (nx + 2) + ix)
-                    i010 = i000 + sy_
-                    i001 = i000 + sz_
-                    i011 = i001 + sy_
-                    if nearest:
-                        # the nearest of the cell's 8 corners: one opacity fetch
-                        i000 = i000 + (one if wx >= half else np.uint64(0))
-                        i000 = i000 + (sy_ if wy >= half else np.uint64(0))
-                        i000 = i000 + (sz_ if wz >= half else np.uint64(0))
-                        a = _like(af[i000], proto)
-                    elif not use_mask and (af[i000] + af[i000 + one] + af[i010] + af[i010 + one] + af[i001] + af[i001 + one]
-                          + af[i011] + af[i011 + one]) == 0.0:
-                        # all eight corners transparent (α >= 0, so the sum is 0 only then),
-                        # decided without the lerps.  With the level-0 test brute force gets
-                        # here only for occupied cells and skips this (skin over bone 115 -> 106 ms)
-                        a = zero
-                    else:
-                        # trilinear opacity (7 lerps)
-                        a00 = _like(af[i000], proto) + wx * (_like(af[i000 + one], proto) - _like(af[i000], proto))
-                        a10 = _like(af[i010], proto) + wx * (_like(af[i010 + one], proto) - _like(af[i010], proto))
-                        a01 = _like(af[i001], proto) + wx * (_like(af[i001 + one], proto) - _like(af[i001], proto))
-                        a11 = _like(af[i011], proto) + wx * (_like(af[i011 + one], proto) - _like(af[i011], proto))
-                        a0 = a00 + wy * (a10 - a00)
-                        a1 = a01 + wy * (a11 - a01)
-                        a = a0 + wz * (a1 - a0)
-                    if a > zero:
-                        n_nonzero += 1
-                        if depth == np.inf:
-                            depth = t * cosf
-                        if a >= unit:
-                            a = unit
-                        elif step_exp != 1.0:
-                            a = _like(-math.expm1(step_exp * math.log1p(-a)), proto)  # eq. 5.1
-                        wgt = a * (unit - acc)
-                        if use_cue:
-                            wgt = _like(wgt / (k1c + k2c * ((t * cosf - dnear) / drange)), proto)  # eq. 2.1 depth cue
-                        j000 = i000 * ncu
-                        if nearest:
-                            col0 += _like(cf[j000], proto) * wgt  # eq. 2.11
-                            if nc == 3:
-                                col1 += _like(cf[j000 + one], proto) * wgt
-                                col2 += _like(cf[j000 + one + one], proto) * wgt
-                        else:
-                            j010 = i010 * ncu
-                            j001 = i001 * ncu
-                            j011 = i011 * ncu
-                            col0 += _trilinear(cf, j000, j010, j001, j011, ncu, wx, wy, wz, proto) * wgt  # eq. 2.11
-                            if nc == 3:
-                                col1 += _trilinear(cf, j000 + one, j010 + one, j001 + one, j011 + one, ncu,
-                                                   wx, wy, wz, proto) * wgt
-                                col2 += _trilinear(cf, j000 + one + one, j010 + one + one, j001 + one + one,
-                                                   j011 + one + one, ncu, wx, wy, wz, proto) * wgt
-                        acc += a * (unit - acc)  # eq. 2.11
-                        if acc >= term:
-                            break
-                    k += 1
-            if nc == 1:
-                col1 = col0
-                col2 = col0
-            rem = 1.0 - np.float64(acc)
-            out_rgba[o, 0] = _over_background(col0, rem, bg[0])
-            out_rgba[o, 1] = _over_background(col1, rem, bg[1])
-            out_rgba[o, 2] = _over_background(col2, rem, bg[2])
-            out_rgba[o, 3] = acc
-            out_depth[o] = depth
-            out_counts[o, 0] = n_drawn
-            out_counts[o, 1] = n_nonzero
-            out_counts[o, 2] = n_cells
+                        n_drawn += 1
+                        k += 1
+                    S = (k, m, col0, col1, col2, acc, depth, n_drawn, n_nonzero, n_cells)
+                    if k > klast:
+                        break
+                S, done = _march(af, cf, pyr, pdims, poffs, Q, R, S)
+                if done:
+                    break
+            _ray_end(out_rgba, out_depth, out_counts, bg, nc, o, S)
