@@ -83,12 +83,16 @@ class Camera:
     # ---------------------------------------------------------------- frame
     def basis(self):
         """Unit vectors ``(forward, right, up)`` of the camera frame, each shape (3,)."""
-        fwd = np.subtract(self.focal_point, self.position)
-        fwd /= np.linalg.norm(fwd)
-        right = np.cross(fwd, self.view_up)
-        right /= np.linalg.norm(right)
-        up = np.cross(right, fwd)
-        return fwd, right, up
+        # plain float arithmetic: np.cross on 3-vectors cost 0.5 ms a frame (5 calls)
+        fx, fy, fz = (float(f) - float(p) for f, p in zip(self.focal_point, self.position))
+        n = math.sqrt(fx * fx + fy * fy + fz * fz)
+        fx, fy, fz = fx / n, fy / n, fz / n
+        ux, uy, uz = (float(u) for u in self.view_up)
+        rx, ry, rz = fy * uz - fz * uy, fz * ux - fx * uz, fx * uy - fy * ux
+        n = math.sqrt(rx * rx + ry * ry + rz * rz)
+        rx, ry, rz = rx / n, ry / n, rz / n
+        return (np.array([fx, fy, fz]), np.array([rx, ry, rz]),
+                np.array([ry * fz - rz * fy, rz * fx - rx * fz, rx * fy - ry * fx]))
 
     @property
     def distance(self) -> float:
