@@ -262,7 +262,8 @@ _NO_RAY = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0)
 @nb.njit(cache=True, inline="always")
 def _ray_state(k, proto):
     """A ray's march before its first sample ``k``: (k, level, r, g, b, α, depth, samples
-    drawn, samples with α > 0, cells visited)."""
+    drawn, samples with α > 0, cells visited).  Written out as it is, it gives the
+    background (which a Scene keeps in [0, 1]), no depth and no samples."""
     zero = _like(0.0, proto)
     return k, 0, zero, zero, zero, zero, np.inf, 0, 0, 0
 
@@ -279,13 +280,7 @@ def _ray_begin(cam, w2i, bounds_min, bounds_max, bg, out_rgba, out_depth, out_co
     o = pix if scatter else r
     if use_bounds and bounds_min[pix] == np.inf:
         # no occupied cell projects onto this pixel: background, no ray
-        for c in range(3):
-            out_rgba[o, c] = bg[c]
-        out_rgba[o, 3] = 0.0
-        out_depth[o] = np.inf
-        out_counts[o, 0] = 0
-        out_counts[o, 1] = 0
-        out_counts[o, 2] = 0
+        _ray_end(out_rgba, out_depth, out_counts, bg, nc, o, _ray_state(0, zero))
         return o, _NO_RAY, 0, False
     py = pix // width
     px = pix - py * width
@@ -300,7 +295,7 @@ def _ray_begin(cam, w2i, bounds_min, bounds_max, bg, out_rgba, out_depth, out_co
         klast = int(math.floor(t1 / step))
     R = (ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, cosf, klast)
     if k > klast:
-        _ray_end(out_rgba, out_depth, out_counts, bg, nc, o, (k, 0, zero, zero, zero, zero, np.inf, 0, 0, 0))
+        _ray_end(out_rgba, out_depth, out_counts, bg, nc, o, _ray_state(k, zero))
         return o, R, k, False
     return o, R, k, True
 
