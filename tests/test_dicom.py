@@ -326,3 +326,22 @@ def test_bundled_ct_dicom_equals_vti():
     assert dcm.units == vti.units == "HU" and dcm.modality == "CT"
     assert pydicom.dcmread(SAMPLE / "ct_head_dicom" / "CT000.dcm").file_meta.TransferSyntaxUID.name == "RLE Lossless"
     assert len(os.listdir(SAMPLE / "ct_head_dicom")) == 108
+
+
+def test_unknown_transfer_syntax_is_an_error_naming_the_file(tmp_path):
+    ds = pydicom.dcmread(get_testdata_file("MR_small.dcm"))
+    ds.file_meta.TransferSyntaxUID = pydicom.uid.UID("1.2.3.4.5.6.7")  # no decoder knows it
+    path = tmp_path / "odd.dcm"
+    ds.save_as(path, enforce_file_format=True)
+    with pytest.raises(ReaderError, match=r"odd\.dcm: transfer syntax 1\.2\.3\.4\.5\.6\.7 .*is not supported"):
+        load_dicom(path)
+
+
+def test_decoder_plugin_failing_at_decode_names_the_extra(monkeypatch):
+    # pydicom can report a decoder available and still fail when its plugin is missing
+    def broken(self):
+        raise RuntimeError("Unable to decompress: the plugin is missing dependencies")
+
+    monkeypatch.setattr(pydicom.dataset.Dataset, "pixel_array", property(broken))
+    with pytest.raises(ReaderError, match=r"MR_small\.dcm: no decoder for .*pip install 'volrend\[jpeg\]'"):
+        load_dicom(get_testdata_file("MR_small.dcm"))
