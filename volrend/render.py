@@ -30,16 +30,17 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import classify
-from ._kernels.pyramid import (coarsen_kernel, level0_kernel, project_cells_kernel, rasterize_bounds_kernel,
+from ._kernels.pyramid import (boundary_cells_kernel, coarsen_kernel, level0_kernel, project_cells_kernel,
+                               rasterize_bounds_kernel,
                                to_bricks_kernel)
 from ._kernels.raycast import cast_rays_kernel
-from ._kernels.support import (column_sums_kernel, compact_kernel, gather_surface_kernel, lut2d_lookup_padded_kernel,
-                               support_mask_separable_kernel,
+from ._kernels.support import (column_sums_kernel, compact_kernel, copy_rows_kernel, gather_surface_kernel,
+                               lut2d_lookup_padded_kernel, support_mask_separable_kernel,
                                volume_normal_codes_kernel)
 from ._kernels.roi import cap_zone_kernel, roi_scale_kernel, roi_scale_list_kernel
 from ._kernels.voxel import (gradient_kernel, gradient_magnitude_kernel, lighting_table_kernel,
                              normal_codes_kernel, shade_kernel, shade_shadow_kernel, shade_table_kernel,
-                             shade_table_shadow_kernel, support_mask_kernel,
+                             shade_table_one_color_kernel, shade_table_shadow_kernel, support_mask_kernel,
                              surface_attributes_kernel)
 from .errors import SceneError
 from .scene import Scene
@@ -55,7 +56,7 @@ BLOCK = 32  # rays per parallel work item
 PREFETCH_VOXELS = 8.0
 NORMAL_TABLE_RES = 256  # octahedral normal map: 65,536 directions, about 0.4° apart
 BOUNDS_LEVEL = 2  # pyramid level whose occupied cells bound each ray (4x4x4-voxel cells)
-BOUNDS_MAX_CELLS = 40_000  # ... or a coarser one when that level has more occupied cells
+BOUNDS_MAX_CELLS = 40_000  # ... or a coarser one when that level has more boundary cells
 
 
 @dataclass
@@ -460,8 +461,7 @@ class Renderer:
                                    strengths["cap"] if strengths is not None else None, tables, color)
                 pad_edges(color)
             else:
-                flat = color.reshape(-1, nc)
-                flat[border[0]] = flat[border[1]]  # the one-voxel padding, only where it can be read
+                copy_rows_kernel(color.reshape(-1, nc), border[0], border[1])  # the padding, where it can be read
             if grid is not None and grid.idx.size:
                 from . import polygons as _polygons
 
@@ -542,6 +542,14 @@ class Renderer:
     def _lighting_tables(sh, light_dirs, lcol, halfways, n, n_int, nc, strengths):
         """Octahedral lighting tables: summed over lights, or one per light with light buffers."""
         rows = NORMAL_TABLE_RES ** 2 + 1
+        if strengths is None and nc == 3 and len(lcol) and np.all(lcol == lcol[0]):
+            # one light color: a (d, s) pair per normal, scaled by the color per voxel
+            # (shade_table_one_color_kernel: the table stays in cache)
+            table_d = np.empty((rows, 1), dtype=np.float32)
+            table_s = np.empty_like(table_d)
+            lighting_table_kernel(NORMAL_TABLE_RES, light_dirs, np.ones_like(lcol), halfways, sh.diffuse,
+                                  sh.specular, n, n_int, table_d, table_s)
+            return (np.ascontiguousarray(np.concatenate([table_d, table_s], axis=1)), lcol[0].copy())
         if strengths is None:
             table_d = np.empty((rows, nc), dtype=np.float32)
             table_s = np.empty_like(table_d)
@@ -568,7 +576,9 @@ class Renderer:
         nc = base.shape[1]
         if tables is not None:
             ambient = sh.ambient * np.asarray(sh.ambient_color[:nc], dtype=np.float64)
-            if beta is None:
+            if beta is None and tables[0].shape[1] == 2 and nc == 3:  # one light color: (d, s) rows
+                shade_table_one_color_kernel(codes, base, idx_padded, ambient, tables[1], tables[0], out)
+            elif beta is None:
                 shade_table_kernel(codes, base, idx_padded, ambient, tables[0], tables[1], out)
             else:
                 shade_table_shadow_kernel(codes, base, idx_padded, ambient, tables[0], tables[1], beta, out)
@@ -626,16 +636,31 @@ class Renderer:
     def _ray_bounds(self, pyramid, pkey, camera, width, height):
         """Per-pixel depth range of the occupied cells of a coarse pyramid level."""
         cached = self._vals.get("_bound_cells")
-        if cached is not None and cached[0] == pkey:
-            m, cells = cached[1:]
-        else:  # the occupied cells change with the opacities only, not per view
+        if cached is None or cached[0] != pkey:  # the cells change with the opacities only, not per view
+            # only the occupied cells with an empty face neighbour can hold a ray's first
+            # or last point in the occupied region (see boundary_cells_kernel): safe bounds,
+            # no looser, from fewer cells (CT bone: 18.8 k -> 11.9 k, bounds 1.9 -> 1.2 ms)
             levels = pyramid[3]
-            m = BOUNDS_LEVEL
-            while m + 1 < len(levels) and np.count_nonzero(levels[m]) > BOUNDS_MAX_CELLS:
+            m = min(BOUNDS_LEVEL, len(levels) - 1)
+            while True:
+                edge = np.empty_like(levels[m])
+                boundary_cells_kernel(levels[m], edge)
+                cells = np.argwhere(edge).astype(np.int64)
+                if m + 1 >= len(levels) or cells.shape[0] <= BOUNDS_MAX_CELLS:
+                    break
                 m += 1
-            m = min(m, len(levels) - 1)
-            cells = np.argwhere(levels[m]).astype(np.int64)
-            self._vals["_bound_cells"] = (pkey, m, cells)
+            cached = [pkey, m, cells, None]
+            self._vals["_bound_cells"] = cached
+        m, cells = cached[1], cached[2]
+        # ... provided the ray meets the occupied region coming from outside it.  A ray
+        # that starts inside (its image-plane origin or the eye within the volume box) can
+        # have its first point in an interior cell: then every occupied cell is projected
+        fwd, _, _ = camera.basis()
+        box_depth = (self.volume.bounds_corners() - np.asarray(camera.position)) @ fwd
+        if box_depth.min() <= 1e-6 * (float(np.abs(box_depth).max()) + 1.0):
+            if cached[3] is None:
+                cached[3] = np.argwhere(pyramid[3][m]).astype(np.int64)
+            cells = cached[3]
         # the previous view's bounds are stale once the key changed: overwrite them in place
         old = self._vals.get("ray_bounds")
         if old is not None and old[0].shape == (width * height,):
@@ -643,8 +668,6 @@ class Renderer:
         else:
             dmin = np.empty(width * height, dtype=np.float32)
             dmax = np.empty(width * height, dtype=np.float32)
-        dmin.fill(np.inf)
-        dmax.fill(-np.inf)
         nz, ny, nx = self.volume.shape
         i2w = self.volume.index_to_world_matrix()
         i2w_padded = i2w.copy()

@@ -138,37 +138,89 @@ def project_cells_kernel(cells, size, nbox, i2w, cam, width, height, rects, dept
 
 
 @nb.njit(parallel=True, cache=True)
+def boundary_cells_kernel(level, out):
+    """Mark the occupied cells of one pyramid level that have an empty face neighbour.
+
+    level: (Dz, Dy, Dx) uint8, 1 = occupied; out: same shape uint8, 1 where the cell is
+    occupied and at least one of its 6 face neighbours is empty or outside the grid.
+
+    Only these cells can hold the first or the last point where a ray meets the union
+    of occupied cells: just before that first point the ray is in an empty cell (or
+    outside the grid) that shares the point with every occupied cell holding it, and
+    stepping face by face through the (at most 2x2x2) cells around the point from an
+    occupied one to that empty one crosses a face between an occupied and an empty
+    cell.  So the ray bounds built from the boundary cells alone are as safe as those
+    built from all occupied cells, from fewer cells (CT head bone, level 2: 11.9 k of
+    18.8 k), and at least as tight: an interior cell's rectangle can only overreach.
+    """
+    dz, dy, dx = level.shape
+    for zu in nb.prange(dz):
+        z = np.int64(zu)
+        for y in range(dy):
+            for x in range(dx):
+                v = 0
+                if level[z, y, x] != 0:
+                    if (z == 0 or z == dz - 1 or y == 0 or y == dy - 1 or x == 0 or x == dx - 1
+                            or level[z - 1, y, x] == 0 or level[z + 1, y, x] == 0
+                            or level[z, y - 1, x] == 0 or level[z, y + 1, x] == 0
+                            or level[z, y, x - 1] == 0 or level[z, y, x + 1] == 0):
+                        v = 1
+                out[z, y, x] = v
+
+
+@nb.njit(parallel=True, cache=True)
 def rasterize_bounds_kernel(rects, depths, width, height, bands, slack, dmin, dmax):
     """Per-pixel depth range of the occupied cells (the ray bounds), band by band.
 
     Every pixel centre inside a cell's rectangle gets the cell's nearest and farthest
     depth; rays may start at ``dmin`` and stop at ``dmax`` (divided by the cosine of
-    their angle with the view axis) without missing a sample with α > 0.  Parallel over
-    ``bands`` horizontal bands of rows, so no two threads write one pixel.
+    their angle with the view axis) without missing a sample with α > 0.  The
+    rectangles are first dealt into ``bands`` horizontal bands of rows (a rectangle
+    goes to each band it overlaps); then each band, in parallel, fills its rows with
+    ``inf`` / ``-inf`` and takes the min / max over its own rectangles, so no two
+    threads write one pixel and no band reads rectangles outside it.
     rects: (m, 4) int64, depths: (m, 2) float64 from :func:`project_cells_kernel`;
     slack: depth margin subtracted from the nearest and added to the farthest depth
-    (float32 rounding); dmin, dmax: (height * width,) float32, pre-filled with +inf / -inf.
+    (float32 rounding); dmin, dmax: (height * width,) float32, written whole.
     """
     rows = (height + bands - 1) // bands
+    m = rects.shape[0]
+    start = np.zeros(bands + 1, dtype=np.int64)
+    for q in range(m):  # count the rectangles of each band
+        if rects[q, 0] > rects[q, 1] or rects[q, 2] > rects[q, 3]:
+            continue
+        for b in range(rects[q, 2] // rows, rects[q, 3] // rows + 1):
+            start[b + 1] += 1
+    for b in range(bands):
+        start[b + 1] += start[b]
+    fill = start[:bands].copy()
+    items = np.empty(start[bands], dtype=np.int64)
+    for q in range(m):
+        if rects[q, 0] > rects[q, 1] or rects[q, 2] > rects[q, 3]:
+            continue
+        for b in range(rects[q, 2] // rows, rects[q, 3] // rows + 1):
+            items[fill[b]] = q
+            fill[b] += 1
+    inf = np.float32(np.inf)
     for b in nb.prange(bands):
         r0 = b * rows
         r1 = min(height - 1, r0 + rows - 1)
-        for q in range(rects.shape[0]):
+        for i in range(r0 * width, (r1 + 1) * width):
+            dmin[i] = inf
+            dmax[i] = -inf
+        for j in range(start[b], start[b + 1]):
+            q = items[j]
             x0 = rects[q, 0]
             x1 = rects[q, 1]
             y0 = max(rects[q, 2], r0)
             y1 = min(rects[q, 3], r1)
-            if x0 > x1 or y0 > y1:
-                continue
             near = np.float32(depths[q, 0] - slack)
             far = np.float32(depths[q, 1] + slack)
             for py in range(y0, y1 + 1):
                 row = py * width
-                for px in range(x0, x1 + 1):
-                    if near < dmin[row + px]:
-                        dmin[row + px] = near
-                    if far > dmax[row + px]:
-                        dmax[row + px] = far
+                for px in range(row + x0, row + x1 + 1):
+                    dmin[px] = min(dmin[px], near)
+                    dmax[px] = max(dmax[px], far)
 
 
 @nb.njit(parallel=True, cache=True)

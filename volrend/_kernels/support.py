@@ -156,7 +156,22 @@ def column_sums_kernel(counts, out):
     nchunk = 64
     part = np.zeros((nchunk, k), dtype=np.int64)
     for ch in nb.prange(nchunk):
-        for i in range(ch * n // nchunk, (ch + 1) * n // nchunk):
+        i0 = ch * n // nchunk
+        i1 = (ch + 1) * n // nchunk
+        if k == 3:
+            # the ray counters: sums in registers, not through ``part`` (0.32 -> 0.15 ms for 512²)
+            s0 = 0
+            s1 = 0
+            s2 = 0
+            for i in range(i0, i1):
+                s0 += counts[i, 0]
+                s1 += counts[i, 1]
+                s2 += counts[i, 2]
+            part[ch, 0] = s0
+            part[ch, 1] = s1
+            part[ch, 2] = s2
+            continue
+        for i in range(i0, i1):
             for j in range(k):
                 part[ch, j] += counts[i, j]
     for j in range(k):
@@ -164,3 +179,19 @@ def column_sums_kernel(counts, out):
         for ch in range(nchunk):
             s += part[ch, j]
         out[j] = s
+
+
+@nb.njit(cache=True)
+def copy_rows_kernel(flat, dst, src):
+    """``flat[dst[i]] = flat[src[i]]`` row by row (the padding copies of shaded voxels).
+
+    flat: (n, k) float32; dst, src: (m,) int64, no row both a source and a destination.
+    NumPy's fancy assignment took 0.19 ms for the 7.7 k padding rows of the CT head's bone
+    voxels, each frame.
+    """
+    k = flat.shape[1]
+    for i in range(dst.shape[0]):
+        d = dst[i]
+        s = src[i]
+        for j in range(k):
+            flat[d, j] = flat[s, j]

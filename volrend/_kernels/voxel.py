@@ -332,6 +332,49 @@ def shade_table_kernel(codes, base, voxels_padded, ambient, diffuse, specular, o
             of[dst + c] = val
 
 
+@nb.njit(parallel=True, cache=True)
+def shade_table_one_color_kernel(codes, base, voxels_padded, ambient, light_color, table, out):
+    """Eq. 2.1 per voxel when every light has one color ``Cl``: ``C = Cobj (ka Ca + Cl d[N]) + Cl s[N]``.
+
+    With one light color the diffuse and specular sums of a normal are that color times
+    two scalars, so the lighting table shrinks to a (d, s) pair per normal (8 bytes a
+    row, 0.5 MB for the 65,537 normals) that stays in L2 cache, where the per-channel
+    tables (1.5 MB, two rows of 12 bytes in two arrays) did not: the random row fetches
+    were half the time of shading (CT head bone voxels 2.8 -> 1.6 ms).  With white
+    lights (the presets) the colors are bit for bit those of :func:`shade_table_kernel`.
+
+    codes: (m,) uint32; base: (m, 3) float32; voxels_padded: (m,) int64; ambient: (3,)
+    float64 ``ka Ca``; light_color: (3,) float64 ``Cl``; table: (res*res + 1, 2) float32
+    rows (d, s) from :func:`lighting_table_kernel` run with white light; out: padded
+    (nz + 2, ny + 2, nx + 2, 3) float32.
+    """
+    m = base.shape[0]
+    of = out.reshape(-1)
+    bf = base.reshape(-1)
+    tf = table.reshape(-1)
+    a0 = np.float32(ambient[0])
+    a1 = np.float32(ambient[1])
+    a2 = np.float32(ambient[2])
+    l0 = np.float32(light_color[0])
+    l1 = np.float32(light_color[1])
+    l2 = np.float32(light_color[2])
+    top = np.float32(1.0)
+    three = np.uint64(3)
+    two = np.uint64(2)
+    u1 = np.uint64(1)
+    u2 = np.uint64(2)
+    for qq in nb.prange(m):
+        q = np.uint64(qq)
+        t = np.uint64(codes[q]) * two
+        dd = tf[t]
+        ss = tf[t + u1]
+        d = np.uint64(voxels_padded[q]) * three
+        b = q * three
+        of[d] = min(bf[b] * (a0 + l0 * dd) + l0 * ss, top)
+        of[d + u1] = min(bf[b + u1] * (a1 + l1 * dd) + l1 * ss, top)
+        of[d + u2] = min(bf[b + u2] * (a2 + l2 * dd) + l2 * ss, top)
+
+
 @nb.njit(parallel=True, cache=True, fastmath={"contract", "arcp", "nsz", "reassoc"})
 def shade_shadow_kernel(normals, base, voxels_padded, light_dirs, light_colors, halfways, ambient_color,
                         ka, kd, ks, n_spec, n_int, beta, out):

@@ -1,0 +1,98 @@
+"""Shading from the lighting table of normals (eq. 2.1): the one-light-color path."""
+
+import numpy as np
+import pytest
+
+from volrend._kernels.voxel import lighting_table_kernel, shade_table_kernel, shade_table_one_color_kernel
+from volrend.render import NORMAL_TABLE_RES, Renderer
+from volrend.scene import Light, RegionBoundaries, Scene, Shading, Tissue
+from volrend.camera import orbit_camera
+
+from phantoms import sphere_phantom
+
+RES = NORMAL_TABLE_RES
+ROWS = RES * RES + 1
+
+
+def _unit(rng, n):
+    v = rng.normal(size=(n, 3))
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def _both(color, n_lights, seed=0, m=700):
+    rng = np.random.default_rng(seed)
+    dirs = _unit(rng, n_lights)
+    halfways = _unit(rng, n_lights)
+    lcol = np.tile(np.asarray(color, np.float64), (n_lights, 1))
+    kd, ks, n_spec = 0.7, 0.4, 12.0
+    table_d = np.empty((ROWS, 3), np.float32)
+    table_s = np.empty_like(table_d)
+    lighting_table_kernel(RES, dirs, lcol, halfways, kd, ks, n_spec, 12, table_d, table_s)
+    mono_d = np.empty((ROWS, 1), np.float32)
+    mono_s = np.empty_like(mono_d)
+    lighting_table_kernel(RES, dirs, np.ones_like(lcol), halfways, kd, ks, n_spec, 12, mono_d, mono_s)
+    pair = np.ascontiguousarray(np.concatenate([mono_d, mono_s], axis=1))
+    shape = (10, 12, 14)
+    voxels = np.sort(rng.choice(int(np.prod(shape)), size=m, replace=False)).astype(np.int64)
+    codes = rng.integers(0, ROWS, size=m).astype(np.uint32)
+    base = rng.uniform(0, 1, size=(m, 3)).astype(np.float32)
+    ambient = np.array([0.2, 0.15, 0.1])
+    per_channel = np.full((*shape, 3), -1.0, np.float32)
+    one_color = per_channel.copy()
+    shade_table_kernel(codes, base, voxels, ambient, table_d, table_s, per_channel)
+    shade_table_one_color_kernel(codes, base, voxels, ambient, lcol[0], pair, one_color)
+    return per_channel, one_color, voxels
+
+
+@pytest.mark.parametrize("n_lights", [1, 3])
+def test_white_lights_shade_bit_for_bit_as_the_per_channel_tables(n_lights):
+    per_channel, one_color, voxels = _both((1.0, 1.0, 1.0), n_lights)
+    np.testing.assert_array_equal(one_color, per_channel)
+    flat = one_color.reshape(-1, 3)
+    untouched = np.setdiff1d(np.arange(flat.shape[0]), voxels)
+    assert np.all(flat[untouched] == -1.0) and np.all(flat[voxels] >= 0.0)  # only the listed voxels written
+
+
+@pytest.mark.parametrize("n_lights", [1, 2])
+def test_one_colored_light_scales_the_white_sums_per_channel(n_lights):
+    per_channel, one_color, voxels = _both((0.9, 0.5, 0.25), n_lights, seed=3)
+    flat_a = per_channel.reshape(-1, 3)[voxels]
+    flat_b = one_color.reshape(-1, 3)[voxels]
+    np.testing.assert_allclose(flat_b, flat_a, rtol=0, atol=2e-6)
+    white, _, _ = _both((1.0, 1.0, 1.0), n_lights, seed=3)
+    assert np.abs(white.reshape(-1, 3)[voxels] - flat_b).max() > 0.01  # the color is applied
+
+
+def test_renderer_uses_the_one_color_table_and_gets_the_per_channel_colors(monkeypatch):
+    # two lights of one warm color: the renderer takes the (d, s) table; forcing the
+    # per-channel tables instead must give the same color volume to float32 rounding
+    vol = sphere_phantom(20)
+    warm = (1.0, 0.8, 0.6)
+    sh = Shading(ambient=0.2, diffuse=0.7, specular=0.3, specular_power=10,
+                 lights=(Light(direction=(0.3, 0.4, 1.0), color=warm), Light(direction=(-1.0, 0.2, 0.5), color=warm)))
+    cls = RegionBoundaries((Tissue(0, 0.0, 0.8), Tissue(100, 0.8, (1.0, 0.6, 0.4))), gradient_scale=60.0)
+    scene = Scene(cls, orbit_camera(vol, azimuth=30, elevation=20), shading=sh, image_size=(24, 24))
+    calls = []
+    real = shade_table_one_color_kernel
+
+    def spy(*args):
+        calls.append(1)
+        return real(*args)
+
+    monkeypatch.setattr("volrend.render.shade_table_one_color_kernel", spy)
+    r = Renderer(vol)
+    fast = r.render(scene)
+    color_fast = r.prepare(scene)["color"].copy()
+    assert calls
+    orig = Renderer._lighting_tables
+
+    def per_channel_only(sh_, light_dirs, lcol, halfways, n, n_int, nc, strengths):
+        lcol = lcol.copy()
+        lcol[1] = np.nextafter(lcol[1], 2.0)  # no longer one color: the per-channel path
+        return orig(sh_, light_dirs, lcol, halfways, n, n_int, nc, strengths)
+
+    monkeypatch.setattr(Renderer, "_lighting_tables", staticmethod(per_channel_only))
+    r2 = Renderer(vol)
+    slow = r2.render(scene)
+    np.testing.assert_allclose(r2.prepare(scene)["color"], color_fast, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(slow.rgba, fast.rgba, rtol=0, atol=1e-5)
