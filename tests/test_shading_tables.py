@@ -96,3 +96,34 @@ def test_renderer_uses_the_one_color_table_and_gets_the_per_channel_colors(monke
     slow = r2.render(scene)
     np.testing.assert_allclose(r2.prepare(scene)["color"], color_fast, rtol=0, atol=1e-5)
     np.testing.assert_allclose(slow.rgba, fast.rgba, rtol=0, atol=1e-5)
+
+
+def _table_reference(res, dirs, lcol, halfways, kd, ks, n):
+    """eq. 2.1's sums at the centre normal of each octahedral cell, in NumPy."""
+    g = 2.0 * np.arange(res) / (res - 1) - 1.0
+    y, x = np.meshgrid(g, g, indexing="ij")
+    z = 1.0 - np.abs(x) - np.abs(y)
+    fold = z < 0
+    xf = np.where(fold, (1.0 - np.abs(y)) * np.where(x >= 0, 1.0, -1.0), x)
+    yf = np.where(fold, (1.0 - np.abs(x)) * np.where(y >= 0, 1.0, -1.0), y)
+    nrm = np.stack([xf, yf, z], axis=-1).reshape(-1, 3)
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    d = kd * np.abs(nrm @ dirs.T) @ lcol  # (rows, 3)
+    s = ks * np.abs(nrm @ halfways.T) ** n @ lcol
+    return d, s
+
+
+@pytest.mark.parametrize("n_lights, n_spec, n_int, nc", [(1, 20.0, 20, 3), (2, 7.5, 0, 3), (3, 13.0, 13, 1),
+                                                       (1, 1.0, 1, 1)])
+def test_lighting_table_is_eq_2_1_at_each_cell_centre_normal(n_lights, n_spec, n_int, nc):
+    rng = np.random.default_rng(n_lights)
+    dirs, halfways = _unit(rng, n_lights), _unit(rng, n_lights)
+    lcol = rng.uniform(0.2, 1.0, size=(n_lights, 3))
+    res = 64
+    d = np.empty((res * res + 1, nc), np.float32)
+    s = np.empty_like(d)
+    lighting_table_kernel(res, dirs, lcol, halfways, 0.6, 0.5, n_spec, n_int, d, s)
+    d_ref, s_ref = _table_reference(res, dirs, lcol, halfways, 0.6, 0.5, n_spec)
+    np.testing.assert_allclose(d[:-1], d_ref[:, :nc], rtol=2e-6, atol=1e-7)
+    np.testing.assert_allclose(s[:-1], s_ref[:, :nc], rtol=2e-5, atol=1e-7)
+    assert np.all(d[-1] == 0) and np.all(s[-1] == 0)  # the zero-normal row
