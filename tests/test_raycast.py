@@ -210,6 +210,35 @@ def test_brute_force_level0_test_is_exact_on_the_ct(interpolation):
     assert rgba[:, 3].max() > 0.9
 
 
+@pytest.mark.parametrize("preset, eps", [("ct-bone", 0.05), ("ct-skin-bone", 0.0)])
+def test_enumeration_level0_walks_pass_over_only_transparent_samples_on_the_ct(preset, eps):
+    # hierarchical enumeration walks level 0 past samples of α = 0 (after such a sample,
+    # and instead of exiting an empty 4x4x4 cell in an occupied parent): the image,
+    # depths and samples with α > 0 are those of the walk-free traversal, with fewer
+    # samples drawn
+    from volrend import data
+    from volrend.registry import get_preset
+
+    vol = data.load_ct_head()
+    p = get_preset(preset)
+    scene = Scene(p.classification, orbit_camera(vol, azimuth=70, elevation=-20), shading=p.shading,
+                  image_size=(64, 56), sampling=Sampling(method="pyramid", epsilon=eps))
+    r = Renderer(vol)
+    w, h = scene.image_size
+    pixels = np.arange(w * h, dtype=np.int64)
+    prepared = r.prepare(scene)
+    walked = r.cast(scene, pixels, prepared=prepared)
+    no_walks = dict(prepared)
+    no_walks["pyramid"] = (*prepared["pyramid"][:3], [np.zeros((0, 0, 0), np.uint8)])
+    plain = r.cast(scene, pixels, prepared=no_walks)
+    np.testing.assert_array_equal(walked[0], plain[0])
+    np.testing.assert_array_equal(walked[1], plain[1])
+    np.testing.assert_array_equal(walked[2][:, 1], plain[2][:, 1])
+    assert np.all(walked[2][:, 0] <= plain[2][:, 0])
+    assert walked[2][:, 0].sum() < 0.9 * plain[2][:, 0].sum()  # the walks do pass over samples
+    assert walked[0][:, 3].max() > 0.9
+
+
 @given(seed=st.integers(0, 10_000), eps=st.sampled_from([0.01, 0.05, 0.2]), az=st.floats(-180, 180))
 def test_termination_error_bounded_by_epsilon(seed, eps, az):
     vol = Volume(_random_phantom(seed, (12, 12, 12)))

@@ -399,7 +399,7 @@ def cast_hybrid(renderer, scene, prepared, rays_xy, ray_pixel):
     ld, lc, hw, amb, kd, ks, nsp = prepared["polygon_shading"]
     lb, lb_index, lb_shift = prepared["light_strength"]
     cast_hybrid_kernel(prepared["alpha"], prepared["color"], flat, dims, offs, scene.sampling.method == "pyramid",
-                       bmin, bmax, cam.ray_parameters(w, h), w2i, w, h, rays_xy, ray_pixel,
+                       prepared["pyramid"][3][0], bmin, bmax, cam.ray_parameters(w, h), w2i, w, h, rays_xy, ray_pixel,
                        step_world, scene.sampling.step, scene.sampling.epsilon,
                        np.asarray(scene.background, dtype=np.float64), cue,
                        geo.tri_v, geo.tri_n, geo.tri_col, geo.tri_alpha, geo.tri_mesh, geo.tri_uv, geo.tri_tex,

@@ -24,7 +24,7 @@ import math
 import numba as nb
 import numpy as np
 
-from .raycast import camera_ray, ray_interval, ray_inverse, sample_or_skip
+from .raycast import WALK_SAMPLES, camera_ray, level0_walk, ray_interval, ray_inverse, sample_or_skip
 
 MAX_HITS = 64  # ray-polygon intersections kept per ray (the nearest)
 _FAST = {"contract", "arcp", "nsz", "reassoc"}
@@ -279,7 +279,7 @@ def _poly_color(tri, bu, bv, px, py, pz, tri_n, tri_col, tri_uv, tri_tex, tex_fl
 
 
 @nb.njit(parallel=True, cache=True, fastmath=_FAST)
-def cast_hybrid_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bounds_max,
+def cast_hybrid_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_min, bounds_max,
                        cam, w2i, width, height, rays_xy, ray_pixel,
                        step, step_exp, eps, bg, cue,
                        tri_v, tri_n, tri_col, tri_alpha, tri_mesh, tri_uv, tri_tex, tex_flat, tex_offs, tex_dims,
@@ -290,9 +290,10 @@ def cast_hybrid_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bou
 
     Parameters (arrays and scalars only)
     ----------
-    alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bounds_max, cam, w2i, width, height,
+    alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_min, bounds_max, cam, w2i, width, height,
     step, step_exp, eps, bg, cue
-        As in ``cast_rays_kernel``.
+        As in ``cast_rays_kernel`` (hierarchical enumeration walks level 0 past samples of
+        α = 0 as there, so that without polygons both draw the same samples).
     rays_xy : (n, 2) float64
         Image-plane position of each ray in pixels (x right, y down; the centre of
         pixel (px, py) is (px + 0.5, py + 0.5)).
@@ -354,6 +355,10 @@ def cast_hybrid_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bou
     half = 0.5 * step
     use_bounds = use_pyr and bounds_min.shape[0] == width * height
     mfine = min(2, nlev - 1)  # the finest pyramid level consulted, as in cast_rays_kernel
+    walk = use_pyr and mask0.shape[0] > 0  # level-0 walks, as in cast_rays_kernel
+    m0f = mask0.reshape(-1)
+    m0y = mask0.shape[1]
+    m0x = mask0.shape[2]
     for b in nb.prange(nblocks):
         col = np.zeros(3)
         cg = np.zeros(3)
@@ -407,8 +412,12 @@ def cast_hybrid_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bou
                         break
                     sx, sy, sz, ix, iy, iz, kn, m, visited = sample_or_skip(
                         pyr, pdims, poffs, nlev, mfine, use_pyr, m, k, t, ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz,
-                        inv_step)
+                        inv_step, walk)
                     n_cells += visited
+                    if kn == -1:  # an empty 4x4x4 cell in an occupied parent: walk level 0
+                        kn = level0_walk(m0f, m0y, m0x, ox, oy, oz, dx, dy, dz, step, k + 1,
+                                         min(klast + 1, k + WALK_SAMPLES))
+                        n_cells += kn - k - 1
                     if kn != k:
                         k = kn
                         continue
@@ -474,7 +483,14 @@ def cast_hybrid_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bou
                             acc += a * (1.0 - acc)
                             if acc >= term:
                                 break
-                        k += 1
+                            k += 1
+                        elif walk:  # α = 0: walk level 0 past the transparent samples after it
+                            kn = level0_walk(m0f, m0y, m0x, ox, oy, oz, dx, dy, dz, step, k + 1,
+                                             min(klast + 1, k + WALK_SAMPLES))
+                            n_cells += kn - k - 1
+                            k = kn
+                        else:
+                            k += 1
                         continue
                     # the slab holds polygons: split it at each (eq. 5.2)
                     if a >= 1.0:
@@ -514,7 +530,13 @@ def cast_hybrid_kernel(alpha, color, pyr, pdims, poffs, use_pyr, bounds_min, bou
                         lo = th
                     if acc >= term:
                         break
-                    k += 1
+                    if walk and not a > 0.0:
+                        kn = level0_walk(m0f, m0y, m0x, ox, oy, oz, dx, dy, dz, step, k + 1,
+                                         min(klast + 1, k + WALK_SAMPLES))
+                        n_cells += kn - k - 1
+                        k = kn
+                    else:
+                        k += 1
             # polygons behind the volume (or all of them if the ray missed it)
             while ih < nh and (acc < term or accg < term):
                 th = ht[ih]

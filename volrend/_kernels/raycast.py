@@ -164,7 +164,7 @@ def ray_interval(ox, oy, oz, dx, dy, dz, cosf, nx, ny, nz, use_bounds, bounds_mi
 
 @nb.njit(cache=True, inline="always")
 def pyramid_skip(pyr, pdims, poffs, nlev, mfine, m, ix, iy, iz, ox, oy, oz, dx, dy, dz,
-                 inv_dx, inv_dy, inv_dz, inv_step, k):
+                 inv_dx, inv_dy, inv_dz, inv_step, k, short):
     """One step of hierarchical enumeration (§3.2.1) for the sample ``k`` in voxel cell
     (ix, iy, iz) (padded coordinates: level-0 cell c spans [c, c + 1]).
 
@@ -172,8 +172,10 @@ def pyramid_skip(pyr, pdims, poffs, nlev, mfine, m, ix, iy, iz, ox, oy, oz, dx, 
     while the cell is occupied, else climb while the parent is empty.  Returns
     ``(k_next, m, cells_visited)``: ``k_next == k`` when the sample's cell is occupied
     (draw it), else the first lattice index past the exit of the largest empty cell
-    holding the sample.  Shared by the volume and hybrid ray casters so both walk
-    the pyramid identically.
+    holding the sample.  With ``short``, an empty level-``mfine`` cell whose parent is
+    occupied returns ``k_next == -1`` instead, without the exit: the caller walks level
+    0 from there (see ``level0_walk``).  Shared by the volume and hybrid ray casters so
+    both walk the pyramid identically.
     """
     visited = 0
     if m < mfine:
@@ -203,6 +205,8 @@ def pyramid_skip(pyr, pdims, poffs, nlev, mfine, m, ix, iy, iz, ox, oy, oz, dx, 
         cx = px2
         cy = py2
         cz = pz2
+    if short and m == mfine:
+        return -1, m, visited
     size = 1 << m
     te = _cell_exit(ox, dx, inv_dx, cx * size, (cx + 1) * size)
     ty = _cell_exit(oy, dy, inv_dy, cy * size, (cy + 1) * size)
@@ -219,17 +223,49 @@ def pyramid_skip(pyr, pdims, poffs, nlev, mfine, m, ix, iy, iz, ox, oy, oz, dx, 
 
 @nb.njit(cache=True, inline="always")
 def sample_or_skip(pyr, pdims, poffs, nlev, mfine, use_pyr, m, k, t, ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz,
-                   inv_step):
+                   inv_step, short):
     """Sample ``k`` (at ``t``) and its cell, and with ``use_pyr`` the pyramid's verdict on it
-    (:func:`pyramid_skip`): (sx, sy, sz, ix, iy, iz, k_next, m, cells visited); ``k_next ==
-    k`` means draw the sample.  Shared by the volume and hybrid ray casters."""
+    (:func:`pyramid_skip`, ``short`` as there): (sx, sy, sz, ix, iy, iz, k_next, m, cells
+    visited); ``k_next == k`` means draw the sample.  Shared by the volume and hybrid ray
+    casters."""
     sx, sy, sz, ix, iy, iz = sample_point(ox, oy, oz, dx, dy, dz, t)
     kn = k
     visited = 0
     if use_pyr:
         kn, m, visited = pyramid_skip(pyr, pdims, poffs, nlev, mfine, m, ix, iy, iz, ox, oy, oz,
-                                      dx, dy, dz, inv_dx, inv_dy, inv_dz, inv_step, k)
+                                      dx, dy, dz, inv_dx, inv_dy, inv_dz, inv_step, k, short)
     return sx, sy, sz, ix, iy, iz, kn, m, visited
+
+
+@nb.njit(cache=True, inline="always")
+def level0_walk(m0f, m0y, m0x, ox, oy, oz, dx, dy, dz, step, k, kend):
+    """The first sample index in [k, kend) whose level-0 cell is occupied, else ``kend``.
+
+    One byte of the unbricked level 0 per sample (eq. 3.1a: a cell is 0 only if all 8
+    of its voxels have α = 0, so a sample there has α = 0 exactly and may be passed
+    over without changing the image).  m0f: flat (nz + 1, ny + 1, nx + 1) uint8 level
+    0, m0y = ny + 1, m0x = nx + 1.  Brute force walks this way through transparent
+    space, counting every sample as drawn; hierarchical enumeration walks short
+    stretches (:data:`WALK_SAMPLES`) where a cell exit would cost more.
+    """
+    while k < kend:
+        t = k * step
+        jx = int(ox + t * dx)
+        jy = int(oy + t * dy)
+        jz = int(oz + t * dz)
+        if m0f[np.uint64((jz * m0y + jy) * m0x + jx)] != 0:
+            break
+        k += 1
+    return k
+
+
+# Hierarchical enumeration walks level 0 for at most this many samples where a skip
+# would leave only an empty 4x4x4 cell whose parent is occupied, and after a sample
+# with α = 0 (a byte test costs about 9 cycles, a cell exit and the next descent
+# several times that).  CT head 512², rays: bone 15.4 -> 13.8 ms, the density map
+# 25.1 -> 18.8 ms, skin over bone within 2%; 64 samples or the walk one level higher
+# gained nothing more.
+WALK_SAMPLES = 32
 
 
 @nb.njit(cache=True, inline="always")
@@ -319,12 +355,13 @@ def _ray_end(out_rgba, out_depth, out_counts, bg, nc, o, S):
 
 
 @nb.njit(cache=True, inline="always")
-def _march(af, cf, pyr, pdims, poffs, Q, R, S):
+def _march(af, cf, pyr, pdims, poffs, m0f, Q, R, S):
     """One step of a ray's march: a pyramid skip (§3.2.1), or one sample drawn and
-    composited front to back (eq. 2.11).  Returns the new state and whether the ray is done
-    (past its last sample, or terminated, §3.2.2)."""
+    composited front to back (eq. 2.11), then with ``walk`` a short level-0 walk past
+    samples of α = 0 (:func:`level0_walk`).  Returns the new state and whether the ray is
+    done (past its last sample, or terminated, §3.2.2)."""
     (nlev, mfine, use_pyr, use_mask, nearest, lead, nx, ny, nz, sy_, sz_, ncu, nc,
-     step, inv_step, step_exp, term, use_cue, k1c, k2c, dnear, drange, proto) = Q
+     step, inv_step, step_exp, term, use_cue, k1c, k2c, dnear, drange, proto, walk, m0y, m0x) = Q
     ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, cosf, klast = R
     k, m, col0, col1, col2, acc, depth, n_drawn, n_nonzero, n_cells = S
     zero = _like(0.0, proto)
@@ -333,8 +370,11 @@ def _march(af, cf, pyr, pdims, poffs, Q, R, S):
     one = np.uint64(1)
     t = k * step
     sx, sy, sz, ix, iy, iz, kn, m, visited = sample_or_skip(pyr, pdims, poffs, nlev, mfine, use_pyr, m, k, t, ox, oy,
-                                                            oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, inv_step)
+                                                            oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, inv_step, walk)
     n_cells += visited
+    if kn == -1:  # an empty 4x4x4 cell in an occupied parent: walk level 0 instead of its exit
+        kn = level0_walk(m0f, m0y, m0x, ox, oy, oz, dx, dy, dz, step, k + 1, min(klast + 1, k + WALK_SAMPLES))
+        n_cells += kn - k - 1
     if kn != k:
         return (kn, m, col0, col1, col2, acc, depth, n_drawn, n_nonzero, n_cells), kn > klast
     n_drawn += 1
@@ -407,7 +447,13 @@ def _march(af, cf, pyr, pdims, poffs, Q, R, S):
         acc += a * (unit - acc)  # eq. 2.11
         if acc >= term:
             return (k, m, col0, col1, col2, acc, depth, n_drawn, n_nonzero, n_cells), True
-    k += 1
+        k += 1
+    elif walk:  # α = 0: its voxel cell is empty, and likely the next few are
+        kn = level0_walk(m0f, m0y, m0x, ox, oy, oz, dx, dy, dz, step, k + 1, min(klast + 1, k + WALK_SAMPLES))
+        n_cells += kn - k - 1
+        k = kn
+    else:
+        k += 1
     return (k, m, col0, col1, col2, acc, depth, n_drawn, n_nonzero, n_cells), k > klast
 
 
@@ -442,7 +488,9 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_min
         Level 0 of the pyramid unbricked (cell c: any of voxels c - 1, c on each axis has
         α > 0, eq. 3.1a).  Brute force still draws every sample, but decides a sample in
         a cell marked 0 (α = 0 there, exactly) from this one byte instead of eight
-        opacities (CT head bone 512²: 82 -> 53 ms of rays).  Empty: no such test.
+        opacities (CT head bone 512²: 82 -> 53 ms of rays).  Hierarchical enumeration
+        walks it past samples of α = 0 for up to ``WALK_SAMPLES`` samples at a time
+        (see :func:`level0_walk`).  Empty: no such test, no walks.
     bounds_min, bounds_max : (height * width,) float32
         Per-pixel perpendicular depth range of the occupied coarse cells (from
         ``rasterize_bounds_kernel``), used with ``use_pyr`` only; ``inf``/``-inf`` where a
@@ -525,11 +573,12 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_min
     # 0 48 ms, level 1 42 ms, level 2 39 ms per 512² frame on one core).
     mfine = min(2, nlev - 1)
     use_mask = (not use_pyr) and mask0.shape[0] > 0
+    walk = use_pyr and mask0.shape[0] > 0
     m0f = mask0.reshape(-1)
     m0y = mask0.shape[1]
     m0x = mask0.shape[2]
     Q = (nlev, mfine, use_pyr, use_mask, nearest, lead, nx, ny, nz, sy_, sz_, ncu, nc,
-         step, inv_step, step_exp, term, use_cue, k1c, k2c, dnear, drange, proto)
+         step, inv_step, step_exp, term, use_cue, k1c, k2c, dnear, drange, proto, walk, m0y, m0x)
     G = (width, height, nx, ny, nz, step, use_bounds, scatter, nc, zero)
     for b in nb.prange(nblocks):
         for r in range(b * block, min(npix, (b + 1) * block)):
@@ -545,20 +594,12 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_min
                     # its own (position, byte, next) costs about 9 cycles a sample, half
                     # of what the test costs inside the general loop.
                     k, m, col0, col1, col2, acc, depth, n_drawn, n_nonzero, n_cells = S
-                    ox, oy, oz, dx, dy, dz = R[0], R[1], R[2], R[3], R[4], R[5]
-                    while k <= klast:
-                        t = k * step
-                        jx = int(ox + t * dx)
-                        jy = int(oy + t * dy)
-                        jz = int(oz + t * dz)
-                        if m0f[np.uint64((jz * m0y + jy) * m0x + jx)] != 0:
-                            break
-                        n_drawn += 1
-                        k += 1
-                    S = (k, m, col0, col1, col2, acc, depth, n_drawn, n_nonzero, n_cells)
+                    kn = level0_walk(m0f, m0y, m0x, R[0], R[1], R[2], R[3], R[4], R[5], step, k, klast + 1)
+                    S = (kn, m, col0, col1, col2, acc, depth, n_drawn + kn - k, n_nonzero, n_cells)
+                    k = kn
                     if k > klast:
                         break
-                S, done = _march(af, cf, pyr, pdims, poffs, Q, R, S)
+                S, done = _march(af, cf, pyr, pdims, poffs, m0f, Q, R, S)
                 if done:
                     break
             _ray_end(out_rgba, out_depth, out_counts, bg, nc, o, S)
