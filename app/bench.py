@@ -60,46 +60,65 @@ def resample(volume, factor):
                   units=volume.units, modality=volume.modality, name=f"{volume.name} x{factor:g}")
 
 
-def run_case(volume, classification, shading, size, views, with_vtk=True, threads=2):
+def run_case(volume, classification, shading, size, views, with_vtk=True, threads=2, passes=3):
     """Median ms per frame and counters of each method on one turntable.
 
+    The methods take turns turntable by turntable (brute force, enumeration,
+    enumeration + termination, VTK, then again), ``passes`` times, so that the
+    machine's drifts (a shared 2-core machine moves by up to 30%) fall on all of them
+    alike, while each renders its views back to back as a user's turntable would (taking
+    turns view by view instead leaves every frame's caches to another renderer).  Each
+    volrend method has its own ``Renderer``, so each frame pays its own per-view shading
+    and ray bounds.
+
     Returns a dict: method name → {ms, rays_ms, samples, samples_nonzero, cells}
-    (medians over the views), plus ``vtk`` → {ms} when ``with_vtk``.
+    (medians over the frames), plus ``vtk`` → {ms} when ``with_vtk``.
     """
     from volrend.render import Renderer
     from volrend.scene import Sampling, Scene
 
-    renderer = Renderer(volume)
     cams = turntable(volume, views)
-    rows = {}
-    scene0 = Scene(classification, cams[0], shading=shading, image_size=size)
-    renderer.render(scene0)  # compile and build the data-only stages outside the timings
-    renderer.render(scene0.replace(sampling=Sampling(method="brute")))
+    renderers = {}
     for name, method, eps in METHODS:
-        ms, rays_ms, samples, nonzero, cells = [], [], [], [], []
-        for cam in cams:
-            scene = Scene(classification, cam, shading=shading, image_size=size,
-                          sampling=Sampling(step=1.0, epsilon=eps, method=method))
-            t = time.perf_counter()
-            img = renderer.render(scene)
-            ms.append(1e3 * (time.perf_counter() - t))
-            rays_ms.append(img.stats["rays_ms"])
-            samples.append(img.stats["samples"])
-            nonzero.append(img.stats["samples_nonzero"])
-            cells.append(img.stats["cells"])
-        rows[name] = {"ms": statistics.median(ms), "rays_ms": statistics.median(rays_ms),
-                      "samples": int(statistics.median(samples)), "samples_nonzero": int(statistics.median(nonzero)),
-                      "cells": int(statistics.median(cells))}
+        renderer = Renderer(volume)
+        scene0 = Scene(classification, cams[0], shading=shading, image_size=size,
+                       sampling=Sampling(step=1.0, epsilon=eps, method=method))
+        renderer.render(scene0)  # compile and build the data-only stages outside the timings
+        renderers[name] = renderer
+    ref = None
     if with_vtk:
         from volrend_app.vtkref import FixedPointReference
 
-        alpha = renderer.prepare(scene0)["alpha"][1:-1, 1:-1, 1:-1]
-        ref = FixedPointReference(volume, size, renderer.reference_spacing, scalars=alpha, threads=threads)
-        ref.set_opacity_identity(renderer.reference_spacing)
+        r0 = renderers[METHODS[0][0]]
+        alpha = r0.prepare(Scene(classification, cams[0], shading=shading, image_size=size))["alpha"][1:-1, 1:-1, 1:-1]
+        ref = FixedPointReference(volume, size, r0.reference_spacing, scalars=alpha, threads=threads)
+        ref.set_opacity_identity(r0.reference_spacing)
         ref.set_shading(shading)
         ref.render(cams[0])  # first render builds VTK's gradient/normal tables
-        ms = [ref.render(cam)[1] for cam in cams]
-        rows["vtk"] = {"ms": statistics.median(ms)}
+    frames = {name: {"ms": [], "rays_ms": [], "samples": [], "samples_nonzero": [], "cells": []}
+              for name, _, _ in METHODS}
+    vtk_ms = []
+    for _ in range(passes):
+        for name, method, eps in METHODS:
+            f = frames[name]
+            for cam in cams:
+                scene = Scene(classification, cam, shading=shading, image_size=size,
+                              sampling=Sampling(step=1.0, epsilon=eps, method=method))
+                t = time.perf_counter()
+                img = renderers[name].render(scene)
+                f["ms"].append(1e3 * (time.perf_counter() - t))
+                for key in ("rays_ms", "samples", "samples_nonzero", "cells"):
+                    f[key].append(img.stats[key])
+        if ref is not None:
+            vtk_ms.extend(ref.render(cam)[1] for cam in cams)
+    rows = {}
+    for name, f in frames.items():
+        rows[name] = {"ms": statistics.median(f["ms"]), "rays_ms": statistics.median(f["rays_ms"]),
+                      "samples": int(statistics.median(f["samples"])),
+                      "samples_nonzero": int(statistics.median(f["samples_nonzero"])),
+                      "cells": int(statistics.median(f["cells"]))}
+    if ref is not None:
+        rows["vtk"] = {"ms": statistics.median(vtk_ms)}
     return rows
 
 
@@ -135,7 +154,7 @@ def main_vtk(args) -> int:
     cases_ct = []
     for preset_name in ("ct-bone", "ct-skin-bone"):
         p = get_preset(preset_name)
-        rows = run_case(ct, p.classification, p.shading, size, views)
+        rows = run_case(ct, p.classification, p.shading, size, views, passes=args.passes)
         label = f"CT head {'x'.join(map(str, ct.dims))}, {preset_name}, {size[0]}x{size[1]}"
         cases_ct.append((label, rows))
         results["cases"][label] = rows
@@ -147,7 +166,7 @@ def main_vtk(args) -> int:
     for label, vol, sz in [(f"CT x0.5 ({'x'.join(map(str, half.dims))}), {size[0] // 2}²", half, (size[0] // 2, size[1] // 2)),
                            (f"CT x0.5, {size[0]}²", half, size),
                            (f"CT x1, {size[0] // 2}²", ct, (size[0] // 2, size[1] // 2))]:
-        rows = run_case(vol, p.classification, p.shading, sz, views)
+        rows = run_case(vol, p.classification, p.shading, sz, views, passes=args.passes)
         scaling.append((label, rows))
         results["cases"][label] = rows
         print(label, json.dumps(rows), file=sys.stderr)
@@ -157,7 +176,7 @@ def main_vtk(args) -> int:
     cases_em = []
     for factor in (1.0, 2.0, 3.0):
         vol = em if factor == 1.0 else resample(em, factor)
-        rows = run_case(vol, pe.classification, pe.shading, size, views)
+        rows = run_case(vol, pe.classification, pe.shading, size, views, passes=args.passes)
         label = f"EM map {'x'.join(map(str, vol.dims))} (x{factor:g}), {size[0]}x{size[1]}"
         cases_em.append((label, rows))
         results["cases"][label] = rows

@@ -67,6 +67,18 @@ def _positive_float(name):
     return parse
 
 
+def _positive_int(name):
+    def parse(text):
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a whole number, got {text!r}") from None
+        if v < 1:
+            raise argparse.ArgumentTypeError(f"{name} must be at least 1, got {text!r}")
+        return v
+    return parse
+
+
 def _adaptive_step(text: str):
     from volrend.adaptive import RefinementStep
 
@@ -149,10 +161,15 @@ def build_parser() -> argparse.ArgumentParser:
                         "error against time) or interactive (the viewer's frames per event)")
     b.add_argument("--input", default=None, help="volume (default: the bundled CT head)")
     b.add_argument("--size", type=_size, default=(512, 512))
-    b.add_argument("--views", type=int, default=None, help="views per case (default: vtk 12, accuracy 3)")
+    b.add_argument("--views", type=_positive_int("--views"), default=None,
+                   help="views per case (default: vtk 12, accuracy 3)")
     b.add_argument("--output", default=None, help="write the results as JSON")
-    b.add_argument("--repeats", type=int, default=5, help="accuracy: timed passes over the views (default 5)")
-    b.add_argument("--threads", type=int, default=1, help="accuracy: threads for the timed frames (default 1)")
+    b.add_argument("--repeats", type=_positive_int("--repeats"), default=5,
+                   help="accuracy: timed passes over the views (default 5)")
+    b.add_argument("--passes", type=_positive_int("--passes"), default=3,
+                   help="vtk: passes over each turntable, the methods taking turns (default 3)")
+    b.add_argument("--threads", type=_positive_int("--threads"), default=1,
+                   help="accuracy: threads for the timed frames (default 1)")
     b.add_argument("--plot", default="bench/accuracy.png", help="accuracy: where to write the plot")
     b.add_argument("--results", default=None,
                    help="accuracy: a markdown file whose 'Accuracy versus time' section is replaced by the tables")
