@@ -40,7 +40,8 @@ from ._kernels.support import (column_sums_kernel, compact_kernel, copy_rows_ker
 from ._kernels.roi import cap_zone_kernel, roi_scale_kernel, roi_scale_list_kernel
 from ._kernels.voxel import (gradient_kernel, gradient_magnitude_kernel, lighting_table_kernel,
                              normal_codes_kernel, shade_kernel, shade_shadow_kernel, shade_table_kernel,
-                             shade_table_one_color_kernel, shade_table_shadow_kernel, support_mask_kernel,
+                             shade_table_one_color_kernel, shade_table_shadow_kernel, shade_table_uniform_kernel,
+                             support_mask_kernel,
                              surface_attributes_kernel)
 from .errors import SceneError
 from .scene import Scene
@@ -442,10 +443,12 @@ class Renderer:
             # padding cells whose source voxel is shaded: copied after each shading pass
             dst, src, plain = border_pairs(vol.shape)
             keep = visible[2].reshape(-1)[plain] != 0
-            return normals, base, codes, (dst[keep], src[keep])
+            # one tissue color throughout (ct-bone): shading needs no per-voxel color
+            uniform = clut[0].astype(np.float64) if nc == 3 and np.all(clut == clut[0]) else None
+            return normals, base, codes, (dst[keep], src[keep]), uniform
 
-        normals, base, codes, border = self._stage("surface", (okey, nc, classify.color_key(cls), quantized),
-                                           compute_surface, report)
+        normals, base, codes, border, uniform = self._stage("surface", (okey, nc, classify.color_key(cls), quantized),
+                                                            compute_surface, report)
 
         def compute_color():
             lcol = np.array([l.color for l in sh.lights], dtype=np.float64).reshape(-1, 3)
@@ -454,7 +457,7 @@ class Renderer:
             tables = self._lighting_tables(sh, light_dirs, lcol, halfways, n, n_int, nc, strengths) if quantized else None
             beta = strengths["visible"] if strengths is not None else None
             self._shade_voxels(sh, light_dirs, lcol, halfways, n, n_int, normals, base, codes, visible[1], beta,
-                               tables, color)  # eq. 2.1 (eq. 5.5 with light buffers), per voxel or per normal
+                               tables, color, uniform)  # eq. 2.1 (eq. 5.5 with light buffers), per voxel or normal
             if cap is not None:
                 idx, idx_padded, cnormals, cbase, ccodes = cap
                 self._shade_voxels(sh, light_dirs, lcol, halfways, n, n_int, cnormals, cbase, ccodes, idx_padded,
@@ -571,12 +574,19 @@ class Renderer:
         return codes
 
     @staticmethod
-    def _shade_voxels(sh, light_dirs, lcol, halfways, n, n_int, normals, base, codes, idx_padded, beta, tables, out):
-        """Shade listed voxels into ``out`` (eq. 2.1; eq. 5.5 when ``beta`` is given)."""
+    def _shade_voxels(sh, light_dirs, lcol, halfways, n, n_int, normals, base, codes, idx_padded, beta, tables, out,
+                      uniform=None):
+        """Shade listed voxels into ``out`` (eq. 2.1; eq. 5.5 when ``beta`` is given).
+
+        ``uniform``: (3,) the one tissue color of every listed voxel (``base`` then holds
+        that color in every row), or None.
+        """
         nc = base.shape[1]
         if tables is not None:
             ambient = sh.ambient * np.asarray(sh.ambient_color[:nc], dtype=np.float64)
-            if beta is None and tables[0].shape[1] == 2 and nc == 3:  # one light color: (d, s) rows
+            if beta is None and tables[0].shape[1] == 2 and nc == 3 and uniform is not None:
+                shade_table_uniform_kernel(codes, uniform, idx_padded, ambient, tables[1], tables[0], out)
+            elif beta is None and tables[0].shape[1] == 2 and nc == 3:  # one light color: (d, s) rows
                 shade_table_one_color_kernel(codes, base, idx_padded, ambient, tables[1], tables[0], out)
             elif beta is None:
                 shade_table_kernel(codes, base, idx_padded, ambient, tables[0], tables[1], out)
