@@ -262,9 +262,9 @@ def level0_walk(m0f, m0y, m0x, ox, oy, oz, dx, dy, dz, step, k, kend):
 # Hierarchical enumeration walks level 0 for at most this many samples where a skip
 # would leave only an empty 4x4x4 cell whose parent is occupied, and after a sample
 # with α = 0 (a byte test costs about 9 cycles, a cell exit and the next descent
-# several times that).  CT head 512², rays: bone 15.4 -> 13.8 ms, the density map
-# 25.1 -> 18.8 ms, skin over bone within 2%; 64 samples or the walk one level higher
-# gained nothing more.
+# several times that).  512² turntables, rays side by side: CT bone 17.2 -> 15.0 ms,
+# the density map -27%, CT skin over bone within 4%; 64 samples or the walk one level
+# higher gained nothing more, 4 to 16 less.
 WALK_SAMPLES = 32
 
 
