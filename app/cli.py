@@ -55,25 +55,17 @@ def _color(text: str):
     return vals
 
 
-def _positive_float(name):
+def _positive(name, kind=float):
+    """An argparse type: a positive ``float`` (finite) or a whole number of at least 1."""
     def parse(text):
         try:
-            v = float(text)
+            v = kind(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
-        if not v > 0 or not np.isfinite(v):
+            what = "a number" if kind is float else "a whole number"
+            raise argparse.ArgumentTypeError(f"{name} must be {what}, got {text!r}") from None
+        if kind is float and (not v > 0 or not np.isfinite(v)):
             raise argparse.ArgumentTypeError(f"{name} must be positive, got {text!r}")
-        return v
-    return parse
-
-
-def _positive_int(name):
-    def parse(text):
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a whole number, got {text!r}") from None
-        if v < 1:
+        if kind is int and v < 1:
             raise argparse.ArgumentTypeError(f"{name} must be at least 1, got {text!r}")
         return v
     return parse
@@ -116,15 +108,15 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("-o", "--output", required=True, help="output image (.png, ...); with --frames also .gif or .mp4")
     r.add_argument("--preset", default="ct-skin-bone", help="classification and shading preset (default ct-skin-bone)")
     r.add_argument("--level", type=float, help="window level (data units, e.g. HU): moves the tissue ramps")
-    r.add_argument("--width", type=_positive_float("--width"), help="window width (data units): widens the ramps")
+    r.add_argument("--width", type=_positive("--width"), help="window width (data units): widens the ramps")
     r.add_argument("--azimuth", type=float, default=0.0, help="degrees about the up axis")
     r.add_argument("--elevation", type=float, default=0.0, help="degrees up")
-    r.add_argument("--zoom", type=_positive_float("--zoom"), default=1.0, help="magnification")
+    r.add_argument("--zoom", type=_positive("--zoom"), default=1.0, help="magnification")
     r.add_argument("--size", type=_size, default=(512, 512), help="image WIDTHxHEIGHT (default 512x512)")
     r.add_argument("--perspective", action="store_true", help="perspective instead of orthographic projection")
-    r.add_argument("--view-angle", type=_positive_float("--view-angle"), default=30.0,
+    r.add_argument("--view-angle", type=_positive("--view-angle"), default=30.0,
                    help="perspective vertical view angle, degrees")
-    r.add_argument("--step", type=_positive_float("--step"), default=1.0,
+    r.add_argument("--step", type=_positive("--step"), default=1.0,
                    help="sample spacing along rays, in voxels of the finest spacing (default 1)")
     r.add_argument("--epsilon", type=float, default=0.05,
                    help="adaptive ray termination: stop at opacity 1 - epsilon (default 0.05; 0 disables)")
@@ -140,7 +132,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="Gaussian blur of the opacities, standard deviation in voxels (default 0: off)")
     r.add_argument("--background", type=_color, default=(0.0, 0.0, 0.0), help="background color (default black)")
     r.add_argument("--frames", type=int, default=1, help="render a turntable of N views about the up axis")
-    r.add_argument("--fps", type=_positive_float("--fps"), default=12.0, help="frame rate of .gif/.mp4 output")
+    r.add_argument("--fps", type=_positive("--fps"), default=12.0, help="frame rate of .gif/.mp4 output")
     r.add_argument("--stats-json", help="write per-frame timings and counters as JSON")
     r.add_argument("--cost-image", help="write per-ray cost images (samples, samples with α>0, pyramid cells) "
                                         "as PATH_samples.png, PATH_nonzero.png, PATH_cells.png")
@@ -161,14 +153,14 @@ def build_parser() -> argparse.ArgumentParser:
                         "error against time) or interactive (the viewer's frames per event)")
     b.add_argument("--input", default=None, help="volume (default: the bundled CT head)")
     b.add_argument("--size", type=_size, default=(512, 512))
-    b.add_argument("--views", type=_positive_int("--views"), default=None,
+    b.add_argument("--views", type=_positive("--views", int), default=None,
                    help="views per case (default: vtk 12, accuracy 3)")
     b.add_argument("--output", default=None, help="write the results as JSON")
-    b.add_argument("--repeats", type=_positive_int("--repeats"), default=5,
+    b.add_argument("--repeats", type=_positive("--repeats", int), default=5,
                    help="accuracy: timed passes over the views (default 5)")
-    b.add_argument("--passes", type=_positive_int("--passes"), default=3,
+    b.add_argument("--passes", type=_positive("--passes", int), default=3,
                    help="vtk: passes over each turntable, the methods taking turns (default 3)")
-    b.add_argument("--threads", type=_positive_int("--threads"), default=1,
+    b.add_argument("--threads", type=_positive("--threads", int), default=1,
                    help="accuracy: threads for the timed frames (default 1)")
     b.add_argument("--plot", default="bench/accuracy.png", help="accuracy: where to write the plot")
     b.add_argument("--results", default=None,

@@ -183,14 +183,20 @@ def test_pyramid_equals_brute_force_when_epsilon_is_zero(seed, shape, az, el, pe
     _assert_level0_test_is_exact(r, scene)
 
 
-def _assert_level0_test_is_exact(r, scene):
+def _with_and_without_level0(r, scene):
+    """Every pixel cast with the unbricked level 0 of the pyramid, and without it
+    (no level-0 byte tests, no walks): (rgba, depth, counts) twice."""
     w, h = scene.image_size
     pixels = np.arange(w * h, dtype=np.int64)
     prepared = r.prepare(scene)
     with_test = r.cast(scene, pixels, prepared=prepared)
     without = dict(prepared)
     without["pyramid"] = (*prepared["pyramid"][:3], [np.zeros((0, 0, 0), np.uint8)])
-    plain = r.cast(scene, pixels, prepared=without)
+    return with_test, r.cast(scene, pixels, prepared=without)
+
+
+def _assert_level0_test_is_exact(r, scene):
+    with_test, plain = _with_and_without_level0(r, scene)
     for a, b in zip(with_test, plain):  # every sample still drawn and counted
         np.testing.assert_array_equal(a, b)
     return with_test
@@ -223,14 +229,7 @@ def test_enumeration_level0_walks_pass_over_only_transparent_samples_on_the_ct(p
     p = get_preset(preset)
     scene = Scene(p.classification, orbit_camera(vol, azimuth=70, elevation=-20), shading=p.shading,
                   image_size=(64, 56), sampling=Sampling(method="pyramid", epsilon=eps))
-    r = Renderer(vol)
-    w, h = scene.image_size
-    pixels = np.arange(w * h, dtype=np.int64)
-    prepared = r.prepare(scene)
-    walked = r.cast(scene, pixels, prepared=prepared)
-    no_walks = dict(prepared)
-    no_walks["pyramid"] = (*prepared["pyramid"][:3], [np.zeros((0, 0, 0), np.uint8)])
-    plain = r.cast(scene, pixels, prepared=no_walks)
+    walked, plain = _with_and_without_level0(Renderer(vol), scene)
     np.testing.assert_array_equal(walked[0], plain[0])
     np.testing.assert_array_equal(walked[1], plain[1])
     np.testing.assert_array_equal(walked[2][:, 1], plain[2][:, 1])

@@ -130,19 +130,17 @@ def test_lighting_table_is_eq_2_1_at_each_cell_centre_normal(n_lights, n_spec, n
 
 
 def test_one_tissue_color_shades_bit_for_bit_without_per_voxel_colors():
-    from volrend._kernels.voxel import shade_table_uniform_kernel
-
     rng = np.random.default_rng(7)
     m, shape = 900, (9, 11, 13)
     voxels = np.sort(rng.choice(int(np.prod(shape)), size=m, replace=False)).astype(np.int64)
     codes = rng.integers(0, ROWS, size=m).astype(np.uint32)
     table = rng.uniform(0, 1, size=(ROWS, 2)).astype(np.float32)
-    color = np.array([0.95, 0.92, 0.84], np.float32).astype(np.float64)
+    color = np.array([[0.95, 0.92, 0.84]], np.float32)
     ambient, light = np.array([0.2, 0.2, 0.2]), np.array([1.0, 0.9, 0.8])
     full = np.full((*shape, 3), -1.0, np.float32)
     uniform = full.copy()
-    shade_table_one_color_kernel(codes, np.tile(color.astype(np.float32), (m, 1)), voxels, ambient, light, table, full)
-    shade_table_uniform_kernel(codes, color, voxels, ambient, light, table, uniform)
+    shade_table_one_color_kernel(codes, np.tile(color, (m, 1)), voxels, ambient, light, table, full)
+    shade_table_one_color_kernel(codes, color, voxels, ambient, light, table, uniform)  # one row for all
     np.testing.assert_array_equal(uniform, full)
     assert np.count_nonzero(uniform.reshape(-1, 3)[:, 0] >= 0) == m
 
@@ -155,20 +153,23 @@ def test_renderer_skips_per_voxel_colors_only_for_one_tissue_color(two_colors, m
     second = (1.0, 0.6, 0.4) if two_colors else (0.95, 0.92, 0.84)
     cls = RegionBoundaries((Tissue(0, 0.0, (0.95, 0.92, 0.84)), Tissue(100, 0.8, second)), gradient_scale=60.0)
     scene = Scene(cls, orbit_camera(vol, azimuth=30, elevation=20), image_size=(24, 24))
-    used = []
-    real = R.shade_table_uniform_kernel
-    monkeypatch.setattr(R, "shade_table_uniform_kernel", lambda *a: (used.append(1), real(*a))[1])
+    base_rows = []
+    real = R.shade_table_one_color_kernel
+    monkeypatch.setattr(R, "shade_table_one_color_kernel",
+                        lambda codes, base, *rest: (base_rows.append(base.shape[0]), real(codes, base, *rest))[1])
     r = Renderer(vol)
     img = r.render(scene)
     color = r.prepare(scene)["color"].copy()
-    assert bool(used) == (not two_colors)
+    assert base_rows and (base_rows[0] == 1) == (not two_colors)
     orig = Renderer._shade_voxels
 
     def per_voxel_colors(*args):  # the same shading, reading every voxel's own color
         return orig(*args[:13])
 
     monkeypatch.setattr(Renderer, "_shade_voxels", staticmethod(per_voxel_colors))
+    base_rows.clear()
     r2 = Renderer(vol)
     img2 = r2.render(scene)
+    assert base_rows[0] > 1
     np.testing.assert_array_equal(r2.prepare(scene)["color"], color)
     np.testing.assert_array_equal(img2.rgba, img.rgba)

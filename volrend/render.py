@@ -40,8 +40,7 @@ from ._kernels.support import (column_sums_kernel, compact_kernel, copy_rows_ker
 from ._kernels.roi import cap_zone_kernel, roi_scale_kernel, roi_scale_list_kernel
 from ._kernels.voxel import (gradient_kernel, gradient_magnitude_kernel, lighting_table_kernel,
                              normal_codes_kernel, shade_kernel, shade_shadow_kernel, shade_table_kernel,
-                             shade_table_one_color_kernel, shade_table_shadow_kernel, shade_table_uniform_kernel,
-                             support_mask_kernel,
+                             shade_table_one_color_kernel, shade_table_shadow_kernel, support_mask_kernel,
                              surface_attributes_kernel)
 from .errors import SceneError
 from .scene import Scene
@@ -444,7 +443,7 @@ class Renderer:
             dst, src, plain = border_pairs(vol.shape)
             keep = visible[2].reshape(-1)[plain] != 0
             # one tissue color throughout (ct-bone): shading needs no per-voxel color
-            uniform = clut[0].astype(np.float64) if nc == 3 and np.all(clut == clut[0]) else None
+            uniform = clut[:1].copy() if nc == 3 and np.all(clut == clut[0]) else None
             return normals, base, codes, (dst[keep], src[keep]), uniform
 
         normals, base, codes, border, uniform = self._stage("surface", (okey, nc, classify.color_key(cls), quantized),
@@ -578,16 +577,15 @@ class Renderer:
                       uniform=None):
         """Shade listed voxels into ``out`` (eq. 2.1; eq. 5.5 when ``beta`` is given).
 
-        ``uniform``: (3,) the one tissue color of every listed voxel (``base`` then holds
-        that color in every row), or None.
+        ``uniform``: (1, 3) float32, the one tissue color of every listed voxel (``base``
+        then holds that color in every row), or None.
         """
         nc = base.shape[1]
         if tables is not None:
             ambient = sh.ambient * np.asarray(sh.ambient_color[:nc], dtype=np.float64)
-            if beta is None and tables[0].shape[1] == 2 and nc == 3 and uniform is not None:
-                shade_table_uniform_kernel(codes, uniform, idx_padded, ambient, tables[1], tables[0], out)
-            elif beta is None and tables[0].shape[1] == 2 and nc == 3:  # one light color: (d, s) rows
-                shade_table_one_color_kernel(codes, base, idx_padded, ambient, tables[1], tables[0], out)
+            if beta is None and tables[0].shape[1] == 2 and nc == 3:  # one light color: (d, s) rows
+                shade_table_one_color_kernel(codes, base if uniform is None else uniform, idx_padded, ambient,
+                                             tables[1], tables[0], out)
             elif beta is None:
                 shade_table_kernel(codes, base, idx_padded, ambient, tables[0], tables[1], out)
             else:

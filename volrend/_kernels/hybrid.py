@@ -24,7 +24,7 @@ import math
 import numba as nb
 import numpy as np
 
-from .raycast import WALK_SAMPLES, camera_ray, level0_walk, ray_interval, ray_inverse, sample_or_skip
+from .raycast import camera_ray, ray_interval, ray_inverse, sample_or_skip, walk_on
 
 MAX_HITS = 64  # ray-polygon intersections kept per ray (the nearest)
 _FAST = {"contract", "arcp", "nsz", "reassoc"}
@@ -415,9 +415,8 @@ def cast_hybrid_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_m
                         inv_step, walk)
                     n_cells += visited
                     if kn == -1:  # an empty 4x4x4 cell in an occupied parent: walk level 0
-                        kn = level0_walk(m0f, m0y, m0x, ox, oy, oz, dx, dy, dz, step, k + 1,
-                                         min(klast + 1, k + WALK_SAMPLES))
-                        n_cells += kn - k - 1
+                        kn, tested = walk_on(m0f, m0y, m0x, ox, oy, oz, dx, dy, dz, step, k, klast)
+                        n_cells += tested
                     if kn != k:
                         k = kn
                         continue
@@ -485,10 +484,8 @@ def cast_hybrid_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_m
                                 break
                             k += 1
                         elif walk:  # α = 0: walk level 0 past the transparent samples after it
-                            kn = level0_walk(m0f, m0y, m0x, ox, oy, oz, dx, dy, dz, step, k + 1,
-                                             min(klast + 1, k + WALK_SAMPLES))
-                            n_cells += kn - k - 1
-                            k = kn
+                            k, tested = walk_on(m0f, m0y, m0x, ox, oy, oz, dx, dy, dz, step, k, klast)
+                            n_cells += tested
                         else:
                             k += 1
                         continue
@@ -530,11 +527,9 @@ def cast_hybrid_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_m
                         lo = th
                     if acc >= term:
                         break
-                    if walk and not a > 0.0:
-                        kn = level0_walk(m0f, m0y, m0x, ox, oy, oz, dx, dy, dz, step, k + 1,
-                                         min(klast + 1, k + WALK_SAMPLES))
-                        n_cells += kn - k - 1
-                        k = kn
+                    if walk and not a > 0.0:  # as above: past the transparent samples after it
+                        k, tested = walk_on(m0f, m0y, m0x, ox, oy, oz, dx, dy, dz, step, k, klast)
+                        n_cells += tested
                     else:
                         k += 1
             # polygons behind the volume (or all of them if the ray missed it)

@@ -154,18 +154,16 @@ def boundary_cells_kernel(level, out):
     18.8 k), and at least as tight: an interior cell's rectangle can only overreach.
     """
     dz, dy, dx = level.shape
-    for zu in nb.prange(dz):
-        z = np.int64(zu)
-        for y in range(dy):
-            for x in range(dx):
-                v = 0
-                if level[z, y, x] != 0:
-                    if (z == 0 or z == dz - 1 or y == 0 or y == dy - 1 or x == 0 or x == dx - 1
-                            or level[z - 1, y, x] == 0 or level[z + 1, y, x] == 0
-                            or level[z, y - 1, x] == 0 or level[z, y + 1, x] == 0
-                            or level[z, y, x - 1] == 0 or level[z, y, x + 1] == 0):
-                        v = 1
-                out[z, y, x] = v
+    for row in nb.prange(dz * dy):  # one (z, y) row of cells per work item
+        z = np.int64(row) // dy
+        y = np.int64(row) - z * dy
+        edge_zy = z == 0 or z == dz - 1 or y == 0 or y == dy - 1
+        for x in range(dx):
+            out[z, y, x] = level[z, y, x] != 0 and (
+                edge_zy or x == 0 or x == dx - 1
+                or level[z - 1, y, x] == 0 or level[z + 1, y, x] == 0
+                or level[z, y - 1, x] == 0 or level[z, y + 1, x] == 0
+                or level[z, y, x - 1] == 0 or level[z, y, x + 1] == 0)
 
 
 @nb.njit(parallel=True, cache=True)

@@ -259,6 +259,15 @@ def level0_walk(m0f, m0y, m0x, ox, oy, oz, dx, dy, dz, step, k, kend):
     return k
 
 
+@nb.njit(cache=True, inline="always")
+def walk_on(m0f, m0y, m0x, ox, oy, oz, dx, dy, dz, step, k, klast):
+    """Enumeration's short level-0 walk from the sample after ``k``: the next sample
+    index to visit (at most :data:`WALK_SAMPLES` on, or ``klast + 1``) and the level-0
+    cells tested.  Shared by the volume and hybrid ray casters."""
+    kn = level0_walk(m0f, m0y, m0x, ox, oy, oz, dx, dy, dz, step, k + 1, min(klast + 1, k + WALK_SAMPLES))
+    return kn, kn - k - 1
+
+
 # Hierarchical enumeration walks level 0 for at most this many samples where a skip
 # would leave only an empty 4x4x4 cell whose parent is occupied, and after a sample
 # with α = 0 (a byte test costs about 9 cycles, a cell exit and the next descent
@@ -373,8 +382,8 @@ def _march(af, cf, pyr, pdims, poffs, m0f, Q, R, S):
                                                             oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, inv_step, walk)
     n_cells += visited
     if kn == -1:  # an empty 4x4x4 cell in an occupied parent: walk level 0 instead of its exit
-        kn = level0_walk(m0f, m0y, m0x, ox, oy, oz, dx, dy, dz, step, k + 1, min(klast + 1, k + WALK_SAMPLES))
-        n_cells += kn - k - 1
+        kn, tested = walk_on(m0f, m0y, m0x, ox, oy, oz, dx, dy, dz, step, k, klast)
+        n_cells += tested
     if kn != k:
         return (kn, m, col0, col1, col2, acc, depth, n_drawn, n_nonzero, n_cells), kn > klast
     n_drawn += 1
@@ -449,9 +458,8 @@ def _march(af, cf, pyr, pdims, poffs, m0f, Q, R, S):
             return (k, m, col0, col1, col2, acc, depth, n_drawn, n_nonzero, n_cells), True
         k += 1
     elif walk:  # α = 0: its voxel cell is empty, and likely the next few are
-        kn = level0_walk(m0f, m0y, m0x, ox, oy, oz, dx, dy, dz, step, k + 1, min(klast + 1, k + WALK_SAMPLES))
-        n_cells += kn - k - 1
-        k = kn
+        k, tested = walk_on(m0f, m0y, m0x, ox, oy, oz, dx, dy, dz, step, k, klast)
+        n_cells += tested
     else:
         k += 1
     return (k, m, col0, col1, col2, acc, depth, n_drawn, n_nonzero, n_cells), k > klast

@@ -323,6 +323,21 @@ def lighting_table_kernel(res, light_dirs, light_colors, halfways, kd, ks, n_spe
         specular[res * res, c] = 0.0
 
 
+@nb.njit(cache=True, inline="always")
+def _rgb32(v):
+    """The first three entries of ``v`` as float32 scalars."""
+    return np.float32(v[0]), np.float32(v[1]), np.float32(v[2])
+
+
+@nb.njit(cache=True, inline="always")
+def _put_rgb(flat, d, r, g, b):
+    """Store one RGB color at flat offset ``d`` (uint64) and the two after it."""
+    one = np.uint64(1)
+    flat[d] = r
+    flat[d + one] = g
+    flat[d + one + one] = b
+
+
 @nb.njit(parallel=True, cache=True)
 def shade_table_kernel(codes, base, voxels_padded, ambient, diffuse, specular, out):
     """Eq. 2.1 per voxel from the lighting table: ``C = Cobj (ka Ca + D[N]) + S[N]``.
@@ -339,9 +354,7 @@ def shade_table_kernel(codes, base, voxels_padded, ambient, diffuse, specular, o
         bf = base.reshape(-1)
         df = diffuse.reshape(-1)
         sf = specular.reshape(-1)
-        a0 = np.float32(ambient[0])
-        a1 = np.float32(ambient[1])
-        a2 = np.float32(ambient[2])
+        a0, a1, a2 = _rgb32(ambient)
         top = np.float32(1.0)
         three = np.uint64(3)
         u1 = np.uint64(1)
@@ -376,74 +389,31 @@ def shade_table_one_color_kernel(codes, base, voxels_padded, ambient, light_colo
     were half the time of shading (CT head bone voxels 2.8 -> 1.6 ms).  With white
     lights (the presets) the colors are bit for bit those of :func:`shade_table_kernel`.
 
-    codes: (m,) uint32; base: (m, 3) float32; voxels_padded: (m,) int64; ambient: (3,)
-    float64 ``ka Ca``; light_color: (3,) float64 ``Cl``; table: (res*res + 1, 2) float32
-    rows (d, s) from :func:`lighting_table_kernel` run with white light; out: padded
-    (nz + 2, ny + 2, nx + 2, 3) float32.
+    codes: (m,) uint32; base: (m, 3) float32, or (1, 3) when every voxel has that one
+    tissue color (ct-bone: then no per-voxel color is read, 12 of the 36 bytes a voxel
+    moves: CT head bone color stage 3.6 -> 3.0 ms, bit for bit); voxels_padded: (m,)
+    int64; ambient: (3,) float64 ``ka Ca``; light_color: (3,) float64 ``Cl``; table:
+    (res*res + 1, 2) float32 rows (d, s) from :func:`lighting_table_kernel` run with
+    white light; out: padded (nz + 2, ny + 2, nx + 2, 3) float32.
     """
-    m = base.shape[0]
+    m = codes.shape[0]
+    bstep = np.uint64(3 if base.shape[0] == m else 0)
     of = out.reshape(-1)
     bf = base.reshape(-1)
     tf = table.reshape(-1)
-    a0 = np.float32(ambient[0])
-    a1 = np.float32(ambient[1])
-    a2 = np.float32(ambient[2])
-    l0 = np.float32(light_color[0])
-    l1 = np.float32(light_color[1])
-    l2 = np.float32(light_color[2])
+    a0, a1, a2 = _rgb32(ambient)
+    l0, l1, l2 = _rgb32(light_color)
     top = np.float32(1.0)
-    three = np.uint64(3)
-    two = np.uint64(2)
-    u1 = np.uint64(1)
-    u2 = np.uint64(2)
     for qq in nb.prange(m):
         q = np.uint64(qq)
-        t = np.uint64(codes[q]) * two
-        dd = tf[t]
-        ss = tf[t + u1]
-        d = np.uint64(voxels_padded[q]) * three
-        b = q * three
-        of[d] = min(bf[b] * (a0 + l0 * dd) + l0 * ss, top)
-        of[d + u1] = min(bf[b + u1] * (a1 + l1 * dd) + l1 * ss, top)
-        of[d + u2] = min(bf[b + u2] * (a2 + l2 * dd) + l2 * ss, top)
-
-
-@nb.njit(parallel=True, cache=True)
-def shade_table_uniform_kernel(codes, base_color, voxels_padded, ambient, light_color, table, out):
-    """:func:`shade_table_one_color_kernel` for a classification of one color: every
-    voxel's ``Cobj`` is ``base_color``, so no per-voxel color is read (12 of the 36
-    bytes a voxel moves; CT head bone voxels 2.9 -> 2.2 ms).  Bit for bit the same colors.
-
-    codes: (m,) uint32; base_color: (3,) float64 ``Cobj``; voxels_padded: (m,) int64;
-    ambient, light_color: (3,) float64; table: (res*res + 1, 2) float32; out: padded
-    (nz + 2, ny + 2, nx + 2, 3) float32.
-    """
-    m = codes.shape[0]
-    of = out.reshape(-1)
-    tf = table.reshape(-1)
-    b0 = np.float32(base_color[0])
-    b1 = np.float32(base_color[1])
-    b2 = np.float32(base_color[2])
-    a0 = np.float32(ambient[0])
-    a1 = np.float32(ambient[1])
-    a2 = np.float32(ambient[2])
-    l0 = np.float32(light_color[0])
-    l1 = np.float32(light_color[1])
-    l2 = np.float32(light_color[2])
-    top = np.float32(1.0)
-    three = np.uint64(3)
-    two = np.uint64(2)
-    u1 = np.uint64(1)
-    u2 = np.uint64(2)
-    for qq in nb.prange(m):
-        q = np.uint64(qq)
-        t = np.uint64(codes[q]) * two
-        dd = tf[t]
-        ss = tf[t + u1]
-        d = np.uint64(voxels_padded[q]) * three
-        of[d] = min(b0 * (a0 + l0 * dd) + l0 * ss, top)
-        of[d + u1] = min(b1 * (a1 + l1 * dd) + l1 * ss, top)
-        of[d + u2] = min(b2 * (a2 + l2 * dd) + l2 * ss, top)
+        row = np.uint64(codes[q]) << np.uint64(1)  # the (d, s) pair of the voxel's normal
+        dd = tf[row]
+        ss = tf[row | np.uint64(1)]
+        b = q * bstep
+        _put_rgb(of, np.uint64(voxels_padded[q]) * np.uint64(3),
+                 min(bf[b] * (a0 + l0 * dd) + l0 * ss, top),
+                 min(bf[b + np.uint64(1)] * (a1 + l1 * dd) + l1 * ss, top),
+                 min(bf[b + np.uint64(2)] * (a2 + l2 * dd) + l2 * ss, top))
 
 
 @nb.njit(parallel=True, cache=True, fastmath={"contract", "arcp", "nsz", "reassoc"})
