@@ -216,8 +216,10 @@ def test_brute_force_level0_test_is_exact_on_the_ct(interpolation):
     assert rgba[:, 3].max() > 0.9
 
 
-@pytest.mark.parametrize("preset, eps", [("ct-bone", 0.05), ("ct-skin-bone", 0.0)])
-def test_enumeration_level0_walks_pass_over_only_transparent_samples_on_the_ct(preset, eps):
+@pytest.mark.parametrize("preset, eps, interpolation", [("ct-bone", 0.05, "trilinear"),
+                                                        ("ct-skin-bone", 0.0, "trilinear"),
+                                                        ("ct-skin-bone", 0.0, "nearest")])
+def test_enumeration_level0_walks_pass_over_only_transparent_samples_on_the_ct(preset, eps, interpolation):
     # hierarchical enumeration walks level 0 past samples of α = 0 (after such a sample,
     # and instead of exiting an empty 4x4x4 cell in an occupied parent): the image,
     # depths and samples with α > 0 are those of the walk-free traversal, with fewer
@@ -228,14 +230,21 @@ def test_enumeration_level0_walks_pass_over_only_transparent_samples_on_the_ct(p
     vol = data.load_ct_head()
     p = get_preset(preset)
     scene = Scene(p.classification, orbit_camera(vol, azimuth=70, elevation=-20), shading=p.shading,
-                  image_size=(64, 56), sampling=Sampling(method="pyramid", epsilon=eps))
-    walked, plain = _with_and_without_level0(Renderer(vol), scene)
+                  image_size=(64, 56), sampling=Sampling(method="pyramid", epsilon=eps, interpolation=interpolation))
+    r = Renderer(vol)
+    walked, plain = _with_and_without_level0(r, scene)
     np.testing.assert_array_equal(walked[0], plain[0])
     np.testing.assert_array_equal(walked[1], plain[1])
     np.testing.assert_array_equal(walked[2][:, 1], plain[2][:, 1])
     assert np.all(walked[2][:, 0] <= plain[2][:, 0])
     assert walked[2][:, 0].sum() < 0.9 * plain[2][:, 0].sum()  # the walks do pass over samples
     assert walked[0][:, 3].max() > 0.9
+    if eps == 0.0:  # and with ε = 0 the image is still brute force's
+        w, h = scene.image_size
+        brute = r.cast(scene.replace(sampling=Sampling(method="brute", epsilon=0.0, interpolation=interpolation)),
+                       np.arange(w * h, dtype=np.int64))
+        assert np.max(np.abs(brute[0] - walked[0])) <= 1e-5
+        np.testing.assert_array_equal(brute[2][:, 1], walked[2][:, 1])
 
 
 @given(seed=st.integers(0, 10_000), eps=st.sampled_from([0.01, 0.05, 0.2]), az=st.floats(-180, 180))
