@@ -237,6 +237,15 @@ def sample_or_skip(pyr, pdims, poffs, nlev, mfine, use_pyr, m, k, t, ox, oy, oz,
     return sx, sy, sz, ix, iy, iz, kn, m, visited
 
 
+# Hierarchical enumeration walks level 0 for at most this many samples where a skip
+# would leave only an empty 4x4x4 cell whose parent is occupied, and after a sample
+# with α = 0 (a byte test costs about 9 cycles, a cell exit and the next descent
+# several times that).  512² turntables, rays side by side: CT bone 17.2 -> 15.0 ms,
+# the density map -27%, CT skin over bone within 4%; 64 samples or the walk one level
+# higher gained nothing more, 4 to 16 less.
+WALK_SAMPLES = 32
+
+
 @nb.njit(cache=True, inline="always")
 def level0_walk(m0f, m0y, m0x, ox, oy, oz, dx, dy, dz, step, k, kend):
     """The first sample index in [k, kend) whose level-0 cell is occupied, else ``kend``.
@@ -266,15 +275,6 @@ def walk_on(m0f, m0y, m0x, ox, oy, oz, dx, dy, dz, step, k, klast):
     cells tested.  Shared by the volume and hybrid ray casters."""
     kn = level0_walk(m0f, m0y, m0x, ox, oy, oz, dx, dy, dz, step, k + 1, min(klast + 1, k + WALK_SAMPLES))
     return kn, kn - k - 1
-
-
-# Hierarchical enumeration walks level 0 for at most this many samples where a skip
-# would leave only an empty 4x4x4 cell whose parent is occupied, and after a sample
-# with α = 0 (a byte test costs about 9 cycles, a cell exit and the next descent
-# several times that).  512² turntables, rays side by side: CT bone 17.2 -> 15.0 ms,
-# the density map -27%, CT skin over bone within 4%; 64 samples or the walk one level
-# higher gained nothing more, 4 to 16 less.
-WALK_SAMPLES = 32
 
 
 @nb.njit(cache=True, inline="always")
@@ -457,7 +457,7 @@ def _march(af, cf, pyr, pdims, poffs, m0f, Q, R, S):
         if acc >= term:
             return (k, m, col0, col1, col2, acc, depth, n_drawn, n_nonzero, n_cells), True
         k += 1
-    elif walk:  # α = 0: its voxel cell is empty, and likely the next few are
+    elif walk:  # α = 0 (its voxel cell is almost surely empty): walk past the next empty ones
         k, tested = walk_on(m0f, m0y, m0x, ox, oy, oz, dx, dy, dz, step, k, klast)
         n_cells += tested
     else:
@@ -528,7 +528,8 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_min
         Perpendicular distance from the camera plane of the first sample with α > 0,
         ``inf`` where there is none.
     out_counts : (npix, 3) int32, or (height * width, 3) with ``scatter``
-        Samples drawn, samples with α > 0, pyramid cells visited.
+        Samples drawn, samples with α > 0, pyramid cells visited (with the level-0
+        cells that enumeration's walks test; brute force counts none).
     block : int
         Rays per parallel work item.
     nearest : bool
