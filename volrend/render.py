@@ -31,8 +31,7 @@ import numpy as np
 
 from . import classify
 from ._kernels.pyramid import (boundary_cells_kernel, coarsen_kernel, level0_kernel, project_cells_kernel,
-                               rasterize_bounds_kernel,
-                               to_bricks_kernel)
+                               rasterize_bounds_kernel, to_bricks_kernel)
 from ._kernels.raycast import cast_rays_kernel
 from ._kernels.support import (column_sums_kernel, compact_kernel, copy_rows_kernel, gather_surface_kernel,
                                lut2d_lookup_padded_kernel, support_mask_separable_kernel,
@@ -663,8 +662,7 @@ class Renderer:
         # ... provided the ray meets the occupied region coming from outside it.  A ray
         # that starts inside (its image-plane origin or the eye within the volume box) can
         # have its first point in an interior cell: then every occupied cell is projected
-        fwd, _, _ = camera.basis()
-        box_depth = (self.volume.bounds_corners() - np.asarray(camera.position)) @ fwd
+        box_depth = self._box_depths(camera)
         if box_depth.min() <= 1e-6 * (float(np.abs(box_depth).max()) + 1.0):
             if cached[3] is None:
                 cached[3] = np.argwhere(pyramid[3][m]).astype(np.int64)
@@ -824,9 +822,13 @@ class Renderer:
     def depth_cue_parameters(self, scene: Scene) -> np.ndarray:
         """(k1, k2, nearest, farthest perpendicular distance of the volume box), (4,)."""
         k1, k2 = scene.shading.depth_cue
-        fwd, _, _ = scene.camera.basis()
-        d = (self.volume.bounds_corners() - np.asarray(scene.camera.position)) @ fwd
+        d = self._box_depths(scene.camera)
         return np.array([k1, k2, d.min(), d.max()], dtype=np.float64)
+
+    def _box_depths(self, camera):
+        """Perpendicular depths of the volume box's 8 corners from the camera plane, (8,)."""
+        fwd, _, _ = camera.basis()
+        return (self.volume.bounds_corners() - np.asarray(camera.position)) @ fwd
 
     def render(self, scene: Scene) -> Image:
         """Render one full frame.

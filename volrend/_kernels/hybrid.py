@@ -24,7 +24,7 @@ import math
 import numba as nb
 import numpy as np
 
-from .raycast import camera_ray, ray_interval, ray_inverse, sample_or_skip, walk_on
+from .raycast import camera_ray, next_sample, ray_interval, ray_inverse, sample_or_skip
 
 MAX_HITS = 64  # ray-polygon intersections kept per ray (the nearest)
 _FAST = {"contract", "arcp", "nsz", "reassoc"}
@@ -412,11 +412,8 @@ def cast_hybrid_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_m
                         break
                     sx, sy, sz, ix, iy, iz, kn, m, visited = sample_or_skip(
                         pyr, pdims, poffs, nlev, mfine, use_pyr, m, k, t, ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz,
-                        inv_step, walk)
+                        inv_step, walk, m0f, m0y, m0x, step, klast)
                     n_cells += visited
-                    if kn == -1:  # an empty 4x4x4 cell in an occupied parent: walk level 0
-                        kn, tested = walk_on(m0f, m0y, m0x, ox, oy, oz, dx, dy, dz, step, k, klast)
-                        n_cells += tested
                     if kn != k:
                         k = kn
                         continue
@@ -482,12 +479,10 @@ def cast_hybrid_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_m
                             acc += a * (1.0 - acc)
                             if acc >= term:
                                 break
-                            k += 1
-                        elif walk:  # α = 0: walk level 0 past the transparent samples after it
-                            k, tested = walk_on(m0f, m0y, m0x, ox, oy, oz, dx, dy, dz, step, k, klast)
-                            n_cells += tested
-                        else:
-                            k += 1
+                        # after a sample of α = 0, a level-0 walk, as in the volume tracer
+                        k, tested = next_sample(m0f, m0y, m0x, walk, not a > 0.0, ox, oy, oz, dx, dy, dz, step, k,
+                                                klast)
+                        n_cells += tested
                         continue
                     # the slab holds polygons: split it at each (eq. 5.2)
                     if a >= 1.0:
@@ -527,11 +522,8 @@ def cast_hybrid_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_m
                         lo = th
                     if acc >= term:
                         break
-                    if walk and not a > 0.0:  # as above: past the transparent samples after it
-                        k, tested = walk_on(m0f, m0y, m0x, ox, oy, oz, dx, dy, dz, step, k, klast)
-                        n_cells += tested
-                    else:
-                        k += 1
+                    k, tested = next_sample(m0f, m0y, m0x, walk, not a > 0.0, ox, oy, oz, dx, dy, dz, step, k, klast)
+                    n_cells += tested
             # polygons behind the volume (or all of them if the ray missed it)
             while ih < nh and (acc < term or accg < term):
                 th = ht[ih]

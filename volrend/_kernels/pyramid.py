@@ -166,6 +166,15 @@ def boundary_cells_kernel(level, out):
                 or level[z, y, x - 1] == 0 or level[z, y, x + 1] == 0)
 
 
+@nb.njit(cache=True, inline="always")
+def _bands_of(rects, q, rows):
+    """The bands [b0, b1) of ``rows`` image rows each that rectangle ``q`` overlaps
+    (none for an empty rectangle)."""
+    if rects[q, 0] > rects[q, 1] or rects[q, 2] > rects[q, 3]:
+        return 0, 0
+    return rects[q, 2] // rows, rects[q, 3] // rows + 1
+
+
 @nb.njit(parallel=True, cache=True)
 def rasterize_bounds_kernel(rects, depths, width, height, bands, slack, dmin, dmax):
     """Per-pixel depth range of the occupied cells (the ray bounds), band by band.
@@ -185,18 +194,16 @@ def rasterize_bounds_kernel(rects, depths, width, height, bands, slack, dmin, dm
     m = rects.shape[0]
     start = np.zeros(bands + 1, dtype=np.int64)
     for q in range(m):  # count the rectangles of each band
-        if rects[q, 0] > rects[q, 1] or rects[q, 2] > rects[q, 3]:
-            continue
-        for b in range(rects[q, 2] // rows, rects[q, 3] // rows + 1):
+        b0, b1 = _bands_of(rects, q, rows)
+        for b in range(b0, b1):
             start[b + 1] += 1
     for b in range(bands):
         start[b + 1] += start[b]
     fill = start[:bands].copy()
     items = np.empty(start[bands], dtype=np.int64)
-    for q in range(m):
-        if rects[q, 0] > rects[q, 1] or rects[q, 2] > rects[q, 3]:
-            continue
-        for b in range(rects[q, 2] // rows, rects[q, 3] // rows + 1):
+    for q in range(m):  # then list them
+        b0, b1 = _bands_of(rects, q, rows)
+        for b in range(b0, b1):
             items[fill[b]] = q
             fill[b] += 1
     inf = np.float32(np.inf)

@@ -174,7 +174,7 @@ def pyramid_skip(pyr, pdims, poffs, nlev, mfine, m, ix, iy, iz, ox, oy, oz, dx, 
     (draw it), else the first lattice index past the exit of the largest empty cell
     holding the sample.  With ``short``, an empty level-``mfine`` cell whose parent is
     occupied returns ``k_next == -1`` instead, without the exit: the caller walks level
-    0 from there (see ``level0_walk``).  Shared by the volume and hybrid ray casters so
+    0 from there (see :func:`sample_or_skip`).  Shared by the volume and hybrid ray casters so
     both walk the pyramid identically.
     """
     visited = 0
@@ -221,22 +221,6 @@ def pyramid_skip(pyr, pdims, poffs, nlev, mfine, m, ix, iy, iz, ox, oy, oz, dx, 
     return kn, m, visited
 
 
-@nb.njit(cache=True, inline="always")
-def sample_or_skip(pyr, pdims, poffs, nlev, mfine, use_pyr, m, k, t, ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz,
-                   inv_step, short):
-    """Sample ``k`` (at ``t``) and its cell, and with ``use_pyr`` the pyramid's verdict on it
-    (:func:`pyramid_skip`, ``short`` as there): (sx, sy, sz, ix, iy, iz, k_next, m, cells
-    visited); ``k_next == k`` means draw the sample.  Shared by the volume and hybrid ray
-    casters."""
-    sx, sy, sz, ix, iy, iz = sample_point(ox, oy, oz, dx, dy, dz, t)
-    kn = k
-    visited = 0
-    if use_pyr:
-        kn, m, visited = pyramid_skip(pyr, pdims, poffs, nlev, mfine, m, ix, iy, iz, ox, oy, oz,
-                                      dx, dy, dz, inv_dx, inv_dy, inv_dz, inv_step, k, short)
-    return sx, sy, sz, ix, iy, iz, kn, m, visited
-
-
 # Hierarchical enumeration walks level 0 for at most this many samples where a skip
 # would leave only an empty 4x4x4 cell whose parent is occupied, and after a sample
 # with α = 0 (a byte test costs about 9 cycles, a cell exit and the next descent
@@ -269,12 +253,35 @@ def level0_walk(m0f, m0y, m0x, ox, oy, oz, dx, dy, dz, step, k, kend):
 
 
 @nb.njit(cache=True, inline="always")
-def walk_on(m0f, m0y, m0x, ox, oy, oz, dx, dy, dz, step, k, klast):
-    """Enumeration's short level-0 walk from the sample after ``k``: the next sample
-    index to visit (at most :data:`WALK_SAMPLES` on, or ``klast + 1``) and the level-0
-    cells tested.  Shared by the volume and hybrid ray casters."""
-    kn = level0_walk(m0f, m0y, m0x, ox, oy, oz, dx, dy, dz, step, k + 1, min(klast + 1, k + WALK_SAMPLES))
-    return kn, kn - k - 1
+def next_sample(m0f, m0y, m0x, walk, transparent, ox, oy, oz, dx, dy, dz, step, k, klast):
+    """The sample to visit after sample ``k`` and the level-0 cells tested on the way:
+    ``k + 1``, or, with ``walk`` and a ``transparent`` sample k, the end of a short
+    level-0 walk from ``k + 1`` (at most :data:`WALK_SAMPLES` on, or ``klast + 1``).
+    Shared by the volume and hybrid ray casters."""
+    if walk and transparent:
+        kn = level0_walk(m0f, m0y, m0x, ox, oy, oz, dx, dy, dz, step, k + 1, min(klast + 1, k + WALK_SAMPLES))
+        return kn, kn - k - 1
+    return k + 1, 0
+
+
+@nb.njit(cache=True, inline="always")
+def sample_or_skip(pyr, pdims, poffs, nlev, mfine, use_pyr, m, k, t, ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz,
+                   inv_step, walk, m0f, m0y, m0x, step, klast):
+    """Sample ``k`` (at ``t``) and its cell, and with ``use_pyr`` the pyramid's verdict on it
+    (:func:`pyramid_skip`): (sx, sy, sz, ix, iy, iz, k_next, m, cells visited); ``k_next ==
+    k`` means draw the sample.  With ``walk``, an empty 4x4x4 cell in an occupied parent
+    is passed by a level-0 walk (:func:`next_sample`) instead of its exit.  Shared by the
+    volume and hybrid ray casters."""
+    sx, sy, sz, ix, iy, iz = sample_point(ox, oy, oz, dx, dy, dz, t)
+    kn = k
+    visited = 0
+    if use_pyr:
+        kn, m, visited = pyramid_skip(pyr, pdims, poffs, nlev, mfine, m, ix, iy, iz, ox, oy, oz,
+                                      dx, dy, dz, inv_dx, inv_dy, inv_dz, inv_step, k, walk)
+        if kn == -1:
+            kn, tested = next_sample(m0f, m0y, m0x, True, True, ox, oy, oz, dx, dy, dz, step, k, klast)
+            visited += tested
+    return sx, sy, sz, ix, iy, iz, kn, m, visited
 
 
 @nb.njit(cache=True, inline="always")
@@ -379,11 +386,9 @@ def _march(af, cf, pyr, pdims, poffs, m0f, Q, R, S):
     one = np.uint64(1)
     t = k * step
     sx, sy, sz, ix, iy, iz, kn, m, visited = sample_or_skip(pyr, pdims, poffs, nlev, mfine, use_pyr, m, k, t, ox, oy,
-                                                            oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, inv_step, walk)
+                                                            oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, inv_step, walk,
+                                                            m0f, m0y, m0x, step, klast)
     n_cells += visited
-    if kn == -1:  # an empty 4x4x4 cell in an occupied parent: walk level 0 instead of its exit
-        kn, tested = walk_on(m0f, m0y, m0x, ox, oy, oz, dx, dy, dz, step, k, klast)
-        n_cells += tested
     if kn != k:
         return (kn, m, col0, col1, col2, acc, depth, n_drawn, n_nonzero, n_cells), kn > klast
     n_drawn += 1
@@ -456,12 +461,9 @@ def _march(af, cf, pyr, pdims, poffs, m0f, Q, R, S):
         acc += a * (unit - acc)  # eq. 2.11
         if acc >= term:
             return (k, m, col0, col1, col2, acc, depth, n_drawn, n_nonzero, n_cells), True
-        k += 1
-    elif walk:  # α = 0 (its voxel cell is almost surely empty): walk past the next empty ones
-        k, tested = walk_on(m0f, m0y, m0x, ox, oy, oz, dx, dy, dz, step, k, klast)
-        n_cells += tested
-    else:
-        k += 1
+    # after a sample of α = 0 (its voxel cell almost surely empty) walk past the next empty ones
+    k, tested = next_sample(m0f, m0y, m0x, walk, not a > zero, ox, oy, oz, dx, dy, dz, step, k, klast)
+    n_cells += tested
     return (k, m, col0, col1, col2, acc, depth, n_drawn, n_nonzero, n_cells), k > klast
 
 
@@ -605,8 +607,7 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_min
                     k, m, col0, col1, col2, acc, depth, n_drawn, n_nonzero, n_cells = S
                     kn = level0_walk(m0f, m0y, m0x, R[0], R[1], R[2], R[3], R[4], R[5], step, k, klast + 1)
                     S = (kn, m, col0, col1, col2, acc, depth, n_drawn + kn - k, n_nonzero, n_cells)
-                    k = kn
-                    if k > klast:
+                    if kn > klast:
                         break
                 S, done = _march(af, cf, pyr, pdims, poffs, m0f, Q, R, S)
                 if done:

@@ -362,11 +362,11 @@ def shade_table_kernel(codes, base, voxels_padded, ambient, diffuse, specular, o
         for qq in nb.prange(m):
             q = np.uint64(qq)
             t = np.uint64(codes[q]) * three
-            d = np.uint64(voxels_padded[q]) * three
             b = q * three
-            of[d] = min(bf[b] * (a0 + df[t]) + sf[t], top)
-            of[d + u1] = min(bf[b + u1] * (a1 + df[t + u1]) + sf[t + u1], top)
-            of[d + u2] = min(bf[b + u2] * (a2 + df[t + u2]) + sf[t + u2], top)
+            _put_rgb(of, np.uint64(voxels_padded[q]) * three,
+                     min(bf[b] * (a0 + df[t]) + sf[t], top),
+                     min(bf[b + u1] * (a1 + df[t + u1]) + sf[t + u1], top),
+                     min(bf[b + u2] * (a2 + df[t + u2]) + sf[t + u2], top))
         return
     for q in nb.prange(m):
         code = codes[q]
@@ -386,7 +386,7 @@ def shade_table_one_color_kernel(codes, base, voxels_padded, ambient, light_colo
     two scalars, so the lighting table shrinks to a (d, s) pair per normal (8 bytes a
     row, 0.5 MB for the 65,537 normals) that stays in L2 cache, where the per-channel
     tables (1.5 MB, two rows of 12 bytes in two arrays) did not: the random row fetches
-    were half the time of shading (CT head bone voxels 2.8 -> 1.6 ms).  With white
+    were half the time of shading (CT head bone voxels, in frame: 3.2 -> 2.65 ms).  With white
     lights (the presets) the colors are bit for bit those of :func:`shade_table_kernel`.
 
     codes: (m,) uint32; base: (m, 3) float32, or (1, 3) when every voxel has that one
