@@ -354,13 +354,48 @@ def test_depth_cue_darkens_the_far_side():
     assert st_["color"] == "reused"
 
 
-def test_pixel_order_is_a_permutation_with_coherent_runs():
-    from volrend.render import interleave_blocks, tile_order
+def test_pixel_order_is_a_permutation_in_8x8_tiles():
     for w, h in [(512, 512), (37, 23), (1, 1), (200, 3)]:
-        order = interleave_blocks(tile_order(w, h), 64)
+        order = Renderer(sphere_phantom(4)).pixel_order(w, h)
         assert np.array_equal(np.sort(order), np.arange(w * h))
-    base = tile_order(64, 64)
-    mixed = interleave_blocks(base, 64)
-    assert not np.array_equal(base, mixed)
-    runs = {tuple(run) for run in mixed[:64 * (base.size // 64)].reshape(-1, 64)}
-    assert runs == {tuple(run) for run in base.reshape(-1, 64)}  # whole runs moved, none split
+    order = Renderer(sphere_phantom(4)).pixel_order(64, 64)
+    y, x = np.divmod(order, 64)
+    tiles = (y // 8) * 8 + x // 8
+    assert np.array_equal(tiles, np.repeat(np.arange(64), 64))  # tile by tile, row by row
+
+
+@pytest.mark.parametrize("method, eps", [("pyramid", 0.05), ("brute", 0.0)])
+def test_every_ray_is_cast_once_whatever_the_work_items_and_threads(method, eps):
+    # the kernel's threads take work items from a shared counter: any item size and
+    # thread count must give the same outputs, every ray written (outputs start as NaN)
+    import numba
+
+    from volrend._kernels.raycast import cast_rays_kernel
+    from volrend.render import work_block
+
+    vol = Volume(_random_phantom(3, (20, 18, 22)))
+    cls = RegionBoundaries((Tissue(0, 0.0), Tissue(50, 0.6, (0.3, 0.9, 0.6)), Tissue(100, 1.0, 1.0)),
+                           gradient_scale=30.0)
+    scene = Scene(cls, orbit_camera(vol, azimuth=33, elevation=12), image_size=(45, 37),
+                  sampling=Sampling(epsilon=eps, method=method))
+    r = Renderer(vol)
+    ref = r.render(scene)
+    a = r._kernel_args[2]
+    n = 45 * 37
+    pixels = r.pixel_order(45, 37)
+    assert work_block(n) >= 1 and work_block(10 ** 7) > work_block(n)
+    threads = numba.get_num_threads()
+    try:
+        for nt in sorted({1, threads}):
+            numba.set_num_threads(nt)
+            for block in (1, 7, 64, 5000):
+                rgba = np.full((n, 4), np.nan, np.float32)
+                depth = np.full(n, np.nan, np.float32)
+                counts = np.full((n, 3), -1, np.int32)
+                cast_rays_kernel(*a[:13], pixels, *a[13:18], rgba, depth, counts, block, a[18], a[19], True, 0.0)
+                np.testing.assert_array_equal(rgba.reshape(ref.rgba.shape), ref.rgba)
+                np.testing.assert_array_equal(depth.reshape(ref.depth.shape), ref.depth)
+                np.testing.assert_array_equal(counts.reshape(ref.counts.shape), ref.counts)
+    finally:
+        numba.set_num_threads(threads)
+    assert ref.rgba[..., 3].max() > 0.5 and ref.counts[..., 0].sum() > 0

@@ -378,7 +378,7 @@ def cast_hybrid(renderer, scene, prepared, rays_xy, ray_pixel):
     samples with α > 0, cells, polygon hits), cg : (n, 3) float32, ca : (n, 3) float32
     """
     from ._kernels.hybrid import cast_hybrid_kernel
-    from .render import BLOCK
+    from .render import work_block
 
     geo: Geometry = prepared["geometry"]
     w, h = scene.image_size
@@ -405,7 +405,7 @@ def cast_hybrid(renderer, scene, prepared, rays_xy, ray_pixel):
                        geo.tri_v, geo.tri_n, geo.tri_col, geo.tri_alpha, geo.tri_mesh, geo.tri_uv, geo.tri_tex,
                        geo.tex_flat, geo.tex_offs, geo.tex_dims, *geo.bvh,
                        ld, lc, hw, amb, kd, ks, nsp, lb, lb_index, lb_shift,
-                       rgba, depth, counts, cg, ca, BLOCK)
+                       rgba, depth, counts, cg, ca, work_block(n))
     return rgba, depth, counts, cg, ca
 
 

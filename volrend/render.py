@@ -21,7 +21,6 @@ not change is reused; one the scene does not call for is skipped and not allocat
 from __future__ import annotations
 
 import functools
-import math
 import sys
 import time
 from collections import Counter
@@ -45,7 +44,16 @@ from .errors import SceneError
 from .scene import Scene
 from .volume import Volume
 
-BLOCK = 32  # rays per parallel work item
+BLOCK = 32  # rays per work item of the ray kernels, at the least (sparse batches) ...
+WORK_ITEM = 2048  # ... and at most: 32 of the 8x8 tiles, a quarter of a 512-pixel tile row
+
+
+def work_block(n: int) -> int:
+    """Rays per work item for a batch of ``n`` rays: about ``n / 64`` items (enough for the
+    threads to even out), between :data:`BLOCK` and :data:`WORK_ITEM` rays each.  CT head
+    bone 512², rays side by side: items of 2048 rays are 5-10% faster than of 256-1024,
+    and 4096 no better."""
+    return int(min(WORK_ITEM, max(BLOCK, n // 64)))
 # Prefetch distance along a ray, in reference voxels, for sparse batches of rays (fewer
 # than a quarter of the pixels: the adaptive sampler's).  Measured on the CT head, skin over
 # bone, 512²: the first progressive frame's rays 9.5 → 6.7 ms; 6-12 are within noise of
@@ -149,19 +157,6 @@ class ImageBuffers:
         self._sets.append(found)
         self.allocated += found is new
         return found[0], found[1], found[2]  # a tuple of the caller's: holding it counts as a use
-
-def interleave_blocks(order: np.ndarray, block: int) -> np.ndarray:
-    """``order`` cut into runs of ``block`` entries, the runs permuted by a stride
-    coprime with their count (the last, partial run stays last); (n,) int64."""
-    n_full = order.size // block
-    if n_full < 3:
-        return order
-    stride = max(1, int(n_full * 0.381966))  # about n / golden ratio squared
-    while math.gcd(stride, n_full) != 1:
-        stride += 1
-    perm = (np.arange(n_full) * stride) % n_full
-    head = order[:n_full * block].reshape(n_full, block)[perm].ravel()
-    return np.ascontiguousarray(np.concatenate([head, order[n_full * block:]]))
 
 
 class Renderer:
@@ -690,18 +685,17 @@ class Renderer:
 
     # ------------------------------------------------------------------ rays
     def pixel_order(self, width, height):
-        """All pixels of an image in the kernel's preferred order.
+        """All pixels of an image in the kernel's preferred order: 8x8 tiles, row by row.
 
-        8x8 tiles (neighbouring rays share cache lines), cut into runs of 64 kernel
-        blocks (2048 rays, about 32 tiles) dealt out in a strided order.  The kernel's
-        threads each take a contiguous share of blocks; striding the runs spreads every
-        share over the whole image, so no thread gets only the costly middle of a head
-        (CT head 512², two threads: 31 → 25 ms), while rays within a run stay coherent
-        (striding single blocks instead cost 10% on one core).
+        Neighbouring rays share cache lines, and so do neighbouring work items, which
+        the kernel's threads take from a shared counter and so work on side by side.  (An
+        earlier static split of the frame between the threads needed the runs of tiles
+        dealt out strided so that no thread got only the costly middle of a head; the
+        counter evens the threads out instead, and keeps the neighbours together.)
         """
         key = (width, height)
         if key not in self._order_cache:
-            self._order_cache = {key: interleave_blocks(tile_order(width, height), 64 * BLOCK)}
+            self._order_cache = {key: tile_order(width, height)}
         return self._order_cache[key]
 
     def cast(self, scene: Scene, pixels: np.ndarray, prepared=None):
@@ -725,20 +719,10 @@ class Renderer:
         if prepared.get("geometry") is not None:  # polygons in the scene: the hybrid ray tracer (§5.2.1)
             return self._cast_hybrid(scene, pixels, prepared)
         n = pixels.shape[0]
-        regroup = None
-        if BLOCK * 3 <= n < (w * h) // 4:
-            # a sparse batch (adaptive sampling) comes in image order: deal its blocks out
-            # strided, as for full frames, so each thread gets rays from all over the image
-            regroup = interleave_blocks(np.arange(n, dtype=np.int64), BLOCK)
-            pixels = np.ascontiguousarray(pixels[regroup])
         rgba = np.empty((n, 4), dtype=np.float32)
         depth = np.empty(n, dtype=np.float32)
         counts = np.empty((n, 3), dtype=np.int32)
         self._run_kernel(scene, prepared, pixels, rgba, depth, counts, False)
-        if regroup is not None:
-            back = np.empty_like(regroup)
-            back[regroup] = np.arange(n)
-            return rgba[back], depth[back], counts[back]
         return rgba, depth, counts
 
     def cast_into(self, scene: Scene, pixels: np.ndarray, rgba: np.ndarray, depth: np.ndarray,
@@ -777,9 +761,9 @@ class Renderer:
             depth[pixels] = d_
             counts[pixels] = c_
             return
-        n = pixels.shape[0]
-        if BLOCK * 3 <= n < (w * h) // 4:  # a sparse batch: strided blocks, as in cast()
-            pixels = np.ascontiguousarray(pixels[interleave_blocks(np.arange(n, dtype=np.int64), BLOCK)])
+        # a sparse batch (adaptive sampling) stays in its image order: the kernel's threads
+        # take its work items in turn (CT head 512², the first adaptive frame's rays: 4.6
+        # ms with the items dealt out strided as a static split needed, 4.1 ms without)
         self._run_kernel(scene, prepared, pixels, rgba, depth, counts, True)
 
     def _cast_hybrid(self, scene, pixels, prepared):
@@ -817,7 +801,8 @@ class Renderer:
         if 4 * pixels.shape[0] >= w * h:
             lead = 0.0  # a dense batch: no prefetch hints (see PREFETCH_VOXELS)
         cast_rays_kernel(alpha, color, flat, dims, offs, use_pyr, mask0, bmin, bmax, cam, w2i, w, h, pixels,
-                         step_world, step, eps, bg, cue, rgba, depth, counts, BLOCK, nearest, proto, scatter, lead)
+                         step_world, step, eps, bg, cue, rgba, depth, counts, work_block(pixels.shape[0]), nearest,
+                         proto, scatter, lead)
 
     def depth_cue_parameters(self, scene: Scene) -> np.ndarray:
         """(k1, k2, nearest, farthest perpendicular distance of the volume box), (4,)."""

@@ -50,6 +50,36 @@ def prefetch(typingctx, arr, idx):
     return sig, codegen
 
 
+@intrinsic
+def fetch_add(typingctx, arr, idx, val):
+    """Atomically add ``val`` to element ``idx`` of the 1-D integer array ``arr`` and
+    return the element's previous value (LLVM ``atomicrmw add``, monotonic ordering:
+    enough to hand out distinct work items; the parallel loop's join orders the rest)."""
+    sig = arr.dtype(arr, idx, val)
+
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(signature.args[0])(context, builder, args[0])
+        ptr = builder.gep(ary.data, [args[1]])
+        v = context.cast(builder, args[2], signature.args[2], signature.args[0].dtype)
+        return builder.atomic_rmw("add", ptr, v, "monotonic")
+
+    return sig, codegen
+
+
+# Parallel iterations that take work items from the shared counter: at least the
+# number of threads (the first iteration a thread runs takes items until none are left,
+# the rest find none).  A constant, as numba cannot cache a kernel that asks for the
+# thread count.
+WORKERS = 64
+
+
+@nb.njit(cache=True, inline="always")
+def work_items(n, block):
+    """The number of work items of ``block`` rays in ``n`` rays, and a counter from which
+    the threads take them (see :func:`cast_rays_kernel`)."""
+    return (n + block - 1) // block, np.zeros(1, dtype=np.int64)
+
+
 @nb.njit(cache=True, inline="always")
 def _brick_index(cz, cy, cx, bricks_y, bricks_x):
     """Offset of cell (cz, cy, cx) in a level stored as 4x4x4 bricks (64 bytes each).
@@ -533,7 +563,9 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_min
         Samples drawn, samples with α > 0, pyramid cells visited (with the level-0
         cells that enumeration's walks test; brute force counts none).
     block : int
-        Rays per parallel work item.
+        Rays per work item.  The threads take the items one after the other from a
+        shared counter, so an item should be a run of neighbouring rays (``Renderer``
+        passes ``pixels`` in tile order and :func:`volrend.render.work_block` rays an item).
     nearest : bool
         Nearest-voxel resampling (one fetch per sample) instead of trilinear.  The
         nearest voxel is a corner of the sample's level-0 pyramid cell, so skipping
@@ -563,7 +595,6 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_min
     cf = color.reshape(-1)
     nlev = pdims.shape[0]
     npix = pixels.shape[0]
-    nblocks = (npix + block - 1) // block
     k1c = cue[0]
     k2c = cue[1]
     dnear = cue[2]
@@ -591,25 +622,38 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_min
     Q = (nlev, mfine, use_pyr, use_mask, nearest, lead, nx, ny, nz, sy_, sz_, ncu, nc,
          step, inv_step, step_exp, term, use_cue, k1c, k2c, dnear, drange, proto, walk, m0y, m0x)
     G = (width, height, nx, ny, nz, step, use_bounds, scatter, nc, zero)
-    for b in nb.prange(nblocks):
-        for r in range(b * block, min(npix, (b + 1) * block)):
-            o, R, k0, live = _ray_begin(cam, w2i, bounds_min, bounds_max, bg, out_rgba, out_depth, out_counts, pixels, G, r)
-            if not live:
-                continue
-            S = _ray_state(k0, proto)
-            klast = R[10]
-            while True:
-                if use_mask:
-                    # brute force through transparent cells: every sample is drawn and
-                    # counted, and one byte of level 0 says its α is 0.  A tight loop of
-                    # its own (position, byte, next) costs about 9 cycles a sample, half
-                    # of what the test costs inside the general loop.
-                    k, m, col0, col1, col2, acc, depth, n_drawn, n_nonzero, n_cells = S
-                    kn = level0_walk(m0f, m0y, m0x, R[0], R[1], R[2], R[3], R[4], R[5], step, k, klast + 1)
-                    S = (kn, m, col0, col1, col2, acc, depth, n_drawn + kn - k, n_nonzero, n_cells)
-                    if kn > klast:
+    # Each thread takes the next work item from a shared counter when it is done with
+    # one, so a thread that runs slower (a shared core) takes fewer, and the items can
+    # follow the image's tile order: neighbouring items, worked on at the same time by
+    # the two threads, share cache lines (CT head 512², rays side by side against a
+    # static split of strided runs: bone -16 to -20%, skin over bone -10%, density map
+    # -4%; a static split of the plain tile order is 14% slower, the middle of a head
+    # falling to one thread).
+    nitems, taken = work_items(npix, block)
+    for worker in nb.prange(WORKERS):
+        while True:
+            b = fetch_add(taken, 0, 1)
+            if b >= nitems:
+                break
+            for r in range(b * block, min(npix, (b + 1) * block)):
+                o, R, k0, live = _ray_begin(cam, w2i, bounds_min, bounds_max, bg, out_rgba, out_depth, out_counts,
+                                            pixels, G, r)
+                if not live:
+                    continue
+                S = _ray_state(k0, proto)
+                klast = R[10]
+                while True:
+                    if use_mask:
+                        # brute force through transparent cells: every sample is drawn and
+                        # counted, and one byte of level 0 says its α is 0.  A tight loop of
+                        # its own (position, byte, next) costs about 9 cycles a sample, half
+                        # of what the test costs inside the general loop.
+                        k, m, col0, col1, col2, acc, depth, n_drawn, n_nonzero, n_cells = S
+                        kn = level0_walk(m0f, m0y, m0x, R[0], R[1], R[2], R[3], R[4], R[5], step, k, klast + 1)
+                        S = (kn, m, col0, col1, col2, acc, depth, n_drawn + kn - k, n_nonzero, n_cells)
+                        if kn > klast:
+                            break
+                    S, done = _march(af, cf, pyr, pdims, poffs, m0f, Q, R, S)
+                    if done:
                         break
-                S, done = _march(af, cf, pyr, pdims, poffs, m0f, Q, R, S)
-                if done:
-                    break
-            _ray_end(out_rgba, out_depth, out_counts, bg, nc, o, S)
+                _ray_end(out_rgba, out_depth, out_counts, bg, nc, o, S)
