@@ -24,7 +24,8 @@ import math
 import numba as nb
 import numpy as np
 
-from .raycast import WORKERS, camera_ray, fetch_add, next_sample, ray_interval, ray_inverse, sample_or_skip, work_items
+from .raycast import camera_ray, next_sample, ray_interval, ray_inverse, sample_or_skip
+from .work import WORKERS, fetch_add, work_items
 
 MAX_HITS = 64  # ray-polygon intersections kept per ray (the nearest)
 _FAST = {"contract", "arcp", "nsz", "reassoc"}

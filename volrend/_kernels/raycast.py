@@ -16,6 +16,8 @@ from numba import types
 from llvmlite import ir
 from numba.extending import intrinsic, overload
 
+from .work import WORKERS, fetch_add, work_items
+
 
 def _like(x, proto):
     """``x`` converted to the floating type of ``proto`` (compiled: see the overload)."""
@@ -48,36 +50,6 @@ def prefetch(typingctx, arr, idx):
         return context.get_dummy_value()
 
     return sig, codegen
-
-
-@intrinsic
-def fetch_add(typingctx, arr, idx, val):
-    """Atomically add ``val`` to element ``idx`` of the 1-D integer array ``arr`` and
-    return the element's previous value (LLVM ``atomicrmw add``, monotonic ordering:
-    enough to hand out distinct work items; the parallel loop's join orders the rest)."""
-    sig = arr.dtype(arr, idx, val)
-
-    def codegen(context, builder, signature, args):
-        ary = context.make_array(signature.args[0])(context, builder, args[0])
-        ptr = builder.gep(ary.data, [args[1]])
-        v = context.cast(builder, args[2], signature.args[2], signature.args[0].dtype)
-        return builder.atomic_rmw("add", ptr, v, "monotonic")
-
-    return sig, codegen
-
-
-# Parallel iterations that take work items from the shared counter: at least the
-# number of threads (the first iteration a thread runs takes items until none are left,
-# the rest find none).  A constant, as numba cannot cache a kernel that asks for the
-# thread count.
-WORKERS = 64
-
-
-@nb.njit(cache=True, inline="always")
-def work_items(n, block):
-    """The number of work items of ``block`` rays in ``n`` rays, and a counter from which
-    the threads take them (see :func:`cast_rays_kernel`)."""
-    return (n + block - 1) // block, np.zeros(1, dtype=np.int64)
 
 
 @nb.njit(cache=True, inline="always")

@@ -1,11 +1,20 @@
 """Per-voxel kernels: gradient (§2.2.1), opacity lookup (eqs. 2.2–2.4), shading (eq. 2.1).
 
 Kernels take arrays and scalars only; the validating wrappers live in
-``volrend.classify`` and ``volrend.shade``.  Every loop runs in parallel over z slices.
+``volrend.classify`` and ``volrend.render``.  Loops run in parallel over z slices or
+over voxel lists; the table shading kernels hand out work items to the threads in turn
+(see ``.work``).
 """
 
 import numba as nb
 import numpy as np
+
+from .work import WORKERS, fetch_add, work_items
+
+# Voxels per work item of the table shading kernels, taken by the threads in turn (see
+# .work): CT head 512², shading side by side against a static split, bone voxels 2.24 ->
+# 2.04 ms, skin over bone 6.77 -> 6.44 ms (items of 4096 or 65536: less gain)
+SHADE_ITEM = 16384
 
 
 @nb.njit(parallel=True, cache=True, fastmath=False)
@@ -359,14 +368,20 @@ def shade_table_kernel(codes, base, voxels_padded, ambient, diffuse, specular, o
         three = np.uint64(3)
         u1 = np.uint64(1)
         u2 = np.uint64(2)
-        for qq in nb.prange(m):
-            q = np.uint64(qq)
-            t = np.uint64(codes[q]) * three
-            b = q * three
-            _put_rgb(of, np.uint64(voxels_padded[q]) * three,
-                     min(bf[b] * (a0 + df[t]) + sf[t], top),
-                     min(bf[b + u1] * (a1 + df[t + u1]) + sf[t + u1], top),
-                     min(bf[b + u2] * (a2 + df[t + u2]) + sf[t + u2], top))
+        nitems, taken = work_items(m, SHADE_ITEM)
+        for worker in nb.prange(WORKERS):
+            while True:
+                g = fetch_add(taken, 0, 1)
+                if g >= nitems:
+                    break
+                for qq in range(g * SHADE_ITEM, min(m, (g + 1) * SHADE_ITEM)):
+                    q = np.uint64(qq)
+                    t = np.uint64(codes[q]) * three
+                    b = q * three
+                    _put_rgb(of, np.uint64(voxels_padded[q]) * three,
+                             min(bf[b] * (a0 + df[t]) + sf[t], top),
+                             min(bf[b + u1] * (a1 + df[t + u1]) + sf[t + u1], top),
+                             min(bf[b + u2] * (a2 + df[t + u2]) + sf[t + u2], top))
         return
     for q in nb.prange(m):
         code = codes[q]
@@ -404,16 +419,22 @@ def shade_table_one_color_kernel(codes, base, voxels_padded, ambient, light_colo
     a0, a1, a2 = _rgb32(ambient)
     l0, l1, l2 = _rgb32(light_color)
     top = np.float32(1.0)
-    for qq in nb.prange(m):
-        q = np.uint64(qq)
-        row = np.uint64(codes[q]) << np.uint64(1)  # the (d, s) pair of the voxel's normal
-        dd = tf[row]
-        ss = tf[row | np.uint64(1)]
-        b = q * bstep
-        _put_rgb(of, np.uint64(voxels_padded[q]) * np.uint64(3),
-                 min(bf[b] * (a0 + l0 * dd) + l0 * ss, top),
-                 min(bf[b + np.uint64(1)] * (a1 + l1 * dd) + l1 * ss, top),
-                 min(bf[b + np.uint64(2)] * (a2 + l2 * dd) + l2 * ss, top))
+    nitems, taken = work_items(m, SHADE_ITEM)
+    for worker in nb.prange(WORKERS):
+        while True:
+            g = fetch_add(taken, 0, 1)
+            if g >= nitems:
+                break
+            for qq in range(g * SHADE_ITEM, min(m, (g + 1) * SHADE_ITEM)):
+                q = np.uint64(qq)
+                row = np.uint64(codes[q]) << np.uint64(1)  # the (d, s) pair of the voxel's normal
+                dd = tf[row]
+                ss = tf[row | np.uint64(1)]
+                b = q * bstep
+                _put_rgb(of, np.uint64(voxels_padded[q]) * np.uint64(3),
+                         min(bf[b] * (a0 + l0 * dd) + l0 * ss, top),
+                         min(bf[b + np.uint64(1)] * (a1 + l1 * dd) + l1 * ss, top),
+                         min(bf[b + np.uint64(2)] * (a2 + l2 * dd) + l2 * ss, top))
 
 
 @nb.njit(parallel=True, cache=True, fastmath={"contract", "arcp", "nsz", "reassoc"})
