@@ -145,6 +145,30 @@ def test_pyramid_levels_are_or_of_children():
         np.testing.assert_array_equal(cur, expect)  # eq. 3.1b
 
 
+@pytest.mark.parametrize("shape", [(1, 5, 5), (2, 3, 17), (9, 9, 9), (16, 16, 16), (17, 13, 31), (3, 1, 1)])
+def test_pyramid_level0_and_bricks_match_their_definitions(shape):
+    # level 0 from its x pass and row ORs, and every level's 4x4x4 bricks, against
+    # eq. 3.1a and the brick layout written out in NumPy, on odd and flat shapes
+    a = (np.random.default_rng(sum(shape)).random(shape) > 0.9).astype(np.float32)
+    a.flat[a.size // 2] = 0.5
+    flat, bricks, offs, levels = build_pyramid(a)
+    nz, ny, nx = shape
+    pad = np.pad(a > 0, 1, mode="edge")
+    ref = np.zeros((nz + 1, ny + 1, nx + 1), bool)
+    for dz in range(2):
+        for dy in range(2):
+            for dx in range(2):
+                ref |= pad[dz:dz + nz + 1, dy:dy + ny + 1, dx:dx + nx + 1]
+    np.testing.assert_array_equal(levels[0], ref)
+    for m, lvl in enumerate(levels):
+        b = bricks[m]
+        grid = np.zeros(tuple(4 * int(k) for k in b), np.uint8)
+        grid[:lvl.shape[0], :lvl.shape[1], :lvl.shape[2]] = lvl
+        want = grid.reshape(b[0], 4, b[1], 4, b[2], 4).transpose(0, 2, 4, 1, 3, 5).ravel()
+        np.testing.assert_array_equal(flat[offs[m]:offs[m] + int(b.prod()) * 64], want)
+    assert ref.any()
+
+
 def _random_phantom(seed, shape):
     rng = np.random.default_rng(seed)
     data = np.zeros(shape, np.float32)

@@ -29,8 +29,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import classify
-from ._kernels.pyramid import (boundary_cells_kernel, coarsen_kernel, level0_kernel, project_cells_kernel,
-                               rasterize_bounds_kernel, to_bricks_kernel)
+from ._kernels.pyramid import (boundary_cells_kernel, coarsen_kernel, level0_kernel, level0_rows_kernel,
+                               project_cells_kernel, rasterize_bounds_kernel, to_bricks_kernel)
 from ._kernels.raycast import cast_rays_kernel
 from ._kernels.support import (column_sums_kernel, compact_kernel, copy_rows_kernel, gather_surface_kernel,
                                lut2d_lookup_padded_kernel, support_mask_separable_kernel,
@@ -965,7 +965,9 @@ def build_pyramid(alpha: np.ndarray, reuse=None):
 
     levels = []
     lvl = buffer((alpha.shape[0] + 1, alpha.shape[1] + 1, alpha.shape[2] + 1))
-    level0_kernel(alpha, lvl)  # eq. 3.1a
+    rows = np.empty((alpha.shape[0], alpha.shape[1], alpha.shape[2] + 1), dtype=np.uint8)
+    level0_rows_kernel(alpha, rows)
+    level0_kernel(rows, lvl)  # eq. 3.1a
     levels.append(lvl)
     while max(lvl.shape) > 1:
         nxt = buffer(tuple((s + 1) // 2 for s in lvl.shape))
