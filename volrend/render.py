@@ -51,9 +51,11 @@ WORK_ITEM = 2048  # ... and at most: 32 of the 8x8 tiles, a quarter of a 512-pix
 def work_block(n: int) -> int:
     """Rays per work item for a batch of ``n`` rays: about ``n / 64`` items (enough for the
     threads to even out), between :data:`BLOCK` and :data:`WORK_ITEM` rays each.  CT head
-    bone 512², rays side by side: items of 2048 rays are 5-10% faster than of 256-1024,
-    and 4096 no better."""
+    bone 512², rays side by side: items of 2048 rays gained most (512, 1024 or 4096: 3-10%
+    less, within the noise of each other)."""
     return int(min(WORK_ITEM, max(BLOCK, n // 64)))
+
+
 # Prefetch distance along a ray, in reference voxels, for sparse batches of rays (fewer
 # than a quarter of the pixels: the adaptive sampler's).  Measured on the CT head, skin over
 # bone, 512²: the first progressive frame's rays 9.5 → 6.7 ms; 6-12 are within noise of

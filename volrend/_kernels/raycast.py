@@ -598,9 +598,9 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_min
     # one, so a thread that runs slower (a shared core) takes fewer, and the items can
     # follow the image's tile order: neighbouring items, worked on at the same time by
     # the two threads, share cache lines (CT head 512², rays side by side against a
-    # static split of strided runs: bone -16 to -20%, skin over bone -10%, density map
-    # -4%; a static split of the plain tile order is 14% slower, the middle of a head
-    # falling to one thread).
+    # static split of strided runs: bone -13 to -20%, skin over bone -3 to -10%, density
+    # map -4 to -17%, brute force -14%; a static split of the plain tile order is 14%
+    # slower, the middle of a head falling to one thread).
     nitems, taken = work_items(npix, block)
     for worker in nb.prange(WORKERS):
         while True:
