@@ -25,7 +25,7 @@ import numba as nb
 import numpy as np
 
 from .raycast import camera_ray, next_sample, ray_interval, ray_inverse, sample_or_skip
-from .work import WORKERS, fetch_add, work_items
+from .work import WORKERS, take_item, work_items
 
 MAX_HITS = 64  # ray-polygon intersections kept per ray (the nearest)
 _FAST = {"contract", "arcp", "nsz", "reassoc"}
@@ -372,11 +372,9 @@ def cast_hybrid_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_m
         hu = np.empty(MAX_HITS)
         hv = np.empty(MAX_HITS)
         stack = np.empty(128, dtype=np.int64)
-        while True:
-            b = fetch_add(taken, 0, 1)
-            if b >= nitems:
-                break
-            for r in range(b * block, min(npix, (b + 1) * block)):
+        i0, i1 = take_item(taken, nitems, block, npix)
+        while i0 < i1:
+            for r in range(i0, i1):
                 pix = ray_pixel[r]
                 ox, oy, oz, dx, dy, dz, cosf = camera_ray(cam, w2i, (rays_xy[r, 0] / width) * 2.0 - 1.0,
                                                           1.0 - (rays_xy[r, 1] / height) * 2.0)
@@ -574,3 +572,4 @@ def cast_hybrid_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_m
                 out_counts[r, 1] = n_nonzero
                 out_counts[r, 2] = n_cells
                 out_counts[r, 3] = n_hits
+            i0, i1 = take_item(taken, nitems, block, npix)

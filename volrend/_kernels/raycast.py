@@ -16,7 +16,7 @@ from numba import types
 from llvmlite import ir
 from numba.extending import intrinsic, overload
 
-from .work import WORKERS, fetch_add, work_items
+from .work import WORKERS, take_item, work_items
 
 
 def _like(x, proto):
@@ -603,11 +603,9 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_min
     # slower, the middle of a head falling to one thread).
     nitems, taken = work_items(npix, block)
     for worker in nb.prange(WORKERS):
-        while True:
-            b = fetch_add(taken, 0, 1)
-            if b >= nitems:
-                break
-            for r in range(b * block, min(npix, (b + 1) * block)):
+        i0, i1 = take_item(taken, nitems, block, npix)
+        while i0 < i1:
+            for r in range(i0, i1):
                 o, R, k0, live = _ray_begin(cam, w2i, bounds_min, bounds_max, bg, out_rgba, out_depth, out_counts,
                                             pixels, G, r)
                 if not live:
@@ -629,3 +627,4 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_min
                     if done:
                         break
                 _ray_end(out_rgba, out_depth, out_counts, bg, nc, o, S)
+            i0, i1 = take_item(taken, nitems, block, npix)

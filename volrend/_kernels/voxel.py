@@ -9,7 +9,7 @@ over voxel lists; the table shading kernels hand out work items to the threads i
 import numba as nb
 import numpy as np
 
-from .work import WORKERS, fetch_add, work_items
+from .work import WORKERS, take_item, work_items
 
 # Voxels per work item of the table shading kernels, taken by the threads in turn (see
 # .work): CT head 512², shading side by side against a static split, bone voxels 2.24 ->
@@ -370,11 +370,9 @@ def shade_table_kernel(codes, base, voxels_padded, ambient, diffuse, specular, o
         u2 = np.uint64(2)
         nitems, taken = work_items(m, SHADE_ITEM)
         for worker in nb.prange(WORKERS):
-            while True:
-                g = fetch_add(taken, 0, 1)
-                if g >= nitems:
-                    break
-                for qq in range(g * SHADE_ITEM, min(m, (g + 1) * SHADE_ITEM)):
+            i0, i1 = take_item(taken, nitems, SHADE_ITEM, m)
+            while i0 < i1:
+                for qq in range(i0, i1):
                     q = np.uint64(qq)
                     t = np.uint64(codes[q]) * three
                     b = q * three
@@ -382,6 +380,7 @@ def shade_table_kernel(codes, base, voxels_padded, ambient, diffuse, specular, o
                              min(bf[b] * (a0 + df[t]) + sf[t], top),
                              min(bf[b + u1] * (a1 + df[t + u1]) + sf[t + u1], top),
                              min(bf[b + u2] * (a2 + df[t + u2]) + sf[t + u2], top))
+                i0, i1 = take_item(taken, nitems, SHADE_ITEM, m)
         return
     for q in nb.prange(m):
         code = codes[q]
@@ -421,11 +420,9 @@ def shade_table_one_color_kernel(codes, base, voxels_padded, ambient, light_colo
     top = np.float32(1.0)
     nitems, taken = work_items(m, SHADE_ITEM)
     for worker in nb.prange(WORKERS):
-        while True:
-            g = fetch_add(taken, 0, 1)
-            if g >= nitems:
-                break
-            for qq in range(g * SHADE_ITEM, min(m, (g + 1) * SHADE_ITEM)):
+        i0, i1 = take_item(taken, nitems, SHADE_ITEM, m)
+        while i0 < i1:
+            for qq in range(i0, i1):
                 q = np.uint64(qq)
                 row = np.uint64(codes[q]) << np.uint64(1)  # the (d, s) pair of the voxel's normal
                 dd = tf[row]
@@ -435,6 +432,7 @@ def shade_table_one_color_kernel(codes, base, voxels_padded, ambient, light_colo
                          min(bf[b] * (a0 + l0 * dd) + l0 * ss, top),
                          min(bf[b + np.uint64(1)] * (a1 + l1 * dd) + l1 * ss, top),
                          min(bf[b + np.uint64(2)] * (a2 + l2 * dd) + l2 * ss, top))
+            i0, i1 = take_item(taken, nitems, SHADE_ITEM, m)
 
 
 @nb.njit(parallel=True, cache=True, fastmath={"contract", "arcp", "nsz", "reassoc"})

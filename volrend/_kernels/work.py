@@ -37,8 +37,23 @@ def fetch_add(typingctx, arr, idx, val):
 @nb.njit(cache=True, inline="always")
 def work_items(n, block):
     """The number of work items of ``block`` entries in ``n``, and a counter (a (1,) int64
-    array at 0) from which the threads take them: in a kernel,
-
-    ``for worker in nb.prange(WORKERS): while True: b = fetch_add(taken, 0, 1); ...``
-    with ``break`` once ``b >= nitems``."""
+    array at 0) from which the threads take them with :func:`take_item`."""
     return (n + block - 1) // block, np.zeros(1, dtype=np.int64)
+
+
+@nb.njit(cache=True, inline="always")
+def take_item(taken, nitems, block, n):
+    """The entries [i0, i1) of the next work item not yet taken, or an empty range once
+    all are.  In a kernel::
+
+        nitems, taken = work_items(n, block)
+        for worker in nb.prange(WORKERS):
+            i0, i1 = take_item(taken, nitems, block, n)
+            while i0 < i1:
+                ...  # entries i0 .. i1 - 1
+                i0, i1 = take_item(taken, nitems, block, n)
+    """
+    b = fetch_add(taken, 0, 1)
+    if b >= nitems:
+        return 0, 0
+    return b * block, min(n, (b + 1) * block)
