@@ -12,10 +12,11 @@ import numpy as np
 from numba.extending import intrinsic
 
 # Parallel iterations that take work items from the shared counter: at least the
-# number of threads (the first iteration a thread runs takes items until none are left,
-# the rest find none).  A constant, as numba cannot cache a kernel that asks for the
-# thread count.
-WORKERS = 64
+# number of threads, or some threads get none (the first iteration a thread runs takes
+# items until none are left; the rest find none, at the cost of one atomic add each).
+# A constant, as numba cannot cache a kernel that asks for the thread count, and a
+# module global is frozen into the cached code.
+WORKERS = 256
 
 
 @intrinsic
