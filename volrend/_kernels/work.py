@@ -5,6 +5,10 @@ long as the slowest thread's share.  On a shared machine the threads do not run 
 same speed (here one thread to two gave 1.5-1.8x), so the kernels whose items are many
 and uneven hand them out one at a time instead: each thread takes the next item when it
 is done with one.
+
+numba's on-disk cache does not notice a change here in the kernels that use it (it keys
+a kernel on its own file): after editing this module, delete the ``*.nbi``/``*.nbc``
+files under ``volrend/_kernels/__pycache__``.
 """
 
 import numba as nb
