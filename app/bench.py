@@ -74,7 +74,7 @@ def run_case(volume, classification, shading, size, views, with_vtk=True, thread
     Returns a dict: method name → {ms, rays_ms, samples, samples_nonzero, cells}
     (medians over the frames), plus ``vtk`` → {ms} when ``with_vtk``.
     """
-    from volrend.render import Renderer
+    from volrend import Renderer
     from volrend.scene import Sampling, Scene
 
     cams = turntable(volume, views)
@@ -90,7 +90,8 @@ def run_case(volume, classification, shading, size, views, with_vtk=True, thread
         from volrend_app.vtkref import FixedPointReference
 
         r0 = renderers[METHODS[0][0]]
-        alpha = r0.prepare(Scene(classification, cams[0], shading=shading, image_size=size))["alpha"][1:-1, 1:-1, 1:-1]
+        alpha = r0.prepare(Scene(classification, cams[0], shading=shading,
+                                 image_size=size)).inputs.alpha[1:-1, 1:-1, 1:-1]
         ref = FixedPointReference(volume, size, r0.reference_spacing, scalars=alpha, threads=threads)
         ref.set_opacity_identity(r0.reference_spacing)
         ref.set_shading(shading)

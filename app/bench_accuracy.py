@@ -108,7 +108,7 @@ def run_dataset(name, volume, preset, size, views, repeats, threads, log=sys.std
 
     from volrend.adaptive import image_error
     from volrend.camera import orbit_camera
-    from volrend.render import Renderer
+    from volrend import Renderer
     from volrend.scene import Sampling, Scene
 
     cams = [orbit_camera(volume, azimuth=30.0 + 360.0 * i / views, elevation=10.0) for i in range(views)]

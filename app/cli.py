@@ -220,7 +220,7 @@ def cmd_render(args) -> int:
     from volrend.camera import orbit_camera
     from volrend.output import frame_paths, write_animation, write_image, write_json
     from volrend.registry import get_preset
-    from volrend.render import Renderer
+    from volrend import Renderer
     from volrend.scene import Sampling, Scene
 
     if args.scene:
@@ -298,7 +298,7 @@ def cmd_render(args) -> int:
 def render_scene_cli(args) -> int:
     """``render --scene FILE``: a scene file with meshes, lights and camera (thesis ch. 5)."""
     from volrend.output import write_image, write_json
-    from volrend.render import Renderer
+    from volrend import Renderer
     from volrend.scenefile import load_scene_file
 
     if args.input is not None:

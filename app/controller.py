@@ -19,7 +19,7 @@ from volrend.adaptive import AdaptiveSampler, default_schedule
 from volrend.camera import Camera, orbit_camera
 from volrend.errors import SceneError
 from volrend.registry import Preset, available_presets, get_preset
-from volrend.render import Renderer
+from volrend import Renderer
 from volrend.scene import Light, RegionBoundaries, RegionOfInterest, Scene, Tissue
 
 MODALITY_PRESETS = {"CT": "ct-skin-bone", "MR": "mr-head", "EM": "em-contours"}

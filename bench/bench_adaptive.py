@@ -34,7 +34,7 @@ sys.path.insert(0, str(ROOT))
 
 from volrend.adaptive import AdaptiveSampler, as_schedule, default_schedule, image_error, progressive  # noqa: E402
 from volrend.camera import orbit_camera  # noqa: E402
-from volrend.render import Renderer  # noqa: E402
+from volrend import Renderer  # noqa: E402
 from volrend.scene import Isosurface, IsovalueContours, Scene  # noqa: E402
 
 THESIS_41 = ((16, 2, 32 / 255), (8, 1, 32 / 255), (4, 1, 16 / 255), (1, 1, 0.0))

@@ -22,7 +22,7 @@ import numpy as np
 
 from volrend import polygons as P
 from volrend.camera import orbit_camera
-from volrend.render import Renderer
+from volrend import Renderer
 from volrend.scene import Light, ProjectedTexture
 from volrend.scenefile import load_scene_file
 

@@ -14,7 +14,7 @@ from volrend import data
 from volrend.camera import orbit_camera
 from volrend.output import write_image
 from volrend.registry import get_preset
-from volrend.render import Renderer
+from volrend import Renderer
 from volrend.scene import RegionOfInterest, Sampling, Scene
 
 SIZE = (320, 320)

@@ -15,7 +15,7 @@ from volrend.adaptive import (AdaptiveImage, AdaptiveSampler, RefinementStep, as
 from volrend._kernels.adaptive import corners_to_cast_kernel, fill_kernel, lattice_squares_kernel, split_kernel
 from volrend.camera import orbit_camera
 from volrend.errors import SceneError
-from volrend.render import Renderer
+from volrend import Renderer
 from volrend.scene import Isosurface, IsovalueContours, Sampling, Scene, Shading
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -411,7 +411,7 @@ def test_cli_progressive_and_ray_mask(tmp_path, sphere):
 
 def test_progressive_runs_reuse_the_sampler_buffers(sphere):
     from volrend.adaptive import progressive
-    from volrend.render import Renderer
+    from volrend import Renderer
 
     r = Renderer(sphere)
     a, b = _scene(sphere), _scene(sphere, azimuth=70.0)

@@ -6,7 +6,8 @@ from hypothesis import given, settings, strategies as st
 
 from volrend._kernels.pyramid import boundary_cells_kernel, project_cells_kernel, rasterize_bounds_kernel
 from volrend.camera import Camera, orbit_camera
-from volrend.render import BOUNDS_LEVEL, Renderer
+from volrend import Renderer
+from volrend.stages.pyramid import BOUNDS_LEVEL
 from volrend.scene import Isosurface, IsovalueContours, RegionBoundaries, Sampling, Scene, Tissue
 from volrend.volume import Volume
 
@@ -43,7 +44,7 @@ def _thick_ball(n=40, radius=15.0, hollow=0.0):
 
 
 def _bounds_from(renderer, prepared, camera, w, h, cells):
-    m = renderer._vals["_bound_cells"][1]
+    m = renderer.stage_result("bound_cells").level
     nz, ny, nx = renderer.volume.shape
     i2w = renderer.volume.index_to_world_matrix()
     i2w[:3, 3] -= i2w[:3, :3] @ np.ones(3)
@@ -67,12 +68,13 @@ def test_boundary_cell_bounds_are_safe_and_no_looser_than_all_cells(az, el, pers
     scene = Scene(TISSUES, cam, image_size=(w, h), sampling=Sampling(epsilon=0.0, method="pyramid"))
     r = Renderer(vol)
     fast = r.render(scene)
-    m, boundary = r._vals["_bound_cells"][1:3]
+    bound = r.stage_result("bound_cells")
+    m, boundary = bound.level, bound.cells
     assert m == BOUNDS_LEVEL
-    level = r.prepare(scene)["pyramid"][3][m]
+    level = r.stage_result("pyramid").levels[m]
     everything = np.argwhere(level).astype(np.int64)
     assert boundary.shape[0] < everything.shape[0]  # the culling is exercised
-    dmin, dmax = r._vals["ray_bounds"]
+    dmin, dmax = r.stage_result("ray_bounds")
     amin, amax = _bounds_from(r, None, cam, w, h, everything)
     seen = np.isfinite(amin)
     np.testing.assert_array_equal(np.isfinite(dmin), seen)

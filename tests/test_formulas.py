@@ -5,7 +5,8 @@ import pytest
 
 from volrend import classify
 from volrend._kernels.voxel import gradient_kernel, shade_kernel, surface_attributes_kernel
-from volrend.render import Renderer, support_voxels
+from volrend import Renderer
+from volrend.stages.classification import support_voxels
 from volrend.scene import (Isosurface, IsovalueContours, Light, RegionBoundaries, Shading, Tissue)
 from volrend.volume import Volume
 

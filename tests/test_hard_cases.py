@@ -18,7 +18,7 @@ from hypothesis import given, settings, strategies as st
 
 from volrend.camera import Camera, orbit_camera
 from volrend.errors import VolumeError
-from volrend.render import Renderer
+from volrend import Renderer
 from volrend.scene import (Isosurface, IsovalueContours, RegionBoundaries, Sampling, Scene, Shading,
                            Tissue)
 from volrend.volume import Volume

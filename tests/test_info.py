@@ -63,7 +63,7 @@ def test_dicom_series_and_original_raw_agree(capsys):
 def test_dicom_series_and_raw_render_the_same():
     from volrend.camera import orbit_camera
     from volrend.registry import get_preset, load_volume
-    from volrend.render import Renderer
+    from volrend import Renderer
     from volrend.scene import Scene
     from volrend.volume import Volume
 

@@ -9,7 +9,7 @@ from PIL import Image as PILImage
 
 from volrend.camera import Camera, orbit_camera
 from volrend.errors import SceneError
-from volrend.render import Renderer
+from volrend import Renderer
 from volrend.resample import bspline_coefficients, gaussian_blur, resample_axis0, supersample_z
 from volrend.scene import (Isosurface, IsovalueContours, RegionBoundaries, Sampling, Scene, Shading,
                            Tissue)
@@ -184,11 +184,9 @@ def test_supersampling_smooths_a_staircase_along_z():
     cls = IsovalueContours((Isosurface(50.0, 1.0, 1.0),))
     cam = orbit_camera(fine, view_direction=(1, 0, 0))  # sideways: the slice staircase shows in the silhouette
     scene = Scene(cls, cam, image_size=(48, 48), sampling=Sampling(epsilon=0.0))
-    rf = Renderer(fine)
-    rf.reference_spacing = 1.0
+    rf = Renderer(fine, reference_spacing=1.0)
     ref = rf.render(scene).rgba
-    rc = Renderer(coarse)
-    rc.reference_spacing = 1.0
+    rc = Renderer(coarse, reference_spacing=1.0)
     plain = rc.render(scene).rgba
     sup = rc.render(scene.replace(sampling=Sampling(epsilon=0.0, supersample_z=3))).rgba
     assert np.sqrt(np.mean((sup - ref) ** 2)) < np.sqrt(np.mean((plain - ref) ** 2))

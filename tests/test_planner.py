@@ -4,7 +4,10 @@ call for skipped; ``Image.stats["stages"]`` says which, and ``Renderer.counters`
 
 Each row of ``CHANGES`` is (name, base scene options, change, stages that must be
 recomputed); every other stage that ran for the base scene must be reused, and every
-stage the base scene skipped stays skipped unless the row lists it.
+stage the base scene skipped stays skipped unless the row lists it.  ``lighting`` and
+``shadow_lights`` are the cheap per-frame stages that turn the camera and the lights
+into world directions: they recompute when those change, and their dependents
+(colors, light buffers) only when the directions' values do.
 """
 
 import numpy as np
@@ -13,7 +16,7 @@ import pytest
 from volrend import polygons
 from volrend.adaptive import render_adaptive
 from volrend.camera import orbit_camera
-from volrend.render import Renderer
+from volrend import Renderer
 from volrend.scene import (Light, PolygonRendering, RegionBoundaries, RegionOfInterest, Sampling, Scene,
                            Shading, Tissue)
 
@@ -31,6 +34,9 @@ ROI = RegionOfInterest(box_min=(-1, -1, -1), box_max=(8, 8, 20), scale=0.0)
 PLANE = polygons.plane(center=tuple(VOL.center), normal=(0, 0, 1), size=12.0, color=(0.2, 0.4, 1.0), opacity=0.8)
 
 DATA_STAGES = {"gradient", "normal_codes", "opacity_lut", "opacity", "visible_voxels", "surface"}
+# a window move recomputes everything after the gradient and before the rays' per-view stages
+WINDOW_STAGES = {"opacity_lut", "opacity", "visible_voxels", "channels", "color_table", "surface", "color", "pyramid",
+                 "bound_cells", "ray_bounds"}
 
 
 def _scene(**kw):
@@ -51,27 +57,26 @@ def _light_move(s):
 
 CHANGES = [
     # name, base options, change, recomputed
-    ("camera, no specular", {}, _camera_move, {"ray_bounds"}),
-    ("camera, specular", {"shading": GLOSSY}, _camera_move, {"ray_bounds", "color", "specular"}),
-    ("window level", {}, lambda s: s.replace(classification=CLS.with_window(60.0, 100.0)),
-     {"opacity_lut", "opacity", "visible_voxels", "surface", "color", "pyramid", "ray_bounds"}),
-    ("window width", {}, lambda s: s.replace(classification=CLS.with_window(CLS.window[0], 60.0)),
-     {"opacity_lut", "opacity", "visible_voxels", "surface", "color", "pyramid", "ray_bounds"}),
-    ("light direction, no shadows", {}, _light_move, {"color"}),
-    ("light direction, shadows", {"shading": SHADOWED}, _light_move, {"light_buffer", "color"}),
-    ("camera, shadows", {"shading": SHADOWED}, _camera_move, {"ray_bounds"}),
-    ("ROI move", {"roi": ROI}, lambda s: s.replace(roi=ROI.moved((2.0, 0.0, 0.0))), {"roi", "pyramid", "ray_bounds"}),
-    ("ROI added", {}, lambda s: s.replace(roi=ROI), {"roi", "pyramid", "ray_bounds"}),
+    ("camera, no specular", {}, _camera_move, {"ray_bounds", "lighting"}),
+    ("camera, specular", {"shading": GLOSSY}, _camera_move, {"ray_bounds", "lighting", "color", "specular"}),
+    ("window level", {}, lambda s: s.replace(classification=CLS.with_window(60.0, 100.0)), WINDOW_STAGES),
+    ("window width", {}, lambda s: s.replace(classification=CLS.with_window(CLS.window[0], 60.0)), WINDOW_STAGES),
+    ("light direction, no shadows", {}, _light_move, {"lighting", "color"}),
+    ("light direction, shadows", {"shading": SHADOWED}, _light_move,
+     {"lighting", "shadow_lights", "light_buffer", "color"}),
+    ("camera, shadows", {"shading": SHADOWED}, _camera_move, {"ray_bounds", "lighting", "shadow_lights"}),
+    ("ROI move", {"roi": ROI}, lambda s: s.replace(roi=ROI.moved((2.0, 0.0, 0.0))), {"roi", "pyramid", "bound_cells", "ray_bounds"}),
+    ("ROI added", {}, lambda s: s.replace(roi=ROI), {"roi", "pyramid", "bound_cells", "ray_bounds"}),
     ("image size", {}, lambda s: s.replace(image_size=(32, 28)), {"ray_bounds"}),
     ("depth cue on", {}, lambda s: s.replace(shading=Shading(specular=0.0, lights=(WORLD_LIGHT,), depth_cue=(1, 1))),
      {"depth_cue"}),
-    ("specular on", {}, lambda s: s.replace(shading=GLOSSY), {"color", "specular"}),
-    ("specular off", {"shading": GLOSSY}, lambda s: s.replace(shading=MATTE), {"color"}),
+    ("specular on", {}, lambda s: s.replace(shading=GLOSSY), {"lighting", "color", "specular"}),
+    ("specular off", {"shading": GLOSSY}, lambda s: s.replace(shading=MATTE), {"lighting", "color"}),
     ("opacity blur on", {}, lambda s: s.replace(sampling=Sampling(opacity_blur=0.8)),
-     {"opacity_blur", "visible_voxels", "surface", "color", "pyramid", "ray_bounds"}),
+     {"opacity_blur", "visible_voxels", "surface", "color", "pyramid", "bound_cells", "ray_bounds"}),
     ("supersample z on", {}, lambda s: s.replace(sampling=Sampling(supersample_z=2)),
      {"supersample", "gradient", "normal_codes", "opacity_lut", "opacity", "visible_voxels", "surface", "color",
-      "pyramid", "ray_bounds"}),
+      "pyramid", "bound_cells", "ray_bounds"}),
     ("epsilon", {}, lambda s: s.replace(sampling=Sampling(epsilon=0.0)), set()),
     ("interpolation, precision", {}, lambda s: s.replace(sampling=Sampling(interpolation="nearest",
                                                                            precision="float64")), set()),
@@ -79,9 +84,9 @@ CHANGES = [
     ("polygon move", {"polygons": (PLANE,), "polygon_rendering": PolygonRendering(method="scan")},
      lambda s: s.replace(polygons=(polygons.plane(center=tuple(VOL.center + [0, 0, 3.0]), normal=(0, 0, 1), size=12.0,
                                                   color=(0.2, 0.4, 1.0), opacity=0.8),)),
-     {"polygons", "matte", "pyramid", "ray_bounds", "color"}),  # scan-converted colors go "over" the volume's (§5.2.2)
+     {"polygons", "channels", "matte", "pyramid", "bound_cells", "ray_bounds", "color"}),  # scan-converted colors go "over" the volume's (§5.2.2)
     ("camera, polygons", {"polygons": (PLANE,), "polygon_rendering": PolygonRendering(method="scan")},
-     _camera_move, {"ray_bounds"}),
+     _camera_move, {"ray_bounds", "lighting"}),
 ]
 
 
@@ -104,7 +109,7 @@ def test_parameter_change_recomputes_exactly_what_it_invalidates(name, base_kw, 
         else:
             assert status == "reused", f"{name}: {stage} should be reused, got {status}"
     diff = {k for k in r.counters if r.counters[k] != before[k]}
-    assert diff == {s for s in recomputed if s not in ("specular", "depth_cue")}, name
+    assert diff == set(recomputed), name
 
 
 def test_the_same_scene_twice_reuses_everything():
@@ -122,8 +127,8 @@ def test_stages_a_scene_does_not_call_for_are_skipped_and_not_allocated():
     assert {"supersample", "opacity_blur", "roi", "ray_bounds", "light_buffer", "polygons", "matte",
             "specular", "depth_cue", "adaptive"} <= skipped
     # nothing was computed or held for them
-    held = set(r._keys)
-    assert not held & {"supersample", "opacity_blur", "roi", "ray_bounds", "light_buffer", "polygons", "matte"}
+    assert not any(r.holds(s) for s in ("supersample", "opacity_blur", "roi", "ray_bounds", "light_buffer",
+                                        "polygons", "matte"))
     assert r.counters["roi"] == r.counters["light_buffer"] == 0
     # brute force reads level 0 of the pyramid (its per-sample zero test), so it is built
     assert st["pyramid"] == "computed" and r.counters["pyramid"] == 1

@@ -13,7 +13,8 @@ from phantoms import sphere_phantom
 from volrend import polygons as P
 from volrend.camera import Camera, orbit_camera
 from volrend.errors import SceneError
-from volrend.render import Renderer
+from volrend import Renderer
+from volrend.rays.hybrid import cast_hybrid
 from volrend.scene import (Isosurface, IsovalueContours, Light, Mesh, PolygonRendering, Sampling, Scene, Shading)
 from volrend.volume import Volume
 
@@ -91,7 +92,7 @@ def test_opaque_polygon_hides_what_is_behind_and_termination_is_per_color():
     r = Renderer(vol)
     prepared = r.prepare(scene)
     xy = np.array([[2.0, 2.0]])
-    rgba, _, counts, cg, ca = P.cast_hybrid(r, scene, prepared, xy, np.array([10]))
+    rgba, _, counts, cg, ca = cast_hybrid(prepared.inputs, xy, np.array([10]))
     # t = 12.25 lies in slab 12: 2.75 slabs of volume in front, then the opaque polygon
     col, acc = _expected(0.2, 9.5, 25.5, [(12.25, PCOL, 1.0)])
     np.testing.assert_allclose(rgba[0, :3], col, atol=2e-6)
@@ -290,7 +291,7 @@ VTK_SCRIPT = textwrap.dedent("""
     from vtkmodules.util.numpy_support import vtk_to_numpy
     from volrend import polygons as P
     from volrend.camera import Camera
-    from volrend.render import Renderer
+    from volrend import Renderer
     from volrend.scene import Isosurface, IsovalueContours, PolygonRendering, Scene, Shading
     from volrend.volume import Volume
 

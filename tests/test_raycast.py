@@ -1,5 +1,6 @@
 """Ray casting: analytic slabs, compositing, and the pyramid path against brute force."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -8,7 +9,8 @@ from hypothesis import given, strategies as st
 
 from volrend.camera import Camera, orbit_camera
 from volrend.errors import SceneError
-from volrend.render import Renderer, build_pyramid, pyramid_levels
+from volrend import Renderer
+from volrend.stages.pyramid import Pyramid, build_pyramid, pyramid_levels
 from volrend.scene import (Isosurface, IsovalueContours, RegionBoundaries, Sampling, Scene,
                            Shading, Tissue)
 from volrend.volume import Volume
@@ -214,8 +216,10 @@ def _with_and_without_level0(r, scene):
     pixels = np.arange(w * h, dtype=np.int64)
     prepared = r.prepare(scene)
     with_test = r.cast(scene, pixels, prepared=prepared)
-    without = dict(prepared)
-    without["pyramid"] = (*prepared["pyramid"][:3], [np.zeros((0, 0, 0), np.uint8)])
+    p = prepared.inputs.pyramid
+    inputs = dataclasses.replace(prepared.inputs, pyramid=Pyramid(p.flat, p.bricks, p.offsets,
+                                                                  (np.zeros((0, 0, 0), np.uint8),)))
+    without = dataclasses.replace(prepared, inputs=inputs)
     return with_test, r.cast(scene, pixels, prepared=without)
 
 
@@ -339,7 +343,7 @@ def test_frames_reuse_output_buffers_only_when_no_image_holds_them():
 
 
 def test_image_buffer_pool_reuses_free_sets_and_keeps_few_spares():
-    from volrend.render import ImageBuffers
+    from volrend.image import ImageBuffers
 
     pool = ImageBuffers(spare=2)
     held = [pool.take(10) for _ in range(5)]        # all in use: five distinct sets
@@ -395,7 +399,7 @@ def test_every_ray_is_cast_once_whatever_the_work_items_and_threads(method, eps)
     import numba
 
     from volrend._kernels.raycast import cast_rays_kernel
-    from volrend.render import work_block
+    from volrend.rays.composite import work_block
 
     vol = Volume(_random_phantom(3, (20, 18, 22)))
     cls = RegionBoundaries((Tissue(0, 0.0), Tissue(50, 0.6, (0.3, 0.9, 0.6)), Tissue(100, 1.0, 1.0)),
@@ -404,7 +408,8 @@ def test_every_ray_is_cast_once_whatever_the_work_items_and_threads(method, eps)
                   sampling=Sampling(epsilon=eps, method=method))
     r = Renderer(vol)
     ref = r.render(scene)
-    a = r._kernel_args[2]
+    a = r.prepare(scene).inputs
+    p = a.pyramid
     n = 45 * 37
     pixels = r.pixel_order(45, 37)
     assert work_block(n) >= 1 and work_block(10 ** 7) > work_block(n)
@@ -416,7 +421,10 @@ def test_every_ray_is_cast_once_whatever_the_work_items_and_threads(method, eps)
                 rgba = np.full((n, 4), np.nan, np.float32)
                 depth = np.full(n, np.nan, np.float32)
                 counts = np.full((n, 3), -1, np.int32)
-                cast_rays_kernel(*a[:13], pixels, *a[13:18], rgba, depth, counts, block, a[18], a[19], True, 0.0)
+                cast_rays_kernel(a.alpha, a.color, p.flat, p.bricks, p.offsets, a.use_pyramid, p.levels[0],
+                                 a.bounds.near, a.bounds.far, a.camera, a.world_to_index, a.width, a.height, pixels,
+                                 a.step_world, a.step, a.epsilon, a.background, a.depth_cue, rgba, depth, counts,
+                                 block, a.nearest, a.precision, True, 0.0)
                 np.testing.assert_array_equal(rgba.reshape(ref.rgba.shape), ref.rgba)
                 np.testing.assert_array_equal(depth.reshape(ref.depth.shape), ref.depth)
                 np.testing.assert_array_equal(counts.reshape(ref.counts.shape), ref.counts)

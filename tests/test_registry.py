@@ -79,13 +79,13 @@ def test_without_the_distribution_the_reader_is_unknown(tmp_path):
 
 
 def test_core_never_imports_plugins():
-    code = ("import sys, volrend, volrend.registry, volrend.data, volrend.render, volrend.volume;"
+    code = ("import sys, volrend, volrend.registry, volrend.data, volrend.renderer, volrend.volume;"
             "volrend.registry.available_readers(); volrend.registry.available_presets();"
             "print(sorted(m for m in sys.modules if m.startswith('volrend_plugins.readers.') and m.count('.') == 2"
             " and m.split('.')[-1] in ('dicom', 'mrc_reader', 'raw_reader')))")
     # Loading the entry points imports the plugins; importing the core modules alone must not.
     only_core = subprocess.run([sys.executable, "-c",
-                                "import sys, volrend, volrend.registry, volrend.data, volrend.render;"
+                                "import sys, volrend, volrend.registry, volrend.data, volrend.renderer;"
                                 "print(any(m.startswith('volrend_plugins') for m in sys.modules))"],
                                capture_output=True, text=True, cwd=REPO, check=True)
     assert only_core.stdout.strip() == "False"

@@ -6,7 +6,7 @@ import pytest
 from volrend._kernels.roi import region_weight
 from volrend.camera import Camera, orbit_camera
 from volrend.errors import SceneError
-from volrend.render import Renderer
+from volrend import Renderer
 from volrend.scene import (RegionBoundaries, RegionOfInterest, Sampling, Scene, Shading, Tissue)
 from volrend.volume import Volume
 
@@ -73,7 +73,7 @@ def test_opacity_along_a_line_through_the_face_is_monotone():
     r = Renderer(vol)
     roi = RegionOfInterest(box_min=(-10, -10, -10), box_max=(14.5, 19, 19), scale=0.1, transition=5.0)
     prep = r.prepare(Scene(cls, orbit_camera(vol), roi=roi))
-    line = prep["alpha"][4, 4, 1:-1]
+    line = prep.inputs.alpha[4, 4, 1:-1]
     assert np.all(np.diff(line) >= -1e-7)
     assert line[0] == pytest.approx(0.06) and line[-1] == pytest.approx(0.6)
     assert np.count_nonzero((line > 0.061) & (line < 0.599)) >= 3  # several voxels of transition

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from volrend._kernels.voxel import lighting_table_kernel, shade_table_kernel, shade_table_one_color_kernel
-from volrend.render import NORMAL_TABLE_RES, Renderer
+from volrend import Renderer
+from volrend.stages.shading import NORMAL_TABLE_RES
 from volrend.scene import Light, RegionBoundaries, Scene, Shading, Tissue
 from volrend.camera import orbit_camera
 
@@ -79,10 +80,11 @@ def test_renderer_uses_the_one_color_table_and_gets_the_per_channel_colors(monke
         calls.append(1)
         return real(*args)
 
-    monkeypatch.setattr("volrend.render.shade_table_one_color_kernel", spy)
+    monkeypatch.setattr("volrend.stages.shading.shade_table_one_color_kernel", spy)
     r = Renderer(vol)
     fast = r.render(scene)
-    color_fast = r.prepare(scene)["color"].copy()
+    r.prepare(scene)
+    color_fast = r.stage_result("color").copy()
     assert calls
     orig = Renderer._lighting_tables
 
@@ -94,7 +96,8 @@ def test_renderer_uses_the_one_color_table_and_gets_the_per_channel_colors(monke
     monkeypatch.setattr(Renderer, "_lighting_tables", staticmethod(per_channel_only))
     r2 = Renderer(vol)
     slow = r2.render(scene)
-    np.testing.assert_allclose(r2.prepare(scene)["color"], color_fast, rtol=0, atol=1e-5)
+    r2.prepare(scene)
+    np.testing.assert_allclose(r2.stage_result("color"), color_fast, rtol=0, atol=1e-5)
     np.testing.assert_allclose(slow.rgba, fast.rgba, rtol=0, atol=1e-5)
 
 
@@ -147,7 +150,7 @@ def test_one_tissue_color_shades_bit_for_bit_without_per_voxel_colors():
 
 @pytest.mark.parametrize("two_colors", [False, True])
 def test_renderer_skips_per_voxel_colors_only_for_one_tissue_color(two_colors, monkeypatch):
-    import volrend.render as R
+    import volrend.stages.shading as R
 
     vol = sphere_phantom(20)
     second = (1.0, 0.6, 0.4) if two_colors else (0.95, 0.92, 0.84)
@@ -159,17 +162,17 @@ def test_renderer_skips_per_voxel_colors_only_for_one_tissue_color(two_colors, m
                         lambda codes, base, *rest: (base_rows.append(base.shape[0]), real(codes, base, *rest))[1])
     r = Renderer(vol)
     img = r.render(scene)
-    color = r.prepare(scene)["color"].copy()
+    color = r.stage_result("color").copy()
     assert base_rows and (base_rows[0] == 1) == (not two_colors)
-    orig = Renderer._shade_voxels
+    orig = R.shade_voxels
 
     def per_voxel_colors(*args):  # the same shading, reading every voxel's own color
-        return orig(*args[:13])
+        return orig(*args[:11])
 
-    monkeypatch.setattr(Renderer, "_shade_voxels", staticmethod(per_voxel_colors))
+    monkeypatch.setattr(R, "shade_voxels", per_voxel_colors)
     base_rows.clear()
     r2 = Renderer(vol)
     img2 = r2.render(scene)
     assert base_rows[0] > 1
-    np.testing.assert_array_equal(r2.prepare(scene)["color"], color)
+    np.testing.assert_array_equal(r2.stage_result("color"), color)
     np.testing.assert_array_equal(img2.rgba, img.rgba)

@@ -6,7 +6,7 @@ import pytest
 from volrend import polygons as P
 from volrend import shadows
 from volrend.camera import Camera, orbit_camera
-from volrend.render import Renderer
+from volrend import Renderer
 from volrend.scene import (Isosurface, IsovalueContours, Light, PolygonRendering, ProjectedTexture, Sampling, Scene,
                            Shading)
 from volrend.volume import Volume
@@ -62,8 +62,8 @@ def test_ball_shadows_the_floor_where_its_projection_falls_and_only_there():
         # bias 3: the floor's surface is two voxels thick (eq. 2.2 transition), slanted light crosses it longer
         scene = _scene(vol, [_sun(direction, bias=3.0)])
         r.prepare(scene)
-        strengths = r._vals["light_buffer"]  # the stage's value: β at every shaded voxel
-        flat = r._vals["visible_voxels"][0]
+        strengths = r.stage_result("light_buffer")  # the stage's value: β at every shaded voxel
+        flat = r.stage_result("visible_voxels").flat
         z, y, x = np.unravel_index(flat, vol.shape)
         top = z == FLOOR[1] - 1  # the floor's lit surface
         d = np.asarray(direction) / np.linalg.norm(direction)
@@ -71,7 +71,7 @@ def test_ball_shadows_the_floor_where_its_projection_falls_and_only_there():
         h = BALL[2] - (FLOOR[1] - 1)
         cx, cy = BALL[0] - d[0] / d[2] * h, BALL[1] - d[1] / d[2] * h
         rad = np.hypot(x[top] - cx, y[top] - cy)
-        beta = strengths["visible"][top, 0]
+        beta = strengths.visible[top, 0]
         assert beta[rad < RADIUS - 2.5].max() < 0.1, direction  # under the ball: dark
         assert beta[rad > RADIUS + 3.0].min() > 0.95, direction  # elsewhere: lit (within the bias)
         assert (rad < RADIUS - 2.5).sum() > 30
@@ -140,14 +140,14 @@ def test_scan_converted_polygons_cast_and_receive_shadows():
     r = Renderer(vol)
     roof = P.plane((24, 24, 30), (0, 0, 1), 12.0, opacity=1.0)  # a square over the floor
     r.prepare(_scene(vol, [_sun()], polys=(roof,)))
-    st = r._vals["light_buffer"]
-    flat = r._vals["visible_voxels"][0]
+    st = r.stage_result("light_buffer")
+    flat = r.stage_result("visible_voxels").flat
     z, y, x = np.unravel_index(flat, vol.shape)
     top = z == FLOOR[1] - 1
     inside = (np.abs(x[top] - 24) < 4) & (np.abs(y[top] - 24) < 4)
     outside = (np.abs(x[top] - 24) > 10) | (np.abs(y[top] - 24) > 10)
-    assert st["visible"][top][inside, 0].max() < 0.1  # the polygon shadows the data
-    assert st["visible"][top][outside, 0].min() > 0.95
+    assert st.visible[top][inside, 0].max() < 0.1  # the polygon shadows the data
+    assert st.visible[top][outside, 0].min() > 0.95
     # a ball of data over a scan-converted floor polygon: the polygon receives its shadow
     vol2 = _ball_over_floor()
     data = vol2.data.copy()
@@ -156,8 +156,8 @@ def test_scan_converted_polygons_cast_and_receive_shadows():
     r2 = Renderer(vol2)
     floor = P.plane((24, 24, 12), (0, 0, 1), 40.0, opacity=1.0, color=(0.9, 0.9, 0.9))
     r2.prepare(_scene(vol2, [_sun()], polys=(floor,)))
-    grid = r2._vals["polygons"]
-    st2 = r2._vals["light_buffer"]["polygons"][:, 0]
+    grid = r2.stage_result("polygons")
+    st2 = r2.stage_result("light_buffer").polygons[:, 0]
     gz, gy, gx = np.unravel_index(grid.idx, vol2.shape)
     upper = (gz == 13) & (grid.alpha > 0.05)  # the floor sheet's lit side
     rad = np.hypot(gx - BALL[0], gy - BALL[1])

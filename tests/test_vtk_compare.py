@@ -18,7 +18,7 @@ SCRIPT = textwrap.dedent("""
     import numpy as np
     from volrend.registry import load_volume, get_preset
     from volrend.camera import orbit_camera
-    from volrend.render import Renderer
+    from volrend import Renderer
     from volrend.scene import Scene, Sampling
     from volrend_app.vtkref import FixedPointReference
 
@@ -35,7 +35,7 @@ SCRIPT = textwrap.dedent("""
         img = r.render(scene)
         if ref is None:
             # VTK renders volrend's own opacity volume: same opacity, same geometry
-            alpha = r.prepare(scene)["alpha"][1:-1, 1:-1, 1:-1]
+            alpha = r.prepare(scene).inputs.alpha[1:-1, 1:-1, 1:-1]
             ref = FixedPointReference(vol, size, r.reference_spacing, scalars=alpha)
             ref.set_opacity_identity(r.reference_spacing)
         vtk_rgba, _ = ref.render(cam)

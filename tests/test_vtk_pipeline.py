@@ -6,7 +6,7 @@ import vtk
 from vtkmodules.util.numpy_support import numpy_to_vtk, vtk_to_numpy
 
 from volrend.camera import Camera, orbit_camera
-from volrend.render import Renderer
+from volrend import Renderer
 from volrend.scene import Isosurface, IsovalueContours, Light, Scene, Shading
 from volrend.vtk_adapter import VolrendImageSource, volume_from_vtk_image
 

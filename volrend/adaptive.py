@@ -64,7 +64,8 @@ import numpy as np
 from ._kernels.adaptive import (clear_frame_kernel, corners_to_cast_kernel, fill_kernel, lattice_squares_kernel,
                                split_kernel)
 from .errors import SceneError
-from .render import Image, Renderer
+from .image import Image, RenderStats
+from .renderer import Renderer
 from .scene import Scene
 
 __all__ = [
@@ -197,7 +198,7 @@ def default_schedule(width: int, height: int) -> tuple:
 # --------------------------------------------------------------------------- results
 @dataclass
 class AdaptiveImage(Image):
-    """A frame of adaptive sampling: an :class:`~volrend.render.Image` plus the flags.
+    """A frame of adaptive sampling: an :class:`~volrend.image.Image` plus the flags.
 
     Attributes
     ----------
@@ -207,16 +208,16 @@ class AdaptiveImage(Image):
         Depth of the ray-cast pixels; NaN where the pixel was interpolated.
     counts : (height, width, 3) int32
         Per ray-cast pixel as :meth:`Renderer.render`; 0 where interpolated.
-    stats : dict
-        ``frame`` (0-based), ``wmax``, ``wmin``, ``eps``, ``rays_added`` (rays cast for
+    stats : RenderStats
+        Its ``extra`` holds ``frame`` (0-based), ``wmax``, ``wmin``, ``eps``, ``rays_added`` (rays cast for
         this frame), ``rays_total`` (rays cast so far for this scene), ``pixels``,
         ``percent_rays`` (100 rays_total / pixels), ``incremental_ms`` (this frame),
         ``elapsed_ms`` (since the sampler was created, including ``prepare_ms``),
         ``rays_ms`` (in the ray-casting kernel), ``bookkeeping_ms`` (the rest),
         ``levels``, ``leaves`` (squares filled by interpolation), ``interpolated``
         (pixels), ``complete`` (every pixel ray-cast), ``samples``,
-        ``samples_nonzero``, ``cells`` (of the rays added), ``rays`` (= rays_added),
-        ``stages`` and ``prepare_ms`` (of the stages run by the sampler).
+        while ``samples``, ``samples_nonzero``, ``cells``, ``rays`` (of the rays added),
+        ``stages`` and ``prepare_ms`` (of the stages run by the sampler) are fields.
     ray_mask : (height, width) bool
         The F flags: True where the pixel has been ray-cast (thesis figure 4.4).
     interpolated : (height, width) bool
@@ -243,7 +244,7 @@ class AdaptiveSampler:
     renderer : Renderer
     scene : Scene
         Fixed for the sampler's life; a new scene needs a new sampler.
-    prepared : dict, optional
+    prepared : PreparedFrame, optional
         The result of ``renderer.prepare(scene)`` when the caller already has it.
 
     Notes
@@ -271,7 +272,7 @@ class AdaptiveSampler:
         Parameters
         ----------
         scene : Scene
-        prepared : dict, optional
+        prepared : PreparedFrame, optional
             ``renderer.prepare(scene)`` if already run.
 
         Returns
@@ -282,10 +283,9 @@ class AdaptiveSampler:
         if not isinstance(scene, Scene):
             raise SceneError(f"AdaptiveSampler needs a Scene, got {type(scene).__name__}")
         t0 = time.perf_counter()
-        report = {}
         self.scene = scene
-        self.prepared = prepared if prepared is not None else self.renderer.prepare(scene, report)
-        self._report = {k: v for k, v in self.prepared.get("report", report).items() if not k.startswith("_")}
+        self.prepared = prepared if prepared is not None else self.renderer.prepare(scene)
+        self._report = self.prepared.status
         w, h = scene.image_size
         if (w, h) != (self.width, self.height):
             self.width, self.height = w, h
@@ -434,19 +434,16 @@ class AdaptiveSampler:
         mask = self._cast.reshape(h, w).astype(bool)
         interp = self._interp.reshape(h, w).astype(bool)
         inc = self._account(acc, t0)
-        stats = {
-            "frame": self.frames,
-            "wmax": step.wmax, "wmin": step.wmin, "eps": step.eps,
-            "rays_added": acc["rays_added"], "rays": acc["rays_added"],
-            "rays_total": self.rays_total, "pixels": self.pixels,
-            "percent_rays": 100.0 * self.rays_total / self.pixels,
-            "incremental_ms": inc, "elapsed_ms": self.elapsed_ms,
-            "rays_ms": acc["rays_ms"], "bookkeeping_ms": inc - acc["rays_ms"],
-            "levels": levels, "leaves": nleaves, "interpolated": int(np.count_nonzero(self._interp)),
-            "complete": self.complete,
-            "samples": acc["samples"], "samples_nonzero": acc["samples_nonzero"], "cells": acc["cells"],
-            "stages": dict(self._report), "prepare_ms": self.prepare_ms,
-        }
+        stats = RenderStats(
+            stages=dict(self._report), rays=acc["rays_added"], samples=acc["samples"],
+            samples_nonzero=acc["samples_nonzero"], cells=acc["cells"], prepare_ms=self.prepare_ms,
+            rays_ms=acc["rays_ms"], total_ms=inc, ray_family=self.prepared.family.name,
+            extra={"frame": self.frames, "wmax": step.wmax, "wmin": step.wmin, "eps": step.eps,
+                   "rays_added": acc["rays_added"], "rays_total": self.rays_total, "pixels": self.pixels,
+                   "percent_rays": 100.0 * self.rays_total / self.pixels, "incremental_ms": inc,
+                   "elapsed_ms": self.elapsed_ms, "bookkeeping_ms": inc - acc["rays_ms"], "levels": levels,
+                   "leaves": nleaves, "interpolated": int(np.count_nonzero(self._interp)),
+                   "complete": self.complete})
         return AdaptiveImage(rgba, depth, counts, stats, ray_mask=mask, interpolated=interp)
 
     # ---------------------------------------------------------------- progressive
@@ -489,7 +486,7 @@ def render_adaptive(renderer: Renderer, scene: Scene, wmax: int | None = None, w
     eps : float, optional
         Color range threshold, units of full scale in [0, 1] (thesis ε / 255).
         Parameters left out come from the first step of :func:`default_schedule`.
-    prepared : dict, optional
+    prepared : PreparedFrame, optional
         ``renderer.prepare(scene)`` if already run.
 
     Returns
@@ -523,7 +520,7 @@ def progressive(renderer: Renderer, scene: Scene, schedule=None, *, cancel: Call
         Must end with ``wmax = 1``; default :func:`default_schedule`.
     cancel : callable() -> bool, optional
         Polled between subdivision levels and frames.
-    prepared : dict, optional
+    prepared : PreparedFrame, optional
 
     Yields
     ------

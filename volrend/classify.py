@@ -104,20 +104,6 @@ def opacity_function(classification, gradient_scale_auto):
     raise TypeError(f"unknown classification {type(classification).__name__}")
 
 
-def opacity_key(classification):
-    """The parameters opacity depends on (colors excluded), hashable."""
-    if isinstance(classification, RegionBoundaries):
-        return ("rb", tuple((t.value, t.opacity) for t in classification.tissues), classification.gradient_scale)
-    return ("iso", tuple((s.value, s.opacity, s.thickness) for s in classification.surfaces))
-
-
-def color_key(classification):
-    """The parameters the base color depends on, hashable."""
-    if isinstance(classification, RegionBoundaries):
-        return tuple((t.value, t.color) for t in classification.tissues)
-    return tuple((s.value, s.color) for s in classification.surfaces)
-
-
 def build_opacity_lut(classification, value_range, g_max, gradient_scale_auto, bins=(4096, 512)):
     """Sample the opacity function on a regular (value, gradient) grid.
 
@@ -159,8 +145,7 @@ def build_color_lut(classification, value_range, bins=4096, gray=False):
         v1 = v0 + 1.0
         nv = 2
     fv = np.linspace(v0, v1, nv)
-    items = classification.tissues if isinstance(classification, RegionBoundaries) else \
-        sorted(classification.surfaces, key=lambda s: s.value)
+    items = classification.color_points
     values = np.array([t.value for t in items])
     colors = np.array([t.color for t in items])
     lut = np.stack([np.interp(fv, values, colors[:, c]) for c in range(3)], axis=1)
@@ -171,8 +156,7 @@ def build_color_lut(classification, value_range, bins=4096, gray=False):
 
 def is_gray(classification, shading) -> bool:
     """True when every color in play is a gray level (the 1-channel fast path)."""
-    items = classification.tissues if isinstance(classification, RegionBoundaries) else classification.surfaces
-    colors = [t.color for t in items] + [shading.ambient_color] + [l.color for l in shading.lights]
+    colors = [t.color for t in classification.color_points] + [shading.ambient_color] + list(shading.light_colors)
     return all(c[0] == c[1] == c[2] for c in colors)
 
 

@@ -9,9 +9,8 @@ Meshes
 
 Hybrid ray tracer (§5.2.1)
     :func:`build_geometry` flattens the scene's triangles into a bounding-volume
-    hierarchy in the ray caster's index space; :func:`cast_hybrid` casts any set of
-    rays; :func:`render_hybrid` renders a frame with adaptive supersampling of the
-    polygon edges that are visible (the ranges of ``Cg`` and ``Ca``).
+    hierarchy in the ray caster's index space; the hybrid ray family
+    (:mod:`volrend.rays.hybrid`) casts rays through it and the volume.
 
 3-D scan conversion (§5.2.2)
     :func:`scan_convert` filters the polygons with a 3-D Bartlett window onto the voxel
@@ -27,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import SceneError
+from .padding import pad_edges
 from .scene import Mesh
 
 _LEAF = 4  # triangles per BVH leaf
@@ -348,159 +348,6 @@ def build_geometry(volume, meshes) -> Geometry:
                     (bmin, bmax, left, right, first, count), int(order.size))
 
 
-def polygon_shading(scene, light_dirs, halfways):
-    """Shading inputs of the hybrid kernel's polygon color (eq. 2.1): lights, ``ka Ca``, kd, ks, n."""
-    sh = scene.shading
-    lcol = np.array([l.color for l in sh.lights], dtype=np.float64).reshape(-1, 3)
-    amb = sh.ambient * np.asarray(sh.ambient_color, dtype=np.float64)
-    return (np.ascontiguousarray(light_dirs, dtype=np.float64).reshape(-1, 3), lcol,
-            np.ascontiguousarray(halfways, dtype=np.float64).reshape(-1, 3), amb, sh.diffuse, sh.specular,
-            sh.specular_power)
-
-
-def cast_hybrid(renderer, scene, prepared, rays_xy, ray_pixel):
-    """Cast rays through the volume and the scene's polygons (§5.2.1).
-
-    Parameters
-    ----------
-    renderer : volrend.render.Renderer
-    scene : Scene
-    prepared : dict
-        :meth:`Renderer.prepare` output (holds ``geometry`` and the light buffers).
-    rays_xy : (n, 2) float64
-        Image-plane positions in pixels (pixel centres at ``+0.5``).
-    ray_pixel : (n,) int64
-        Pixel of each ray (for the per-pixel ray bounds).
-
-    Returns
-    -------
-    rgba : (n, 4) float32, depth : (n,) float32, counts : (n, 4) int32 (samples,
-    samples with α > 0, cells, polygon hits), cg : (n, 3) float32, ca : (n, 3) float32
-    """
-    from ._kernels.hybrid import cast_hybrid_kernel
-    from .render import work_block
-
-    geo: Geometry = prepared["geometry"]
-    w, h = scene.image_size
-    rays_xy = np.ascontiguousarray(rays_xy, dtype=np.float64).reshape(-1, 2)
-    ray_pixel = np.ascontiguousarray(ray_pixel, dtype=np.int64)
-    n = rays_xy.shape[0]
-    rgba = np.empty((n, 4), dtype=np.float32)
-    depth = np.empty(n, dtype=np.float32)
-    counts = np.empty((n, 4), dtype=np.int32)
-    cg = np.empty((n, 3), dtype=np.float32)
-    ca = np.empty((n, 3), dtype=np.float32)
-    flat, dims, offs = prepared["pyramid"][:3]
-    bmin, bmax = prepared["bounds"]
-    cam = scene.camera
-    step_world = scene.sampling.step * renderer.reference_spacing
-    w2i = np.ascontiguousarray(prepared.get("volume", renderer.volume).world_to_index_matrix()[:3], dtype=np.float64)
-    cue = renderer.depth_cue_parameters(scene)
-    ld, lc, hw, amb, kd, ks, nsp = prepared["polygon_shading"]
-    lb, lb_index, lb_shift = prepared["light_strength"]
-    cast_hybrid_kernel(prepared["alpha"], prepared["color"], flat, dims, offs, scene.sampling.method == "pyramid",
-                       prepared["pyramid"][3][0], bmin, bmax, cam.ray_parameters(w, h), w2i, w, h, rays_xy, ray_pixel,
-                       step_world, scene.sampling.step, scene.sampling.epsilon,
-                       np.asarray(scene.background, dtype=np.float64), cue,
-                       geo.tri_v, geo.tri_n, geo.tri_col, geo.tri_alpha, geo.tri_mesh, geo.tri_uv, geo.tri_tex,
-                       geo.tex_flat, geo.tex_offs, geo.tex_dims, *geo.bvh,
-                       ld, lc, hw, amb, kd, ks, nsp, lb, lb_index, lb_shift,
-                       rgba, depth, counts, cg, ca, work_block(n))
-    return rgba, depth, counts, cg, ca
-
-
-def neighbourhood_range(img):
-    """Max over channels of (max - min) over each pixel's 3x3 neighbourhood; (h, w) float32.
-
-    img: (h, w, c).  Borders use the pixels that exist.
-    """
-    h, w, _ = img.shape
-    pad_hi = np.pad(img, ((1, 1), (1, 1), (0, 0)), mode="edge")
-    hi = np.full(img.shape, -np.inf, dtype=np.float32)
-    lo = np.full(img.shape, np.inf, dtype=np.float32)
-    for dy in range(3):
-        for dx in range(3):
-            win = pad_hi[dy:dy + h, dx:dx + w]
-            np.maximum(hi, win, out=hi)
-            np.minimum(lo, win, out=lo)
-    return (hi - lo).max(axis=2)
-
-
-def render_hybrid(renderer, scene, prepared, report, t_start, t_prep):
-    """A full frame from the hybrid ray tracer with adaptive supersampling (§5.2.1).
-
-    One ray per pixel first; then every pixel where the ranges of both ``Cg`` and
-    ``Ca`` over its 3x3 neighbourhood exceed ``supersample_epsilon`` (a polygon edge
-    that is visible through the volume; textures are left out of both, §5.3.2) gets
-    ``supersample² - 1`` more rays on a regular sub-pixel grid, and the pixel is their
-    mean.
-
-    Returns
-    -------
-    volrend.render.Image
-        ``stats`` adds ``supersampled_pixels``, ``supersample_rays``, ``polygon_hits``,
-        ``bvh_nodes``, ``triangles`` and ``supersampled`` ((h, w) bool mask).
-    """
-    import time
-
-    from .render import Image, _stats
-
-    w, h = scene.image_size
-    order = renderer.pixel_order(w, h)
-    py, px = np.divmod(order, w)
-    xy = np.stack([px + 0.5, py + 0.5], axis=1).astype(np.float64)
-    rgba_f, depth_f, counts_f, cg_f, ca_f = cast_hybrid(renderer, scene, prepared, xy, order)
-    rgba = np.empty((w * h, 4), dtype=np.float32)
-    depth = np.empty(w * h, dtype=np.float32)
-    counts = np.empty((w * h, 4), dtype=np.int32)
-    cg = np.empty((w * h, 3), dtype=np.float32)
-    ca = np.empty((w * h, 3), dtype=np.float32)
-    rgba[order] = rgba_f
-    depth[order] = depth_f
-    counts[order] = counts_f
-    cg[order] = cg_f
-    ca[order] = ca_f
-    pr = scene.polygon_rendering
-    ss = pr.supersample
-    mask = np.zeros(h * w, dtype=bool)
-    n_extra = 0
-    if ss > 1:
-        eps = pr.supersample_epsilon
-        rg = neighbourhood_range(cg.reshape(h, w, 3))
-        ra = neighbourhood_range(ca.reshape(h, w, 3))
-        mask = ((rg > eps) & (ra > eps)).ravel()  # supersample only where geometry is visible
-        pix = np.flatnonzero(mask).astype(np.int64)
-        if pix.size:
-            sub = (np.arange(ss) + 0.5) / ss
-            oy, ox = np.meshgrid(sub, sub, indexing="ij")
-            offs = np.stack([ox.ravel(), oy.ravel()], axis=1)
-            centre = np.all(np.abs(offs - 0.5) < 1e-12, axis=1)
-            offs = offs[~centre]  # the pixel centre was cast in the first pass
-            spy, spx = np.divmod(pix, w)
-            sxy = (np.stack([spx, spy], axis=1)[:, None, :] + offs[None, :, :]).reshape(-1, 2)
-            spix = np.repeat(pix, offs.shape[0])
-            s_rgba, _, s_counts, _, _ = cast_hybrid(renderer, scene, prepared, sxy, spix)
-            n_extra = int(sxy.shape[0])
-            k = offs.shape[0]
-            total = s_rgba.reshape(pix.size, k, 4).sum(axis=1, dtype=np.float64)
-            if k + 1 == ss * ss:
-                total += rgba[pix]
-            rgba[pix] = (total / (ss * ss if k + 1 == ss * ss else k)).astype(np.float32)
-            np.add.at(counts, pix, s_counts.reshape(pix.size, k, 4).sum(axis=1).astype(np.int32))
-    report["rays"] = "computed"
-    t_end = time.perf_counter()
-    all_counts = np.concatenate([counts_f[:, :3], np.zeros((n_extra, 3), np.int32)]) if n_extra else counts_f[:, :3]
-    stats = _stats(report, all_counts, t_start, t_prep, t_end)
-    stats["samples"] = int(counts[:, 0].sum(dtype=np.int64))
-    stats["samples_nonzero"] = int(counts[:, 1].sum(dtype=np.int64))
-    stats["cells"] = int(counts[:, 2].sum(dtype=np.int64))
-    stats.update({"supersampled_pixels": int(mask.sum()), "supersample_rays": n_extra,
-                  "polygon_hits": int(counts[:, 3].sum(dtype=np.int64)),
-                  "triangles": prepared["geometry"].n_triangles, "bvh_nodes": prepared["geometry"].bvh_nodes,
-                  "supersampled": mask.reshape(h, w)})
-    return Image(rgba.reshape(h, w, 4), depth.reshape(h, w), counts[:, :3].reshape(h, w, 3), stats)
-
-
 # --------------------------------------------------------------------------- 3-D scan conversion
 @dataclass
 class ScanGrid:
@@ -634,7 +481,6 @@ def composite_opacity(alpha_padded, grid: ScanGrid) -> np.ndarray:
     padded array with its border filled.
     """
     from ._kernels.scanconvert import matte_opacity_kernel
-    from .render import pad_edges
 
     out = alpha_padded.copy()
     if grid.idx.size:
@@ -651,7 +497,6 @@ def matte_colors(alpha_volume_padded, grid: ScanGrid, in_volume, polygon_colors,
     (m, nc) float32; color: padded (nz + 2, ny + 2, nx + 2, nc) float32.
     """
     from ._kernels.scanconvert import matte_color_kernel
-    from .render import pad_edges
 
     if grid.idx.size:
         matte_color_kernel(alpha_volume_padded, grid.idx_padded, in_volume, grid.alpha, polygon_colors, bool(over),

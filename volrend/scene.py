@@ -122,6 +122,21 @@ class RegionBoundaries:
     def value_span(self) -> tuple:
         return (self.tissues[0].value, self.tissues[-1].value)
 
+    @property
+    def opacity_parameters(self) -> tuple:
+        """What opacity depends on (tissue values and opacities, gradient scale), hashable."""
+        return ("region boundaries", tuple((t.value, t.opacity) for t in self.tissues), self.gradient_scale)
+
+    @property
+    def color_parameters(self) -> tuple:
+        """What the base colors depend on (tissue values and colors), hashable."""
+        return tuple((t.value, t.color) for t in self.tissues)
+
+    @property
+    def color_points(self) -> tuple:
+        """The tissues, in increasing value: what base colors interpolate between."""
+        return self.tissues
+
     def with_window(self, level: float, width: float) -> "RegionBoundaries":
         """The same tissues moved and stretched to the window ``(level, width)``.
 
@@ -191,6 +206,21 @@ class IsovalueContours:
             spread = max(vals) - min(vals)
             object.__setattr__(self, "window", (float(np.mean(vals)), spread if spread > 0 else 1.0))
         object.__setattr__(self, "window", _window(self.window))
+
+    @property
+    def opacity_parameters(self) -> tuple:
+        """What opacity depends on (surface values, opacities, thicknesses), hashable."""
+        return ("isovalue contours", tuple((s.value, s.opacity, s.thickness) for s in self.surfaces))
+
+    @property
+    def color_parameters(self) -> tuple:
+        """What the base colors depend on (surface values and colors), hashable."""
+        return tuple((s.value, s.color) for s in self.surfaces)
+
+    @property
+    def color_points(self) -> tuple:
+        """The surfaces sorted by value: what base colors interpolate between."""
+        return tuple(sorted(self.surfaces, key=lambda s: s.value))
 
     def with_window(self, level: float, width: float) -> "IsovalueContours":
         """Move the surfaces to ``level`` and scale spread and thickness by width."""
@@ -544,6 +574,11 @@ class Shading:
         if not (k1 > 0 and k2 >= 0 and math.isfinite(k1) and math.isfinite(k2)):
             raise SceneError(f"depth_cue needs k1 > 0 and k2 >= 0, got {self.depth_cue!r}")
         object.__setattr__(self, "depth_cue", (k1, k2))
+
+    @property
+    def light_colors(self) -> tuple:
+        """Each light's color, in order."""
+        return tuple(l.color for l in self.lights)
 
     @property
     def view_dependent(self) -> bool:

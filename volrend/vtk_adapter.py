@@ -2,7 +2,7 @@
 
 ``vtkImageData`` (scalar point data) in, an RGBA ``vtkImageData`` out.  Setters call
 ``Modified()``, so the pipeline re-executes only when the input or a parameter
-changed; the wrapped :class:`~volrend.render.Renderer` lives as long as the input
+changed; the wrapped :class:`~volrend.renderer.Renderer` lives as long as the input
 does not change, so its cached stages (gradients, opacities, colors, pyramid) are
 reused across executions.  With :meth:`VolrendImageSource.SetVTKRenderer` the camera
 and image size come from a ``vtkRenderer``, so one renderer drives both a window and
@@ -19,7 +19,7 @@ from vtkmodules.vtkCommonExecutionModel import vtkStreamingDemandDrivenPipeline
 
 from .camera import Camera
 from .errors import SceneError, VolumeError
-from .render import Renderer
+from .renderer import Renderer
 from .scene import Sampling, Scene, Shading
 from .volume import Volume
 

@@ -1,0 +1,29 @@
+"""The stages of the renderer, one module per family, assembled into the default graph.
+
+Dependency order (each stage reads only stages above it)::
+
+    supersample · value_range · gradient                         (volume.py)
+    opacity_lut · opacity · opacity_blur · visible_voxels
+        · channels · color_table                                 (classification.py)
+    roi · roi_cap                                                (roi.py)
+    polygons · matte                                             (polygons.py)
+    pyramid · bound_cells · ray_bounds                           (pyramid.py)
+    lighting · shadow_lights · light_buffer · normal_codes
+        · surface · color · specular · depth_cue                 (shading.py)
+
+To add a stage, declare a :class:`volrend.planner.Stage` in the module of its family
+(or a new module) and list it in :data:`STAGE_MODULES` order; a ray family
+(:mod:`volrend.rays`) names the stages it reads.
+"""
+
+from __future__ import annotations
+
+from ..planner import StageGraph
+from . import classification, polygons, pyramid, roi, shading, volume
+
+STAGE_MODULES = (volume, classification, roi, polygons, pyramid, shading)
+
+
+def default_graph() -> StageGraph:
+    """A new graph of every built-in stage, in dependency order."""
+    return StageGraph(stage for module in STAGE_MODULES for stage in module.STAGES)
