@@ -86,14 +86,16 @@ def test_renderer_uses_the_one_color_table_and_gets_the_per_channel_colors(monke
     r.prepare(scene)
     color_fast = r.stage_result("color").copy()
     assert calls
-    orig = Renderer._lighting_tables
+    import volrend.stages.shading as shading_stages
 
-    def per_channel_only(sh_, light_dirs, lcol, halfways, n, n_int, nc, strengths):
+    orig = shading_stages.lighting_tables
+
+    def per_channel_only(sh_, light_dirs, lcol, halfways, nc, strengths):
         lcol = lcol.copy()
         lcol[1] = np.nextafter(lcol[1], 2.0)  # no longer one color: the per-channel path
-        return orig(sh_, light_dirs, lcol, halfways, n, n_int, nc, strengths)
+        return orig(sh_, light_dirs, lcol, halfways, nc, strengths)
 
-    monkeypatch.setattr(Renderer, "_lighting_tables", staticmethod(per_channel_only))
+    monkeypatch.setattr(shading_stages, "lighting_tables", per_channel_only)
     r2 = Renderer(vol)
     slow = r2.render(scene)
     r2.prepare(scene)

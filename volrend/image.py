@@ -4,13 +4,14 @@ whole-image output buffers."""
 from __future__ import annotations
 
 import sys
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 
 import numpy as np
 
 
 @dataclass(frozen=True)
-class RenderStats:
+class RenderStats(Mapping):
     """What one frame cost and which stages it recomputed.
 
     Attributes
@@ -36,9 +37,9 @@ class RenderStats:
 
     Notes
     -----
-    Readable like a mapping too (``stats["rays"]``, ``stats["polygon_hits"]``), which
-    looks in the fields first and then in ``extra``; :meth:`as_dict` gives a plain dict
-    for JSON.
+    A read-only mapping too (``stats["rays"]``, ``stats["polygon_hits"]``,
+    ``dict(stats)``): the fields first, then the ``extra`` counters; :meth:`as_dict`
+    gives a plain dict for JSON.
     """
 
     stages: dict
@@ -61,9 +62,12 @@ class RenderStats:
     def __contains__(self, key) -> bool:
         return (key in _FIELD_NAMES and key != "extra") or key in self.extra
 
-    def get(self, key, default=None):
-        """``self[key]``, or ``default`` when there is no such counter."""
-        return self[key] if key in self else default
+    def __iter__(self):
+        yield from (f.name for f in fields(self) if f.name != "extra")
+        yield from self.extra
+
+    def __len__(self) -> int:
+        return len(_FIELD_NAMES) - 1 + len(self.extra)
 
     def computed(self) -> set:
         """Names of the stages computed for this frame."""

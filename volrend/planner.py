@@ -23,6 +23,7 @@ fixed lights a camera move leaves the shading alone).
 
 from __future__ import annotations
 
+import operator
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -80,6 +81,8 @@ class StageGraph:
 
     def __init__(self, stages=()):
         self._stages: dict = {}
+        self._getters: dict = {}
+        self._closures: dict = {}
         for stage in stages:
             self.register(stage)
 
@@ -91,6 +94,12 @@ class StageGraph:
         if missing:
             raise ValueError(f"stage {stage.name!r} reads {', '.join(missing)}, which must be registered before it")
         self._stages[stage.name] = stage
+        self._getters[stage.name] = tuple(operator.attrgetter(f) for f in stage.fields)
+        self._closures.clear()
+
+    def field_getters(self, name: str) -> tuple:
+        """Callables reading the stage's declared scene fields from a scene."""
+        return self._getters[name]
 
     def __getitem__(self, name: str) -> Stage:
         return self._stages[name]
@@ -105,15 +114,19 @@ class StageGraph:
     def names(self) -> tuple:
         return tuple(self._stages)
 
-    def closure(self, wanted) -> set:
+    def closure(self, wanted) -> frozenset:
         """The names of ``wanted`` and every stage they read, directly or not."""
-        out, todo = set(), list(wanted)
-        while todo:
-            name = todo.pop()
-            if name not in out:
-                out.add(name)
-                todo.extend(self._stages[name].inputs)
-        return out
+        wanted = tuple(wanted)
+        found = self._closures.get(wanted)
+        if found is None:
+            out, todo = set(), list(wanted)
+            while todo:
+                name = todo.pop()
+                if name not in out:
+                    out.add(name)
+                    todo.extend(self._stages[name].inputs)
+            found = self._closures[wanted] = frozenset(out)
+        return found
 
 
 @dataclass
@@ -192,19 +205,21 @@ class Planner:
         Every registered stage appears in the plan's status: ``"skipped"`` when the
         scene does not call for it or nothing wanted reads it.
         """
-        needed = self.graph.closure(wanted)
+        graph = self.graph
+        needed = graph.closure(wanted)
         results, status, times = {}, {}, {}
         dependency_key = {}
-        for stage in self.graph:
+        for stage in graph:
             name = stage.name
             if name not in needed or (stage.when is not None and not stage.when(scene)):
                 status[name] = SKIPPED
                 results[name] = None
                 dependency_key[name] = None
-                self._keys.pop(name, None)  # not kept: a later scene that needs it again computes it
-                self._results.pop(name, None)
+                if name in self._keys:  # not kept: a later scene that needs it again computes it
+                    del self._keys[name]
+                    self._results.pop(name, None)
                 continue
-            key = (tuple(scene_value(scene, f) for f in stage.fields),
+            key = (tuple(get(scene) for get in graph.field_getters(name)),
                    tuple(dependency_key[i] for i in stage.inputs))
             if name in self._keys and self._keys[name] == key:
                 status[name] = REUSED

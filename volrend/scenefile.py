@@ -25,29 +25,47 @@ Example (``sample_data/scenes/ct_treatment.toml``)::
     color = [0.6, 0.2, 0.8]
     opacity = 0.7
 
-Every table accepts only its documented keys; an unknown key is a
-:class:`~volrend.errors.SceneError` naming the key, the table and the file.
+Every table accepts only its documented keys — the fields of the dataclass it builds
+(``[sampling]``: :class:`~volrend.scene.Sampling`, ``[shading]``, ``[[lights]]``,
+``[roi]``, ``[polygons]``) or the parameters of :func:`~volrend.camera.orbit_camera` for
+``[camera]`` — and an unknown key is a :class:`~volrend.errors.SceneError` naming the
+key, the table and the file.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import inspect
 import json
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
+from .camera import orbit_camera
 from .errors import SceneError
+from .scene import Light, PolygonRendering, RegionOfInterest, Sampling, Scene, Shading
+
+def _field_names(cls, exclude=()) -> frozenset:
+    """The keys a table for dataclass ``cls`` accepts: its fields (less ``exclude`` and
+    internal ones), so the file format follows the dataclasses."""
+    return frozenset(f.name for f in dataclasses.fields(cls) if f.name not in exclude and f.name != "digest")
+
+
+def _parameter_names(function, exclude=()) -> frozenset:
+    """The keyword parameters of ``function`` (less ``exclude``)."""
+    return frozenset(p for p in inspect.signature(function).parameters if p not in exclude)
+
 
 TOP = {"volume", "preset", "size", "background", "relative_to_center", "level", "width", "camera", "sampling",
        "polygons", "lights", "shading", "roi", "meshes"}
-CAMERA = {"azimuth", "elevation", "zoom", "perspective", "view_angle", "view_direction", "view_up"}
-SAMPLING = {"step", "epsilon", "method"}
-POLYGONS = {"method", "filter_width", "matte", "supersample", "supersample_epsilon"}
-LIGHT = {"direction", "color", "follow_camera", "shadows", "shadow_bias", "texture"}
+CAMERA = _parameter_names(orbit_camera, exclude=("volume",))
+SAMPLING = _field_names(Sampling)
+POLYGONS = _field_names(PolygonRendering)
+LIGHT = _field_names(Light)
 TEXTURE = {"kind", "cells", "size", "line_width", "background", "line", "image"}
-SHADING = {"ambient", "diffuse", "specular", "specular_power", "ambient_color", "depth_cue", "quantized_normals"}
-ROI = {"box_min", "box_max", "scale", "inside", "transition", "cap"}
+SHADING = _field_names(Shading, exclude=("lights",))  # lights have tables of their own ([[lights]])
+ROI = _field_names(RegionOfInterest)
 MESH_COMMON = {"shape", "color", "opacity", "name"}
 MESH = {"sphere": {"center", "radius", "resolution"},
         "cylinder": {"start", "end", "radius", "resolution", "capped"},
@@ -185,9 +203,7 @@ def load_scene_file(path, size=None) -> SceneFile:
         Unknown keys (named with their table and the file), missing or invalid values,
         unreadable volumes or meshes.
     """
-    from .camera import orbit_camera
     from .registry import get_preset, load_volume
-    from .scene import Light, PolygonRendering, RegionOfInterest, Sampling, Scene
 
     path = Path(path)
     doc = _read(path)

@@ -137,15 +137,21 @@ class Volume:
         return (float(self.data.min()), float(self.data.max()))
 
     def index_to_world_matrix(self) -> np.ndarray:
-        """4x4 matrix mapping homogeneous (i, j, k, 1) to world (x, y, z, 1)."""
-        m = np.eye(4)
-        m[:3, :3] = self.direction @ np.diag(self.spacing)
-        m[:3, 3] = self.origin
-        return m
+        """4x4 matrix mapping homogeneous (i, j, k, 1) to world (x, y, z, 1) (a new array)."""
+        m = self.__dict__.get("_index_to_world")
+        if m is None:  # the geometry is frozen: computed once (a frozen dataclass may cache in __dict__)
+            m = np.eye(4)
+            m[:3, :3] = self.direction @ np.diag(self.spacing)
+            m[:3, 3] = self.origin
+            self.__dict__["_index_to_world"] = m
+        return m.copy()
 
     def world_to_index_matrix(self) -> np.ndarray:
-        """4x4 matrix mapping world (x, y, z, 1) to continuous index (i, j, k, 1)."""
-        return np.linalg.inv(self.index_to_world_matrix())
+        """4x4 matrix mapping world (x, y, z, 1) to continuous index (i, j, k, 1) (a new array)."""
+        m = self.__dict__.get("_world_to_index")
+        if m is None:
+            m = self.__dict__["_world_to_index"] = np.linalg.inv(self.index_to_world_matrix())
+        return m.copy()
 
     def bounds_corners(self) -> np.ndarray:
         """The 8 world-space corners of the volume's cell box, shape (8, 3)."""

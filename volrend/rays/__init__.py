@@ -12,79 +12,11 @@ mode, a GPU back end) needs no edit to the renderer or the planner.  Built in:
     hierarchical enumeration (§3.2.1), with adaptive termination (§3.2.2).
 """
 
-from __future__ import annotations
+from .composite import CompositeFamily
+from .family import RayFamily, families, family_for, register, results_view, unregister
+from .hybrid import HybridFamily
 
-from types import SimpleNamespace
+register(CompositeFamily(), first=False)
+register(HybridFamily(), first=True)
 
-_FAMILIES: list = []
-
-
-class RayFamily:
-    """What a ray caster provides to the renderer (subclass it and :func:`register` it).
-
-    Attributes
-    ----------
-    name : str
-    stages : tuple of str
-        Stages the family reads; the planner brings them (and what they read) up to
-        date and skips the rest.
-    """
-
-    name = ""
-    stages: tuple = ()
-
-    def applies(self, scene) -> bool:
-        """True when this family draws ``scene``."""
-        raise NotImplementedError
-
-    def inputs(self, renderer, scene, plan):
-        """The kernel inputs for ``scene`` (a frozen dataclass) from the plan's results."""
-        raise NotImplementedError
-
-    def cast_into(self, renderer, scene, inputs, pixels, rgba, depth, counts, scatter) -> None:
-        """Cast the rays of flat pixel indices ``pixels`` (see :meth:`Renderer.cast_into`)."""
-        raise NotImplementedError
-
-    def render(self, renderer, scene, prepared):
-        """A full frame: ``(rgba (n, 4), depth (n,), counts (n, 3), extra stats dict)``, or
-        None to let the renderer cast every pixel once with :meth:`cast_into`."""
-        return None
-
-
-def register(family: RayFamily, first: bool = True) -> None:
-    """Add a ray family; ``first`` puts it before those registered so far (tried first)."""
-    if any(f.name == family.name for f in _FAMILIES):
-        raise ValueError(f"ray family {family.name!r} is registered twice")
-    if first:
-        _FAMILIES.insert(0, family)
-    else:
-        _FAMILIES.append(family)
-
-
-def families() -> tuple:
-    """The registered families, in the order they are tried."""
-    return tuple(_FAMILIES)
-
-
-def family_for(scene) -> RayFamily:
-    """The first registered family that draws ``scene``."""
-    for family in _FAMILIES:
-        if family.applies(scene):
-            return family
-    raise ValueError("no ray family draws this scene")  # the composite family draws every scene
-
-
-def results_view(plan, source):
-    """The plan's results where stage helpers (``working_volume`` ...) expect a context."""
-    return SimpleNamespace(inputs=plan.results, source=source)
-
-
-def _register_builtins():
-    from .composite import CompositeFamily
-    from .hybrid import HybridFamily
-
-    register(CompositeFamily(), first=False)
-    register(HybridFamily(), first=True)
-
-
-_register_builtins()
+__all__ = ["RayFamily", "register", "unregister", "families", "family_for", "results_view"]

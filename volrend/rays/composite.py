@@ -12,7 +12,7 @@ from ..stages.pyramid import NO_BOUNDS, Pyramid, RayBounds
 from ..stages.polygons import render_opacity
 from ..stages.shading import NO_DEPTH_CUE
 from ..stages.volume import working_volume
-from . import RayFamily, results_view
+from .family import RayFamily, results_view
 
 BLOCK = 32  # rays per work item of the ray kernels, at the least (sparse batches) ...
 WORK_ITEM = 2048  # ... and at most: 32 of the 8x8 tiles, a quarter of a 512-pixel tile row

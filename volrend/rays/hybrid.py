@@ -9,7 +9,7 @@ import numpy as np
 
 from .._kernels.hybrid import cast_hybrid_kernel
 from ..polygons import Geometry
-from . import RayFamily
+from .family import RayFamily
 from .composite import CompositeInputs, composite_inputs, work_block
 
 
