@@ -73,3 +73,29 @@ EM_CONTOURS = Preset(
     shading=Shading(ambient=0.2, diffuse=0.7, specular=0.3, specular_power=30.0,
                     lights=(Light(direction=(-0.35, 0.45, 1.0)),)),
 )
+
+
+# --------------------------------------------------------------------------- projections
+# Intensity projections map the projected value to gray through the window: values at
+# the floor (level - width / 2) are black, at the ceiling white.  The classification
+# is a plain gray ramp over the same window, so --level/--width move it as usual (and
+# the preset still renders, faintly, with --blend composite).
+CT_MIP = Preset(
+    name="ct-mip",
+    description="CT maximum intensity projection (angiography, bone, calcifications): window L 900 W 2200 HU",
+    modality="CT",
+    blend="mip",
+    classification=RegionBoundaries(tissues=(Tissue(-200.0, 0.0, 1.0), Tissue(2000.0, 1.0, 1.0)),
+                                    window=(900.0, 2200.0)),
+    shading=Shading(ambient=1.0, diffuse=0.0, specular=0.0, lights=()),
+)
+
+MR_MIP = Preset(
+    name="mr-mip",
+    description="MR maximum intensity projection (MR angiography, bright vessels on 8-bit data): window L 110 W 180",
+    modality="MR",
+    blend="mip",
+    classification=RegionBoundaries(tissues=(Tissue(20.0, 0.0, 1.0), Tissue(200.0, 1.0, 1.0)),
+                                    window=(110.0, 180.0)),
+    shading=Shading(ambient=1.0, diffuse=0.0, specular=0.0, lights=()),
+)

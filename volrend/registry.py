@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Callable
 
 from .errors import PresetError, ReaderError
-from .scene import IsovalueContours, RegionBoundaries, Shading
+from .scene import BLEND_MODES, IsovalueContours, RegionBoundaries, Shading
 
 READER_GROUP = "volrend.readers"
 PRESET_GROUP = "volrend.presets"
@@ -74,6 +74,9 @@ class Preset:
     description : str
     modality : str
         The modality it is meant for (``CT``, ``MR``, ``EM``), informational.
+    blend : str
+        The blend mode it is meant for (``"composite"``, or a projection: ``"mip"``,
+        ``"minip"``, ``"average"``; see :class:`volrend.scene.Scene`).
     """
 
     name: str
@@ -81,10 +84,13 @@ class Preset:
     shading: Shading = field(default_factory=Shading)
     description: str = ""
     modality: str = ""
+    blend: str = "composite"
 
     def __post_init__(self):
         if not isinstance(self.classification, (RegionBoundaries, IsovalueContours)):
             raise PresetError(f"preset {self.name!r}: classification must be RegionBoundaries or IsovalueContours")
+        if self.blend not in BLEND_MODES:
+            raise PresetError(f"preset {self.name!r}: unknown blend mode {self.blend!r}; valid: {', '.join(BLEND_MODES)}")
 
     def classification_for(self, level: float | None = None, width: float | None = None):
         """The classification, moved to ``(level, width)`` where either is given."""

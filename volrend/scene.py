@@ -651,6 +651,7 @@ METHODS = ("pyramid", "brute")
 INTERPOLATIONS = ("trilinear", "nearest")
 PRECISIONS = ("float32", "float64")
 SUPERSAMPLE_METHODS = ("cubic", "linear")
+BLEND_MODES = ("composite", "mip", "minip", "average")
 
 
 @dataclass(frozen=True)
@@ -749,6 +750,15 @@ class Scene:
     polygon_rendering : PolygonRendering
         Which method renders them (hybrid ray tracer or 3-D scan conversion) and its
         settings.
+    blend : str
+        ``"composite"`` (the thesis: shaded samples composited front to back), or an
+        intensity projection of the interpolated data value along each ray:
+        ``"mip"`` (maximum), ``"minip"`` (minimum), ``"average"``.  Projections map
+        the value to gray through the classification's window (level, width).
+    slab : float or None
+        Thickness in world units (mm) of a slab centred on the camera's focal point and
+        perpendicular to the view: only samples inside it count (a reading station's
+        thin slab).  None: the whole volume.
     """
 
     classification: object
@@ -760,8 +770,29 @@ class Scene:
     roi: RegionOfInterest | None = None
     polygons: tuple = ()
     polygon_rendering: PolygonRendering = field(default_factory=PolygonRendering)
+    blend: str = "composite"
+    slab: float | None = None
 
     def __post_init__(self):
+        if self.blend not in BLEND_MODES:
+            raise SceneError(f"unknown blend mode {self.blend!r}; valid: {', '.join(BLEND_MODES)}")
+        if self.slab is not None:
+            try:
+                slab = float(self.slab)
+            except (TypeError, ValueError):
+                slab = float("nan")
+            if not (slab > 0 and math.isfinite(slab)):
+                raise SceneError(f"slab must be a positive thickness in world units (mm), got {self.slab!r}")
+            object.__setattr__(self, "slab", slab)
+            if self.blend == "composite" and self.sampling.method == "brute":
+                raise SceneError("a slab with compositing needs sampling method 'pyramid' (its ray bounds clip rays "
+                                 "to the slab); use method 'pyramid' or a projection blend mode")
+            if self.polygons and self.polygon_rendering.method == "hybrid":
+                raise SceneError("a slab does not work with ray-traced (hybrid) polygons yet; use polygon "
+                                 "rendering method 'scan'")
+        if self.blend != "composite" and self.polygons:
+            raise SceneError(f"blend mode {self.blend!r} projects the data values: it renders no polygons "
+                             "(remove them or use 'composite')")
         if self.roi is not None and not isinstance(self.roi, RegionOfInterest):
             raise SceneError(f"roi must be a RegionOfInterest or None, got {type(self.roi).__name__}")
         if isinstance(self.polygons, Mesh):

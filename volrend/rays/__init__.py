@@ -5,6 +5,9 @@ A family is registered beside the others (:func:`register`); the renderer takes 
 first registered family whose ``applies(scene)`` is true, so adding one (a projection
 mode, a GPU back end) needs no edit to the renderer or the planner.  Built in:
 
+``projection``
+    Maximum, minimum and average intensity projections (``Scene.blend``), in a thin
+    slab if asked, with exact skipping of cells that cannot change them.
 ``hybrid``
     Polygons (ray-traced, §5.2.1) inside the volume, with edge supersampling.
 ``composite``
@@ -15,8 +18,10 @@ mode, a GPU back end) needs no edit to the renderer or the planner.  Built in:
 from .composite import CompositeFamily
 from .family import RayFamily, families, family_for, register, results_view, unregister
 from .hybrid import HybridFamily
+from .projection import ProjectionFamily
 
 register(CompositeFamily(), first=False)
 register(HybridFamily(), first=True)
+register(ProjectionFamily(), first=True)
 
 __all__ = ["RayFamily", "register", "unregister", "families", "family_for", "results_view"]

@@ -7,9 +7,10 @@ Dependency order (each stage reads only stages above it)::
         · channels · color_table                                 (classification.py)
     roi · roi_cap                                                (roi.py)
     polygons · matte                                             (polygons.py)
-    pyramid · bound_cells · ray_bounds                           (pyramid.py)
+    pyramid · bound_cells · slab · ray_bounds                    (pyramid.py)
     lighting · shadow_lights · light_buffer · normal_codes
         · surface · color · specular · depth_cue                 (shading.py)
+    values · value_ranges                                        (projection.py)
 
 To add a stage, declare a :class:`volrend.planner.Stage` in the module of its family
 (or a new module) and list it in :data:`STAGE_MODULES` order; a ray family
@@ -19,9 +20,9 @@ To add a stage, declare a :class:`volrend.planner.Stage` in the module of its fa
 from __future__ import annotations
 
 from ..planner import StageGraph
-from . import classification, polygons, pyramid, roi, shading, volume
+from . import classification, polygons, projection, pyramid, roi, shading, volume
 
-STAGE_MODULES = (volume, classification, roi, polygons, pyramid, shading)
+STAGE_MODULES = (volume, classification, roi, polygons, pyramid, shading, projection)
 
 
 def default_graph() -> StageGraph:

@@ -168,6 +168,30 @@ class RayBounds:
 NO_BOUNDS = RayBounds(np.zeros(0, dtype=np.float32), np.zeros(0, dtype=np.float32))
 
 
+@dataclass(frozen=True, eq=False)
+class SlabRange:
+    """The thin slab's perpendicular depth range from the camera plane, world units:
+    ``near`` and ``far``, centred on the focal point's depth."""
+
+    near: float
+    far: float
+
+    def as_array(self) -> np.ndarray:
+        return np.array([self.near, self.far], dtype=np.float64)
+
+
+def slab_range(camera, thickness: float) -> SlabRange:
+    """The depth range of a slab ``thickness`` world units thick, perpendicular to the view
+    and centred on ``camera``'s focal point."""
+    fwd, _, _ = camera.basis()
+    centre = float((np.asarray(camera.focal_point) - np.asarray(camera.position)) @ fwd)
+    return SlabRange(centre - 0.5 * thickness, centre + 0.5 * thickness)
+
+
+def _slab(context):
+    return slab_range(context.scene.camera, context.scene.slab)
+
+
 def _ray_bounds(context):
     scene = context.scene
     camera = scene.camera
@@ -202,6 +226,11 @@ def _ray_bounds(context):
     # float32 storage: widen by a relative hair so rounding never cuts a sample
     slack = 1e-5 * (float(np.abs(depths).max(initial=0.0)) + 1.0)
     rasterize_bounds_kernel(rects, depths, width, height, max(1, min(height, 32)), slack, dmin, dmax)
+    slab = context.inputs.get("slab")
+    if slab is not None:  # a thin slab: rays start and stop at its faces
+        np.maximum(dmin, np.float32(slab.near), out=dmin)
+        np.minimum(dmax, np.float32(slab.far), out=dmax)
+        dmin[dmin > dmax] = np.inf  # no sample of this pixel lies in the slab
     return RayBounds(dmin, dmax)
 
 
@@ -214,6 +243,9 @@ STAGES = (
           description="the pyramid of binary volumes (eqs. 3.1a–b)"),
     Stage("bound_cells", _bound_cells, inputs=("pyramid",), when=_uses_pyramid,
           description="occupied coarse cells on the occupied region's boundary"),
-    Stage("ray_bounds", _ray_bounds, fields=("camera", "image_size"), inputs=("supersample", "bound_cells", "pyramid"),
-          when=_uses_pyramid, description="per-pixel depth range of the occupied cells (§3.2.1)"),
+    Stage("slab", _slab, fields=("slab", "camera"), when=lambda scene: scene.slab is not None,
+          description="the thin slab's depth range, centred on the focal point"),
+    Stage("ray_bounds", _ray_bounds, fields=("camera", "image_size"),
+          inputs=("supersample", "bound_cells", "pyramid", "slab"),
+          when=_uses_pyramid, description="per-pixel depth range of the occupied cells (§3.2.1), within the slab"),
 )

@@ -1,0 +1,199 @@
+"""Intensity projections (MIP, MinIP, average, thin slab): analytic answers, exact skipping
+against brute force, slab bounds in millimetres."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from volrend import Renderer, Sampling, Scene
+from volrend.camera import Camera, orbit_camera
+from volrend.errors import SceneError
+from volrend.rays.projection import window_gray
+from volrend.scene import RegionBoundaries, Tissue
+from volrend.volume import Volume
+
+
+def _window_classification(level, width):
+    lo, hi = level - width / 2, level + width / 2
+    return RegionBoundaries((Tissue(lo, 0.0), Tissue(hi, 1.0)), window=(level, width))
+
+
+def _down_z(vol, size):
+    """An orthographic camera looking down -z whose pixel centres fall on voxel centres and
+    whose samples (step 1) fall on the slices."""
+    nz, ny, nx = vol.shape
+    cx, cy = (nx - 1) / 2.0, (ny - 1) / 2.0
+    cam = Camera(position=(cx, cy, nz + 6.0), focal_point=(cx, cy, 0.0), view_up=(0.0, 1.0, 0.0),
+                 parallel_projection=True, parallel_scale=ny / 2.0)
+    assert size == (nx, ny)
+    return cam
+
+
+def _pixel_voxels(cam, vol, w, h):
+    """The (j, i) voxel under each pixel's ray, (h, w) each."""
+    fwd, right, up = cam.basis()
+    hw, hh = cam.half_extents(w, h)
+    u = ((np.arange(w) + 0.5) / w) * 2 - 1
+    v = 1 - ((np.arange(h) + 0.5) / h) * 2
+    uu, vv = np.meshgrid(u, v)
+    pts = np.asarray(cam.position)[None, None, :] + uu[..., None] * hw * right + vv[..., None] * hh * up
+    idx = np.rint(pts @ vol.world_to_index_matrix()[:3, :3].T + vol.world_to_index_matrix()[:3, 3]).astype(int)
+    return idx[..., 1], idx[..., 0]
+
+
+def _project(renderer, scene):
+    """The raw projected values (data units), depths and counts of every pixel."""
+    prepared = renderer.prepare(scene)
+    w, h = scene.image_size
+    pixels = np.arange(w * h, dtype=np.int64)
+    value = np.empty(w * h, np.float32)
+    depth = np.empty(w * h, np.float32)
+    counts = np.empty((w * h, 3), np.int32)
+    prepared.family.project(prepared.inputs, pixels, value, depth, counts, False)
+    return value.reshape(h, w), depth.reshape(h, w), counts.reshape(h, w, 3)
+
+
+@pytest.mark.parametrize("blend, reduce", [("mip", np.max), ("minip", np.min), ("average", np.mean)])
+def test_projection_along_an_axis_is_the_reduction_of_the_voxel_column(blend, reduce):
+    rng = np.random.default_rng(4)
+    data = rng.uniform(-500, 1500, (9, 12, 10)).astype(np.float32)
+    vol = Volume(data)
+    size = (10, 12)
+    cam = _down_z(vol, size)
+    # a window wide enough that no value sits at the floor or ceiling
+    scene = Scene(_window_classification(500.0, 4000.0), cam, image_size=size, blend=blend,
+                  sampling=Sampling(step=1.0))
+    r = Renderer(vol)
+    value, depth, counts = _project(r, scene)
+    j, i = _pixel_voxels(cam, vol, *size)
+    expected = reduce(data[:, j, i], axis=0)
+    np.testing.assert_allclose(value, expected, rtol=0, atol=2e-3 if blend == "average" else 1e-3)
+    if blend != "average":  # the depth is the chosen voxel's: its distance from the camera plane
+        k = (np.argmax if blend == "mip" else np.argmin)(data[:, j, i], axis=0)
+        np.testing.assert_allclose(depth, (vol.shape[0] + 6.0) - k, atol=1e-4)
+    assert np.all(counts[..., 0] == vol.shape[0] if blend == "average" else counts[..., 0] <= vol.shape[0])
+    img = r.render(scene)
+    np.testing.assert_allclose(img.rgba[..., 0], window_gray(expected, (500.0, 4000.0)), atol=1e-5)
+    assert img.stats.ray_family == "projection"
+    # a projection reads no gradient, opacity or colour
+    assert all(img.stats.stages[s] == "skipped" for s in ("gradient", "opacity", "color", "pyramid"))
+
+
+def test_minip_of_a_lung_phantom_finds_the_air():
+    # a soft-tissue body (40 HU) with two air-filled lungs (-850 HU) holding small vessels (+100 HU)
+    z, y, x = np.mgrid[0:24, 0:40, 0:48].astype(np.float32)
+    body = ((x - 23.5) / 22) ** 2 + ((y - 19.5) / 17) ** 2 <= 1
+    lung_l = ((x - 13) / 7) ** 2 + ((y - 19.5) / 11) ** 2 + ((z - 11.5) / 9) ** 2 <= 1
+    lung_r = ((x - 34) / 7) ** 2 + ((y - 19.5) / 11) ** 2 + ((z - 11.5) / 9) ** 2 <= 1
+    data = np.where(body, 40.0, -1000.0).astype(np.float32)
+    data[lung_l | lung_r] = -850.0
+    data[(np.abs(x - 13) < 1) & (np.abs(y - 19.5) < 1) & lung_l] = 100.0  # a vessel along z in the left lung
+    # the body is surrounded by air: look at it from above, through a slab inside the body
+    vol = Volume(data)
+    cam = _down_z(vol, (48, 40))
+    cam = Camera(position=cam.position, focal_point=(cam.focal_point[0], cam.focal_point[1], 11.5),
+                 view_up=cam.view_up, parallel_scale=cam.parallel_scale)
+    # a window whose ceiling (200 HU) lies above every value: values at or above it would not count
+    scene = Scene(_window_classification(-400.0, 1200.0), cam, image_size=(48, 40), blend="minip", slab=12.0)
+    value, _, _ = _project(Renderer(vol), scene)
+    j, i = _pixel_voxels(cam, vol, 48, 40)
+    in_slab = slice(6, 18)  # z from 5.5 to 17.5: voxels 6..17
+    expected = data[in_slab][:, j, i].min(axis=0)
+    np.testing.assert_allclose(value, expected, atol=1e-3)
+    air = (data == -850.0)[in_slab][:, j, i].any(axis=0)  # rays through lung air (not only the vessel)
+    assert air.sum() > 100 and np.all(value[air] == -850.0)
+    assert np.all(value[body[0][j, i] & ~air] >= 40.0)
+
+
+SIZES = st.sampled_from([(5, 7, 9), (12, 10, 8), (17, 13, 7), (1, 9, 9)])
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 10_000), shape=SIZES, az=st.floats(-180, 180), el=st.floats(-89, 89),
+       persp=st.booleans(), blend=st.sampled_from(["mip", "minip"]), step=st.sampled_from([0.4, 1.0, 1.6]),
+       interpolation=st.sampled_from(["trilinear", "nearest"]),
+       spacing=st.sampled_from([(1, 1, 1), (1, 1, 3.0), (0.5, 2, 1)]), level=st.floats(-200, 600))
+def test_cell_skipping_gives_the_brute_force_projection_exactly(seed, shape, az, el, persp, blend, step,
+                                                               interpolation, spacing, level):
+    rng = np.random.default_rng(seed)
+    data = np.zeros(shape, np.float32)
+    zz, yy, xx = np.meshgrid(*[np.arange(s) for s in shape], indexing="ij")
+    for _ in range(4):  # blobs of random height on a noisy floor
+        c = [rng.uniform(0, s - 1) for s in shape]
+        d2 = (zz - c[0]) ** 2 + (yy - c[1]) ** 2 + (xx - c[2]) ** 2
+        data += rng.uniform(-400, 1000) * np.exp(-d2 / rng.uniform(1, 9))
+    data += rng.normal(0, 20, shape).astype(np.float32)
+    vol = Volume(data, spacing=spacing)
+    cam = orbit_camera(vol, azimuth=az, elevation=el, perspective=persp, zoom=1.2)
+    cls = _window_classification(level, 700.0)
+    fast = Scene(cls, cam, image_size=(23, 19), blend=blend, sampling=Sampling(step=step, interpolation=interpolation))
+    brute = fast.replace(sampling=Sampling(step=step, interpolation=interpolation, method="brute"))
+    r = Renderer(vol)
+    a, b = r.render(fast), r.render(brute)
+    np.testing.assert_array_equal(a.rgba, b.rgba)
+    np.testing.assert_array_equal(a.depth, b.depth)
+    assert a.stats.samples <= b.stats.samples
+
+
+def test_cell_skipping_is_exact_on_the_ct_and_draws_far_fewer_samples():
+    from volrend import data
+
+    vol = data.load_ct_head()
+    cls = _window_classification(900.0, 2200.0)
+    for blend in ("mip", "minip"):
+        scene = Scene(cls, orbit_camera(vol, azimuth=35, elevation=10), image_size=(96, 80), blend=blend)
+        r = Renderer(vol)
+        fast = r.render(scene)
+        brute = r.render(scene.replace(sampling=Sampling(method="brute")))
+        np.testing.assert_array_equal(fast.rgba, brute.rgba)
+        np.testing.assert_array_equal(fast.depth, brute.depth)
+        assert fast.stats.samples < 0.5 * brute.stats.samples and fast.stats.cells > 0
+
+
+@pytest.mark.parametrize("spacing", [(1.0, 1.0, 1.0), (0.8, 0.8, 2.5)])
+@pytest.mark.parametrize("az, el", [(0.0, 0.0), (37.0, 21.0), (-120.0, -40.0)])
+def test_slab_bounds_are_exact_in_millimetres(spacing, az, el):
+    # the data value is the world coordinate along the view direction (a linear ramp,
+    # which trilinear interpolation reproduces exactly): MIP picks the deepest sample in
+    # the slab, MinIP the nearest; both must lie within half a step inside the faces
+    shape = (24, 26, 28)
+    vol0 = Volume(np.zeros(shape, np.float32), spacing=spacing)
+    cam = orbit_camera(vol0, azimuth=az, elevation=el)
+    fwd, _, _ = cam.basis()
+    k, j, i = np.mgrid[0:shape[0], 0:shape[1], 0:shape[2]]
+    world = np.stack([i, j, k], axis=-1) @ vol0.index_to_world_matrix()[:3, :3].T + vol0.index_to_world_matrix()[:3, 3]
+    ramp = ((world - np.asarray(cam.position)) @ fwd).astype(np.float32)  # depth from the camera plane, mm
+    vol = Volume(ramp, spacing=spacing)
+    focal_depth = float((np.asarray(cam.focal_point) - np.asarray(cam.position)) @ fwd)
+    thickness = 9.0
+    step_world = min(spacing)
+    for blend, face in (("mip", focal_depth + thickness / 2), ("minip", focal_depth - thickness / 2)):
+        scene = Scene(_window_classification(focal_depth, 100.0), cam, image_size=(20, 20), blend=blend,
+                      slab=thickness)
+        value, depth, counts = _project(Renderer(vol), scene)
+        hit = counts[..., 1] > 0
+        # no counted sample outside the slab, anywhere
+        assert np.all(depth[hit] >= focal_depth - thickness / 2 - 1e-4)
+        assert np.all(depth[hit] <= focal_depth + thickness / 2 + 1e-4)
+        # the central rays cross the whole slab inside the volume, where the ramp is exact:
+        # the chosen sample's value is its depth, within a step of the slab's face
+        centre = (slice(9, 11), slice(9, 11))
+        assert hit[centre].all()
+        np.testing.assert_allclose(value[centre], depth[centre], atol=2e-3)
+        assert np.all(np.abs(depth[centre] - face) <= step_world + 1e-3)
+    # compositing in a slab: no sample outside it (the depth of the first sample with α > 0)
+    comp = Scene(_window_classification(focal_depth, 100.0), cam, image_size=(20, 20), slab=thickness)
+    img = Renderer(vol).render(comp)
+    seen = np.isfinite(img.depth)
+    assert seen.any() and np.all(img.depth[seen] >= focal_depth - thickness / 2 - 1e-3)
+
+
+def test_bad_blend_and_slab_are_refused_in_one_line():
+    vol = Volume(np.zeros((4, 4, 4), np.float32))
+    cls = _window_classification(0.0, 10.0)
+    with pytest.raises(SceneError, match="unknown blend mode 'max'.*valid: composite, mip, minip, average"):
+        Scene(cls, orbit_camera(vol), blend="max")
+    with pytest.raises(SceneError, match="slab must be a positive thickness"):
+        Scene(cls, orbit_camera(vol), blend="mip", slab=-2)
+    with pytest.raises(SceneError, match="needs sampling method 'pyramid'"):
+        Scene(cls, orbit_camera(vol), slab=5.0, sampling=Sampling(method="brute"))
