@@ -103,6 +103,32 @@ class FixedPointReference:
         self.prop.SetScalarOpacityUnitDistance(float(unit_distance))
         self.prop.ShadeOff()
 
+    def set_projection(self, blend, window):
+        """An intensity projection (``"mip"``, ``"minip"`` or ``"average"``) of the raw
+        scalars, mapped to gray through the (level, width) window: VTK's
+        maximum/minimum/average intensity blend modes with a gray ramp over the window
+        and full opacity, unshaded."""
+        import vtk
+
+        modes = {"mip": self.mapper.SetBlendModeToMaximumIntensity,
+                 "minip": self.mapper.SetBlendModeToMinimumIntensity,
+                 "average": self.mapper.SetBlendModeToAverageIntensity}
+        modes[blend]()
+        level, width = window
+        lo, hi = level - 0.5 * width, level + 0.5 * width
+        low, high = (float(v) for v in self.image.GetScalarRange())
+        ctf = vtk.vtkColorTransferFunction()
+        ctf.AddRGBPoint(min(low, lo), 0.0, 0.0, 0.0)
+        ctf.AddRGBPoint(lo, 0.0, 0.0, 0.0)
+        ctf.AddRGBPoint(hi, 1.0, 1.0, 1.0)
+        ctf.AddRGBPoint(max(high, hi), 1.0, 1.0, 1.0)
+        otf = vtk.vtkPiecewiseFunction()
+        otf.AddPoint(min(low, lo), 1.0)
+        otf.AddPoint(max(high, hi), 1.0)
+        self.prop.SetColor(ctf)
+        self.prop.SetScalarOpacity(otf)
+        self.prop.ShadeOff()
+
     def set_shading(self, shading):
         """Phong coefficients and the scene's lights as VTK camera or scene lights."""
         import vtk

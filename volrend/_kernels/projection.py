@@ -73,8 +73,17 @@ def _cell_exit_index(ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, cx, cy, cz,
     return kn
 
 
-@nb.njit(parallel=True, cache=True)
-def project_rays_kernel(values, ranges, shift, use_ranges, mode, nearest, cam, w2i, width, height, pixels,
+@nb.njit(cache=True, inline="always")
+def _skippable(ranges, cx, cy, cz, mode, best):
+    """True when no sample in the cell can change the projection (its maximum is at
+    most the ray's maximum; for MinIP its minimum at least the ray's minimum)."""
+    if mode == MAXIMUM:
+        return ranges[cz, cy, cx, 1] <= best
+    return ranges[cz, cy, cx, 0] >= best
+
+
+@nb.njit(parallel=True, cache=True, fastmath={"contract", "arcp", "nsz", "reassoc"})
+def project_rays_kernel(values, ranges, coarse, shift, use_ranges, mode, nearest, cam, w2i, width, height, pixels,
                         step, slab, floor, out_value, out_depth, out_counts, block, scatter):
     """Project the data value along the rays of ``pixels``.
 
@@ -86,8 +95,11 @@ def project_rays_kernel(values, ranges, shift, use_ranges, mode, nearest, cam, w
         Per cell of ``2**shift`` voxels (padded index coordinates: cell c spans
         [c 2**shift, (c + 1) 2**shift]) the minimum and maximum of every value a sample
         in it can interpolate.
+    coarse : (Dz, Dy, Dx, 2) float32
+        The same for cells of ``2**(shift + 2)`` voxels, tested first: a ray crosses
+        empty or dim regions a coarse cell at a time.
     shift : int
-        log2 of the cell size.
+        log2 of the (fine) cell size.
     use_ranges : bool
         Skip cells that cannot change the projection (MIP, MinIP); False draws every
         sample (brute force).
@@ -130,10 +142,9 @@ def project_rays_kernel(values, ranges, shift, use_ranges, mode, nearest, cam, w
     sy_ = np.uint64(values.shape[2])
     sz_ = np.uint64(values.shape[1] * values.shape[2])
     vf = values.reshape(-1)
-    rz = ranges.shape[0]
-    ry = ranges.shape[1]
-    rx = ranges.shape[2]
     size = 1 << shift
+    coarse_shift = shift + 2
+    coarse_size = 1 << coarse_shift
     inv_step = 1.0 / step
     npix = pixels.shape[0]
     nitems, taken = work_items(npix, block)
@@ -171,15 +182,19 @@ def project_rays_kernel(values, ranges, shift, use_ranges, mode, nearest, cam, w
                         iy = int(sy)
                         iz = int(sz)
                         if use_ranges:
-                            cx = min(ix >> shift, rx - 1)
-                            cy = min(iy >> shift, ry - 1)
-                            cz = min(iz >> shift, rz - 1)
+                            cx = ix >> coarse_shift
+                            cy = iy >> coarse_shift
+                            cz = iz >> coarse_shift
                             cells += 1
-                            if mode == MAXIMUM:
-                                skip = ranges[cz, cy, cx, 1] <= best
-                            else:
-                                skip = ranges[cz, cy, cx, 0] >= best
-                            if skip:  # no sample in this cell can change the projection
+                            if _skippable(coarse, cx, cy, cz, mode, best):  # no sample in it can change the projection
+                                k = _cell_exit_index(ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, cx, cy, cz,
+                                                     coarse_size, inv_step, k)
+                                continue
+                            cx = ix >> shift
+                            cy = iy >> shift
+                            cz = iz >> shift
+                            cells += 1
+                            if _skippable(ranges, cx, cy, cz, mode, best):
                                 k = _cell_exit_index(ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, cx, cy, cz,
                                                      size, inv_step, k)
                                 continue
@@ -217,6 +232,28 @@ def project_rays_kernel(values, ranges, shift, use_ranges, mode, nearest, cam, w
 
 
 @nb.njit(parallel=True, cache=True)
+def coarsen_ranges_kernel(fine, out):
+    """Ranges of cells twice as large: (min, max) over each 2x2x2 block of ``fine``
+    (cells past the end count as absent).  A coarse cell covers its children and their
+    one-voxel overlap, so the result bounds every sample in it."""
+    fz, fy, fx = fine.shape[0], fine.shape[1], fine.shape[2]
+    for cz in nb.prange(out.shape[0]):
+        for cy in range(out.shape[1]):
+            for cx in range(out.shape[2]):
+                lo = np.inf
+                hi = -np.inf
+                for z in range(2 * cz, min(fz, 2 * cz + 2)):
+                    for y in range(2 * cy, min(fy, 2 * cy + 2)):
+                        for x in range(2 * cx, min(fx, 2 * cx + 2)):
+                            if fine[z, y, x, 0] < lo:
+                                lo = fine[z, y, x, 0]
+                            if fine[z, y, x, 1] > hi:
+                                hi = fine[z, y, x, 1]
+                out[cz, cy, cx, 0] = lo
+                out[cz, cy, cx, 1] = hi
+
+
+@nb.njit(parallel=True, cache=True)
 def value_ranges_kernel(values, shift, out):
     """Per cell of ``2**shift`` voxels, the minimum and maximum over the padded voxels a
     sample in the cell interpolates from.
@@ -245,13 +282,15 @@ def value_ranges_kernel(values, shift, out):
                 out[cz, cy, cx, 1] = hi
 
 
-def project_rays(values, ranges, shift, use_ranges, mode, nearest, cam, w2i, width, height, pixels, step, slab,
-                 floor, out_value, out_depth, out_counts, block, scatter):
+def project_rays(values, ranges, coarse, shift, use_ranges, mode, nearest, cam, w2i, width, height, pixels, step,
+                 slab, floor, out_value, out_depth, out_counts, block, scatter):
     """Validate the inputs of :func:`project_rays_kernel` and run it (same parameters)."""
     _check(values, "values", np.float32, 3)
-    _check(ranges, "ranges", np.float32, 4)
-    if ranges.shape[3] != 2:
-        raise ValueError(f"ranges must be (Cz, Cy, Cx, 2), got {ranges.shape}")
+    for name, r, s in (("ranges", ranges, shift), ("coarse", coarse, shift + 2)):
+        _check(r, name, np.float32, 4)
+        cells = tuple(-(-n // (1 << s)) for n in values.shape) + (2,)
+        if r.shape != cells:
+            raise ValueError(f"{name} must be {cells} for cells of {1 << s} voxels, got {r.shape}")
     _check(pixels, "pixels", np.int64, 1)
     n = width * height if scatter else pixels.shape[0]
     _check(out_value, "out_value", np.float32, 1, (n,))
@@ -261,21 +300,27 @@ def project_rays(values, ranges, shift, use_ranges, mode, nearest, cam, w2i, wid
         raise ValueError(f"mode must be MAXIMUM, MINIMUM or AVERAGE, got {mode!r}")
     if not step > 0:
         raise ValueError(f"step must be positive, got {step!r}")
-    project_rays_kernel(values, ranges, int(shift), bool(use_ranges and mode != AVERAGE), int(mode), bool(nearest),
+    project_rays_kernel(values, ranges, coarse, int(shift), bool(use_ranges and mode != AVERAGE), int(mode),
+                        bool(nearest),
                         np.ascontiguousarray(cam, dtype=np.float64), np.ascontiguousarray(w2i, dtype=np.float64),
                         int(width), int(height), pixels, float(step), np.asarray(slab, dtype=np.float64),
                         float(floor), out_value, out_depth, out_counts, int(block), bool(scatter))
 
 
 def value_ranges(values, shift):
-    """Per-cell (min, max) of a padded value volume: (Cz, Cy, Cx, 2) float32 (see
+    """Per-cell (min, max) of a padded value volume for cells of ``2**shift`` and
+    ``2**(shift + 2)`` voxels: two (C., C., C., 2) float32 arrays (see
     :func:`value_ranges_kernel`)."""
     _check(values, "values", np.float32, 3)
     size = 1 << int(shift)
-    shape = tuple(-(-s // size) for s in values.shape) + (2,)
-    out = np.empty(shape, dtype=np.float32)
-    value_ranges_kernel(values, int(shift), out)
-    return out
+    fine = np.empty(tuple(-(-s // size) for s in values.shape) + (2,), dtype=np.float32)
+    value_ranges_kernel(values, int(shift), fine)
+    half = np.empty(tuple(-(-s // 2) for s in fine.shape[:3]) + (2,), dtype=np.float32)
+    coarsen_ranges_kernel(fine, half)
+    coarse = np.empty(tuple(-(-s // 2) for s in half.shape[:3]) + (2,), dtype=np.float32)
+    coarsen_ranges_kernel(half, coarse)
+    expected = tuple(-(-s // (4 * size)) for s in values.shape)
+    return fine, np.ascontiguousarray(coarse[:expected[0], :expected[1], :expected[2]])
 
 
 def _check(arr, name, dtype, ndim, shape=None):

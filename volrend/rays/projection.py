@@ -23,8 +23,8 @@ class ProjectionInputs:
     Attributes
     ----------
     values : (nz + 2, ny + 2, nx + 2) float32
-    ranges : (Cz, Cy, Cx, 2) float32
-        Per-cell value ranges (cells of ``2**shift`` voxels).
+    ranges, coarse : (C., C., C., 2) float32
+        Per-cell value ranges (cells of ``2**shift`` and ``2**(shift + 2)`` voxels).
     shift : int
     mode : int
         MAXIMUM, MINIMUM or AVERAGE.
@@ -47,6 +47,7 @@ class ProjectionInputs:
 
     values: np.ndarray
     ranges: np.ndarray
+    coarse: np.ndarray
     shift: int
     mode: int
     skip: bool
@@ -87,7 +88,7 @@ class ProjectionFamily(RayFamily):
         slab = plan["slab"].as_array() if plan["slab"] is not None else np.array([-np.inf, np.inf])
         ranges = plan["value_ranges"]
         return ProjectionInputs(
-            values=plan["values"], ranges=ranges.ranges, shift=ranges.shift, mode=mode,
+            values=plan["values"], ranges=ranges.ranges, coarse=ranges.coarse, shift=ranges.shift, mode=mode,
             skip=scene.sampling.method == "pyramid", nearest=scene.sampling.interpolation == "nearest",
             camera=scene.camera.ray_parameters(w, h),
             world_to_index=np.ascontiguousarray(volume.world_to_index_matrix()[:3], dtype=np.float64),
@@ -96,7 +97,7 @@ class ProjectionFamily(RayFamily):
 
     def project(self, inputs: ProjectionInputs, pixels, value, depth, counts, scatter) -> None:
         """The projected values themselves (data units; see :func:`project_rays`)."""
-        project_rays(inputs.values, inputs.ranges, inputs.shift, inputs.skip, inputs.mode, inputs.nearest,
+        project_rays(inputs.values, inputs.ranges, inputs.coarse, inputs.shift, inputs.skip, inputs.mode, inputs.nearest,
                      inputs.camera, inputs.world_to_index, inputs.width, inputs.height, pixels, inputs.step_world,
                      inputs.slab, inputs.floor, value, depth, counts, work_block(pixels.shape[0]), scatter)
 

@@ -29,14 +29,17 @@ def _values(context):
 @dataclass(frozen=True, eq=False)
 class ValueRanges:
     """Per cell of ``2**shift`` voxels (padded index coordinates) the minimum and maximum
-    value a sample in it can interpolate: ``ranges`` (Cz, Cy, Cx, 2) float32."""
+    value a sample in it can interpolate: ``ranges`` (Cz, Cy, Cx, 2) float32, and
+    ``coarse`` the same for cells four times as wide."""
 
     ranges: np.ndarray
+    coarse: np.ndarray
     shift: int
 
 
 def _value_ranges(context):
-    return ValueRanges(value_ranges(context["values"], RANGE_SHIFT), RANGE_SHIFT)
+    fine, coarse = value_ranges(context["values"], RANGE_SHIFT)
+    return ValueRanges(fine, coarse, RANGE_SHIFT)
 
 
 STAGES = (
