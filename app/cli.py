@@ -71,6 +71,16 @@ def _positive(name, kind=float):
     return parse
 
 
+def _nonnegative_int(text: str):
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--frame must be a whole number, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"--frame must be 0 or more, got {text!r}")
+    return v
+
+
 def _adaptive_step(text: str):
     from volrend.adaptive import RefinementStep
 
@@ -94,6 +104,8 @@ def _add_input_options(p, optional=False):
     p.add_argument("--dims", help="raw input: dimensions X,Y,Z")
     p.add_argument("--dtype", help="raw input: numpy dtype (e.g. int16, <u2, float32)")
     p.add_argument("--spacing", help="raw input: voxel spacing X,Y,Z")
+    p.add_argument("--frame", type=_nonnegative_int, default=None, metavar="N",
+                   help="4-D input (echoes, b-values, time points, phases): which frame, from 0 (default 0)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -106,7 +118,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="render a scene file (TOML or JSON: volume, preset, camera, lights, meshes, ROI; thesis ch. 5) "
                         "instead of INPUT; --stats-json applies"),
     r.add_argument("-o", "--output", required=True, help="output image (.png, ...); with --frames also .gif or .mp4")
-    r.add_argument("--preset", default="ct-skin-bone", help="classification and shading preset (default ct-skin-bone)")
+    r.add_argument("--preset", default=None,
+                   help="classification and shading preset (default: the one for the volume's modality: "
+                        "ct-skin-bone for CT, mr-head for MR, em-contours for density maps)")
+    r.add_argument("--preset-file", metavar="FILE",
+                   help="a transfer function of one's own: volrend preset TOML/JSON, ParaView color-map JSON "
+                        "or 3D Slicer .vp (instead of --preset)")
+    r.add_argument("--frames-over", choices=("angle", "time"), default="angle",
+                   help="what a multi-frame output steps through: the turntable angle (default) or the frames "
+                        "of a 4-D input (time points, echoes, b-values, phases) at a fixed view")
     r.add_argument("--level", type=float, help="window level (data units, e.g. HU): moves the tissue ramps")
     r.add_argument("--width", type=_positive("--width"), help="window width (data units): widens the ramps")
     r.add_argument("--azimuth", type=float, default=0.0, help="degrees about the up axis")
@@ -210,7 +230,8 @@ def load_input(args):
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        loaded = load_volume(args.input, reader=args.reader, **_input_options(args))
+        loaded = load_volume(args.input, reader=args.reader, frame=getattr(args, "frame", None),
+                             **_input_options(args))
     for w in caught:
         print(f"volrend: warning: {w.message}", file=sys.stderr)
     return loaded
@@ -233,14 +254,19 @@ def cmd_render(args) -> int:
         raise CLIError(f"--epsilon must be in [0, 1), got {args.epsilon}")
     out = Path(args.output)
     animated = out.suffix.lower() in (".gif", ".mp4")
-    if animated and args.frames < 2:
+    if animated and args.frames < 2 and args.frames_over != "time":
         raise CLIError(f"{out}: .gif/.mp4 output needs --frames N with N >= 2")
     if not out.suffix:
         raise CLIError(f"{out}: the output needs a file extension (.png, .gif, .mp4 ...)")
     if not out.parent.exists() and str(out.parent):
         raise CLIError(f"output folder {out.parent} does not exist")
-    preset = get_preset(args.preset)
+    if args.preset is not None and args.preset_file is not None:
+        raise CLIError("give either --preset NAME or --preset-file FILE, not both")
+    if args.frames_over == "time":
+        return render_time_cli(args, out, animated)
+    preset = resolve_cli_preset(args)
     volume, _ = load_input(args)
+    preset = preset or resolve_cli_preset(args, volume)
     level, width = args.level, args.width
     classification = preset.classification_for(level, width)
     renderer = Renderer(volume)
@@ -290,6 +316,80 @@ def cmd_render(args) -> int:
                         "samples_nonzero": int(sum(s["samples_nonzero"] for s in stats)),
                         "cells": int(sum(s["cells"] for s in stats))},
         })
+    if not args.quiet:
+        print(f"wrote {written[0]}" + (f" (+{len(written) - 1} more)" if len(written) > 1 else ""), file=sys.stderr)
+    return 0
+
+
+def resolve_cli_preset(args, volume=None):
+    """The preset ``--preset``/``--preset-file`` name; without either, the volume's modality default.
+
+    Before the volume is read (``volume`` None) only a named preset or file resolves
+    (so a typo fails before a long read); otherwise None.  For a volume whose modality
+    no preset states, the viewer's histogram preset.
+    """
+    from volrend.registry import resolve_preset
+
+    if args.preset is not None or args.preset_file is not None:
+        return resolve_preset(args.preset, args.preset_file)
+    if volume is None:
+        return None
+    preset = resolve_preset(modality=volume.modality)
+    if preset is None:
+        from volrend_app.controller import histogram_preset
+
+        preset = histogram_preset(volume)
+    return preset
+
+
+def render_time_cli(args, out, animated) -> int:
+    """``render --frames-over time``: one image per frame of a 4-D input, at one view."""
+    import warnings
+
+    from volrend.camera import orbit_camera
+    from volrend.output import frame_paths, write_animation, write_image, write_json
+    from volrend.registry import load_series
+    from volrend.render import Renderer
+    from volrend.scene import Sampling, Scene
+
+    if args.frames != 1:
+        raise CLIError("--frames-over time renders every frame of the input; leave out --frames")
+    if args.frame is not None:
+        raise CLIError("--frames-over time renders every frame; --frame N picks one (give one of them)")
+    if args.progressive or args.adaptive or args.ray_mask:
+        raise CLIError("--frames-over time renders full frames (no --progressive, --adaptive or --ray-mask)")
+    preset = resolve_cli_preset(args)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        series, _ = load_series(args.input, reader=args.reader, **_input_options(args))
+    for w in caught:
+        print(f"volrend: warning: {w.message}", file=sys.stderr)
+    if len(series) < 2:
+        raise CLIError(f"{args.input}: --frames-over time needs a 4-D input; this one has one frame")
+    preset = preset or resolve_cli_preset(args, series.geometry)
+    classification = preset.classification_for(args.level, args.width)
+    sampling = Sampling(step=args.step, epsilon=args.epsilon, method=args.method, interpolation=args.interpolation,
+                        precision=args.precision, supersample_z=args.supersample_z, opacity_blur=args.opacity_blur)
+    camera = orbit_camera(series.geometry, azimuth=args.azimuth, elevation=args.elevation, zoom=args.zoom,
+                          perspective=args.perspective, view_angle=args.view_angle)
+    scene = Scene(classification, camera, shading=preset.shading, image_size=args.size, sampling=sampling,
+                  background=args.background)
+    frames, stats = [], []
+    for k in range(len(series)):
+        t = time.perf_counter()
+        img = Renderer(series.frame(k)).render(scene)
+        stats.append({"frame": k, "label": series.labels[k], "ms": 1e3 * (time.perf_counter() - t),
+                      "rays": img.stats["rays"], "samples": img.stats["samples"]})
+        frames.append(img.to_uint8())
+    if animated:
+        write_animation(out, frames, fps=args.fps)
+        written = [out]
+    else:
+        written = [write_image(p, f) for p, f in zip(frame_paths(out, len(frames)), frames)]
+    if args.stats_json:
+        write_json(args.stats_json, {"input": str(args.input), "preset": preset.name, "size": list(args.size),
+                                     "frames_over": "time", "axis": series.axis, "unit": series.unit,
+                                     "window": list(classification.window), "frames": stats})
     if not args.quiet:
         print(f"wrote {written[0]}" + (f" (+{len(written) - 1} more)" if len(written) > 1 else ""), file=sys.stderr)
     return 0

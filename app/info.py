@@ -84,15 +84,63 @@ def format_text(record: dict) -> str:
         f"units:       {record['units'] or '-'}",
         "window:      " + (f"level {window[0]:.6g}, width {window[1]:.6g}" if window else "-"),
     ]
+    frames = record.get("frames")
+    if frames and frames["count"] > 1:
+        unit = f" {frames['unit']}" if frames["unit"] else ""
+        labels = ", ".join(f"{f['index']}: {f['label']:g}{unit}" if isinstance(f["label"], (int, float))
+                           else f"{f['index']}: {f['label']}" for f in frames["list"])
+        lines.append(f"frames:      {frames['count']} along {frames['axis']} ({labels}); showing {frames['shown']}")
+    presets = record.get("presets")
+    if presets:
+        lines.append(f"presets:     default {presets['default'] or '- (histogram)'}; fitting: "
+                     f"{', '.join(presets['fitting']) or '-'}")
     return "\n".join(lines)
+
+
+def describe_series(series, frame: int = 0) -> dict:
+    """The ``frames`` record of a 4-D input (``--json``), also for a one-frame input.
+
+    Returns
+    -------
+    dict
+        ``count``; ``axis`` (``"b-value"``, ``"echo time"``, ``"time"`` ...); ``unit`` of the
+        labels; ``shown`` (the frame the rest of the record describes); ``list`` of
+        ``{index, label, range, ...}`` per frame.
+    """
+    return {"count": len(series), "axis": series.axis, "unit": series.unit, "shown": int(frame),
+            "list": series.describe()}
+
+
+def describe_presets(volume) -> dict:
+    """``{"default": name or None, "fitting": [names]}``: the presets for the volume's modality."""
+    from volrend.registry import default_preset_for, presets_for_modality
+
+    default = default_preset_for(volume.modality)
+    return {"default": default.name if default else None, "fitting": presets_for_modality(volume.modality)}
 
 
 def run(args) -> int:
     """Run ``volrend info``; returns the exit status (errors propagate to ``main``)."""
-    from volrend_app.cli import load_input
+    import sys
+    import warnings
 
-    volume, spec = load_input(args)
+    from volrend.errors import ReaderError, VolumeError
+    from volrend.registry import load_series
+    from volrend_app.cli import _input_options
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        series, spec = load_series(args.input, reader=args.reader, **_input_options(args))
+    for w in caught:
+        print(f"volrend: warning: {w.message}", file=sys.stderr)
+    frame = args.frame or 0
+    try:
+        volume = series.frame(frame)
+    except VolumeError as exc:
+        raise ReaderError(f"{args.input}: {exc}") from None
     record = describe(volume, spec)
+    record["frames"] = describe_series(series, frame)
+    record["presets"] = describe_presets(volume)
     if args.json:
         print(json.dumps(record, indent=2, ensure_ascii=False))
     else:

@@ -1,6 +1,8 @@
 """Built-in presets, registered through the ``volrend.presets`` entry-point group.
 
-Tissue values are in the data's units (HU for CT).  Each classification carries the
+Tissue values are in the data's units (HU for CT).  Each preset states its modality;
+the one marked ``default`` is what ``volrend render`` and the viewer pick for a volume
+of that modality when no preset is named.  Each classification carries the
 window it was authored for, so ``--level`` and ``--width`` move and widen its ramps.
 """
 
@@ -25,6 +27,7 @@ CT_BONE = Preset(
 
 CT_SKIN_BONE = Preset(
     name="ct-skin-bone",
+    default=True,
     description="CT semi-transparent skin over bone (thesis figure 2.9)",
     modality="CT",
     classification=RegionBoundaries(
@@ -45,6 +48,7 @@ BRAIN = (0.92, 0.86, 0.80)
 
 MR_HEAD = Preset(
     name="mr-head",
+    default=True,
     description="MR head: faint scalp over brighter tissue (region boundaries, eq. 2.4), for 8-bit magnitude data",
     modality="MR",
     classification=RegionBoundaries(
@@ -63,6 +67,7 @@ MR_HEAD = Preset(
 # 2.5, 3.75, 5.5 and 7.5 sigma.  --level moves them all, --width spreads them.
 EM_CONTOURS = Preset(
     name="em-contours",
+    default=True,
     description="electron density: four nested isovalue contours, faint blue outside to opaque red inside (fig. 2.8)",
     modality="EM",
     classification=IsovalueContours(

@@ -89,6 +89,8 @@ def opacity_function(classification, gradient_scale_auto):
 
     ``gradient_scale_auto`` replaces a ``RegionBoundaries.gradient_scale`` of None.
     """
+    if hasattr(classification, "opacity_function"):  # TransferFunction
+        return classification.opacity_function(gradient_scale_auto)
     if isinstance(classification, RegionBoundaries):
         values = [t.value for t in classification.tissues]
         opac = [t.opacity for t in classification.tissues]
@@ -106,6 +108,8 @@ def opacity_function(classification, gradient_scale_auto):
 
 def opacity_key(classification):
     """The parameters opacity depends on (colors excluded), hashable."""
+    if hasattr(classification, "opacity_parameters"):  # TransferFunction
+        return classification.opacity_parameters
     if isinstance(classification, RegionBoundaries):
         return ("rb", tuple((t.value, t.opacity) for t in classification.tissues), classification.gradient_scale)
     return ("iso", tuple((s.value, s.opacity, s.thickness) for s in classification.surfaces))
@@ -113,6 +117,8 @@ def opacity_key(classification):
 
 def color_key(classification):
     """The parameters the base color depends on, hashable."""
+    if hasattr(classification, "color_parameters"):  # TransferFunction
+        return classification.color_parameters
     if isinstance(classification, RegionBoundaries):
         return tuple((t.value, t.color) for t in classification.tissues)
     return tuple((s.value, s.color) for s in classification.surfaces)
@@ -159,6 +165,9 @@ def build_color_lut(classification, value_range, bins=4096, gray=False):
         v1 = v0 + 1.0
         nv = 2
     fv = np.linspace(v0, v1, nv)
+    if hasattr(classification, "base_colors"):  # TransferFunction
+        lut = classification.base_colors(fv)[:, :1] if gray else classification.base_colors(fv)
+        return np.ascontiguousarray(lut, dtype=np.float32), v0, (nv - 1) / (v1 - v0)
     items = classification.tissues if isinstance(classification, RegionBoundaries) else \
         sorted(classification.surfaces, key=lambda s: s.value)
     values = np.array([t.value for t in items])
@@ -171,8 +180,12 @@ def build_color_lut(classification, value_range, bins=4096, gray=False):
 
 def is_gray(classification, shading) -> bool:
     """True when every color in play is a gray level (the 1-channel fast path)."""
-    items = classification.tissues if isinstance(classification, RegionBoundaries) else classification.surfaces
-    colors = [t.color for t in items] + [shading.ambient_color] + [l.color for l in shading.lights]
+    if hasattr(classification, "color_points"):  # TransferFunction
+        colors = list(classification.colors)
+    else:
+        items = classification.tissues if isinstance(classification, RegionBoundaries) else classification.surfaces
+        colors = [t.color for t in items]
+    colors = colors + [shading.ambient_color] + [l.color for l in shading.lights]
     return all(c[0] == c[1] == c[2] for c in colors)
 
 

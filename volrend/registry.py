@@ -73,7 +73,11 @@ class Preset:
     shading : Shading
     description : str
     modality : str
-        The modality it is meant for (``CT``, ``MR``, ``EM``), informational.
+        The modality it is meant for: ``CT``, ``MR``, ``EM`` (electron density; ``density``
+        is accepted for it), or ``""`` for any.  ``volrend render`` without ``--preset``
+        and the viewer's ``n`` key only offer presets whose modality fits the volume.
+    default : bool
+        The preset to use for its modality when none is named (one per modality).
     """
 
     name: str
@@ -81,10 +85,24 @@ class Preset:
     shading: Shading = field(default_factory=Shading)
     description: str = ""
     modality: str = ""
+    default: bool = False
 
     def __post_init__(self):
-        if not isinstance(self.classification, (RegionBoundaries, IsovalueContours)):
-            raise PresetError(f"preset {self.name!r}: classification must be RegionBoundaries or IsovalueContours")
+        from .transfer_function import TransferFunction
+
+        if not isinstance(self.classification, (RegionBoundaries, IsovalueContours, TransferFunction)):
+            raise PresetError(f"preset {self.name!r}: classification must be RegionBoundaries, IsovalueContours "
+                              "or TransferFunction")
+        modality = normalize_modality(self.modality)
+        if modality not in PRESET_MODALITIES:
+            raise PresetError(f"preset {self.name!r}: modality {self.modality!r} is not one of "
+                              f"{', '.join(m or '(empty: any)' for m in PRESET_MODALITIES)}")
+        object.__setattr__(self, "modality", modality)
+
+    def fits(self, modality: str) -> bool:
+        """True when this preset suits a volume of ``modality`` (an empty modality on either side fits all)."""
+        m = normalize_modality(modality)
+        return not self.modality or not m or self.modality == m
 
     def classification_for(self, level: float | None = None, width: float | None = None):
         """The classification, moved to ``(level, width)`` where either is given."""
@@ -92,6 +110,64 @@ class Preset:
         if level is None and width is None:
             return self.classification
         return self.classification.with_window(l0 if level is None else level, w0 if width is None else width)
+
+
+PRESET_MODALITIES = ("CT", "MR", "EM", "")
+_MODALITY_ALIASES = {"DENSITY": "EM", "XRAY-DENSITY": "EM", "ED": "EM", "MRI": "MR"}
+
+
+def normalize_modality(modality: str) -> str:
+    """Upper case, with aliases (``density`` → ``EM``, ``MRI`` → ``MR``) resolved."""
+    m = str(modality or "").strip().upper()
+    return _MODALITY_ALIASES.get(m, m)
+
+
+def presets_for_modality(modality: str) -> list:
+    """Names of the registered presets that fit ``modality``, sorted (all for an empty modality)."""
+    return sorted(name for name, p in available_presets().items() if p.fits(modality))
+
+
+def default_preset_for(modality: str):
+    """The preset to use for a volume of ``modality`` when none is named, or None.
+
+    The preset of that modality marked ``default``, else the first (by name) of that
+    modality; None when no preset states the modality (e.g. a volume without one).
+    """
+    m = normalize_modality(modality)
+    if not m:
+        return None
+    same = [p for _, p in sorted(available_presets().items()) if p.modality == m]
+    marked = [p for p in same if p.default]
+    return (marked or same or [None])[0]
+
+
+def resolve_preset(name: str | None = None, file=None, modality: str = ""):
+    """A preset by name, from a preset file, or the default for ``modality``.
+
+    Parameters
+    ----------
+    name : str, optional
+        A registered preset's name.
+    file : str or Path, optional
+        A preset file (TOML/JSON, ParaView JSON, 3D Slicer ``.vp``); exclusive with ``name``.
+    modality : str
+        Used when neither is given (:func:`default_preset_for`), and recorded for
+        formats that state none.
+
+    Returns
+    -------
+    Preset or None
+        None when nothing was named and no preset fits the modality.
+    """
+    if name is not None and file is not None:
+        raise PresetError("give either a preset name or a preset file, not both")
+    if file is not None:
+        from .transfer_function import load_preset_file
+
+        return load_preset_file(file, modality="")
+    if name is not None:
+        return get_preset(name)
+    return default_preset_for(modality)
 
 
 def _load_group(group: str, kind: type) -> dict:
@@ -147,7 +223,7 @@ def find_reader(path, reader: str | None = None) -> ReaderSpec:
     raise ReaderError(f"{path}: no reader recognises this file; known patterns: {', '.join(patterns)}")
 
 
-def load_volume(path, reader: str | None = None, **options):
+def load_volume(path, reader: str | None = None, frame: int | None = None, **options):
     """Read a volume with the matching reader plugin.
 
     Parameters
@@ -156,6 +232,9 @@ def load_volume(path, reader: str | None = None, **options):
         File or folder.
     reader : str, optional
         Force a reader by name.
+    frame : int, optional
+        Which frame of a 4-D series (0-based) to return.  Without it a series of several
+        frames gives frame 0 with a :class:`SeriesWarning`; a plain volume is frame 0.
     **options
         Reader options (``series``, ``strict``, ``dims``, ``dtype``, ``spacing`` ...); an
         option the chosen reader does not take is an error.
@@ -163,7 +242,50 @@ def load_volume(path, reader: str | None = None, **options):
     Returns
     -------
     (Volume, ReaderSpec)
+
+    Raises
+    ------
+    ReaderError
+        Missing or unreadable input, unknown options, a frame out of range (naming the file).
     """
+    import warnings
+
+    from .errors import VolumeError
+
+    series, spec = load_series(path, reader, **options)
+    if frame is None and len(series) > 1:
+        warnings.warn(f"{path}: holds {len(series)} frames along {series.axis}; showing frame 0 "
+                      f"({series.label_text(0)}); choose one with --frame N (option frame)", SeriesWarning, stacklevel=2)
+    try:
+        return series.frame(0 if frame is None else frame), spec
+    except VolumeError as exc:
+        raise ReaderError(f"{path}: {exc}; choose --frame 0..{len(series) - 1}") from None
+
+
+class SeriesWarning(UserWarning):
+    """An input held several frames and one was picked for the caller."""
+
+
+def load_series(path, reader: str | None = None, **options):
+    """Read a file or folder as a series of frames (a plain volume is a one-frame series).
+
+    Parameters
+    ----------
+    path, reader, **options
+        As :func:`load_volume`.
+
+    Returns
+    -------
+    (VolumeSeries, ReaderSpec)
+    """
+    from .series import as_series
+
+    loaded, spec = _load_raw(path, reader, **options)
+    return as_series(loaded, name=Path(path).name), spec
+
+
+def _load_raw(path, reader: str | None = None, **options):
+    """The reader's own result (Volume or VolumeSeries) and its spec."""
     path = Path(path)
     if not path.exists():
         raise ReaderError(f"{path}: no such file or folder")

@@ -699,7 +699,7 @@ class Scene:
 
     Parameters
     ----------
-    classification : RegionBoundaries or IsovalueContours
+    classification : RegionBoundaries, IsovalueContours or TransferFunction
     camera : Camera
     shading : Shading
     image_size : (width, height)
@@ -738,8 +738,11 @@ class Scene:
         object.__setattr__(self, "polygons", polys)
         if not isinstance(self.polygon_rendering, PolygonRendering):
             raise SceneError(f"polygon_rendering must be a PolygonRendering, got {type(self.polygon_rendering).__name__}")
-        if not isinstance(self.classification, (RegionBoundaries, IsovalueContours)):
-            raise SceneError(f"classification must be RegionBoundaries or IsovalueContours, got {type(self.classification).__name__}")
+        from .transfer_function import TransferFunction
+
+        if not isinstance(self.classification, (RegionBoundaries, IsovalueContours, TransferFunction)):
+            raise SceneError("classification must be RegionBoundaries, IsovalueContours or TransferFunction, got "
+                             f"{type(self.classification).__name__}")
         if not isinstance(self.camera, Camera):
             raise SceneError(f"camera must be a Camera, got {type(self.camera).__name__}")
         try:

@@ -196,7 +196,7 @@ def load_scene_file(path, size=None) -> SceneFile:
         raise SceneError(f"{path}: needs volume = PATH (relative to the scene file)")
     vpath = path.parent / doc["volume"]
     volume, _ = load_volume(vpath)
-    preset = get_preset(doc.get("preset", "ct-skin-bone"))
+    preset = _scene_preset(doc.get("preset"), path, volume)
     classification = preset.classification_for(doc.get("level"), doc.get("width"))
     offset = volume.center if doc.get("relative_to_center", False) else np.zeros(3)
 
@@ -250,3 +250,24 @@ def load_scene_file(path, size=None) -> SceneFile:
                   background=doc.get("background", (0.0, 0.0, 0.0)), roi=roi, polygons=meshes,
                   polygon_rendering=prend)
     return SceneFile(path, volume, scene, preset)
+
+
+PRESET_FILE_SUFFIXES = (".toml", ".json", ".vp")
+
+
+def _scene_preset(value, path: Path, volume):
+    """The scene file's ``preset``: a registered name, or a preset file relative to the scene file.
+
+    Without the key, the default preset for the volume's modality (``ct-skin-bone`` when
+    the volume states none).
+    """
+    from .registry import default_preset_for, get_preset
+    from .transfer_function import load_preset_file
+
+    if value is None:
+        return default_preset_for(volume.modality) or get_preset("ct-skin-bone")
+    if not isinstance(value, str):
+        raise SceneError(f"{path}: preset must be a preset name or a preset file path, got {value!r}")
+    if value.lower().endswith(PRESET_FILE_SUFFIXES):
+        return load_preset_file(path.parent / value)
+    return get_preset(value)
