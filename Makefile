@@ -4,7 +4,7 @@
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
-DEBS   := libegl1 libegl-mesa0 libgl1-mesa-dri libgomp1 xvfb xauth
+DEBS   := libegl1 libegl-mesa0 libgl1-mesa-dri libgomp1 xvfb xauth dcm2niix
 STAMP  := $(VENV)/.installed-stamp
 
 .PHONY: setup sysdeps render test bench clean

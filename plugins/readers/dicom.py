@@ -298,8 +298,10 @@ def _read_instances(files: list, where: str) -> list:
 def series_summary(instances) -> list:
     """``[(uid, description, number of slices), ...]`` in first-seen order."""
     out = {}
+    from .dicom_series import mosaic_slice_count
+
     for inst in instances:
-        n = int(_first_number(inst.ds.get("NumberOfFrames")) or 1)
+        n = mosaic_slice_count(inst.ds) or int(_first_number(inst.ds.get("NumberOfFrames")) or 1)
         uid, desc, count = out.get(inst.series_uid, (inst.series_uid, inst.description, 0))
         out[inst.series_uid] = (uid, desc or inst.description, count + n)
     return list(out.values())
@@ -540,7 +542,10 @@ def load_dicom(path, series: str | None = None, strict: bool = False) -> Volume:
 
     Returns
     -------
-    Volume
+    Volume or VolumeSeries
+        A series (``volrend.series.VolumeSeries``) when the input holds several frames
+        per slice position (echoes, b-values, time points, phases) or several Siemens
+        mosaics (see ``dicom_series``); otherwise a Volume:
         ``data`` shape (slices, rows, columns) in the stored units after Rescale
         Slope/Intercept (HU for CT); spacing (column spacing, row spacing, slice
         spacing) in mm; origin the position of the first slice's first pixel (LPS,
@@ -556,11 +561,22 @@ def load_dicom(path, series: str | None = None, strict: bool = False) -> Volume:
     files, where = _collect(path)
     instances = _read_instances(files, where)
     chosen = _choose_series(instances, series, where)
-    modality = chosen[0].modality
     frames = []
     for inst in chosen:
         inst.frames = _frames_of(inst)
         frames.extend(inst.frames)
+    name = Path(path).name if not isinstance(path, (list, tuple)) else chosen[0].path.parent.name
+    from .dicom_series import load_multi  # Siemens mosaics and 4-D series (several frames per position)
+
+    multi = load_multi(chosen, frames, where, bool(strict), name)
+    if multi is not None:
+        return multi
+    return _assemble_volume(chosen, frames, where, bool(strict), name)
+
+
+def _assemble_volume(chosen: list, frames: list, where: str, strict: bool, name: str) -> Volume:
+    """One Volume from the frames of ``chosen`` instances: place, check, decode, stack."""
+    modality = chosen[0].modality
     geom = _geometry(frames, where, bool(strict))
     _check_decoders(chosen)
     # Decode every file before assembling anything.
@@ -595,7 +611,6 @@ def load_dicom(path, series: str | None = None, strict: bool = False) -> Volume:
         t = ((geom.grid_d - geom.d[idx]) / (geom.d[idx + 1] - geom.d[idx]))[:, None, None]
         stack = stack[idx] * (1 - t) + stack[idx + 1] * t
     first_ds = geom.order[0].instance.ds
-    name = Path(path).name if not isinstance(path, (list, tuple)) else geom.order[0].instance.path.parent.name
     try:
         return Volume(stack, spacing=geom.spacing, origin=tuple(geom.origin), direction=geom.direction,
                       units=_units(first_ds, modality), modality=modality,
