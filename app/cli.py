@@ -104,6 +104,8 @@ def _add_input_options(p, optional=False):
     p.add_argument("--dims", help="raw input: dimensions X,Y,Z")
     p.add_argument("--dtype", help="raw input: numpy dtype (e.g. int16, <u2, float32)")
     p.add_argument("--spacing", help="raw input: voxel spacing X,Y,Z")
+    p.add_argument("--allow-outside-data", action="store_true", default=None,
+                   help="NRRD: let a detached header's data file lie outside the header's folder")
     p.add_argument("--frame", type=_nonnegative_int, default=None, metavar="N",
                    help="4-D input (echoes, b-values, time points, phases): which frame, from 0 (default 0)")
 
@@ -196,7 +198,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _input_options(args) -> dict:
     opts = {}
-    for name in ("series", "strict"):
+    for name in ("series", "strict", "allow_outside_data"):
         if getattr(args, name, None) is not None:
             opts[name] = getattr(args, name)
     if getattr(args, "dims", None):

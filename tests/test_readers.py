@@ -135,9 +135,9 @@ def test_nrrd_detached_header_and_errors(tmp_path):
     vol, _ = load_volume(tmp_path / "a.nhdr")
     np.testing.assert_array_equal(vol.data, CUBE)
     assert vol.spacing == (1.0, 2.0, 3.0)
-    (tmp_path / "b.nrrd").write_bytes(b"NRRD0004\ntype: short\ndimension: 3\nsizes: 6 5 4\nencoding: raw\n\n"
-                                      + b"\0" * 10)
-    with pytest.raises(ReaderError, match=r"b\.nrrd: NRRD data holds 10 bytes, sizes \[6, 5, 4\]"):
+    (tmp_path / "b.nrrd").write_bytes(b"NRRD0004\ntype: short\ndimension: 3\nsizes: 6 5 4\nendian: little\n"
+                                      b"encoding: raw\n\n" + b"\0" * 10)
+    with pytest.raises(ReaderError, match=r"b\.nrrd: NRRD data does not hold the 120 values sizes \[6, 5, 4\]"):
         load_volume(tmp_path / "b.nrrd")
 
 

@@ -8,10 +8,13 @@ World coordinates are patient LPS (mm), as for DICOM.
   is taken in ITK's convention (its row *n* is the direction of index axis *n*; ITK
   writes most ``.mha`` files), read from the header here because VTK 9.7 takes the
   matrix transposed.
-* **NRRD** (``.nrrd`` attached or ``.nhdr`` detached; raw or gzip encoding) is parsed
-  here with NumPy: VTK 9.7's ``vtkNrrdReader`` reads the first axis of a 3-D scalar
-  NRRD as vector components and ignores ``space directions``.  ``space directions``,
-  ``space origin`` (or ``spacings``) and the ``space`` (RAS/LPS/...) are honoured.
+* **NRRD** (``.nrrd`` attached or ``.nhdr`` detached; raw, gzip, bzip2 or ASCII
+  encoding) is read with pynrrd (VTK 9.7's ``vtkNrrdReader`` reads the first axis of a
+  3-D scalar NRRD as vector components and ignores ``space directions``).  ``space
+  directions``, ``space origin`` (or ``spacings``) and the ``space`` (RAS/LPS/...) are
+  honoured; a detached data file must lie in the header's folder unless
+  ``allow_outside_data`` is given; a 4-D NRRD with a first ``list``/``time`` axis is a
+  series of frames.
 * **NIfTI-1** (``vtkNIFTIImageReader``): the sform when ``sform_code > 0``, else the
   qform, else pixdim only, as the NIfTI standard orders them.  VTK reverses the slice
   order when the matrix is improper (qfac = -1) and returns matrices that map its data
@@ -105,118 +108,144 @@ def _metaimage_direction(path: Path):
     return None
 
 
-_NRRD_TYPES = {
-    "signed char": "i1", "int8": "i1", "int8_t": "i1", "uchar": "u1", "unsigned char": "u1", "uint8": "u1",
-    "uint8_t": "u1", "short": "i2", "short int": "i2", "signed short": "i2", "signed short int": "i2",
-    "int16": "i2", "int16_t": "i2", "ushort": "u2", "unsigned short": "u2", "unsigned short int": "u2",
-    "uint16": "u2", "uint16_t": "u2", "int": "i4", "signed int": "i4", "int32": "i4", "int32_t": "i4",
-    "uint": "u4", "unsigned int": "u4", "uint32": "u4", "uint32_t": "u4", "float": "f4", "double": "f8",
-    "longlong": "i8", "long long": "i8", "int64": "i8", "int64_t": "i8", "ulonglong": "u8",
-    "unsigned long long": "u8", "uint64": "u8", "uint64_t": "u8",
-}
 _NRRD_SPACES = {  # sign flips that take the space's axes to LPS
-    "left-posterior-superior": (1, 1, 1), "lps": (1, 1, 1), "right-anterior-superior": (-1, -1, 1),
-    "ras": (-1, -1, 1), "left-anterior-superior": (1, -1, 1), "las": (1, -1, 1),
+    "left-posterior-superior": (1, 1, 1), "right-anterior-superior": (-1, -1, 1),
+    "left-anterior-superior": (1, -1, 1), "right-posterior-superior": (-1, 1, 1),
     "scanner-xyz": (1, 1, 1), "3d-right-handed": (1, 1, 1),
+    "lps": (1, 1, 1), "ras": (-1, -1, 1), "las": (1, -1, 1), "rps": (-1, 1, 1),
 }
+_NRRD_SERIES_KINDS = {"list": "index", "time": "time", "point": "index", "vector": None, "covariant-vector": None}
 
 
-def _nrrd_vector(text: str, path: Path, what: str) -> np.ndarray:
-    try:
-        return np.array([float(v) for v in text.strip().strip("()").split(",")])
-    except ValueError:
-        raise ReaderError(f"{path}: NRRD {what} {text!r} is not a vector (x,y,z)") from None
+def _nrrd_data_file_check(path: Path, header: dict, allow_outside_data: bool):
+    """Refuse detached data that pynrrd cannot read or that leaves the header's folder."""
+    name = header.get("data file", header.get("datafile"))
+    if name is None:
+        return
+    text = str(name).strip()
+    if text.upper().startswith("LIST") or "%" in text:
+        raise ReaderError(f"{path}: NRRD data file {text!r} names several files (LIST or a %d pattern); join the "
+                          "slices into one data file")
+    data_path = Path(text) if Path(text).is_absolute() else path.parent / text
+    folder = path.parent.resolve()
+    resolved = data_path.resolve()
+    if not allow_outside_data and not resolved.is_relative_to(folder):
+        raise ReaderError(f"{path}: detached data file {text!r} lies outside the header's folder {folder}; move it "
+                          "beside the header, or allow it with --allow-outside-data (option allow_outside_data)")
+    if not resolved.is_file():
+        raise ReaderError(f"{path}: detached data file {data_path} not found")
 
 
-def load_nrrd(path: Path) -> Volume:
-    """Read a 3-D scalar NRRD (``.nrrd`` or detached ``.nhdr``), raw or gzip encoded.
+def load_nrrd(path: Path, allow_outside_data: bool = False):
+    """Read a NRRD (``.nrrd`` attached or ``.nhdr`` detached) with pynrrd: every encoding.
+
+    Parameters
+    ----------
+    path : Path
+    allow_outside_data : bool
+        Let a detached header's ``data file`` point outside the header's folder (refused
+        by default, so a header cannot make volrend read an arbitrary file).
 
     Returns
     -------
-    Volume
-        ``data`` shape (sizes[2], sizes[1], sizes[0]); geometry from ``space
-        directions``/``space origin`` converted to LPS, else from ``spacings``.
-    """
-    import gzip
-    import zlib
+    Volume or VolumeSeries
+        A 3-D scalar NRRD gives a Volume, ``data`` shape (sizes[2], sizes[1], sizes[0]);
+        geometry from ``space directions``/``space origin`` converted to LPS, else from
+        ``spacings``.  A 4-D NRRD whose first axis is non-spatial (kind ``list``,
+        ``time``) gives a VolumeSeries of its frames.  Encodings raw, gzip, bzip2 and ASCII.
 
-    raw = path.read_bytes()
-    if not raw.startswith(b"NRRD"):
-        raise ReaderError(f"{path}: not a NRRD file (no NRRD magic)")
-    end = raw.find(b"\n\n")
-    if end < 0:
-        raise ReaderError(f"{path}: NRRD header has no blank line ending it")
-    fields = _header_fields(raw[:end].decode("latin-1"), ":")
-    payload = raw[end + 2:]
+    Raises
+    ------
+    ReaderError
+        Header errors, a data file outside the folder, vector data, short data; each
+        naming the file.
+    """
+    import nrrd
+
     try:
-        dim = int(fields.get("dimension", "0"))
-        sizes = [int(v) for v in fields["sizes"].split()]
-        dtype = np.dtype(_NRRD_TYPES[fields["type"].lower()])
-    except (KeyError, ValueError) as exc:
-        raise ReaderError(f"{path}: NRRD header lacks or garbles dimension/sizes/type ({exc})") from None
-    if dim != 3 or len(sizes) != 3:
-        raise ReaderError(f"{path}: NRRD is {dim}-D with sizes {sizes}; a 3-D scalar volume is required")
-    if dtype.itemsize > 1:
-        dtype = dtype.newbyteorder(">" if fields.get("endian", "little").lower() == "big" else "<")
-    if "data file" in fields or "datafile" in fields:
-        name = fields.get("data file", fields.get("datafile"))
-        data_path = (path.parent / name) if not Path(name).is_absolute() else Path(name)
-        if not data_path.is_file():
-            raise ReaderError(f"{path}: detached data file {data_path} not found")
-        payload = data_path.read_bytes()
-    encoding = fields.get("encoding", "raw").lower()
+        with open(path, "rb") as fh:
+            head = fh.read(65536).split(b"\n\n", 1)[0].decode("latin-1")
+    except OSError as exc:
+        raise ReaderError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    for key, value in _header_fields(head, ":").items():
+        if key in ("data file", "datafile") and (value.upper().startswith("LIST") or "%" in value):
+            raise ReaderError(f"{path}: NRRD data file {value!r} names several files (LIST or a %d pattern); join "
+                              "the slices into one data file")
     try:
-        if encoding in ("gzip", "gz"):
-            payload = gzip.decompress(payload)
-        elif encoding != "raw":
-            raise ReaderError(f"{path}: NRRD encoding {encoding!r} is not supported (use raw or gzip)")
-    except (OSError, EOFError, zlib.error) as exc:
-        raise ReaderError(f"{path}: corrupt gzip data ({exc})") from exc
-    n = sizes[0] * sizes[1] * sizes[2]
-    skip = int(fields.get("byte skip", "0") or 0)
-    if skip == -1:
-        payload = payload[len(payload) - n * dtype.itemsize:]
-    else:
-        payload = payload[skip:]
-    if len(payload) < n * dtype.itemsize:
-        raise ReaderError(f"{path}: NRRD data holds {len(payload)} bytes, sizes {sizes} of {dtype.name} need "
-                          f"{n * dtype.itemsize}")
-    data = np.frombuffer(payload[:n * dtype.itemsize], dtype=dtype).reshape(sizes[2], sizes[1], sizes[0])
+        header = nrrd.read_header(str(path))
+    except (nrrd.NRRDError, OSError, ValueError, UnicodeDecodeError) as exc:
+        raise ReaderError(f"{path}: not a readable NRRD header ({exc})") from None
+    sizes = [int(v) for v in np.atleast_1d(header.get("sizes", []))]
+    dim = int(header.get("dimension", len(sizes)))
+    if len(sizes) != dim:
+        raise ReaderError(f"{path}: NRRD header says dimension {dim} but gives {len(sizes)} sizes {sizes}")
+    kinds = [str(k).lower() for k in header.get("kinds", ["domain"] * dim)]
+    series_axis = None
+    if dim == 4 and kinds and kinds[0] in _NRRD_SERIES_KINDS:
+        series_axis = _NRRD_SERIES_KINDS[kinds[0]]
+        if series_axis is None:
+            raise ReaderError(f"{path}: NRRD holds {kinds[0]} data ({sizes[0]} components per voxel); volrend "
+                              "renders scalar volumes (extract one component first)")
+    elif dim != 3:
+        raise ReaderError(f"{path}: NRRD is {dim}-D with sizes {sizes}; a 3-D scalar volume (or 4-D with a first "
+                          "list/time axis) is required")
+    _nrrd_data_file_check(path, header, allow_outside_data)
+    try:
+        data, header = nrrd.read(str(path), index_order="C")
+    except (nrrd.NRRDError, OSError, ValueError, EOFError) as exc:
+        if "Size of the data does not equal" in str(exc):
+            need = int(np.prod(sizes))
+            raise ReaderError(f"{path}: NRRD data does not hold the {need} values sizes {sizes} of type "
+                              f"{header.get('type')!r} need; the data is truncated or the header's sizes/type are "
+                              "wrong") from None
+        raise ReaderError(f"{path}: NRRD data cannot be read for sizes {sizes} ({exc})") from None
+    spatial = slice(1, 4) if series_axis else slice(0, 3)
     spacing, origin, direction = np.ones(3), np.zeros(3), np.eye(3)
-    if "space directions" in fields:
-        space = fields.get("space", "left-posterior-superior").lower()
+    if header.get("space directions") is not None:
+        space = str(header.get("space", "left-posterior-superior")).lower()
         if space not in _NRRD_SPACES:
-            raise ReaderError(f"{path}: NRRD space {space!r} is not supported")
+            raise ReaderError(f"{path}: NRRD space {space!r} is not supported; valid: {', '.join(_NRRD_SPACES)}")
         flip = np.diag(_NRRD_SPACES[space]).astype(float)
-        vecs = fields["space directions"].replace(") (", ")|(").replace(")(", ")|(").split("|")
-        if len(vecs) != 3 or any(v.strip() == "none" for v in vecs):
-            raise ReaderError(f"{path}: NRRD space directions must give three vectors for a scalar volume")
-        lin = flip @ np.column_stack([_nrrd_vector(v, path, "space direction") for v in vecs])
+        vecs = np.asarray(header["space directions"], dtype=np.float64)[spatial]
+        if vecs.shape != (3, 3) or not np.all(np.isfinite(vecs)):
+            raise ReaderError(f"{path}: NRRD space directions must give three vectors for the spatial axes")
+        lin = flip @ vecs.T
         spacing = np.linalg.norm(lin, axis=0)
         if np.any(spacing == 0):
             raise ReaderError(f"{path}: NRRD space directions include a zero vector")
         direction = lin / spacing
-        if "space origin" in fields:
-            origin = flip @ _nrrd_vector(fields["space origin"], path, "space origin")
-    elif "spacings" in fields:
-        try:
-            spacing = np.array([float(v) for v in fields["spacings"].split()])
-        except ValueError:
-            raise ReaderError(f"{path}: NRRD spacings {fields['spacings']!r} are not numbers") from None
+        if header.get("space origin") is not None:
+            origin = flip @ np.asarray(header["space origin"], dtype=np.float64)
+    elif header.get("spacings") is not None:
+        sp = np.asarray(header["spacings"], dtype=np.float64)[spatial]
+        if not np.all(np.isfinite(sp)):
+            raise ReaderError(f"{path}: NRRD spacings {header['spacings']!r} are not numbers")
+        spacing = sp
+    data = np.asarray(data)
+    if data.dtype.byteorder not in ("=", "|"):
+        data = data.astype(data.dtype.newbyteorder("="))
     try:
-        return Volume(data.astype(dtype.newbyteorder("=")), spacing=tuple(spacing), origin=tuple(origin),
-                      direction=direction, name=path.name)
+        if series_axis is None:
+            return Volume(data, spacing=tuple(spacing), origin=tuple(origin), direction=direction, name=path.name)
+        from volrend.series import VolumeSeries
+
+        frames = tuple(Volume(data[..., f], spacing=tuple(spacing), origin=tuple(origin), direction=direction,
+                              name=path.name) for f in range(data.shape[-1]))
+        return VolumeSeries(frames, tuple(range(len(frames))), axis=series_axis, name=path.name)
     except VolumeError as exc:
         raise ReaderError(f"{path}: {exc}") from exc
 
 
-def load_vtk(path: Path) -> Volume:
-    """Read ``.vti``, ``.mha``/``.mhd``, ``.nrrd``/``.nhdr`` or ``.nii``/``.nii.gz``."""
+def load_vtk(path: Path, allow_outside_data: bool = False) -> Volume:
+    """Read ``.vti``, ``.mha``/``.mhd``, ``.nrrd``/``.nhdr`` or ``.nii``/``.nii.gz``.
+
+    ``allow_outside_data`` applies to NRRD only (see :func:`load_nrrd`).
+    """
     import vtk
 
     name = path.name.lower()
     if name.endswith((".nrrd", ".nhdr")):
-        return load_nrrd(path)
+        return load_nrrd(path, allow_outside_data=bool(allow_outside_data))
     if name.endswith(".vti"):
         reader = vtk.vtkXMLImageDataReader()
     elif name.endswith((".mha", ".mhd")):
@@ -266,4 +295,5 @@ def load_vtk(path: Path) -> Volume:
 
 READER = ReaderSpec(name="vtk", load=load_vtk,
                     patterns=("*.vti", "*.mha", "*.mhd", "*.nrrd", "*.nhdr", "*.nii", "*.nii.gz"),
-                    description="VTK readers: VTI, MetaImage, NRRD, NIfTI")
+                    options=("allow_outside_data",),
+                    description="VTK readers: VTI, MetaImage, NIfTI; NRRD through pynrrd")
