@@ -22,9 +22,6 @@ from volrend.registry import Preset, available_presets, get_preset
 from volrend.render import Renderer
 from volrend.scene import Light, RegionBoundaries, RegionOfInterest, Scene, Tissue
 
-MODALITY_PRESETS = {"CT": "ct-skin-bone", "MR": "mr-head", "EM": "em-contours"}
-
-
 def default_preset(volume) -> Preset:
     """The preset for a volume's modality, else one built from its histogram.
 
@@ -32,11 +29,9 @@ def default_preset(volume) -> Preset:
     the values and an opaque one at the 95th, with the window spanning the 50th to
     the 99.5th percentile.
     """
-    presets = available_presets()
-    name = MODALITY_PRESETS.get(volume.modality.upper())
-    if name in presets:
-        return presets[name]
-    return histogram_preset(volume)
+    from volrend.registry import default_preset_for
+
+    return default_preset_for(volume.modality) or histogram_preset(volume)
 
 
 def histogram_preset(volume) -> Preset:
@@ -85,6 +80,8 @@ class ViewerController:
         if isinstance(preset, str):
             preset = get_preset(preset)
         self.preset = preset or default_preset(volume)
+        # a preset from a file or the histogram stays in the n-cycle beside the registered ones
+        self._own_presets = {} if self.preset.name in available_presets() else {self.preset.name: self.preset}
         self.size = (int(size[0]), int(size[1]))
         level, width = volume.default_window or self.preset.classification.window
         self.level, self.width = float(level), float(width)
@@ -189,9 +186,26 @@ class ViewerController:
             return -self.camera.basis()[0]
         return self.shading.lights[0].world_direction(self.camera)
 
-    def set_preset(self, name: str):
-        """Switch classification and shading; the window resets to the preset's."""
-        self.preset = get_preset(name)
+    def preset_names(self) -> list:
+        """The presets ``n`` cycles, sorted: those whose modality fits the volume, plus the one it opened with
+        (from a file or the histogram) and the current one."""
+        from volrend.registry import presets_for_modality
+
+        names = set(presets_for_modality(self.volume.modality)) | set(self._own_presets) | {self.preset.name}
+        return sorted(names)
+
+    def next_preset(self) -> str:
+        """Switch to the next preset that fits the volume's modality; returns its name."""
+        names = self.preset_names()
+        i = (names.index(self.preset.name) + 1) % len(names)
+        if names[i] != self.preset.name:
+            self.set_preset(names[i])
+        return self.preset.name
+
+    def set_preset(self, name):
+        """Switch classification and shading (a registered name or a Preset); the window resets to the preset's."""
+        own = getattr(self, "_own_presets", {})
+        self.preset = name if isinstance(name, Preset) else own[name] if name in own else get_preset(name)
         self.shading = self.preset.shading
         self.level, self.width = self.preset.classification.window
         self._changed()

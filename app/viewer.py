@@ -228,11 +228,8 @@ class Viewer:
         self.render()
 
     def next_preset(self):
-        from volrend.registry import available_presets
-
-        names = sorted(available_presets())
-        i = names.index(self.c.preset.name) + 1 if self.c.preset.name in names else 0
-        self._event(lambda: self.c.set_preset(names[i % len(names)]))
+        """``n``: the next preset whose modality fits the volume (the controller decides)."""
+        self._event(self.c.next_preset)
 
     def toggle_help(self):
         self._help_visible = not self._help_visible
@@ -341,8 +338,15 @@ def run(args) -> int:
                        "or use --offscreen --screenshot PATH")
     if args.offscreen and not args.screenshot:
         raise CLIError("--offscreen needs --screenshot PATH (an off-screen window cannot be looked at)")
+    if args.preset and args.preset_file:
+        raise CLIError("give either --preset NAME or --preset-file FILE, not both")
+    preset = args.preset
+    if args.preset_file:
+        from volrend.registry import resolve_preset
+
+        preset = resolve_preset(file=args.preset_file)
     volume, _ = load_input(args)
-    controller = ViewerController(volume, preset=args.preset, size=args.size)
+    controller = ViewerController(volume, preset=preset, size=args.size)
     if args.level is not None or args.width is not None:
         controller.set_window(args.level, args.width)
     viewer = Viewer(controller, off_screen=bool(args.offscreen))
@@ -369,6 +373,8 @@ def add_parser(sub):
     p = sub.add_parser("view", help="interactive viewer: rotate, two-knob window, region of interest, light")
     _add_input_options(p)
     p.add_argument("--preset", default=None, help="preset (default: by modality, else from the histogram)")
+    p.add_argument("--preset-file", default=None, metavar="FILE",
+                   help="a preset file (volrend TOML/JSON, ParaView color-map JSON, 3D Slicer .vp)")
     p.add_argument("--level", type=float, help="initial window level (data units)")
     p.add_argument("--width", type=float, help="initial window width (data units)")
     p.add_argument("--size", type=_size, default=(512, 512), help="window WIDTHxHEIGHT (default 512x512)")

@@ -342,7 +342,8 @@ def from_paraview_json(doc, path, modality: str = "", name: str | None = None):
     maps = doc if isinstance(doc, list) else [doc]
     maps = [m for m in maps if isinstance(m, dict) and "RGBPoints" in m]
     if not maps:
-        raise PresetError(f"{path}: no ParaView color map (an object with RGBPoints) in the file")
+        raise PresetError(f"{path}: no ParaView color map (an object with RGBPoints) in the file; "
+                          "export one from ParaView's color map editor, or write a volrend preset")
     if name is not None:
         chosen = [m for m in maps if m.get("Name") == name]
         if not chosen:
