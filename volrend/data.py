@@ -1,9 +1,19 @@
 """The bundled sample volumes (``sample_data/`` in the repository).
 
 Every loader goes through :func:`volrend.registry.load_volume`, i.e. through the reader
-plugins registered as entry points; this module imports no plugin.  The folder is found
-next to the installed ``volrend`` package (the repository is installed editable), or
-where the ``VOLREND_SAMPLE_DATA`` environment variable points.
+plugins registered as entry points; this module imports no plugin.  The files are
+installed with volrend as the data-only package ``volrend_sample_data`` (the
+repository's ``sample_data/`` folder), found with :mod:`importlib.resources`, so they
+are there after a plain ``pip install`` as well as in an editable checkout; the
+``VOLREND_SAMPLE_DATA`` environment variable points elsewhere.
+
+From a shell, ``python -m volrend.data NAME`` prints a sample's path (``ct_head.vti``,
+``ct-head``, ``ct-head-dicom``, ``electron-density`` ...), so that::
+
+    volrend render "$(python -m volrend.data ct-head)" -o head.png
+
+renders the bundled CT wherever volrend is installed; ``python -m volrend.data`` alone
+lists them.
 
 ========================  =================================================================
 ``load_ct_head()``        head CT, 256 x 256 x 108, 0.957 x 0.957 x 1.5 mm, HU (VTI)
@@ -27,33 +37,70 @@ MR_HEAD_DIMS = (128, 128, 84)
 MR_HEAD_SPACING = (1.0, 1.0, 1.0)
 
 
+#: Short names of the samples (``python -m volrend.data ct-head``) and their files.
+SAMPLES = {
+    "ct-head": "ct_head.vti",
+    "ct-head-dicom": "ct_head_dicom",
+    "mr-head": "mr_head_128x128x84_u8.raw.gz",
+    "electron-density": "1jzv.ccp4.gz",
+}
+
+
+def _installed_folder() -> Path | None:
+    """The folder of the installed ``volrend_sample_data`` package, or None."""
+    from importlib import resources
+
+    try:
+        root = resources.files("volrend_sample_data")
+    except ModuleNotFoundError:
+        return None
+    try:
+        folder = Path(str(root))
+    except TypeError:
+        return None
+    return folder if (folder / "ct_head.vti").is_file() else None
+
+
 def sample_data_dir() -> Path:
     """The folder holding the sample data.
 
     Returns
     -------
     Path
-        ``$VOLREND_SAMPLE_DATA`` if set, else ``sample_data/`` beside the ``volrend``
-        package folder.
+        ``$VOLREND_SAMPLE_DATA`` if set, else the installed ``volrend_sample_data``
+        package's folder (the repository's ``sample_data/`` in an editable install).
 
     Raises
     ------
     ReaderError
-        If the folder does not exist (e.g. a non-editable install without the data).
+        If the folder does not exist (an install without the data, or a wrong
+        ``VOLREND_SAMPLE_DATA``).
     """
     env = os.environ.get("VOLREND_SAMPLE_DATA")
-    folder = Path(env) if env else Path(__file__).resolve().parent.parent / "sample_data"
-    if not folder.is_dir():
-        raise ReaderError(f"sample data folder {folder} not found; set VOLREND_SAMPLE_DATA to the repository's "
-                          "sample_data/ folder")
+    if env:
+        folder = Path(env)
+        if not folder.is_dir():
+            raise ReaderError(f"sample data folder {folder} (VOLREND_SAMPLE_DATA) not found; point it at a folder "
+                              "holding ct_head.vti ..., or unset it to use the installed samples")
+        return folder
+    folder = _installed_folder()
+    if folder is None:
+        raise ReaderError("the sample data package volrend_sample_data is not installed with this volrend; "
+                          "reinstall volrend (pip install volrend) or set VOLREND_SAMPLE_DATA to a sample_data/ folder")
     return folder
 
 
 def sample_path(name: str) -> Path:
-    """Path of the sample file or folder ``name`` (e.g. ``"ct_head.vti"``); must exist."""
-    path = sample_data_dir() / name
+    """Path of the sample file or folder ``name`` (``"ct_head.vti"``, or a short name of :data:`SAMPLES`).
+
+    Raises
+    ------
+    ReaderError
+        If it does not exist (the message lists the short names).
+    """
+    path = sample_data_dir() / SAMPLES.get(name, name)
     if not path.exists():
-        raise ReaderError(f"sample data {path} not found")
+        raise ReaderError(f"sample data {path} not found; samples: {', '.join(SAMPLES)}")
     return path
 
 
@@ -118,3 +165,27 @@ def load_electron_density():
         scale: mean ~0, rms ~0.40); modality EM.
     """
     return _load("1jzv.ccp4.gz")
+
+
+def main(argv=None) -> int:
+    """``python -m volrend.data [NAME]``: print a sample's path, or list them all."""
+    import sys
+
+    args = sys.argv[1:] if argv is None else list(argv)
+    try:
+        if not args:
+            for short, file in SAMPLES.items():
+                print(f"{short:18s} {sample_data_dir() / file}")
+            return 0
+        if len(args) != 1:
+            print("usage: python -m volrend.data [NAME]", file=sys.stderr)
+            return 2
+        print(sample_path(args[0]))
+    except ReaderError as exc:
+        print(f"volrend: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
