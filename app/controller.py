@@ -60,6 +60,9 @@ class ViewerController:
         Image size in pixels.
     camera : Camera, optional
         Default: an orbit camera framing the volume.
+    series : VolumeSeries, optional
+        The 4-D input ``volume`` is a frame of; :meth:`set_frame` steps through it
+        (the viewer's time slider).
 
     Attributes
     ----------
@@ -74,7 +77,9 @@ class ViewerController:
     #: data-units of window change per pixel of mouse drag, as a fraction of the data span
     DRAG_GAIN = 1.0 / 500.0
 
-    def __init__(self, volume, preset=None, size=(512, 512), camera=None):
+    def __init__(self, volume, preset=None, size=(512, 512), camera=None, series=None):
+        self.series = series
+        self.frame_index = 0 if series is None else next((k for k, f in enumerate(series.frames) if f is volume), 0)
         self.volume = volume
         self.renderer = Renderer(volume)
         if isinstance(preset, str):
@@ -210,6 +215,26 @@ class ViewerController:
         self.level, self.width = self.preset.classification.window
         self._changed()
 
+    def set_frame(self, index: int):
+        """Show frame ``index`` of the 4-D series (same camera, window and preset).
+
+        Raises
+        ------
+        VolumeError
+            Without a series, or an index out of range.
+        """
+        from volrend.errors import VolumeError
+
+        if self.series is None:
+            raise VolumeError("this volume is not part of a 4-D series")
+        volume = self.series.frame(index)
+        self.frame_index = int(index) % len(self.series)
+        if volume is not self.volume:
+            self.volume = volume
+            self.renderer = Renderer(volume)
+            self._sampler = None
+        self._changed()
+
     def set_size(self, width: int, height: int):
         self.size = (int(width), int(height))
         self._schedule = default_schedule(*self.size)
@@ -305,4 +330,6 @@ class ViewerController:
             roi = f" | ROI {'inside' if self.roi_inside else 'outside'} x{self.roi_scale:g}{' cap' if self.roi_cap else ''}"
         proj = "ortho" if self.camera.parallel_projection else "persp"
         return (f"{s.get('stage', '-')} | {s.get('frame_ms', 0):.0f} ms | {s.get('percent_rays', 0):.0f}% rays | "
-                f"L {self.level:.0f}{units} W {self.width:.0f}{units} | {self.preset.name} | {proj}{roi}")
+                f"L {self.level:.0f}{units} W {self.width:.0f}{units} | {self.preset.name} | {proj}{roi}"
+                + (f" | frame {self.frame_index}: {self.series.label_text(self.frame_index)}"
+                   if self.series is not None and len(self.series) > 1 else ""))

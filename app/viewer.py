@@ -130,6 +130,12 @@ class Viewer:
             p.add_axes(xlabel="L", ylabel="P", zlabel="S", viewport=(0.85, 0.0, 1.0, 0.15))
         else:
             p.add_axes(viewport=(0.85, 0.0, 1.0, 0.15))
+        self.frame_slider = None
+        if c.series is not None and len(c.series) > 1:  # 4-D input: a time slider steps through the frames
+            self.frame_slider = p.add_slider_widget(
+                lambda v: self.on_frame(v), rng=[0, len(c.series) - 1], value=c.frame_index,
+                title=f"frame ({c.series.axis})", pointa=(0.62, 0.58), pointb=(0.97, 0.58), style="modern",
+                interaction_event="end", fmt="%.0f")
         self._help_actor = p.add_text(HELP, position=(6, 6), font_size=5, color="white", name="help")
         self._update_status()
 
@@ -199,6 +205,12 @@ class Viewer:
         action()
         self._dirty = True
         self.render()
+
+    def on_frame(self, value):
+        """The time slider: show the nearest frame of the 4-D series."""
+        k = int(round(value))
+        if k != self.c.frame_index:
+            self._event(lambda: self.c.set_frame(k))
 
     def on_level(self, value):
         self._event(lambda: self.c.set_window(level=value))
@@ -329,9 +341,30 @@ class Viewer:
         self.plotter.close()
 
 
+def load_input_series(args):
+    """The input as a VolumeSeries (reader warnings printed as ``volrend: warning:`` lines)."""
+    import sys
+    import warnings
+
+    from volrend.errors import ReaderError, VolumeError
+    from volrend.registry import load_series
+    from volrend_app.cli import _input_options
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        series, _ = load_series(args.input, reader=args.reader, **_input_options(args))
+    for w in caught:
+        print(f"volrend: warning: {w.message}", file=sys.stderr)
+    try:
+        series.frame(args.frame or 0)
+    except VolumeError as exc:
+        raise ReaderError(f"{args.input}: {exc}") from None
+    return series
+
+
 def run(args) -> int:
     """``volrend view INPUT``: open the viewer (or, with --screenshot, save one and exit)."""
-    from volrend_app.cli import CLIError, load_input
+    from volrend_app.cli import CLIError
 
     if not args.offscreen and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         raise CLIError("volrend view needs a display (DISPLAY is not set); run it under X11 or xvfb-run, "
@@ -345,8 +378,9 @@ def run(args) -> int:
         from volrend.registry import resolve_preset
 
         preset = resolve_preset(file=args.preset_file)
-    volume, _ = load_input(args)
-    controller = ViewerController(volume, preset=preset, size=args.size)
+    series = load_input_series(args)
+    volume = series.frame(args.frame or 0)
+    controller = ViewerController(volume, preset=preset, size=args.size, series=series)
     if args.level is not None or args.width is not None:
         controller.set_window(args.level, args.width)
     viewer = Viewer(controller, off_screen=bool(args.offscreen))

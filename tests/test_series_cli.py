@@ -98,3 +98,53 @@ def test_series_type_checks():
         VolumeSeries((v, v), (0,))
     with pytest.raises(VolumeError, match="unknown series axis 'phase'"):
         VolumeSeries((v,), (0,), axis="phase")
+
+
+def test_controller_steps_through_the_frames(phases):
+    from volrend.registry import load_series
+    from volrend_app.controller import ViewerController
+
+    series, _ = load_series(phases)
+    c = ViewerController(series.frame(0), size=(16, 16), series=series)
+    assert c.frame_index == 0
+    a = c.renderer.render(c.scene()).rgba
+    c.set_window(450.0, 800.0)
+    c.set_frame(2)
+    assert c.volume is series.frame(2) and c.frame_index == 2 and (c.level, c.width) == (450.0, 800.0)
+    assert c.status_line().endswith("frame 2: trigger time 600 ms")
+    assert c.renderer.volume is series.frame(2)
+    with pytest.raises(VolumeError, match="frame 3 is out of range"):
+        c.set_frame(3)
+    alone = ViewerController(series.frame(1), size=(8, 8))
+    with pytest.raises(VolumeError, match="not part of a 4-D series"):
+        alone.set_frame(0)
+    assert a.shape == (16, 16, 4)
+
+
+VIEWER_SERIES = """
+import json, sys
+from volrend.registry import load_series
+from volrend_app.controller import ViewerController
+from volrend_app.viewer import Viewer
+
+series, _ = load_series(sys.argv[1])
+c = ViewerController(series.frame(0), size=(48, 40), series=series)
+v = Viewer(c, off_screen=True)
+shown = [c.volume is series.frame(0)]
+v.on_frame(1.6)  # the slider's value rounds to the nearest frame
+shown.append(c.volume is series.frame(2))
+print(json.dumps({"slider": v.frame_slider is not None, "shown": shown, "frame": c.frame_index}))
+"""
+
+
+def test_viewer_time_slider_offscreen(phases):
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, VTK_DEFAULT_OPENGL_WINDOW="vtkEGLRenderWindow", DISPLAY="")
+    proc = subprocess.run([sys.executable, "-c", VIEWER_SERIES, str(phases)], capture_output=True, text=True,
+                          env=env, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    res = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert res == {"slider": True, "shown": [True, True], "frame": 2}
