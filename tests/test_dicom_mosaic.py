@@ -181,3 +181,24 @@ def test_unequal_repeats_still_refused(tmp_path):
     write_series(tmp_path, np.zeros((3, 4, 4), np.uint16), positions=[(0, 0, 0), (0, 0, 1), (0, 0, 1)])
     with pytest.raises(ReaderError, match="lie at the same position along the slice normal"):
         load_dicom(tmp_path)
+
+
+def test_descending_slice_normal_keeps_storage_order_with_a_reversed_axis(tmp_path, monkeypatch):
+    from nibabel.nicom import csareader
+
+    path = _unpack(DWI[1000], tmp_path / "b1000.dcm")
+    up, _ = load_volume(path)
+    original = csareader.get_slice_normal
+    monkeypatch.setattr(csareader, "get_slice_normal", lambda hdr: -np.asarray(original(hdr)))
+    down, _ = load_volume(path)
+    np.testing.assert_allclose(down.origin, up.origin, atol=1e-9)  # tile 0 is still at the corrected IPP
+    np.testing.assert_allclose(down.direction[:, :2], up.direction[:, :2], atol=1e-12)
+    np.testing.assert_allclose(down.direction[:, 2], -up.direction[:, 2], atol=1e-12)
+    assert np.linalg.det(down.direction) < 0
+    # slice 47 lies 47 * 3 mm below slice 0 along row x column
+    top = down.index_to_world_matrix() @ np.array([0.0, 0.0, 47.0, 1.0])
+    np.testing.assert_allclose(top[:3], np.asarray(up.origin) - 141.0 * up.direction[:, 2], atol=1e-9)
+    monkeypatch.setattr(csareader, "get_slice_normal", lambda hdr: np.array([1.0, 0.0, 0.0]))
+    with pytest.raises(ReaderError, match=r"b1000\.dcm: the CSA SliceNormalVector \[1\.0, 0\.0, 0\.0\] is not "
+                                          r"perpendicular to the image plane"):
+        load_volume(path)

@@ -119,7 +119,7 @@ def test_toml_preset_file_exact(tmp_path):
     ('opacity = [[0, 0]]\ncolor = [[0, [1, 1, 1]]]\nopacty = 1\n', r"bad\.toml: unknown preset key\(s\) opacty"),
     ('color = [[0, [1, 1, 1]]]\n', r"bad\.toml: needs opacity = \[\[value, \.\.\.\], \.\.\.\] control points"),
     ('opacity = [[0, 0], [0, 1]]\ncolor = [[0, [1, 1, 1]]]\n', r"bad\.toml: opacity points: control point values"),
-    ('opacity = [[0, 0]]\ncolor = [[0, [1, 1, 1]]]\nmodality = "PET"\n', r"modality 'PET' is not one of CT, MR, EM"),
+    ('opacity = [[0, 0]]\ncolor = [[0, [1, 1, 1]]]\nmodality = "x ray"\n', r"modality 'x ray' is not a modality name"),
     ('opacity = [[0, 0]\n', r"bad\.toml: not valid TOML"),
 ])
 def test_preset_file_errors_are_one_line_naming_the_file(tmp_path, text, message):
@@ -173,8 +173,10 @@ def test_presets_carry_modality_and_defaults_follow_it():
     assert resolve_preset(modality="EM").name == "em-contours"
     with pytest.raises(PresetError, match="not both"):
         resolve_preset("ct-bone", PRESETS / "ct-vessels.toml")
-    with pytest.raises(PresetError, match="modality 'XR' is not one of"):
-        Preset("x", TF, modality="XR")
+    with pytest.raises(PresetError, match="modality 'C/T' is not a modality name such as CT, MR, EM"):
+        Preset("x", TF, modality="C/T")
+    assert Preset("pet", TF, modality="pt").fits("PT") and not Preset("pet", TF, modality="PT").fits("CT")
+    assert Preset("any", TF).fits("CT") and get_preset("ct-bone").fits("")
 
 
 def test_viewer_n_cycles_only_the_presets_that_fit():

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import fnmatch
 import os
+import re
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
@@ -74,7 +75,7 @@ class Preset:
     description : str
     modality : str
         The modality it is meant for: ``CT``, ``MR``, ``EM`` (electron density; ``density``
-        is accepted for it), or ``""`` for any.  ``volrend render`` without ``--preset``
+        is accepted for it), another DICOM modality (``PT``, ``US`` ...), or ``""`` for any.  ``volrend render`` without ``--preset``
         and the viewer's ``n`` key only offer presets whose modality fits the volume.
     default : bool
         The preset to use for its modality when none is named (one per modality).
@@ -94,9 +95,9 @@ class Preset:
             raise PresetError(f"preset {self.name!r}: classification must be RegionBoundaries, IsovalueContours "
                               "or TransferFunction")
         modality = normalize_modality(self.modality)
-        if modality not in PRESET_MODALITIES:
-            raise PresetError(f"preset {self.name!r}: modality {self.modality!r} is not one of "
-                              f"{', '.join(m or '(empty: any)' for m in PRESET_MODALITIES)}")
+        if modality and not re.fullmatch(r"[A-Z][A-Z0-9]{0,15}", modality):
+            raise PresetError(f"preset {self.name!r}: modality {self.modality!r} is not a modality name such as "
+                              f"{', '.join(PRESET_MODALITIES[:-1])} (or empty for any)")
         object.__setattr__(self, "modality", modality)
 
     def fits(self, modality: str) -> bool:
@@ -112,7 +113,7 @@ class Preset:
         return self.classification.with_window(l0 if level is None else level, w0 if width is None else width)
 
 
-PRESET_MODALITIES = ("CT", "MR", "EM", "")
+PRESET_MODALITIES = ("CT", "MR", "EM", "")  # the built-in presets' modalities ("" fits any volume)
 _MODALITY_ALIASES = {"DENSITY": "EM", "XRAY-DENSITY": "EM", "ED": "EM", "MRI": "MR"}
 
 

@@ -258,8 +258,11 @@ def preset_from_mapping(doc: dict, path, default_name: str):
         shading = _shading_from(doc.get("shading"), path)
     except (SceneError, TypeError, ValueError) as exc:
         raise PresetError(f"{path}: {exc}") from None
-    return Preset(name=str(doc.get("name") or default_name), classification=tf, shading=shading,
-                  description=str(doc.get("description", "")), modality=str(doc.get("modality", "")).upper())
+    try:
+        return Preset(name=str(doc.get("name") or default_name), classification=tf, shading=shading,
+                      description=str(doc.get("description", "")), modality=str(doc.get("modality", "")))
+    except PresetError as exc:
+        raise PresetError(f"{path}: {exc}") from None
 
 
 def from_slicer_vp(path, modality: str = ""):
