@@ -242,7 +242,6 @@ def load_input(args):
 def cmd_render(args) -> int:
     from volrend.camera import orbit_camera
     from volrend.output import frame_paths, write_animation, write_image, write_json
-    from volrend.registry import get_preset
     from volrend.render import Renderer
     from volrend.scene import Sampling, Scene
 

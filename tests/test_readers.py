@@ -259,5 +259,10 @@ def test_bundled_mr_matches_shared_source():
 
 def test_sample_data_dir_override(tmp_path, monkeypatch):
     monkeypatch.setenv("VOLREND_SAMPLE_DATA", str(tmp_path / "nowhere"))
-    with pytest.raises(ReaderError, match="sample data folder .*nowhere not found"):
+    with pytest.raises(ReaderError, match=r"sample data folder .*nowhere \(VOLREND_SAMPLE_DATA\) not found"):
         sample.load_ct_head()
+    monkeypatch.delenv("VOLREND_SAMPLE_DATA")
+    assert (sample.sample_data_dir() / "ct_head.vti").is_file()  # the installed volrend_sample_data package
+    assert sample.sample_path("ct-head") == sample.sample_data_dir() / "ct_head.vti"
+    with pytest.raises(ReaderError, match="samples: ct-head, ct-head-dicom, mr-head, electron-density"):
+        sample.sample_path("nothing.vti")

@@ -186,7 +186,7 @@ def load_scene_file(path, size=None) -> SceneFile:
         unreadable volumes or meshes.
     """
     from .camera import orbit_camera
-    from .registry import get_preset, load_volume
+    from .registry import load_volume
     from .scene import Light, PolygonRendering, RegionOfInterest, Sampling, Scene
 
     path = Path(path)
