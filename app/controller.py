@@ -22,9 +22,6 @@ from volrend.registry import Preset, available_presets, get_preset
 from volrend import Renderer
 from volrend.scene import Light, RegionBoundaries, RegionOfInterest, Scene, Tissue
 
-MODALITY_PRESETS = {"CT": "ct-skin-bone", "MR": "mr-head", "EM": "em-contours"}
-
-
 def default_preset(volume) -> Preset:
     """The preset for a volume's modality, else one built from its histogram.
 
@@ -32,11 +29,9 @@ def default_preset(volume) -> Preset:
     the values and an opaque one at the 95th, with the window spanning the 50th to
     the 99.5th percentile.
     """
-    presets = available_presets()
-    name = MODALITY_PRESETS.get(volume.modality.upper())
-    if name in presets:
-        return presets[name]
-    return histogram_preset(volume)
+    from volrend.registry import default_preset_for
+
+    return default_preset_for(volume.modality) or histogram_preset(volume)
 
 
 def histogram_preset(volume) -> Preset:
@@ -65,6 +60,9 @@ class ViewerController:
         Image size in pixels.
     camera : Camera, optional
         Default: an orbit camera framing the volume.
+    series : VolumeSeries, optional
+        The 4-D input ``volume`` is a frame of; :meth:`set_frame` steps through it
+        (the viewer's time slider).
 
     Attributes
     ----------
@@ -79,12 +77,16 @@ class ViewerController:
     #: data-units of window change per pixel of mouse drag, as a fraction of the data span
     DRAG_GAIN = 1.0 / 500.0
 
-    def __init__(self, volume, preset=None, size=(512, 512), camera=None):
+    def __init__(self, volume, preset=None, size=(512, 512), camera=None, series=None):
+        self.series = series
+        self.frame_index = 0 if series is None else next((k for k, f in enumerate(series.frames) if f is volume), 0)
         self.volume = volume
         self.renderer = Renderer(volume)
         if isinstance(preset, str):
             preset = get_preset(preset)
         self.preset = preset or default_preset(volume)
+        # a preset from a file or the histogram stays in the n-cycle beside the registered ones
+        self._own_presets = {} if self.preset.name in available_presets() else {self.preset.name: self.preset}
         self.size = (int(size[0]), int(size[1]))
         level, width = volume.default_window or self.preset.classification.window
         self.level, self.width = float(level), float(width)
@@ -189,11 +191,49 @@ class ViewerController:
             return -self.camera.basis()[0]
         return self.shading.lights[0].world_direction(self.camera)
 
-    def set_preset(self, name: str):
-        """Switch classification and shading; the window resets to the preset's."""
-        self.preset = get_preset(name)
+    def preset_names(self) -> list:
+        """The presets ``n`` cycles, sorted: those whose modality fits the volume, plus the one it opened with
+        (from a file or the histogram) and the current one."""
+        from volrend.registry import presets_for_modality
+
+        # the viewer composites: the projection presets (ct-mip ...) are for --blend
+        names = set(presets_for_modality(self.volume.modality, "composite")) | set(self._own_presets) | {self.preset.name}
+        return sorted(names)
+
+    def next_preset(self) -> str:
+        """Switch to the next preset that fits the volume's modality; returns its name."""
+        names = self.preset_names()
+        i = (names.index(self.preset.name) + 1) % len(names)
+        if names[i] != self.preset.name:
+            self.set_preset(names[i])
+        return self.preset.name
+
+    def set_preset(self, name):
+        """Switch classification and shading (a registered name or a Preset); the window resets to the preset's."""
+        own = getattr(self, "_own_presets", {})
+        self.preset = name if isinstance(name, Preset) else own[name] if name in own else get_preset(name)
         self.shading = self.preset.shading
         self.level, self.width = self.preset.classification.window
+        self._changed()
+
+    def set_frame(self, index: int):
+        """Show frame ``index`` of the 4-D series (same camera, window and preset).
+
+        Raises
+        ------
+        VolumeError
+            Without a series, or an index out of range.
+        """
+        from volrend.errors import VolumeError
+
+        if self.series is None:
+            raise VolumeError("this volume is not part of a 4-D series")
+        volume = self.series.frame(index)
+        self.frame_index = int(index) % len(self.series)
+        if volume is not self.volume:
+            self.volume = volume
+            self.renderer = Renderer(volume)
+            self._sampler = None
         self._changed()
 
     def set_size(self, width: int, height: int):
@@ -291,4 +331,6 @@ class ViewerController:
             roi = f" | ROI {'inside' if self.roi_inside else 'outside'} x{self.roi_scale:g}{' cap' if self.roi_cap else ''}"
         proj = "ortho" if self.camera.parallel_projection else "persp"
         return (f"{s.get('stage', '-')} | {s.get('frame_ms', 0):.0f} ms | {s.get('percent_rays', 0):.0f}% rays | "
-                f"L {self.level:.0f}{units} W {self.width:.0f}{units} | {self.preset.name} | {proj}{roi}")
+                f"L {self.level:.0f}{units} W {self.width:.0f}{units} | {self.preset.name} | {proj}{roi}"
+                + (f" | frame {self.frame_index}: {self.series.label_text(self.frame_index)}"
+                   if self.series is not None and len(self.series) > 1 else ""))

@@ -130,6 +130,12 @@ class Viewer:
             p.add_axes(xlabel="L", ylabel="P", zlabel="S", viewport=(0.85, 0.0, 1.0, 0.15))
         else:
             p.add_axes(viewport=(0.85, 0.0, 1.0, 0.15))
+        self.frame_slider = None
+        if c.series is not None and len(c.series) > 1:  # 4-D input: a time slider steps through the frames
+            self.frame_slider = p.add_slider_widget(
+                lambda v: self.on_frame(v), rng=[0, len(c.series) - 1], value=c.frame_index,
+                title=f"frame ({c.series.axis})", pointa=(0.62, 0.58), pointb=(0.97, 0.58), style="modern",
+                interaction_event="end", fmt="%.0f")
         self._help_actor = p.add_text(HELP, position=(6, 6), font_size=5, color="white", name="help")
         self._update_status()
 
@@ -200,6 +206,12 @@ class Viewer:
         self._dirty = True
         self.render()
 
+    def on_frame(self, value):
+        """The time slider: show the nearest frame of the 4-D series."""
+        k = int(round(value))
+        if k != self.c.frame_index:
+            self._event(lambda: self.c.set_frame(k))
+
     def on_level(self, value):
         self._event(lambda: self.c.set_window(level=value))
 
@@ -228,11 +240,8 @@ class Viewer:
         self.render()
 
     def next_preset(self):
-        from volrend.registry import available_presets
-
-        names = sorted(available_presets())
-        i = names.index(self.c.preset.name) + 1 if self.c.preset.name in names else 0
-        self._event(lambda: self.c.set_preset(names[i % len(names)]))
+        """``n``: the next preset whose modality fits the volume (the controller decides)."""
+        self._event(self.c.next_preset)
 
     def toggle_help(self):
         self._help_visible = not self._help_visible
@@ -332,17 +341,46 @@ class Viewer:
         self.plotter.close()
 
 
+def load_input_series(args):
+    """The input as a VolumeSeries (reader warnings printed as ``volrend: warning:`` lines)."""
+    import sys
+    import warnings
+
+    from volrend.errors import ReaderError, VolumeError
+    from volrend.registry import load_series
+    from volrend_app.cli import _input_options
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        series, _ = load_series(args.input, reader=args.reader, **_input_options(args))
+    for w in caught:
+        print(f"volrend: warning: {w.message}", file=sys.stderr)
+    try:
+        series.frame(args.frame or 0)
+    except VolumeError as exc:
+        raise ReaderError(f"{args.input}: {exc}") from None
+    return series
+
+
 def run(args) -> int:
     """``volrend view INPUT``: open the viewer (or, with --screenshot, save one and exit)."""
-    from volrend_app.cli import CLIError, load_input
+    from volrend_app.cli import CLIError
 
     if not args.offscreen and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         raise CLIError("volrend view needs a display (DISPLAY is not set); run it under X11 or xvfb-run, "
                        "or use --offscreen --screenshot PATH")
     if args.offscreen and not args.screenshot:
         raise CLIError("--offscreen needs --screenshot PATH (an off-screen window cannot be looked at)")
-    volume, _ = load_input(args)
-    controller = ViewerController(volume, preset=args.preset, size=args.size)
+    if args.preset and args.preset_file:
+        raise CLIError("give either --preset NAME or --preset-file FILE, not both")
+    preset = args.preset
+    if args.preset_file:
+        from volrend.registry import resolve_preset
+
+        preset = resolve_preset(file=args.preset_file)
+    series = load_input_series(args)
+    volume = series.frame(args.frame or 0)
+    controller = ViewerController(volume, preset=preset, size=args.size, series=series)
     if args.level is not None or args.width is not None:
         controller.set_window(args.level, args.width)
     viewer = Viewer(controller, off_screen=bool(args.offscreen))
@@ -369,6 +407,8 @@ def add_parser(sub):
     p = sub.add_parser("view", help="interactive viewer: rotate, two-knob window, region of interest, light")
     _add_input_options(p)
     p.add_argument("--preset", default=None, help="preset (default: by modality, else from the histogram)")
+    p.add_argument("--preset-file", default=None, metavar="FILE",
+                   help="a preset file (volrend TOML/JSON, ParaView color-map JSON, 3D Slicer .vp)")
     p.add_argument("--level", type=float, help="initial window level (data units)")
     p.add_argument("--width", type=float, help="initial window width (data units)")
     p.add_argument("--size", type=_size, default=(512, 512), help="window WIDTHxHEIGHT (default 512x512)")

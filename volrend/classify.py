@@ -89,6 +89,8 @@ def opacity_function(classification, gradient_scale_auto):
 
     ``gradient_scale_auto`` replaces a ``RegionBoundaries.gradient_scale`` of None.
     """
+    if hasattr(classification, "opacity_function"):  # TransferFunction
+        return classification.opacity_function(gradient_scale_auto)
     if isinstance(classification, RegionBoundaries):
         values = [t.value for t in classification.tissues]
         opac = [t.opacity for t in classification.tissues]
@@ -145,7 +147,10 @@ def build_color_lut(classification, value_range, bins=4096, gray=False):
         v1 = v0 + 1.0
         nv = 2
     fv = np.linspace(v0, v1, nv)
-    items = classification.color_points
+    if hasattr(classification, "base_colors"):  # TransferFunction
+        lut = classification.base_colors(fv)[:, :1] if gray else classification.base_colors(fv)
+        return np.ascontiguousarray(lut, dtype=np.float32), v0, (nv - 1) / (v1 - v0)
+    items = classification.color_stops
     values = np.array([t.value for t in items])
     colors = np.array([t.color for t in items])
     lut = np.stack([np.interp(fv, values, colors[:, c]) for c in range(3)], axis=1)
@@ -156,7 +161,11 @@ def build_color_lut(classification, value_range, bins=4096, gray=False):
 
 def is_gray(classification, shading) -> bool:
     """True when every color in play is a gray level (the 1-channel fast path)."""
-    colors = [t.color for t in classification.color_points] + [shading.ambient_color] + list(shading.light_colors)
+    if hasattr(classification, "base_colors"):  # TransferFunction
+        colors = list(classification.colors)
+    else:
+        colors = [t.color for t in classification.color_stops]
+    colors = colors + [shading.ambient_color] + list(shading.light_colors)
     return all(c[0] == c[1] == c[2] for c in colors)
 
 
