@@ -4,7 +4,7 @@
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
-DEBS   := libegl1 libegl-mesa0 libgl1-mesa-dri libgomp1 xvfb xauth
+DEBS   := libegl1 libegl-mesa0 libgl1-mesa-dri libgomp1 xvfb xauth orthanc orthanc-dicomweb dicom3tools
 STAMP  := $(VENV)/.installed-stamp
 
 .PHONY: setup sysdeps render test bench clean

@@ -85,8 +85,8 @@ def _adaptive_step(text: str):
 def _add_input_options(p, optional=False):
     if optional:  # render: the volume may come from --scene instead
         p.add_argument("input", nargs="?", default=None, help="volume file or DICOM folder (not with --scene)")
-    else:
-        p.add_argument("input", help="volume file or DICOM folder")
+    else:  # info: the volume may come from --dicomweb instead
+        p.add_argument("input", nargs="?", default=None, help="volume file, DICOM folder or DICOMweb series URL")
     p.add_argument("--reader", help="force a reader plugin by name")
     p.add_argument("--series", help="DICOM Series Instance UID to load when a folder holds several")
     p.add_argument("--strict", action="store_true", default=None,
@@ -94,6 +94,9 @@ def _add_input_options(p, optional=False):
     p.add_argument("--dims", help="raw input: dimensions X,Y,Z")
     p.add_argument("--dtype", help="raw input: numpy dtype (e.g. int16, <u2, float32)")
     p.add_argument("--spacing", help="raw input: voxel spacing X,Y,Z")
+    from volrend_app.dicomweb import add_source_options
+
+    add_source_options(p)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -105,7 +108,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--scene", metavar="FILE",
                    help="render a scene file (TOML or JSON: volume, preset, camera, lights, meshes, ROI; thesis ch. 5) "
                         "instead of INPUT; --stats-json applies"),
-    r.add_argument("-o", "--output", required=True, help="output image (.png, ...); with --frames also .gif or .mp4")
+    r.add_argument("-o", "--output", required=True, help="output image (.png, ...); with --frames also .gif or .mp4; "
+                                                         ".dcm: DICOM Secondary Capture, one instance per view")
+    from volrend_app.dicom_output import add_render_options
+
+    add_render_options(r)
     r.add_argument("--preset", default="ct-skin-bone", help="classification and shading preset (default ct-skin-bone)")
     r.add_argument("--level", type=float, help="window level (data units, e.g. HU): moves the tissue ramps")
     r.add_argument("--width", type=_positive("--width"), help="window width (data units): widens the ramps")
@@ -171,6 +178,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     info_cmd.add_parser(sub)
     viewer_cmd.add_parser(sub)
+    from volrend_app import dicomweb
+
+    dicomweb.add_parser(sub)
     return parser
 
 
@@ -207,7 +217,12 @@ def load_input(args):
     import warnings
 
     from volrend.registry import load_volume
+    from volrend_app import dicomweb
 
+    if dicomweb.wants_dicomweb(args):
+        return dicomweb.load_from_args(args)
+    if args.input is None:
+        raise CLIError("give an INPUT volume, or --dicomweb URL --study UID --series UID")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         loaded = load_volume(args.input, reader=args.reader, **_input_options(args))
@@ -223,9 +238,12 @@ def cmd_render(args) -> int:
     from volrend.render import Renderer
     from volrend.scene import Sampling, Scene
 
+    from volrend_app import dicom_output
+
+    dicom_output.check_render_args(args, Path(args.output))
     if args.scene:
         return render_scene_cli(args)
-    if args.input is None:
+    if args.input is None and not (args.dicomweb or args.study):
         raise CLIError("render needs an INPUT volume or --scene FILE")
     if args.frames < 1:
         raise CLIError(f"--frames must be at least 1, got {args.frames}")
@@ -255,10 +273,11 @@ def cmd_render(args) -> int:
         from tqdm import tqdm
 
         iterator = tqdm(angles, desc="rendering", unit="frame", file=sys.stderr)
-    last = None
+    last, cameras = None, []
     for i, az in enumerate(iterator):
         camera = orbit_camera(volume, azimuth=az, elevation=args.elevation, zoom=args.zoom,
                               perspective=args.perspective, view_angle=args.view_angle)
+        cameras.append(camera)
         scene = Scene(classification, camera, shading=preset.shading, image_size=args.size,
                       sampling=sampling, background=args.background)
         t = time.perf_counter()
@@ -269,7 +288,10 @@ def cmd_render(args) -> int:
         stats.append({"frame": i, "azimuth": az, "ms": ms, "rays": s["rays"], "samples": s["samples"],
                       "samples_nonzero": s["samples_nonzero"], "cells": s["cells"], "stages": s["stages"]})
         last = img
-    if animated:
+    dicom_written = dicom_output.render_outputs(args, out, frames, volume, preset, classification, cameras, angles)
+    if dicom_written is not None:
+        written = dicom_written
+    elif animated:
         write_animation(out, frames, fps=args.fps)
         written = [out]
     elif args.frames == 1:
@@ -415,6 +437,9 @@ def main(argv=None) -> int:
     from volrend_app import viewer as viewer_cmd
 
     handlers["view"] = viewer_cmd.run
+    from volrend_app import dicomweb
+
+    handlers["pacs"] = dicomweb.run
     try:
         return handlers[args.command](args)
     except VolrendError as exc:

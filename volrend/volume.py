@@ -14,7 +14,9 @@ nearest voxel within the outer half voxel.
 from __future__ import annotations
 
 import itertools
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
 
 import numpy as np
 
@@ -59,6 +61,11 @@ class Volume:
         A label for messages and ``volrend info``.
     description : str, optional
         What the source says the data is (DICOM Series Description, a map's label).
+    source : Mapping or None, optional
+        Attributes of the source study that derived outputs need, keyed by DICOM keyword
+        (``PatientName``, ``PatientID``, ``StudyInstanceUID``, ``SeriesInstanceUID``,
+        ``FrameOfReferenceUID``, ...; string values), as the DICOM reader captured them.
+        Stored as a read-only mapping; None when the input was not DICOM.
 
     Raises
     ------
@@ -77,6 +84,7 @@ class Volume:
     name: str = ""
     uid: int = field(default=0, compare=False)
     description: str = ""
+    source: Mapping | None = field(default=None, compare=False)
 
     def __post_init__(self):
         raw = np.asarray(self.data)
@@ -118,6 +126,10 @@ class Volume:
         object.__setattr__(self, "origin", tuple(float(v) for v in origin))
         object.__setattr__(self, "direction", direction)
         object.__setattr__(self, "uid", next(_ids))
+        if self.source is not None:
+            if not isinstance(self.source, Mapping):
+                raise VolumeError(f"source must be a mapping of DICOM keywords to values, got {type(self.source).__name__}")
+            object.__setattr__(self, "source", MappingProxyType(dict(self.source)))
 
     # ------------------------------------------------------------------ geometry
     @property

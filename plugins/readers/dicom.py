@@ -556,6 +556,12 @@ def load_dicom(path, series: str | None = None, strict: bool = False) -> Volume:
     files, where = _collect(path)
     instances = _read_instances(files, where)
     chosen = _choose_series(instances, series, where)
+    name = Path(path).name if not isinstance(path, (list, tuple)) else None
+    return _volume_from_instances(chosen, where, strict, name)
+
+
+def _volume_from_instances(chosen: list, where: str, strict: bool, name: str | None) -> Volume:
+    """Place, decode and stack the instances of one series (``name`` None: the first file's folder)."""
     modality = chosen[0].modality
     frames = []
     for inst in chosen:
@@ -595,14 +601,99 @@ def load_dicom(path, series: str | None = None, strict: bool = False) -> Volume:
         t = ((geom.grid_d - geom.d[idx]) / (geom.d[idx + 1] - geom.d[idx]))[:, None, None]
         stack = stack[idx] * (1 - t) + stack[idx + 1] * t
     first_ds = geom.order[0].instance.ds
-    name = Path(path).name if not isinstance(path, (list, tuple)) else geom.order[0].instance.path.parent.name
+    if name is None:
+        name = geom.order[0].instance.path.parent.name
     try:
         return Volume(stack, spacing=geom.spacing, origin=tuple(geom.origin), direction=geom.direction,
                       units=_units(first_ds, modality), modality=modality,
                       default_window=windows[0] if windows else None, name=name,
-                      description=chosen[0].description)
+                      description=chosen[0].description, source=source_attributes(first_ds))
     except VolumeError as exc:
         raise ReaderError(f"{where}: {exc}") from exc
+
+
+# --------------------------------------------------------------------------- in memory
+SOURCE_KEYWORDS = (
+    "PatientName", "PatientID", "PatientBirthDate", "PatientSex", "IssuerOfPatientID",
+    "StudyInstanceUID", "StudyDate", "StudyTime", "StudyID", "AccessionNumber", "ReferringPhysicianName",
+    "StudyDescription", "SeriesInstanceUID", "SeriesNumber", "SeriesDescription", "Modality",
+    "FrameOfReferenceUID", "SOPClassUID", "BodyPartExamined", "Laterality", "SpecificCharacterSet",
+)
+"""The attributes :func:`source_attributes` copies from a source series' first slice."""
+
+
+def source_attributes(ds) -> dict:
+    """The patient, study and series attributes of ``ds`` that a derived series needs.
+
+    Parameters
+    ----------
+    ds : pydicom.Dataset
+        An image of the source series (the first slice in slice order).
+
+    Returns
+    -------
+    dict
+        ``{keyword: str}`` for each of :data:`SOURCE_KEYWORDS` present and non-empty in
+        ``ds`` (multi-valued attributes joined with ``\\``); the Volume stores it read-only
+        as ``Volume.source``.
+    """
+    out = {}
+    for keyword in SOURCE_KEYWORDS:
+        value = ds.get(keyword)
+        if value is None or value == "":
+            continue
+        if isinstance(value, (list, tuple)) or type(value).__name__ == "MultiValue":
+            value = "\\".join(str(v) for v in value)
+        out[keyword] = str(value)
+    return out
+
+
+def load_dicom_datasets(datasets, series: str | None = None, strict: bool = False, where: str = "datasets",
+                        name: str = "") -> Volume:
+    """Build a Volume from DICOM datasets in memory (what WADO-RS returns).
+
+    The same rules as :func:`load_dicom` (grouping, slice placement, spacing checks,
+    decoding, rescaling) apply; only the collection of files is skipped.
+
+    Parameters
+    ----------
+    datasets : sequence of pydicom.Dataset
+        Complete instances with pixel data (and ``file_meta.TransferSyntaxUID`` when
+        the pixel data are compressed).
+    series : str, optional
+        Series Instance UID to use when the datasets hold several series.
+    strict : bool
+        Refuse missing, unevenly spaced or tilted slices instead of resampling them.
+    where : str
+        What the datasets are, for error messages (e.g. the DICOMweb series URL).
+    name : str
+        The Volume's name (default: ``where``).
+
+    Returns
+    -------
+    Volume
+        As from :func:`load_dicom`, with ``source`` holding the series' patient, study
+        and series attributes (:func:`source_attributes`).
+
+    Raises
+    ------
+    ReaderError
+        No datasets; an instance without pixel data; several series without
+        ``series``; geometry that does not make a volume (a single image without a
+        position, Secondary Capture, colour images); a missing decoder.
+    """
+    instances = []
+    for n, ds in enumerate(datasets):
+        label = Path(str(ds.get("SOPInstanceUID", "") or f"instance {n + 1}"))
+        if "PixelData" not in ds and "FloatPixelData" not in ds and "DoubleFloatPixelData" not in ds:
+            raise ReaderError(f"{where}: instance {label} has no pixel data")
+        uid = str(ds.get("SeriesInstanceUID", "") or _NO_SERIES)
+        instances.append(_Instance(label, ds, uid, str(ds.get("SeriesDescription", "") or ""),
+                                   str(ds.get("Modality", "") or "")))
+    if not instances:
+        raise ReaderError(f"{where}: no DICOM instances")
+    chosen = _choose_series(instances, series, where)
+    return _volume_from_instances(chosen, where, bool(strict), name or where)
 
 
 READER = ReaderSpec(

@@ -1,0 +1,413 @@
+"""DICOMweb in and out (dicomweb-client): QIDO-RS search, WADO-RS retrieval, STOW-RS store.
+
+* ``volrend pacs find --url URL --modality CT --date 20250101-20250131`` lists the
+  studies and series an archive holds (QIDO-RS), each series with its URL form;
+* ``volrend render|info --dicomweb URL --study UID --series UID`` (or the URL form
+  ``URL/studies/UID/series/UID`` as INPUT) retrieves a series (WADO-RS) and builds the
+  Volume in memory with the DICOM reader's own rules;
+* ``volrend render ... --send URL`` stores the rendered Secondary Capture views
+  (STOW-RS), see :mod:`volrend_app.dicom_output`.
+
+``URL`` is the DICOMweb base (for Orthanc ``http://host:8042/dicom-web``); the
+environment variable ``VOLREND_DICOMWEB`` gives a default for ``--url``/``--dicomweb``.
+Server errors (unreachable, HTTP 4xx/5xx, a series that is not a volume) are
+:class:`PacsError` with one line that names the URL; the CLI prints it and exits 2.
+
+For the batch command: :func:`find_series` is a QIDO query as a list of series (each a
+job source for :func:`load_series`), and :func:`store` sends a job's instances back.
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import re
+import sys
+from dataclasses import asdict, dataclass
+
+from volrend.errors import VolrendError
+
+ENV_URL = "VOLREND_DICOMWEB"
+TIMEOUT_S = 60.0
+_URL_FORM = re.compile(r"^(?P<base>https?://[^?#]+?)/studies/(?P<study>[0-9.]+)/series/(?P<series>[0-9.]+)/?$")
+_DATE = re.compile(r"^(\d{8})?(-)?(\d{8})?$")
+
+
+class PacsError(VolrendError):
+    """A DICOMweb server could not be reached, refused a request, or sent no volume."""
+
+
+# ------------------------------------------------------------------ URLs and errors
+def check_url(url: str, what: str = "--url") -> str:
+    """The DICOMweb base URL without a trailing slash; PacsError unless http(s)://host...."""
+    text = str(url or "").strip()
+    if not re.match(r"^https?://[^/\s]+", text):
+        raise PacsError(f"{what} must be a DICOMweb base URL such as http://host:8042/dicom-web, got {url!r}")
+    return text.rstrip("/")
+
+
+def parse_series_url(text: str):
+    """``(base, study, series)`` from ``BASE/studies/UID/series/UID``, or None for other text."""
+    m = _URL_FORM.match(str(text or "").strip())
+    if not m:
+        return None
+    return m.group("base"), m.group("study"), m.group("series")
+
+
+def series_url(base: str, study: str, series: str) -> str:
+    """The WADO-RS URL of a series: ``BASE/studies/STUDY/series/SERIES``."""
+    return f"{base.rstrip('/')}/studies/{study}/series/{series}"
+
+
+def _client(url: str):
+    from dicomweb_client.api import DICOMwebClient
+
+    return DICOMwebClient(check_url(url), timeout=TIMEOUT_S)
+
+
+def _server_error(exc, url: str, what: str) -> PacsError:
+    """One line for a requests exception raised while ``what`` at ``url``."""
+    import requests
+
+    if isinstance(exc, requests.HTTPError) and exc.response is not None:
+        code = exc.response.status_code
+        reason = exc.response.reason or ""
+        if code == 404:
+            return PacsError(f"{url}: not found (HTTP 404) while {what}; check the URL and the UIDs "
+                             "(volrend pacs find lists what the archive holds)")
+        detail = " ".join((exc.response.text or "").split())[:200]
+        return PacsError(f"{url}: the server refused {what} (HTTP {code} {reason})" + (f": {detail}" if detail else ""))
+    if isinstance(exc, requests.Timeout):
+        return PacsError(f"{url}: no answer within {TIMEOUT_S:g} s while {what}")
+    if isinstance(exc, requests.ConnectionError):
+        return PacsError(f"{url}: cannot reach the DICOMweb server while {what} (is it running, is the URL right?)")
+    return PacsError(f"{url}: {what} failed ({type(exc).__name__}: {' '.join(str(exc).split())[:200]})")
+
+
+def _call(url: str, what: str, fn, *a, **kw):
+    import requests
+
+    try:
+        return fn(*a, **kw)
+    except requests.RequestException as exc:
+        raise _server_error(exc, url, what) from None
+    except (ValueError, KeyError, TypeError) as exc:  # a reply that is not DICOM JSON / multipart
+        if isinstance(exc, VolrendError):
+            raise
+        raise PacsError(f"{url}: the server's answer while {what} is not DICOMweb "
+                        f"({type(exc).__name__}: {' '.join(str(exc).split())[:160]})") from None
+
+
+# ------------------------------------------------------------------ QIDO-RS
+@dataclass(frozen=True)
+class SeriesRecord:
+    """One series found by :func:`find_series` (strings as the archive returned them)."""
+
+    study_uid: str
+    series_uid: str
+    modality: str
+    series_number: str
+    series_description: str
+    instances: int | None
+    study_date: str
+    study_description: str
+    patient_name: str
+    patient_id: str
+    url: str
+
+    def to_dict(self) -> dict:
+        """The record as a JSON-ready dict."""
+        return asdict(self)
+
+
+def check_date(text: str | None) -> str | None:
+    """A QIDO date or range (``YYYYMMDD``, ``YYYYMMDD-YYYYMMDD``, open ends allowed)."""
+    if text is None:
+        return None
+    t = text.strip().replace("/", "")
+    m = _DATE.match(t)
+    if not t or not m or not (m.group(1) or m.group(3)) or (m.group(1) and m.group(3) and not m.group(2)):
+        raise PacsError(f"--date must be YYYYMMDD or a range YYYYMMDD-YYYYMMDD (either end may be left out), "
+                        f"got {text!r}")
+    for d in (m.group(1), m.group(3)):
+        if d:
+            try:
+                datetime.datetime.strptime(d, "%Y%m%d")
+            except ValueError:
+                raise PacsError(f"--date: {d} is not a calendar date") from None
+    return t
+
+
+def _value(record: dict, tag: str, default=""):
+    item = record.get(tag) or {}
+    values = item.get("Value") or []
+    if not values:
+        return default
+    v = values[0]
+    if isinstance(v, dict):  # a person name
+        return str(v.get("Alphabetic", ""))
+    return v
+
+
+def find_series(url: str, modality: str | None = None, date: str | None = None, patient_id: str | None = None,
+                patient_name: str | None = None, study: str | None = None, limit: int | None = None) -> list:
+    """Search an archive for series (QIDO-RS: the matching studies, then their series).
+
+    Parameters
+    ----------
+    url : str
+        DICOMweb base URL.
+    modality : str, optional
+        Modality of the series (``CT``, ``MR``); the studies are searched by Modalities
+        in Study.
+    date : str, optional
+        Study Date, ``YYYYMMDD`` or a range ``YYYYMMDD-YYYYMMDD`` (open ends allowed).
+    patient_id, patient_name : str, optional
+        Patient ID and Patient's Name (``*`` wildcards as QIDO allows).
+    study : str, optional
+        One Study Instance UID.
+    limit : int, optional
+        At most this many studies.
+
+    Returns
+    -------
+    list of SeriesRecord
+        In the archive's study order, then by Series Number.
+
+    Raises
+    ------
+    PacsError
+        Unreachable server, an HTTP error, a bad date.
+    """
+    base = check_url(url)
+    client = _client(base)
+    filters = {}
+    if modality:
+        filters["ModalitiesInStudy"] = modality.upper()
+    date = check_date(date)
+    if date:
+        filters["StudyDate"] = date
+    if patient_id:
+        filters["PatientID"] = patient_id
+    if patient_name:
+        filters["PatientName"] = patient_name
+    if study:
+        filters["StudyInstanceUID"] = study
+    studies = _call(base, "searching for studies (QIDO-RS)", client.search_for_studies, search_filters=filters,
+                    limit=limit, fields=["StudyDescription"])
+    out = []
+    for st in studies:
+        study_uid = str(_value(st, "0020000D"))
+        if not study_uid:
+            continue
+        series_filters = {"Modality": modality.upper()} if modality else {}
+        found = _call(base, f"searching for the series of study {study_uid} (QIDO-RS)", client.search_for_series,
+                      study_uid, search_filters=series_filters)
+        rows = []
+        for se in found:
+            series_uid = str(_value(se, "0020000E"))
+            count = _value(se, "00201209", None)
+            rows.append(SeriesRecord(
+                study_uid=study_uid, series_uid=series_uid, modality=str(_value(se, "00080060")),
+                series_number=str(_value(se, "00200011")), series_description=str(_value(se, "0008103E")),
+                instances=None if count in (None, "") else int(count), study_date=str(_value(st, "00080020")),
+                study_description=str(_value(st, "00081030")), patient_name=str(_value(st, "00100010")),
+                patient_id=str(_value(st, "00100020")), url=series_url(base, study_uid, series_uid)))
+        rows.sort(key=lambda r: (float(r.series_number) if _isnum(r.series_number) else float("inf"), r.series_uid))
+        out.extend(rows)
+    return out
+
+
+def _isnum(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def format_table(records) -> str:
+    """The text listing of ``volrend pacs find``: a line per study, an indented line per series."""
+    lines, last = [], None
+    for r in records:
+        if r.study_uid != last:
+            last = r.study_uid
+            date = r.study_date or "no date"
+            desc = f" {r.study_description!r}" if r.study_description else ""
+            lines.append(f"study {r.study_uid}  {date}  {r.patient_name or '-'} ({r.patient_id or '-'}){desc}")
+        n = "?" if r.instances is None else str(r.instances)
+        lines.append(f"  series {r.series_uid}  {r.modality or '-'}  #{r.series_number or '-'}  {n} instances  "
+                     f"{r.series_description!r}")
+        lines.append(f"    {r.url}")
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------ WADO-RS
+def load_series(url: str, study: str, series: str, strict: bool = False):
+    """Retrieve one series (WADO-RS) and build its Volume in memory.
+
+    Parameters
+    ----------
+    url : str
+        DICOMweb base URL.
+    study, series : str
+        Study and Series Instance UIDs.
+    strict : bool
+        As the DICOM reader's ``strict`` (refuse uneven slices instead of resampling).
+
+    Returns
+    -------
+    Volume
+        As from the DICOM folder reader, ``source`` holding the series' patient, study
+        and series attributes; ``name`` the series URL.
+
+    Raises
+    ------
+    PacsError
+        Unreachable server, HTTP 404 (no such study or series) or another HTTP error,
+        no instances, or a series that is not a volume (the reader's reason).
+    """
+    from volrend.errors import ReaderError
+    from volrend_plugins.readers.dicom import load_dicom_datasets
+
+    base = check_url(url)
+    for uid, what in ((study, "--study"), (series, "--series")):
+        if not uid or not re.match(r"^[0-9]+(\.[0-9]+)*$", uid):
+            raise PacsError(f"{what} must be a DICOM UID (digits and dots), got {uid!r}")
+    where = series_url(base, study, series)
+    datasets = _call(where, "retrieving the series (WADO-RS)", _client(base).retrieve_series, study, series)
+    if not datasets:
+        raise PacsError(f"{where}: the series has no instances")
+    _check_volume_like(datasets, where)
+    try:
+        return load_dicom_datasets(datasets, series=series, strict=strict, where=where, name=where)
+    except ReaderError as exc:
+        text = str(exc)
+        if not text.startswith(where):
+            text = f"{where}: {text}"
+        raise PacsError(f"{text} (this series is not a volume volrend can render)") from None
+
+
+def _check_volume_like(datasets, where: str):
+    """PacsError for a series of colour or Secondary Capture images (e.g. volrend's own views)."""
+    from pydicom.uid import UID
+
+    colour = [ds for ds in datasets if int(ds.get("SamplesPerPixel", 1) or 1) != 1]
+    no_position = [ds for ds in datasets if "ImagePositionPatient" not in ds
+                   and "PerFrameFunctionalGroupsSequence" not in ds and "SharedFunctionalGroupsSequence" not in ds]
+    if colour or (no_position and len(no_position) == len(datasets)):
+        kinds = sorted({UID(str(ds.get("SOPClassUID", ""))).name or "unknown SOP class" for ds in datasets})
+        why = "colour (RGB) images" if colour else "images without Image Position (Patient)"
+        raise PacsError(f"{where}: not a volume: {len(datasets)} instance{'s' if len(datasets) != 1 else ''} of "
+                        f"{', '.join(kinds)}, {why} (a rendered view series cannot be rendered again)")
+
+
+# ------------------------------------------------------------------ STOW-RS
+def store(url: str, datasets) -> None:
+    """Store instances with STOW-RS.
+
+    Parameters
+    ----------
+    url : str
+        DICOMweb base URL.
+    datasets : sequence of pydicom.Dataset
+        Instances of one study.
+
+    Raises
+    ------
+    PacsError
+        Unreachable server, an HTTP error, or a reply that lists failed instances.
+    """
+    base = check_url(url, "--send")
+    datasets = list(datasets)
+    study = str(datasets[0].StudyInstanceUID) if datasets else None
+    reply = _call(base, f"storing {len(datasets)} instances (STOW-RS)", _client(base).store_instances, datasets,
+                  study_instance_uid=study)
+    failed = reply.get("FailedSOPSequence") if reply is not None else None
+    if failed:
+        reasons = sorted({str(item.get("FailureReason", "?")) for item in failed})
+        raise PacsError(f"{base}: the server refused {len(failed)} of {len(datasets)} instances "
+                        f"(STOW-RS failure reason {', '.join(reasons)})")
+
+
+# ------------------------------------------------------------------ CLI glue
+def add_source_options(parser):
+    """Add ``--dicomweb URL --study UID`` (``--series`` is the DICOM reader's) to render/info."""
+    parser.add_argument("--dicomweb", metavar="URL",
+                        help="read the series from this DICOMweb base URL (WADO-RS) instead of INPUT; "
+                             f"with --study and --series (or give INPUT as URL/studies/UID/series/UID); "
+                             f"default ${ENV_URL} when --study is given")
+    parser.add_argument("--study", metavar="UID", help="with --dicomweb: the Study Instance UID")
+
+
+def wants_dicomweb(args) -> bool:
+    """True when the command line names a DICOMweb series (options or the URL form)."""
+    return bool(getattr(args, "dicomweb", None) or getattr(args, "study", None)
+                or parse_series_url(getattr(args, "input", None) or ""))
+
+
+def load_from_args(args):
+    """``(Volume, ReaderSpec)`` for a DICOMweb source named on the command line."""
+    from volrend.registry import ReaderSpec
+
+    parsed = parse_series_url(args.input or "")
+    if parsed and (args.dicomweb or args.study):
+        raise PacsError("give the series either as a URL (INPUT) or with --dicomweb/--study/--series, not both")
+    if parsed:
+        base, study, series = parsed
+        if args.series and args.series != series:
+            raise PacsError(f"--series {args.series} differs from the series in the URL {args.input}")
+    else:
+        if args.input is not None:
+            raise PacsError(f"give either INPUT ({args.input}) or --dicomweb URL --study UID --series UID, not both")
+        base = args.dicomweb or os.environ.get(ENV_URL)
+        if not base:
+            raise PacsError(f"--study needs --dicomweb URL (or ${ENV_URL})")
+        check_url(base, "--dicomweb")
+        study, series = args.study, args.series
+        if not study or not series:
+            raise PacsError("--dicomweb needs --study UID and --series UID (volrend pacs find lists them)")
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        volume = load_series(base, study, series, strict=bool(getattr(args, "strict", False)))
+    for w in caught:
+        print(f"volrend: warning: {w.message}", file=sys.stderr)
+    spec = ReaderSpec(name="dicomweb", load=lambda *a, **k: volume, description="DICOMweb series (WADO-RS)")
+    return volume, spec
+
+
+def add_parser(sub):
+    """Add ``volrend pacs find`` to the argparse subparsers ``sub``."""
+    p = sub.add_parser("pacs", help="search a DICOMweb archive (QIDO-RS)")
+    psub = p.add_subparsers(dest="pacs_command", required=True, parser_class=type(p))
+    f = psub.add_parser("find", help="list the studies and series that match")
+    f.add_argument("--url", default=os.environ.get(ENV_URL),
+                   help=f"DICOMweb base URL, e.g. http://pacs:8042/dicom-web (default ${ENV_URL})")
+    f.add_argument("--modality", help="series modality, e.g. CT or MR")
+    f.add_argument("--date", help="study date YYYYMMDD or range YYYYMMDD-YYYYMMDD")
+    f.add_argument("--patient-id", help="Patient ID")
+    f.add_argument("--patient-name", help="Patient's Name (QIDO wildcards * and ?)")
+    f.add_argument("--study", metavar="UID", help="one Study Instance UID")
+    f.add_argument("--limit", type=int, help="at most this many studies")
+    f.add_argument("--json", action="store_true", help="one JSON list of series records")
+    return p
+
+
+def run(args) -> int:
+    """Run ``volrend pacs find``; returns the exit status (errors propagate to ``main``)."""
+    if not args.url:
+        raise PacsError(f"pacs find needs --url URL (or ${ENV_URL})")
+    if args.limit is not None and args.limit < 1:
+        raise PacsError(f"--limit must be at least 1, got {args.limit}")
+    records = find_series(args.url, modality=args.modality, date=args.date, patient_id=args.patient_id,
+                          patient_name=args.patient_name, study=args.study, limit=args.limit)
+    if args.json:
+        print(json.dumps([r.to_dict() for r in records], indent=2))
+    elif records:
+        print(format_table(records))
+    else:
+        print("no series found", file=sys.stderr)
+    return 0
