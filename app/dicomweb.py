@@ -30,6 +30,7 @@ from volrend.errors import VolrendError
 
 ENV_URL = "VOLREND_DICOMWEB"
 TIMEOUT_S = 60.0
+RETRIES = 3
 _URL_FORM = re.compile(r"^(?P<base>https?://[^?#]+?)/studies/(?P<study>[0-9.]+)/series/(?P<series>[0-9.]+)/?$")
 _DATE = re.compile(r"^(\d{8})?(-)?(\d{8})?$")
 
@@ -63,7 +64,12 @@ def series_url(base: str, study: str, series: str) -> str:
 def _client(url: str):
     from dicomweb_client.api import DICOMwebClient
 
-    return DICOMwebClient(check_url(url), timeout=TIMEOUT_S)
+    client = DICOMwebClient(check_url(url), timeout=TIMEOUT_S)
+    # dicomweb-client retries every failed request 5 times with waits doubling from 1 s
+    # (about 30 s for a refused connection); 3 tries from 0.25 s still ride out a busy
+    # server's 503/429 and keep "unreachable" quick.
+    client.set_http_retry_params(retry=True, max_attempts=RETRIES, wait_exponential_multiplier=250)
+    return client
 
 
 def _server_error(exc, url: str, what: str) -> PacsError:
