@@ -20,7 +20,7 @@ sysdeps:
 $(STAMP): pyproject.toml Makefile
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e '.[test,jpeg]'
+	$(BIN)/python -m pip install -q -e '.[test,jpeg,pacs]'
 	@touch $(STAMP)
 
 setup: sysdeps $(STAMP)
