@@ -88,7 +88,8 @@ def _add_input_options(p, optional=False):
     else:  # info: the volume may come from --dicomweb instead
         p.add_argument("input", nargs="?", default=None, help="volume file, DICOM folder or DICOMweb series URL")
     p.add_argument("--reader", help="force a reader plugin by name")
-    p.add_argument("--series", help="DICOM Series Instance UID to load when a folder holds several")
+    p.add_argument("--series", help="DICOM Series Instance UID to load when a folder holds several "
+                                    "(with --dicomweb: the series to retrieve)")
     p.add_argument("--strict", action="store_true", default=None,
                    help="DICOM: refuse missing or unevenly spaced slices instead of resampling")
     p.add_argument("--dims", help="raw input: dimensions X,Y,Z")
@@ -303,7 +304,7 @@ def cmd_render(args) -> int:
     if args.stats_json:
         ms = [s["ms"] for s in stats]
         write_json(args.stats_json, {
-            "input": str(args.input), "preset": preset.name, "size": list(args.size),
+            "input": str(args.input or volume.name), "preset": preset.name, "size": list(args.size),
             "window": list(classification.window), "method": args.method, "step": args.step,
             "epsilon": args.epsilon,
             "frames": stats,

@@ -13,8 +13,9 @@ environment variable ``VOLREND_DICOMWEB`` gives a default for ``--url``/``--dico
 Server errors (unreachable, HTTP 4xx/5xx, a series that is not a volume) are
 :class:`PacsError` with one line that names the URL; the CLI prints it and exits 2.
 
-For the batch command: :func:`find_series` is a QIDO query as a list of series (each a
-job source for :func:`load_series`), and :func:`store` sends a job's instances back.
+For the batch command: :func:`find_series` is a QIDO query as a list of series whose
+``url`` is a job's input for :func:`load_url`, and :func:`store` sends a job's
+instances back (built by :func:`volrend_app.dicom_output.secondary_captures`).
 """
 
 from __future__ import annotations
@@ -309,6 +310,20 @@ def _check_volume_like(datasets, where: str):
                         f"{', '.join(kinds)}, {why} (a rendered view series cannot be rendered again)")
 
 
+def load_url(text: str, strict: bool = False):
+    """:func:`load_series` of a series URL ``BASE/studies/UID/series/UID`` (a batch job's input).
+
+    Raises
+    ------
+    PacsError
+        ``text`` is not a series URL, or as :func:`load_series`.
+    """
+    parsed = parse_series_url(text)
+    if parsed is None:
+        raise PacsError(f"{text!r} is not a DICOMweb series URL (BASE/studies/UID/series/UID)")
+    return load_series(*parsed, strict=strict)
+
+
 # ------------------------------------------------------------------ STOW-RS
 def store(url: str, datasets) -> None:
     """Store instances with STOW-RS.
@@ -388,7 +403,7 @@ def load_from_args(args):
 def add_parser(sub):
     """Add ``volrend pacs find`` to the argparse subparsers ``sub``."""
     p = sub.add_parser("pacs", help="search a DICOMweb archive (QIDO-RS)")
-    psub = p.add_subparsers(dest="pacs_command", required=True, parser_class=type(p))
+    psub = p.add_subparsers(dest="pacs_command", metavar="find", required=True, parser_class=type(p))
     f = psub.add_parser("find", help="list the studies and series that match")
     f.add_argument("--url", default=os.environ.get(ENV_URL),
                    help=f"DICOMweb base URL, e.g. http://pacs:8042/dicom-web (default ${ENV_URL})")

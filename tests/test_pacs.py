@@ -109,6 +109,16 @@ def test_info_from_dicomweb_equals_the_folder(pacs, sample, capsys):
         assert web[key] == folder[key], key
 
 
+def test_a_found_series_url_loads_as_the_folder_volume(pacs, sample):
+    from volrend_app.dicomweb import find_series, load_url
+    from volrend_plugins.readers.dicom import load_dicom
+
+    (record,) = find_series(pacs.dicomweb, modality="CT", patient_id=sample["patient"])
+    web, folder = load_url(record.url), load_dicom(CT_DICOM)
+    assert np.array_equal(web.data, folder.data) and web.origin == folder.origin
+    assert web.source["StudyInstanceUID"] == sample["study"] and web.source["SeriesInstanceUID"] == sample["series"]
+
+
 def test_find_render_send_find_again(pacs, sample, capsys, tmp_path):
     before = {r["series_uid"] for r in _find(capsys, pacs.dicomweb, "--study", sample["study"])}
     assert before == {sample["series"]}

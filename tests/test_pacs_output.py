@@ -188,6 +188,16 @@ def test_pacs_user_errors_exit_2_with_one_line(argv, message, capsys, monkeypatc
     assert message in _one_error_line(capsys)
 
 
+def test_load_url_needs_a_series_url():
+    from volrend_app.dicomweb import PacsError, load_url, parse_series_url
+
+    assert parse_series_url("http://h:8042/dicom-web/studies/1.2/series/1.2.3/") == ("http://h:8042/dicom-web", "1.2",
+                                                                                   "1.2.3")
+    assert parse_series_url("http://h/dicom-web/studies/1.2") is None
+    with pytest.raises(PacsError, match="not a DICOMweb series URL"):
+        load_url("sample_data/ct_head_dicom")
+
+
 def test_unreachable_server_is_one_line(capsys, tmp_path):
     url = _dead_url()
     assert main(["pacs", "find", "--url", url, "--modality", "CT"]) == 2
