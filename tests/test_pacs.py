@@ -177,3 +177,19 @@ def test_server_errors_are_one_line(pacs, sample, capsys, tmp_path):
     assert "HTTP 404" in line and "storing 1 instances (STOW-RS)" in line and f"written to {out}" in line
     assert pydicom.dcmread(out).SOPClassUID == SC_IMAGE_STORAGE
     assert [p.name for p in tmp_path.iterdir()] == ["view.dcm"]
+
+
+def test_send_with_an_image_output_writes_the_image_and_stores_the_views(pacs, sample, capsys, tmp_path):
+    out = tmp_path / "view.png"
+    before = {r["series_uid"] for r in _find(capsys, pacs.dicomweb, "--study", sample["study"])}
+    assert main(["render", str(CT_DICOM), "-o", str(out), "--azimuth", "30", "--send", pacs.dicomweb,
+                 "--size", "48x40", "--preset", "ct-bone", "--elevation", "10"]) == 0
+    assert "sent 1 instance of series" in capsys.readouterr().err
+    assert [p.name for p in tmp_path.iterdir()] == ["view.png"]
+    (new,) = [r for r in _find(capsys, pacs.dicomweb, "--study", sample["study"]) if r["series_uid"] not in before]
+    (got,) = __import__("dicomweb_client.api", fromlist=["DICOMwebClient"]).DICOMwebClient(
+        pacs.dicomweb).retrieve_series(sample["study"], new["series_uid"])
+    assert np.array_equal(got.pixel_array, np.asarray(PILImage.open(out).convert("RGB")))
+    assert "azimuth 30 elevation 10" in got.DerivationDescription
+    rows, columns = got.PatientOrientation  # 30 degrees off the front: rows run left and 0.5 towards A or P
+    assert rows[0] == "L" and len(rows) == 2 and rows[1] in "AP" and columns == "F"
