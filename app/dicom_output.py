@@ -116,12 +116,13 @@ def _number(v: float) -> str:
     return f"{float(v):.6g}"
 
 
-def series_description(views, source) -> str:
+def series_description(views, source, total: int | None = None) -> str:
     """Series Description (LO, at most 64 characters) naming what the series shows."""
     v = views[0]
+    total = len(views) if total is None else total
     level, width = v.window
     text = f"VR {v.preset} {v.blend} W{_number(width)}/L{_number(level)}"
-    text += f" {len(views)} views" if len(views) > 1 else f" az{_number(v.azimuth)} el{_number(v.elevation)}"
+    text += f" {total} views" if total > 1 else f" az{_number(v.azimuth)} el{_number(v.elevation)}"
     return text[:64]
 
 
@@ -143,7 +144,7 @@ def derivation_description(view, source, total: int, index: int) -> str:
 
 # ------------------------------------------------------------------ datasets
 def secondary_captures(frames, views, source=None, *, series_uid: str | None = None,
-                       series_number: int | None = None) -> list:
+                       series_number: int | None = None, first_instance: int = 1, total: int | None = None) -> list:
     """Secondary Capture datasets for rendered frames, one instance per frame.
 
     Parameters
@@ -159,6 +160,11 @@ def secondary_captures(frames, views, source=None, *, series_uid: str | None = N
         Series Instance UID of the new series (default: a new UID).
     series_number : int, optional
         Series Number (default: the source's plus 1000, or 1000).
+    first_instance : int
+        Instance Number of the first frame (a batch task rendering views 13..24 of a
+        turntable passes 13 and the turntable's ``series_uid``).
+    total : int, optional
+        Views in the whole series, for the descriptions (default: ``len(frames)``).
 
     Returns
     -------
@@ -187,7 +193,8 @@ def secondary_captures(frames, views, source=None, *, series_uid: str | None = N
             series_number = int(float(src.get("SeriesNumber", 0))) + 1000
         except ValueError:
             series_number = 1000
-    description = series_description(views, src)
+    total = len(frames) if total is None else int(total)
+    description = series_description(views, src, total)
     out = []
     for i, (pixels, view) in enumerate(zip(frames, views)):
         pixels = np.asarray(pixels)
@@ -199,7 +206,7 @@ def secondary_captures(frames, views, source=None, *, series_uid: str | None = N
             # highdicom takes one letter per direction; oblique views get all their letters below
             coordinate_system="PATIENT", patient_orientation=tuple(o[0] for o in orientation),
             study_instance_uid=study_uid, series_instance_uid=series_uid, series_number=series_number,
-            sop_instance_uid=generate_uid(), instance_number=i + 1, manufacturer=MANUFACTURER,
+            sop_instance_uid=generate_uid(), instance_number=first_instance + i, manufacturer=MANUFACTURER,
             patient_id=src.get("PatientID"), patient_name=src.get("PatientName"),
             patient_birth_date=src.get("PatientBirthDate"), patient_sex=src.get("PatientSex") or None,
             accession_number=src.get("AccessionNumber"), study_id=src.get("StudyID"),
@@ -221,7 +228,7 @@ def secondary_captures(frames, views, source=None, *, series_uid: str | None = N
         sc.Laterality = src.get("Laterality", "")
         sc.ConversionType = "WSD"
         sc.BurnedInAnnotation = "NO"
-        sc.DerivationDescription = derivation_description(view, src, len(frames), i)
+        sc.DerivationDescription = derivation_description(view, src, total, first_instance - 1 + i)
         code = codes.DCM.VolumeRendering
         item = hd.sr.CodedConcept(code.value, code.scheme_designator, code.meaning)
         sc.DerivationCodeSequence = [item]

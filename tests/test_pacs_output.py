@@ -139,6 +139,20 @@ def test_turntable_is_a_valid_sc_series_in_the_source_study(tmp_path, ct_dicom_v
     assert list(read[0].PatientOrientation) == ["L", "F"]
 
 
+def test_a_turntable_built_in_parts_is_one_series(ct_dicom_volume):
+    frames = [np.full((8, 8, 3), v, np.uint8) for v in (10, 20, 30, 40)]
+    views = _views(ct_dicom_volume, [0, 90, 180, 270])
+    first = secondary_captures(frames[:2], views[:2], ct_dicom_volume.source, total=4)
+    uid = first[0].SeriesInstanceUID
+    second = secondary_captures(frames[2:], views[2:], ct_dicom_volume.source, series_uid=uid, first_instance=3,
+                                total=4)
+    both = first + second
+    assert [ds.InstanceNumber for ds in both] == [1, 2, 3, 4]
+    assert {ds.SeriesInstanceUID for ds in both} == {uid} and len({ds.SOPInstanceUID for ds in both}) == 4
+    assert all("4 views" in ds.SeriesDescription for ds in both)
+    assert "view 3 of 4 azimuth 180" in second[0].DerivationDescription
+
+
 @pytest.mark.skipif(shutil.which("dciodvfy") is None, reason="dciodvfy (Debian dicom3tools) is not installed")
 def test_dciodvfy_finds_no_error(tmp_path, ct_dicom_volume):
     frames = [np.full((16, 24, 3), 200, np.uint8)]
