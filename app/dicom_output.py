@@ -26,6 +26,7 @@ An input that is not DICOM gives a new study without patient data (and a warning
 from __future__ import annotations
 
 import sys
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,6 +37,12 @@ from volrend.errors import VolrendError
 SC_IMAGE_STORAGE = "1.2.840.10008.5.1.4.1.1.7"
 MANUFACTURER = "volrend"
 SUFFIXES = (".dcm", ".dicom")
+PATIENT_STUDY_KEYWORDS = ("PatientName", "PatientID", "IssuerOfPatientID", "PatientBirthDate", "PatientSex",
+                          "StudyDate", "StudyTime", "StudyID", "AccessionNumber", "ReferringPhysicianName",
+                          "StudyDescription")
+"""What is copied from ``Volume.source`` besides the Study Instance UID (patient and study modules)."""
+DERIVATION_CODES = {"mip": "MaximumIntensityProjection", "minip": "MinimumIntensityProjection"}
+"""Blend mode → DCM code name (CID 7203) of the Derivation Code; others are "Volume rendering"."""
 
 
 class DicomOutputError(VolrendError):
@@ -207,29 +214,27 @@ def secondary_captures(frames, views, source=None, *, series_uid: str | None = N
             coordinate_system="PATIENT", patient_orientation=tuple(o[0] for o in orientation),
             study_instance_uid=study_uid, series_instance_uid=series_uid, series_number=series_number,
             sop_instance_uid=generate_uid(), instance_number=first_instance + i, manufacturer=MANUFACTURER,
-            patient_id=src.get("PatientID"), patient_name=src.get("PatientName"),
-            patient_birth_date=src.get("PatientBirthDate"), patient_sex=src.get("PatientSex") or None,
-            accession_number=src.get("AccessionNumber"), study_id=src.get("StudyID"),
-            study_date=src.get("StudyDate"), study_time=src.get("StudyTime"),
-            referring_physician_name=src.get("ReferringPhysicianName"),
             series_description=description, manufacturer_model_name="volrend ray caster",
             transfer_syntax_uid=ExplicitVRLittleEndian,
         )
-        if src.get("Modality"):
-            sc.Modality = src["Modality"]
+        # The patient and study modules verbatim from the source (highdicom would refuse, say, a
+        # Patient's Sex of "U" that an archive holds; the copy must not be stricter than the source).
         if src.get("SpecificCharacterSet"):
             sc.SpecificCharacterSet = src["SpecificCharacterSet"].split("\\")
-        if src.get("StudyDescription"):
-            sc.StudyDescription = src["StudyDescription"]
-        if src.get("IssuerOfPatientID"):
-            sc.IssuerOfPatientID = src["IssuerOfPatientID"]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # pydicom's warnings about the source's own odd values
+            for keyword in PATIENT_STUDY_KEYWORDS:
+                if src.get(keyword):
+                    setattr(sc, keyword, src[keyword])
+        if src.get("Modality"):
+            sc.Modality = src["Modality"]
         sc.PatientOrientation = list(orientation)
         # Laterality is Type 2C (paired body parts): the source's, else empty (not known for a rendering).
         sc.Laterality = src.get("Laterality", "")
         sc.ConversionType = "WSD"
         sc.BurnedInAnnotation = "NO"
         sc.DerivationDescription = derivation_description(view, src, total, first_instance - 1 + i)
-        code = codes.DCM.VolumeRendering
+        code = getattr(codes.DCM, DERIVATION_CODES.get(view.blend, "VolumeRendering"))
         item = hd.sr.CodedConcept(code.value, code.scheme_designator, code.meaning)
         sc.DerivationCodeSequence = [item]
         sc.ImageComments = (f"{view.preset} {view.blend} azimuth {_number(view.azimuth)} "

@@ -53,6 +53,10 @@ def test_dicom_reader_captures_the_source_study_read_only(ct_dicom_volume, ct_da
     assert src["Modality"] == "CT"
     with pytest.raises(TypeError):
         src["PatientID"] = "someone else"
+    import pickle
+
+    again = pickle.loads(pickle.dumps(ct_dicom_volume))  # worker processes get volumes with their source
+    assert dict(again.source) == dict(src) and np.array_equal(again.data, ct_dicom_volume.data)
 
 
 def test_volume_source_must_be_a_mapping():
@@ -172,6 +176,18 @@ def test_without_a_dicom_source_the_views_make_a_new_study(ct_dicom_volume):
     b = secondary_captures(frames[:1], _views(ct_dicom_volume, [0]), None)
     assert a[0].StudyInstanceUID == a[1].StudyInstanceUID != b[0].StudyInstanceUID
     assert not a[0].PatientID and "PatientID" in a[0] and a[0].Modality == "OT"
+
+
+def test_the_source_is_copied_verbatim_even_where_highdicom_is_stricter(ct_dicom_volume):
+    source = dict(ct_dicom_volume.source, PatientSex="U", StudyDate="20250115", AccessionNumber="A-17",
+                  StudyDescription="CT HEAD")
+    (ds,) = secondary_captures([np.zeros((8, 8, 3), np.uint8)], _views(ct_dicom_volume, [0]), source)
+    assert (ds.PatientSex, ds.StudyDate, ds.AccessionNumber, ds.StudyDescription) == ("U", "20250115", "A-17",
+                                                                                      "CT HEAD")
+    mip = RenderedView("ct-mip", (300.0, 600.0), "mip", 0.0, 0.0, orbit_camera(ct_dicom_volume))
+    (ds,) = secondary_captures([np.zeros((8, 8, 3), np.uint8)], [mip], source)
+    assert ds.DerivationCodeSequence[0].CodeValue == "113078"  # Maximum intensity projection
+    assert "blend mode mip" in ds.DerivationDescription
 
 
 def test_bad_frames_are_refused(ct_dicom_volume, tmp_path):

@@ -16,13 +16,43 @@ from __future__ import annotations
 import itertools
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from types import MappingProxyType
 
 import numpy as np
 
 from .errors import VolumeError
 
 _ids = itertools.count(1)
+
+
+class SourceAttributes(Mapping):
+    """A read-only mapping (DICOM keyword → value) that pickles, unlike ``MappingProxyType``.
+
+    ``Volume.source`` is one, so a volume with its source study still travels to worker
+    processes.
+    """
+
+    __slots__ = ("_items",)
+
+    def __init__(self, items=()):
+        object.__setattr__(self, "_items", dict(items))
+
+    def __getitem__(self, key):
+        return self._items[key]
+
+    def __iter__(self):
+        return iter(self._items)
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def __setattr__(self, name, value):
+        raise AttributeError("source attributes are read-only")
+
+    def __reduce__(self):
+        return (SourceAttributes, (self._items,))
+
+    def __repr__(self) -> str:
+        return f"SourceAttributes({self._items!r})"
 
 
 def _as_vector3(value, name: str) -> np.ndarray:
@@ -129,7 +159,7 @@ class Volume:
         if self.source is not None:
             if not isinstance(self.source, Mapping):
                 raise VolumeError(f"source must be a mapping of DICOM keywords to values, got {type(self.source).__name__}")
-            object.__setattr__(self, "source", MappingProxyType(dict(self.source)))
+            object.__setattr__(self, "source", SourceAttributes(self.source))
 
     # ------------------------------------------------------------------ geometry
     @property
