@@ -201,6 +201,9 @@ def find_series(url: str, modality: str | None = None, date: str | None = None, 
         filters["PatientName"] = patient_name
     if study:
         filters["StudyInstanceUID"] = study
+    # One page per query, not dicomweb-client's get_remaining (it did not return in a trial
+    # against Orthanc 1.10): Orthanc answers with every match unless its LimitFindResults
+    # is set, and --limit caps the studies.
     studies = _call(base, "searching for studies (QIDO-RS)", client.search_for_studies, search_filters=filters,
                     limit=limit, fields=["StudyDescription"])
     out = []
