@@ -285,6 +285,8 @@ def add_render_options(parser):
 
 def check_render_args(args, out: Path):
     """Refuse, before anything is read or rendered, DICOM output or ``--send`` where they cannot apply."""
+    if getattr(args, "scene", None) and (getattr(args, "dicomweb", None) or getattr(args, "study", None)):
+        raise DicomOutputError("--scene names its own volume; --dicomweb/--study do not apply to it")
     send = getattr(args, "send", None)
     if send:
         from volrend_app.dicomweb import check_url

@@ -211,6 +211,9 @@ def _dead_url() -> str:
     (["info", "--study", "1.2", "--series", "1.3"], "--study needs --dicomweb URL"),
     (["info", "--dicomweb", "http://127.0.0.1:9/x", "--study", "1.2", "--series", "abc"], "--series must be a DICOM UID"),
     (["info"], "give an INPUT volume"),
+    (["info", "x.vti", "--dicomweb", "http://127.0.0.1:9/x", "--study", "1.2", "--series", "1.3"], "give either INPUT"),
+    (["info", "http://127.0.0.1:9/x/studies/1.2/series/1.3", "--series", "1.4"], "differs from the series in the URL"),
+    (["render", "--scene", "s.toml", "--dicomweb", "http://127.0.0.1:9/x", "-o", "a.png"], "--scene names its own"),
 ])
 def test_pacs_user_errors_exit_2_with_one_line(argv, message, capsys, monkeypatch):
     monkeypatch.delenv("VOLREND_DICOMWEB", raising=False)
