@@ -51,6 +51,10 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+class _EarlyExit(Exception):
+    """Orthanc exited before it answered."""
+
+
 class Orthanc:
     """One Orthanc server in ``workdir`` (storage, configuration and log)."""
 
@@ -63,12 +67,18 @@ class Orthanc:
         self.workdir = Path(workdir)
         self.storage = self.workdir / "storage"
         self.storage.mkdir(parents=True, exist_ok=True)
+        self.config = self.workdir / "orthanc.json"
+        self.log = self.workdir / "orthanc.log"
+        self.start_timeout = start_timeout
+        self.process = None
+        self._configure()
+
+    def _configure(self):
+        """New free ports and the configuration file that names them."""
         self.http_port = free_port()
         self.dicom_port = free_port()
         while self.dicom_port == self.http_port:
             self.dicom_port = free_port()
-        self.config = self.workdir / "orthanc.json"
-        self.log = self.workdir / "orthanc.log"
         self.config.write_text(json.dumps({
             "Name": "volrend-test",
             "StorageDirectory": str(self.storage),
@@ -81,8 +91,6 @@ class Orthanc:
             "Plugins": [self.plugin],
             "DicomWeb": {"Enable": True, "Root": "/dicom-web/"},
         }, indent=2))
-        self.start_timeout = start_timeout
-        self.process = None
 
     @property
     def url(self) -> str:
@@ -94,8 +102,22 @@ class Orthanc:
         """The DICOMweb base URL."""
         return f"{self.url}/dicom-web"
 
-    def start(self) -> "Orthanc":
-        """Start the server and wait until ``/system`` and the DICOMweb root answer."""
+    def start(self, attempts: int = 3) -> "Orthanc":
+        """Start the server and wait until ``/system`` and the DICOMweb root answer.
+
+        A server that exits at once (another process took a port between the choice
+        and the start) is tried again on new ports, ``attempts`` times in all.
+        """
+        for attempt in range(attempts):
+            try:
+                return self._start_once()
+            except _EarlyExit:
+                if attempt == attempts - 1:
+                    raise RuntimeError(f"Orthanc exited at start {attempts} times:\n{self.log_tail()}") from None
+                self._configure()
+        raise AssertionError("unreachable")
+
+    def _start_once(self) -> "Orthanc":
         logfile = open(self.log, "wb")
         try:
             self.process = subprocess.Popen([self.binary, str(self.config)], stdout=logfile,
@@ -105,7 +127,7 @@ class Orthanc:
         deadline = time.monotonic() + self.start_timeout
         while True:
             if self.process.poll() is not None:
-                raise RuntimeError(f"Orthanc exited with status {self.process.returncode} at start:\n{self.log_tail()}")
+                raise _EarlyExit()
             try:
                 with urllib.request.urlopen(f"{self.url}/system", timeout=2) as r:
                     system = json.loads(r.read())
