@@ -4,7 +4,7 @@
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
-DEBS   := libegl1 libegl-mesa0 libgl1-mesa-dri libgomp1 xvfb xauth dcm2niix
+DEBS   := libegl1 libegl-mesa0 libgl1-mesa-dri libgomp1 xvfb xauth dcm2niix orthanc orthanc-dicomweb dicom3tools
 STAMP  := $(VENV)/.installed-stamp
 
 .PHONY: setup sysdeps render test bench clean
@@ -20,7 +20,7 @@ sysdeps:
 $(STAMP): pyproject.toml Makefile
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e '.[test,jpeg]'
+	$(BIN)/python -m pip install -q -e '.[test,jpeg,pacs]'
 	@touch $(STAMP)
 
 setup: sysdeps $(STAMP)

@@ -126,8 +126,17 @@ def run(args) -> int:
 
     from volrend.errors import ReaderError, VolumeError
     from volrend.registry import load_series
-    from volrend_app.cli import _input_options
+    from volrend_app import dicomweb
+    from volrend_app.cli import CLIError, _input_options
 
+    if dicomweb.wants_dicomweb(args):  # a series in an archive: one volume
+        volume, spec = dicomweb.load_from_args(args)
+        record = describe(volume, spec)
+        record["presets"] = describe_presets(volume)
+        print(json.dumps(record, indent=2, ensure_ascii=False) if args.json else format_text(record))
+        return 0
+    if args.input is None:
+        raise CLIError("give an INPUT volume, or --dicomweb URL --study UID --series UID")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         series, spec = load_series(args.input, reader=args.reader, **_input_options(args))

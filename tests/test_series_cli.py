@@ -44,7 +44,7 @@ def test_info_json_lists_the_frames(phases, capsys):
     assert [f["label"] for f in frames["list"]] == [0.0, 300.0, 600.0]
     assert [f["range"] for f in frames["list"]] == [[0.0, 300.0], [0.0, 600.0], [0.0, 900.0]]
     assert frames["shown"] == 0 and rec["range"] == [0.0, 300.0] and rec["dims"] == [10, 10, 10]
-    assert rec["presets"] == {"default": "mr-head", "fitting": ["mr-head"]}
+    assert rec["presets"] == {"default": "mr-head", "fitting": ["mr-head", "mr-mip"]}
     assert main(["info", str(phases), "--frame", "2"]) == 0
     text = capsys.readouterr().out
     assert "frames:      3 along trigger time (0: 0 ms, 1: 300 ms, 2: 600 ms); showing 2" in text

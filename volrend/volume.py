@@ -14,6 +14,7 @@ nearest voxel within the outer half voxel.
 from __future__ import annotations
 
 import itertools
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -21,6 +22,37 @@ import numpy as np
 from .errors import VolumeError
 
 _ids = itertools.count(1)
+
+
+class SourceAttributes(Mapping):
+    """A read-only mapping (DICOM keyword → value) that pickles, unlike ``MappingProxyType``.
+
+    ``Volume.source`` is one, so a volume with its source study still travels to worker
+    processes.
+    """
+
+    __slots__ = ("_items",)
+
+    def __init__(self, items=()):
+        object.__setattr__(self, "_items", dict(items))
+
+    def __getitem__(self, key):
+        return self._items[key]
+
+    def __iter__(self):
+        return iter(self._items)
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def __setattr__(self, name, value):
+        raise AttributeError("source attributes are read-only")
+
+    def __reduce__(self):
+        return (SourceAttributes, (self._items,))
+
+    def __repr__(self) -> str:
+        return f"SourceAttributes({self._items!r})"
 
 
 def _as_vector3(value, name: str) -> np.ndarray:
@@ -59,6 +91,11 @@ class Volume:
         A label for messages and ``volrend info``.
     description : str, optional
         What the source says the data is (DICOM Series Description, a map's label).
+    source : Mapping or None, optional
+        Attributes of the source study that derived outputs need, keyed by DICOM keyword
+        (``PatientName``, ``PatientID``, ``StudyInstanceUID``, ``SeriesInstanceUID``,
+        ``FrameOfReferenceUID``, ...; string values), as the DICOM reader captured them.
+        Stored as a read-only mapping; None when the input was not DICOM.
 
     Raises
     ------
@@ -77,6 +114,7 @@ class Volume:
     name: str = ""
     uid: int = field(default=0, compare=False)
     description: str = ""
+    source: Mapping | None = field(default=None, compare=False)
 
     def __post_init__(self):
         raw = np.asarray(self.data)
@@ -118,6 +156,10 @@ class Volume:
         object.__setattr__(self, "origin", tuple(float(v) for v in origin))
         object.__setattr__(self, "direction", direction)
         object.__setattr__(self, "uid", next(_ids))
+        if self.source is not None:
+            if not isinstance(self.source, Mapping):
+                raise VolumeError(f"source must be a mapping of DICOM keywords to values, got {type(self.source).__name__}")
+            object.__setattr__(self, "source", SourceAttributes(self.source))
 
     # ------------------------------------------------------------------ geometry
     @property
