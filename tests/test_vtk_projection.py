@@ -1,0 +1,67 @@
+"""Intensity projections against VTK's CPU ray caster (tier 3): MIP and MinIP of the CT
+head with ``vtkFixedPointVolumeRayCastMapper``'s maximum/minimum intensity blend modes,
+the same camera, sample distance and trilinear interpolation.
+
+The bound: after windowing (gray, full scale 1), the mean absolute difference over the
+pixels either renderer shows is below 0.04 and 95 % of those pixels differ by less than
+0.15 (measured at 128²: MIP mean 0.022-0.031, 95th percentile 0.10-0.13; MinIP mean
+0.006, 95th percentile 0.02-0.07).  The two do not sample at the same points (VTK steps from each ray's entry into the
+box, volrend on a lattice fixed to the camera; VTK quantises the scalars to 16 bits), so
+single pixels at the skull's edges differ more.  VTK's fixed-point mapper has no average
+mode, so the average is checked against the mean of the samples in test_projection.py.
+The VTK side needs an EGL window, hence the subprocess.
+"""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from conftest import SAMPLE_CT
+
+SCRIPT = textwrap.dedent("""
+    import json, sys
+    import numpy as np
+    from volrend.registry import load_volume
+    from volrend_app.bench_projection import WINDOWS, image_agreement
+    from volrend import Renderer, Scene, orbit_camera
+    from volrend.scene import RegionBoundaries, Tissue
+    from volrend_app.vtkref import FixedPointReference
+
+    vol, _ = load_volume(sys.argv[1])
+    size = (128, 128)
+    out = []
+    for blend in ("mip", "minip"):
+        level, width = WINDOWS[blend]
+        cls = RegionBoundaries((Tissue(level - width / 2, 0.0), Tissue(level + width / 2, 1.0)), window=(level, width))
+        ref = FixedPointReference(vol, size, min(vol.spacing))
+        ref.set_projection(blend, (level, width))
+        r = Renderer(vol)
+        for az, el in [(0, 0), (70, 15), (200, -20)]:
+            cam = orbit_camera(vol, azimuth=az, elevation=el)
+            ours = r.render(Scene(cls, cam, image_size=size, blend=blend)).rgba[..., 0]
+            theirs = ref.render(cam)[0][..., 0].astype(np.float64) / 255.0
+            a = image_agreement(ours, theirs)
+            shown = (ours > 0) | (theirs > 0)
+            a["p95"] = float(np.percentile(np.abs(ours - theirs)[shown], 95))
+            a.update(blend=blend, azimuth=az)
+            out.append(a)
+    print(json.dumps(out))
+""")
+
+
+@pytest.mark.gl
+def test_mip_and_minip_agree_with_vtk_fixed_point_mapper():
+    env = dict(os.environ, VTK_DEFAULT_OPENGL_WINDOW="vtkEGLRenderWindow")
+    proc = subprocess.run([sys.executable, "-c", SCRIPT, str(SAMPLE_CT)], capture_output=True, text=True,
+                          env=env, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    results = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert len(results) == 6
+    for res in results:
+        assert res["pixels"] > 3000, res  # the head fills a good part of the image
+        assert res["mean"] < 0.04, res
+        assert res["p95"] < 0.15, res
