@@ -116,11 +116,8 @@ def build_opacity_lut(classification, value_range, g_max, gradient_scale_auto, b
         Table coordinates: row ``(f - v0) * v_scale``, column ``g * g_scale``.
     """
     nv, ng = bins
-    v0, v1 = float(value_range[0]), float(value_range[1])
-    if v1 <= v0:
-        v1 = v0 + 1.0
-        nv = 2
-    g_top = float(g_max) if g_max > 0 else 1.0
+    v0, v1, nv = table_axis(value_range, nv)
+    g_top = float(g_max) if g_max > 0 and np.isfinite(g_max) else 1.0
     fv = np.linspace(v0, v1, nv)
     gv = np.linspace(0.0, g_top, ng)
     if isinstance(classification, RegionBoundaries):
@@ -133,7 +130,32 @@ def build_opacity_lut(classification, value_range, g_max, gradient_scale_auto, b
         lut = np.minimum(np.outer(ramp.astype(np.float32), (gv / gs).astype(np.float32)), np.float32(1.0))
     else:
         lut = opacity_function(classification, gradient_scale_auto)(fv[:, None], gv[None, :])
+        if isinstance(classification, IsovalueContours):
+            # eq. 2.2's first branch (f = fv and |∇f| = 0: αv) lives on a line of the
+            # table: the rows either side of fv hold it in the g = 0 column, so a plateau
+            # at the isovalue (looked up between those rows) gets αv, not 0
+            lut = np.array(lut, dtype=np.float64)
+            row = (v1 - v0) / (nv - 1)
+            alphas = [np.where(np.abs(fv - s.value) < row, s.opacity, 0.0) for s in classification.surfaces]
+            lut[:, 0] = np.maximum(lut[:, 0], combine_opacities(alphas))
     return (np.ascontiguousarray(lut, dtype=np.float32), v0, (nv - 1) / (v1 - v0), (ng - 1) / g_top)
+
+
+def table_axis(value_range, bins: int) -> tuple:
+    """``(v0, v1, bins)`` of a lookup table's value axis over ``value_range``.
+
+    A constant range, or one so narrow that the table scale would overflow (a span below
+    about 1e-35 of the bins), becomes a two-row table from ``v0`` to ``v0 + 1`` — or to
+    ``v0 + 1e-6 |v0|`` where ``v0 + 1`` would equal ``v0`` (|v0| past about 1e16).
+    """
+    v0, v1 = float(value_range[0]), float(value_range[1])
+    if not (np.isfinite(v0) and np.isfinite(v1)):
+        raise ValueError(f"value range must be finite, got {value_range!r}")
+    with np.errstate(over="ignore", divide="ignore"):
+        scale = (bins - 1) / (v1 - v0) if v1 > v0 else np.inf
+    if v1 <= v0 or not np.isfinite(scale):  # constant data: two rows, one unit (or 1e-6 of |v0|) apart
+        return v0, v0 + max(1.0, abs(v0) * 1e-6), 2
+    return v0, v1, int(bins)
 
 
 def build_color_lut(classification, value_range, bins=4096, gray=False):
@@ -141,11 +163,7 @@ def build_color_lut(classification, value_range, bins=4096, gray=False):
 
     Returns ``(lut (nv, nc) float32, v0, v_scale)`` with nc = 1 when ``gray``.
     """
-    v0, v1 = float(value_range[0]), float(value_range[1])
-    nv = bins
-    if v1 <= v0:
-        v1 = v0 + 1.0
-        nv = 2
+    v0, v1, nv = table_axis(value_range, bins)
     fv = np.linspace(v0, v1, nv)
     if hasattr(classification, "base_colors"):  # TransferFunction
         lut = classification.base_colors(fv)[:, :1] if gray else classification.base_colors(fv)
