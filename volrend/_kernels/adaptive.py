@@ -12,6 +12,9 @@ Kernels take arrays and scalars only; the validating front end is ``volrend.adap
 import numba as nb
 import numpy as np
 
+from . import check, threads
+from .work import first_item, next_item
+
 
 @nb.njit(cache=True)
 def lattice_squares_kernel(xs, ys, out):
@@ -301,7 +304,79 @@ def _balanced_chunks(leaves, nchunk):
     return starts
 
 
-@nb.njit(parallel=True, cache=True)
+@nb.njit(cache=True, nogil=True)
+def _fill_edges(leaves, width, cast, interp, rgba, starts, ctl):
+    """First pass of :func:`fill_kernel`: the edges of the leaves of chunk ``ch``."""
+    nchunk = starts.shape[0] - 1
+    stack = np.empty((128, 2), dtype=np.int64)
+    c0, c1 = first_item(ctl, nchunk)
+    while c0 < c1:
+        for ch in range(c0, c1):
+            for s in range(starts[ch], starts[ch + 1]):
+                x0 = leaves[s, 0]
+                x1 = leaves[s, 1]
+                y0 = leaves[s, 2]
+                y1 = leaves[s, 3]
+                _fill_edge(rgba, cast, interp, y0 * width + x0, 1, x1 - x0, stack)          # top
+                if y1 > y0:
+                    _fill_edge(rgba, cast, interp, y1 * width + x0, 1, x1 - x0, stack)      # bottom
+                _fill_edge(rgba, cast, interp, y0 * width + x0, width, y1 - y0, stack)      # left
+                if x1 > x0:
+                    _fill_edge(rgba, cast, interp, y0 * width + x1, width, y1 - y0, stack)  # right
+        c0, c1 = next_item(ctl, nchunk)
+
+
+@nb.njit(cache=True, nogil=True)
+def _fill_interiors(leaves, width, cast, interp, rgba, starts, ctl):
+    """Second pass of :func:`fill_kernel`: the pixels inside the leaves of chunk ``ch``."""
+    nchunk = starts.shape[0] - 1
+    stack = np.empty((128, 4), dtype=np.int64)
+    c0, c1 = first_item(ctl, nchunk)
+    while c0 < c1:
+        for ch in range(c0, c1):
+            for s in range(starts[ch], starts[ch + 1]):
+                x0 = leaves[s, 0]
+                x1 = leaves[s, 1]
+                y0 = leaves[s, 2]
+                y1 = leaves[s, 3]
+                if x1 - x0 < 2 or y1 - y0 < 2:
+                    continue  # no interior pixel
+                inner_cast = False
+                for y in range(y0 + 1, y1):
+                    row = y * width
+                    for x in range(x0 + 1, x1):
+                        if cast[row + x] != 0:
+                            inner_cast = True
+                            break
+                    if inner_cast:
+                        break
+                if inner_cast:
+                    _fill_interior_recursive(rgba, cast, interp, width, x0, x1, y0, y1, stack)
+                    continue
+                p00 = y0 * width + x0
+                p10 = y0 * width + x1
+                p01 = y1 * width + x0
+                p11 = y1 * width + x1
+                ex = np.float64(x1 - x0)
+                ey = np.float64(y1 - y0)
+                for y in range(y0 + 1, y1):
+                    ty = (y - y0) / ey
+                    row = y * width
+                    l0, d0 = _row_ends(rgba, p00, p10, p01, p11, 0, ty, ex)
+                    l1, d1 = _row_ends(rgba, p00, p10, p01, p11, 1, ty, ex)
+                    l2, d2 = _row_ends(rgba, p00, p10, p01, p11, 2, ty, ex)
+                    l3, d3 = _row_ends(rgba, p00, p10, p01, p11, 3, ty, ex)
+                    for x in range(x0 + 1, x1):
+                        k = np.float64(x - x0)
+                        q = row + x
+                        rgba[q, 0] = l0 + d0 * k
+                        rgba[q, 1] = l1 + d1 * k
+                        rgba[q, 2] = l2 + d2 * k
+                        rgba[q, 3] = l3 + d3 * k
+                        interp[q] = 1
+        c0, c1 = next_item(ctl, nchunk)
+
+
 def fill_kernel(leaves, width, cast, interp, rgba):
     """Fill every pixel of the leaf squares that was not ray-cast (§4.3).
 
@@ -311,7 +386,7 @@ def fill_kernel(leaves, width, cast, interp, rgba):
     ray-cast is never overwritten, and its value serves as the corner of the
     sub-squares it bounds.
 
-    Two passes over the leaves, each in parallel: first the edges (1-D recursion; a
+    Two passes over the leaves, each shared by the threads (runs of leaves as work items): first the edges (1-D recursion; a
     pixel shared by two leaves gets the same value from both, since it depends only on
     the shared edge), then the pixels strictly inside each leaf, which belong to it
     alone.  Inside a leaf holding no ray-cast pixel but its corners, the recursion
@@ -328,79 +403,45 @@ def fill_kernel(leaves, width, cast, interp, rgba):
     rgba : (w * h, 4) float32
         Cast values in; interpolated values written in place.
     """
-    n = leaves.shape[0]
+    n = check.array("leaves", leaves, np.int64, (None, 4), contiguous=False)
+    npx = check.array("cast", cast, np.uint8, 1, contiguous=False)
+    check.array("interp", interp, np.uint8, (npx,), contiguous=False)
+    check.array("rgba", rgba, np.float32, (npx, 4), contiguous=False)
+    if n == 0:
+        return
+    if leaves.min() < 0 or (leaves[:, 3].max() + 1) * width > npx or leaves[:, 1].max() >= width:
+        raise ValueError(f"leaves: a square reaches outside the {width}-pixel-wide image of {npx} pixels")
     starts = _balanced_chunks(leaves, 64)
-    nchunk = starts.shape[0] - 1
-    for ch in nb.prange(nchunk):
-        stack = np.empty((128, 2), dtype=np.int64)
-        for s in range(starts[ch], starts[ch + 1]):
-            x0 = leaves[s, 0]
-            x1 = leaves[s, 1]
-            y0 = leaves[s, 2]
-            y1 = leaves[s, 3]
-            _fill_edge(rgba, cast, interp, y0 * width + x0, 1, x1 - x0, stack)          # top
-            if y1 > y0:
-                _fill_edge(rgba, cast, interp, y1 * width + x0, 1, x1 - x0, stack)      # bottom
-            _fill_edge(rgba, cast, interp, y0 * width + x0, width, y1 - y0, stack)      # left
-            if x1 > x0:
-                _fill_edge(rgba, cast, interp, y0 * width + x1, width, y1 - y0, stack)  # right
-    for ch in nb.prange(nchunk):
-        stack = np.empty((128, 4), dtype=np.int64)
-        for s in range(starts[ch], starts[ch + 1]):
-            x0 = leaves[s, 0]
-            x1 = leaves[s, 1]
-            y0 = leaves[s, 2]
-            y1 = leaves[s, 3]
-            if x1 - x0 < 2 or y1 - y0 < 2:
-                continue  # no interior pixel
-            inner_cast = False
-            for y in range(y0 + 1, y1):
-                row = y * width
-                for x in range(x0 + 1, x1):
-                    if cast[row + x] != 0:
-                        inner_cast = True
-                        break
-                if inner_cast:
-                    break
-            if inner_cast:
-                _fill_interior_recursive(rgba, cast, interp, width, x0, x1, y0, y1, stack)
-                continue
-            p00 = y0 * width + x0
-            p10 = y0 * width + x1
-            p01 = y1 * width + x0
-            p11 = y1 * width + x1
-            ex = np.float64(x1 - x0)
-            ey = np.float64(y1 - y0)
-            for y in range(y0 + 1, y1):
-                ty = (y - y0) / ey
-                row = y * width
-                l0, d0 = _row_ends(rgba, p00, p10, p01, p11, 0, ty, ex)
-                l1, d1 = _row_ends(rgba, p00, p10, p01, p11, 1, ty, ex)
-                l2, d2 = _row_ends(rgba, p00, p10, p01, p11, 2, ty, ex)
-                l3, d3 = _row_ends(rgba, p00, p10, p01, p11, 3, ty, ex)
-                for x in range(x0 + 1, x1):
-                    k = np.float64(x - x0)
-                    q = row + x
-                    rgba[q, 0] = l0 + d0 * k
-                    rgba[q, 1] = l1 + d1 * k
-                    rgba[q, 2] = l2 + d2 * k
-                    rgba[q, 3] = l3 + d3 * k
-                    interp[q] = 1
+    threads.run(_fill_edges, (leaves, width, cast, interp, rgba, starts), block=1)
+    threads.run(_fill_interiors, (leaves, width, cast, interp, rgba, starts), block=1)
 
 
-@nb.njit(parallel=True, cache=True)
+@nb.njit(cache=True, nogil=True)
+def _clear_frame(cast, depth, counts, ctl):
+    """Work items of :func:`clear_frame_kernel` (see :mod:`.work`)."""
+    n = cast.shape[0]
+    nchunk = 16
+    i0_, i1_ = first_item(ctl, nchunk)
+    while i0_ < i1_:
+        for ch in range(i0_, i1_):
+            for q in range(ch * n // nchunk, (ch + 1) * n // nchunk):
+                cast[q] = 0
+                depth[q] = np.nan
+                counts[q, 0] = 0
+                counts[q, 1] = 0
+                counts[q, 2] = 0
+        i0_, i1_ = next_item(ctl, nchunk)
+
+
 def clear_frame_kernel(cast, depth, counts):
     """Start a scene: no pixel ray-cast, no depth (NaN), no ray counters (0).
 
     One parallel pass instead of three NumPy fills (the first frame's latency counts).
     cast: (n,) uint8, depth: (n,) float32, counts: (n, 3) int32.
     """
-    n = cast.shape[0]
-    nchunk = 16
-    for ch in nb.prange(nchunk):
-        for q in range(ch * n // nchunk, (ch + 1) * n // nchunk):
-            cast[q] = 0
-            depth[q] = np.nan
-            counts[q, 0] = 0
-            counts[q, 1] = 0
-            counts[q, 2] = 0
+    n = check.array("cast", cast, np.uint8, 1, contiguous=False)
+    check.array("depth", depth, np.float32, (n,), contiguous=False)
+    check.array("counts", counts, np.int32, (n, 3), contiguous=False)
+    threads.run(_clear_frame, (cast, depth, counts), block=1, direct=n <= 65536)
+
+

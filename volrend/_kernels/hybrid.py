@@ -24,8 +24,9 @@ import math
 import numba as nb
 import numpy as np
 
-from .raycast import camera_ray, next_sample, ray_interval, ray_inverse, sample_or_skip
-from .work import WORKERS, take_item, work_items
+from . import check, threads
+from .raycast import _check_view, _check_volume, camera_ray, next_sample, ray_interval, ray_inverse, sample_or_skip
+from .work import first_item, next_item
 
 MAX_HITS = 64  # ray-polygon intersections kept per ray (the nearest)
 _FAST = {"contract", "arcp", "nsz", "reassoc"}
@@ -279,7 +280,255 @@ def _poly_color(tri, bu, bv, px, py, pz, tri_n, tri_col, tri_uv, tri_tex, tex_fl
     out[2] = min(1.0, c2 * tb * (amb[2] + dsum2) + ssum2)
 
 
-@nb.njit(parallel=True, cache=True, fastmath=_FAST)
+@nb.njit(cache=True, fastmath=_FAST, nogil=True)
+def _cast_hybrid(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_min, bounds_max,
+                       cam, w2i, width, height, rays_xy, ray_pixel,
+                       step, step_exp, eps, bg, cue,
+                       tri_v, tri_n, tri_col, tri_alpha, tri_mesh, tri_uv, tri_tex, tex_flat, tex_offs, tex_dims,
+                       bvh_min, bvh_max, bvh_left, bvh_right, bvh_first, bvh_count,
+                       light_dirs, light_colors, halfways, amb, kd, ks, n_spec, lb, lb_index, lb_shift,
+                       out_rgba, out_depth, out_counts, out_cg, out_ca, ctl):
+    """Work items of :func:`cast_hybrid_kernel`: runs of rays (see :mod:`.work`)."""
+    nz = alpha.shape[0] - 2
+    ny = alpha.shape[1] - 2
+    nx = alpha.shape[2] - 2
+    nc = color.shape[3]
+    sy_ = np.uint64(alpha.shape[2])
+    sz_ = np.uint64(alpha.shape[1] * alpha.shape[2])
+    one = np.uint64(1)
+    ncu = np.uint64(color.shape[3])
+    af = alpha.reshape(-1)
+    cf = color.reshape(-1)
+    nlev = pdims.shape[0]
+    npix = rays_xy.shape[0]
+    k1c = cue[0]
+    k2c = cue[1]
+    dnear = cue[2]
+    drange = cue[3] - cue[2]
+    if drange <= 0.0:
+        drange = 1.0
+    use_cue = k2c != 0.0 or k1c != 1.0
+    term = 1.0 - eps
+    inv_step = 1.0 / step
+    half = 0.5 * step
+    use_bounds = use_pyr and bounds_min.shape[0] == width * height
+    mfine = min(2, nlev - 1)  # the finest pyramid level consulted, as in cast_rays_kernel
+    walk = use_pyr and mask0.shape[0] > 0  # level-0 walks, as in cast_rays_kernel
+    m0f = mask0.reshape(-1)
+    m0y = mask0.shape[1]
+    m0x = mask0.shape[2]
+    col = np.zeros(3)
+    cg = np.zeros(3)
+    ca = np.zeros(3)
+    pc = np.zeros(6)
+    ht = np.empty(MAX_HITS)
+    htri = np.empty(MAX_HITS, dtype=np.int64)
+    hu = np.empty(MAX_HITS)
+    hv = np.empty(MAX_HITS)
+    stack = np.empty(128, dtype=np.int64)
+    i0, i1 = first_item(ctl, npix)
+    while i0 < i1:
+        for r in range(i0, i1):
+            pix = ray_pixel[r]
+            ox, oy, oz, dx, dy, dz, cosf = camera_ray(cam, w2i, (rays_xy[r, 0] / width) * 2.0 - 1.0,
+                                                      1.0 - (rays_xy[r, 1] / height) * 2.0)
+            inv_dx, inv_dy, inv_dz = ray_inverse(dx, dy, dz)
+            nh, _ = _collect_hits(ox, oy, oz, dx, dy, dz, tri_v, tri_mesh, bvh_min, bvh_max, bvh_left, bvh_right,
+                                  bvh_first, bvh_count, stack, ht, htri, hu, hv)
+            t0, t1 = ray_interval(ox, oy, oz, dx, dy, dz, cosf, nx, ny, nz, use_bounds, bounds_min, bounds_max, pix)
+            for c in range(3):
+                col[c] = 0.0
+                cg[c] = 0.0
+                ca[c] = 0.0
+            acc = 0.0
+            accg = 0.0
+            depth = np.inf
+            n_drawn = 0
+            n_nonzero = 0
+            n_cells = 0
+            n_hits = 0
+            ih = 0
+            if t1 >= t0:
+                k = int(math.ceil(t0 / step))
+                klast = int(math.floor(t1 / step))
+                m = 0
+                while k <= klast:
+                    t = k * step
+                    slab_lo = t - half
+                    # polygons wholly in front of this sample's slab
+                    while ih < nh and ht[ih] < slab_lo and acc < term:
+                        th = ht[ih]
+                        tri = htri[ih]
+                        _poly_color(tri, hu[ih], hv[ih], ox + th * dx, oy + th * dy, oz + th * dz, tri_n, tri_col,
+                                    tri_uv, tri_tex, tex_flat, tex_offs, tex_dims, light_dirs, light_colors,
+                                    halfways, amb, kd, ks, n_spec, lb, lb_index, lb_shift, pc)
+                        cuef = 1.0 / (k1c + k2c * ((th * cosf - dnear) / drange)) if use_cue else 1.0
+                        acc, accg, depth = _composite_polygon(pc, tri_alpha[tri], cuef, th * cosf, term,
+                                                              col, ca, cg, acc, accg, depth)
+                        n_hits += 1
+                        ih += 1
+                    if acc >= term:
+                        break
+                    sx, sy, sz, ix, iy, iz, kn, m, visited = sample_or_skip(
+                        pyr, pdims, poffs, nlev, mfine, use_pyr, m, k, t, ox, oy, oz, dx, dy, dz,
+                        inv_dx, inv_dy, inv_dz, inv_step, walk, m0f, m0y, m0x, step, klast)
+                    n_cells += visited
+                    if kn != k:
+                        k = kn
+                        continue
+                    n_drawn += 1
+                    wx = np.float32(sx - ix)
+                    wy = np.float32(sy - iy)
+                    wz = np.float32(sz - iz)
+                    i000 = np.uint64((iz * (ny + 2) + iy) * (nx + 2) + ix)
+                    i010 = i000 + sy_
+                    i001 = i000 + sz_
+                    i011 = i001 + sy_
+                    a00 = af[i000] + wx * (af[i000 + one] - af[i000])
+                    a10 = af[i010] + wx * (af[i010 + one] - af[i010])
+                    a01 = af[i001] + wx * (af[i001 + one] - af[i001])
+                    a11 = af[i011] + wx * (af[i011 + one] - af[i011])
+                    a0 = a00 + wy * (a10 - a00)
+                    a1 = a01 + wy * (a11 - a01)
+                    a = a0 + wz * (a1 - a0)
+                    slab_hi = t + half
+                    has_poly = ih < nh and ht[ih] < slab_hi
+                    vr = 0.0
+                    vg = 0.0
+                    vb = 0.0
+                    if a > 0.0:
+                        n_nonzero += 1
+                        if depth == np.inf:
+                            depth = t * cosf
+                        for c in range(nc):
+                            cu = np.uint64(c)
+                            j000 = i000 * ncu + cu
+                            j010 = i010 * ncu + cu
+                            j001 = i001 * ncu + cu
+                            j011 = i011 * ncu + cu
+                            c00 = cf[j000] + wx * (cf[j000 + ncu] - cf[j000])
+                            c10 = cf[j010] + wx * (cf[j010 + ncu] - cf[j010])
+                            c01 = cf[j001] + wx * (cf[j001 + ncu] - cf[j001])
+                            c11 = cf[j011] + wx * (cf[j011 + ncu] - cf[j011])
+                            c0 = c00 + wy * (c10 - c00)
+                            c1 = c01 + wy * (c11 - c01)
+                            cval = c0 + wz * (c1 - c0)
+                            if c == 0:
+                                vr = cval
+                            elif c == 1:
+                                vg = cval
+                            else:
+                                vb = cval
+                        if nc == 1:
+                            vg = vr
+                            vb = vr
+                    cuev = 1.0
+                    if use_cue:
+                        cuev = 1.0 / (k1c + k2c * ((t * cosf - dnear) / drange))  # eq. 2.1 depth cue
+                    if not has_poly:
+                        if a > 0.0:
+                            if a >= 1.0:
+                                a = 1.0
+                            elif step_exp != 1.0:
+                                a = -math.expm1(step_exp * math.log1p(-a))  # eq. 5.1
+                            wgt = a * (1.0 - acc) * cuev
+                            col[0] += vr * wgt  # eq. 2.11
+                            col[1] += vg * wgt
+                            col[2] += vb * wgt
+                            acc += a * (1.0 - acc)
+                            if acc >= term:
+                                break
+                        # after a sample of α = 0, a level-0 walk, as in the volume tracer
+                        k, tested = next_sample(m0f, m0y, m0x, walk, not a > 0.0, ox, oy, oz, dx, dy, dz, step, k,
+                                                klast)
+                        n_cells += tested
+                        continue
+                    # the slab holds polygons: split it at each (eq. 5.2)
+                    if a >= 1.0:
+                        la = -np.inf
+                    else:
+                        la = math.log1p(-a) * step_exp if a > 0.0 else 0.0
+                    lo = slab_lo
+                    while True:
+                        if ih < nh and ht[ih] < slab_hi:
+                            hi_ = ht[ih]
+                        else:
+                            hi_ = slab_hi
+                        frac = (hi_ - lo) * inv_step  # tF / (tF + tB) for the first part
+                        if a > 0.0 and frac > 0.0:
+                            if la == -np.inf:
+                                ap_ = 1.0
+                            else:
+                                ap_ = -math.expm1(frac * la)  # αF = 1 - (1 - αv)^(tF / (tF + tB))
+                            if ap_ > 0.0:
+                                wgt = ap_ * (1.0 - acc) * cuev
+                                col[0] += vr * wgt
+                                col[1] += vg * wgt
+                                col[2] += vb * wgt
+                                acc += ap_ * (1.0 - acc)
+                        if acc >= term or hi_ == slab_hi:
+                            break
+                        th = ht[ih]
+                        tri = htri[ih]
+                        _poly_color(tri, hu[ih], hv[ih], ox + th * dx, oy + th * dy, oz + th * dz, tri_n, tri_col,
+                                    tri_uv, tri_tex, tex_flat, tex_offs, tex_dims, light_dirs, light_colors,
+                                    halfways, amb, kd, ks, n_spec, lb, lb_index, lb_shift, pc)
+                        cuef = 1.0 / (k1c + k2c * ((th * cosf - dnear) / drange)) if use_cue else 1.0
+                        acc, accg, depth = _composite_polygon(pc, tri_alpha[tri], cuef, th * cosf, term,
+                                                              col, ca, cg, acc, accg, depth)
+                        n_hits += 1
+                        ih += 1
+                        lo = th
+                    if acc >= term:
+                        break
+                    k, tested = next_sample(m0f, m0y, m0x, walk, not a > 0.0, ox, oy, oz, dx, dy, dz, step, k,
+                                            klast)
+                    n_cells += tested
+            # polygons behind the volume (or all of them if the ray missed it)
+            while ih < nh and (acc < term or accg < term):
+                th = ht[ih]
+                tri = htri[ih]
+                _poly_color(tri, hu[ih], hv[ih], ox + th * dx, oy + th * dy, oz + th * dz, tri_n, tri_col,
+                            tri_uv, tri_tex, tex_flat, tex_offs, tex_dims, light_dirs, light_colors,
+                            halfways, amb, kd, ks, n_spec, lb, lb_index, lb_shift, pc)
+                ap = tri_alpha[tri]
+                cuef = 1.0
+                if use_cue:
+                    cuef = 1.0 / (k1c + k2c * ((th * cosf - dnear) / drange))
+                if acc < term:
+                    if ap > 0.0 and depth == np.inf:
+                        depth = th * cosf
+                    wgt = ap * (1.0 - acc) * cuef
+                    for c in range(3):
+                        col[c] += pc[c] * wgt
+                        ca[c] += pc[3 + c] * wgt
+                    acc += ap * (1.0 - acc)
+                    n_hits += 1
+                if accg < term:
+                    wg = ap * (1.0 - accg) * cuef
+                    for c in range(3):
+                        cg[c] += pc[3 + c] * wg
+                    accg += ap * (1.0 - accg)
+                ih += 1
+            rem = 1.0 - acc
+            for c in range(3):
+                val = col[c] + rem * bg[c]
+                if val > 1.0:
+                    val = 1.0
+                if val < 0.0:
+                    val = 0.0
+                out_rgba[r, c] = val
+                out_cg[r, c] = cg[c]
+                out_ca[r, c] = ca[c]
+            out_rgba[r, 3] = acc
+            out_depth[r] = depth
+            out_counts[r, 0] = n_drawn
+            out_counts[r, 1] = n_nonzero
+            out_counts[r, 2] = n_cells
+            out_counts[r, 3] = n_hits
+        i0, i1 = next_item(ctl, npix)
+
+
 def cast_hybrid_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_min, bounds_max,
                        cam, w2i, width, height, rays_xy, ray_pixel,
                        step, step_exp, eps, bg, cue,
@@ -333,243 +582,28 @@ def cast_hybrid_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_m
         Rays per work item, taken by the threads from a shared counter as in
         ``cast_rays_kernel``.
     """
-    nz = alpha.shape[0] - 2
-    ny = alpha.shape[1] - 2
-    nx = alpha.shape[2] - 2
-    nc = color.shape[3]
-    sy_ = np.uint64(alpha.shape[2])
-    sz_ = np.uint64(alpha.shape[1] * alpha.shape[2])
-    one = np.uint64(1)
-    ncu = np.uint64(color.shape[3])
-    af = alpha.reshape(-1)
-    cf = color.reshape(-1)
-    nlev = pdims.shape[0]
-    npix = rays_xy.shape[0]
-    k1c = cue[0]
-    k2c = cue[1]
-    dnear = cue[2]
-    drange = cue[3] - cue[2]
-    if drange <= 0.0:
-        drange = 1.0
-    use_cue = k2c != 0.0 or k1c != 1.0
-    term = 1.0 - eps
-    inv_step = 1.0 / step
-    half = 0.5 * step
-    use_bounds = use_pyr and bounds_min.shape[0] == width * height
-    mfine = min(2, nlev - 1)  # the finest pyramid level consulted, as in cast_rays_kernel
-    walk = use_pyr and mask0.shape[0] > 0  # level-0 walks, as in cast_rays_kernel
-    m0f = mask0.reshape(-1)
-    m0y = mask0.shape[1]
-    m0x = mask0.shape[2]
-    nitems, taken = work_items(npix, block)  # work items from a shared counter, as in cast_rays_kernel
-    for worker in nb.prange(WORKERS):
-        col = np.zeros(3)
-        cg = np.zeros(3)
-        ca = np.zeros(3)
-        pc = np.zeros(6)
-        ht = np.empty(MAX_HITS)
-        htri = np.empty(MAX_HITS, dtype=np.int64)
-        hu = np.empty(MAX_HITS)
-        hv = np.empty(MAX_HITS)
-        stack = np.empty(128, dtype=np.int64)
-        i0, i1 = take_item(taken, nitems, block, npix)
-        while i0 < i1:
-            for r in range(i0, i1):
-                pix = ray_pixel[r]
-                ox, oy, oz, dx, dy, dz, cosf = camera_ray(cam, w2i, (rays_xy[r, 0] / width) * 2.0 - 1.0,
-                                                          1.0 - (rays_xy[r, 1] / height) * 2.0)
-                inv_dx, inv_dy, inv_dz = ray_inverse(dx, dy, dz)
-                nh, _ = _collect_hits(ox, oy, oz, dx, dy, dz, tri_v, tri_mesh, bvh_min, bvh_max, bvh_left, bvh_right,
-                                      bvh_first, bvh_count, stack, ht, htri, hu, hv)
-                t0, t1 = ray_interval(ox, oy, oz, dx, dy, dz, cosf, nx, ny, nz, use_bounds, bounds_min, bounds_max, pix)
-                for c in range(3):
-                    col[c] = 0.0
-                    cg[c] = 0.0
-                    ca[c] = 0.0
-                acc = 0.0
-                accg = 0.0
-                depth = np.inf
-                n_drawn = 0
-                n_nonzero = 0
-                n_cells = 0
-                n_hits = 0
-                ih = 0
-                if t1 >= t0:
-                    k = int(math.ceil(t0 / step))
-                    klast = int(math.floor(t1 / step))
-                    m = 0
-                    while k <= klast:
-                        t = k * step
-                        slab_lo = t - half
-                        # polygons wholly in front of this sample's slab
-                        while ih < nh and ht[ih] < slab_lo and acc < term:
-                            th = ht[ih]
-                            tri = htri[ih]
-                            _poly_color(tri, hu[ih], hv[ih], ox + th * dx, oy + th * dy, oz + th * dz, tri_n, tri_col,
-                                        tri_uv, tri_tex, tex_flat, tex_offs, tex_dims, light_dirs, light_colors,
-                                        halfways, amb, kd, ks, n_spec, lb, lb_index, lb_shift, pc)
-                            cuef = 1.0 / (k1c + k2c * ((th * cosf - dnear) / drange)) if use_cue else 1.0
-                            acc, accg, depth = _composite_polygon(pc, tri_alpha[tri], cuef, th * cosf, term,
-                                                                  col, ca, cg, acc, accg, depth)
-                            n_hits += 1
-                            ih += 1
-                        if acc >= term:
-                            break
-                        sx, sy, sz, ix, iy, iz, kn, m, visited = sample_or_skip(
-                            pyr, pdims, poffs, nlev, mfine, use_pyr, m, k, t, ox, oy, oz, dx, dy, dz,
-                            inv_dx, inv_dy, inv_dz, inv_step, walk, m0f, m0y, m0x, step, klast)
-                        n_cells += visited
-                        if kn != k:
-                            k = kn
-                            continue
-                        n_drawn += 1
-                        wx = np.float32(sx - ix)
-                        wy = np.float32(sy - iy)
-                        wz = np.float32(sz - iz)
-                        i000 = np.uint64((iz * (ny + 2) + iy) * (nx + 2) + ix)
-                        i010 = i000 + sy_
-                        i001 = i000 + sz_
-                        i011 = i001 + sy_
-                        a00 = af[i000] + wx * (af[i000 + one] - af[i000])
-                        a10 = af[i010] + wx * (af[i010 + one] - af[i010])
-                        a01 = af[i001] + wx * (af[i001 + one] - af[i001])
-                        a11 = af[i011] + wx * (af[i011 + one] - af[i011])
-                        a0 = a00 + wy * (a10 - a00)
-                        a1 = a01 + wy * (a11 - a01)
-                        a = a0 + wz * (a1 - a0)
-                        slab_hi = t + half
-                        has_poly = ih < nh and ht[ih] < slab_hi
-                        vr = 0.0
-                        vg = 0.0
-                        vb = 0.0
-                        if a > 0.0:
-                            n_nonzero += 1
-                            if depth == np.inf:
-                                depth = t * cosf
-                            for c in range(nc):
-                                cu = np.uint64(c)
-                                j000 = i000 * ncu + cu
-                                j010 = i010 * ncu + cu
-                                j001 = i001 * ncu + cu
-                                j011 = i011 * ncu + cu
-                                c00 = cf[j000] + wx * (cf[j000 + ncu] - cf[j000])
-                                c10 = cf[j010] + wx * (cf[j010 + ncu] - cf[j010])
-                                c01 = cf[j001] + wx * (cf[j001 + ncu] - cf[j001])
-                                c11 = cf[j011] + wx * (cf[j011 + ncu] - cf[j011])
-                                c0 = c00 + wy * (c10 - c00)
-                                c1 = c01 + wy * (c11 - c01)
-                                cval = c0 + wz * (c1 - c0)
-                                if c == 0:
-                                    vr = cval
-                                elif c == 1:
-                                    vg = cval
-                                else:
-                                    vb = cval
-                            if nc == 1:
-                                vg = vr
-                                vb = vr
-                        cuev = 1.0
-                        if use_cue:
-                            cuev = 1.0 / (k1c + k2c * ((t * cosf - dnear) / drange))  # eq. 2.1 depth cue
-                        if not has_poly:
-                            if a > 0.0:
-                                if a >= 1.0:
-                                    a = 1.0
-                                elif step_exp != 1.0:
-                                    a = -math.expm1(step_exp * math.log1p(-a))  # eq. 5.1
-                                wgt = a * (1.0 - acc) * cuev
-                                col[0] += vr * wgt  # eq. 2.11
-                                col[1] += vg * wgt
-                                col[2] += vb * wgt
-                                acc += a * (1.0 - acc)
-                                if acc >= term:
-                                    break
-                            # after a sample of α = 0, a level-0 walk, as in the volume tracer
-                            k, tested = next_sample(m0f, m0y, m0x, walk, not a > 0.0, ox, oy, oz, dx, dy, dz, step, k,
-                                                    klast)
-                            n_cells += tested
-                            continue
-                        # the slab holds polygons: split it at each (eq. 5.2)
-                        if a >= 1.0:
-                            la = -np.inf
-                        else:
-                            la = math.log1p(-a) * step_exp if a > 0.0 else 0.0
-                        lo = slab_lo
-                        while True:
-                            if ih < nh and ht[ih] < slab_hi:
-                                hi_ = ht[ih]
-                            else:
-                                hi_ = slab_hi
-                            frac = (hi_ - lo) * inv_step  # tF / (tF + tB) for the first part
-                            if a > 0.0 and frac > 0.0:
-                                if la == -np.inf:
-                                    ap_ = 1.0
-                                else:
-                                    ap_ = -math.expm1(frac * la)  # αF = 1 - (1 - αv)^(tF / (tF + tB))
-                                if ap_ > 0.0:
-                                    wgt = ap_ * (1.0 - acc) * cuev
-                                    col[0] += vr * wgt
-                                    col[1] += vg * wgt
-                                    col[2] += vb * wgt
-                                    acc += ap_ * (1.0 - acc)
-                            if acc >= term or hi_ == slab_hi:
-                                break
-                            th = ht[ih]
-                            tri = htri[ih]
-                            _poly_color(tri, hu[ih], hv[ih], ox + th * dx, oy + th * dy, oz + th * dz, tri_n, tri_col,
-                                        tri_uv, tri_tex, tex_flat, tex_offs, tex_dims, light_dirs, light_colors,
-                                        halfways, amb, kd, ks, n_spec, lb, lb_index, lb_shift, pc)
-                            cuef = 1.0 / (k1c + k2c * ((th * cosf - dnear) / drange)) if use_cue else 1.0
-                            acc, accg, depth = _composite_polygon(pc, tri_alpha[tri], cuef, th * cosf, term,
-                                                                  col, ca, cg, acc, accg, depth)
-                            n_hits += 1
-                            ih += 1
-                            lo = th
-                        if acc >= term:
-                            break
-                        k, tested = next_sample(m0f, m0y, m0x, walk, not a > 0.0, ox, oy, oz, dx, dy, dz, step, k,
-                                                klast)
-                        n_cells += tested
-                # polygons behind the volume (or all of them if the ray missed it)
-                while ih < nh and (acc < term or accg < term):
-                    th = ht[ih]
-                    tri = htri[ih]
-                    _poly_color(tri, hu[ih], hv[ih], ox + th * dx, oy + th * dy, oz + th * dz, tri_n, tri_col,
-                                tri_uv, tri_tex, tex_flat, tex_offs, tex_dims, light_dirs, light_colors,
-                                halfways, amb, kd, ks, n_spec, lb, lb_index, lb_shift, pc)
-                    ap = tri_alpha[tri]
-                    cuef = 1.0
-                    if use_cue:
-                        cuef = 1.0 / (k1c + k2c * ((th * cosf - dnear) / drange))
-                    if acc < term:
-                        if ap > 0.0 and depth == np.inf:
-                            depth = th * cosf
-                        wgt = ap * (1.0 - acc) * cuef
-                        for c in range(3):
-                            col[c] += pc[c] * wgt
-                            ca[c] += pc[3 + c] * wgt
-                        acc += ap * (1.0 - acc)
-                        n_hits += 1
-                    if accg < term:
-                        wg = ap * (1.0 - accg) * cuef
-                        for c in range(3):
-                            cg[c] += pc[3 + c] * wg
-                        accg += ap * (1.0 - accg)
-                    ih += 1
-                rem = 1.0 - acc
-                for c in range(3):
-                    val = col[c] + rem * bg[c]
-                    if val > 1.0:
-                        val = 1.0
-                    if val < 0.0:
-                        val = 0.0
-                    out_rgba[r, c] = val
-                    out_cg[r, c] = cg[c]
-                    out_ca[r, c] = ca[c]
-                out_rgba[r, 3] = acc
-                out_depth[r] = depth
-                out_counts[r, 0] = n_drawn
-                out_counts[r, 1] = n_nonzero
-                out_counts[r, 2] = n_cells
-                out_counts[r, 3] = n_hits
-            i0, i1 = take_item(taken, nitems, block, npix)
+    nz, ny, nx = _check_volume(alpha, color, pyr, pdims, poffs, mask0)
+    n = check.array("rays_xy", rays_xy, np.float64, (None, 2), contiguous=False)
+    check.array("ray_pixel", ray_pixel, np.int64, (n,), contiguous=False)
+    width, height = check.size(width, height)
+    check.array("bounds_min", bounds_min, np.float32, 1, contiguous=False)
+    check.array("bounds_max", bounds_max, np.float32, (bounds_min.shape[0],), contiguous=False)
+    if bounds_min.shape[0] not in (0, width * height):
+        raise ValueError(f"bounds_min: {bounds_min.shape[0]} entries, expected 0 or width * height = {width * height}")
+    if n and bounds_min.shape[0] and (ray_pixel.min() < 0 or ray_pixel.max() >= width * height):
+        raise ValueError(f"ray_pixel: pixels must lie in [0, width * height = {width * height})")
+    _check_view(cam, w2i, bg, cue)
+    check.array("out_rgba", out_rgba, np.float32, (n, 4), contiguous=False)
+    check.array("out_depth", out_depth, np.float32, (n,), contiguous=False)
+    check.array("out_counts", out_counts, np.int32, (n, 4), contiguous=False)
+    check.array("out_cg", out_cg, np.float32, (n, 3), contiguous=False)
+    check.array("out_ca", out_ca, np.float32, (n, 3), contiguous=False)
+    if n == 0:
+        return
+    threads.run(_cast_hybrid, (alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_min, bounds_max,
+                         cam, w2i, width, height, rays_xy, ray_pixel,
+                         step, step_exp, eps, bg, cue,
+                         tri_v, tri_n, tri_col, tri_alpha, tri_mesh, tri_uv, tri_tex, tex_flat, tex_offs, tex_dims,
+                         bvh_min, bvh_max, bvh_left, bvh_right, bvh_first, bvh_count,
+                         light_dirs, light_colors, halfways, amb, kd, ks, n_spec, lb, lb_index, lb_shift,
+                         out_rgba, out_depth, out_counts, out_cg, out_ca), block=max(int(block), 1))

@@ -8,6 +8,7 @@ image.  Rays are given as a list of flat pixel indices, so callers (the adaptive
 image sampler of ch. 4) can cast any subset in one call.
 """
 
+import functools
 import math
 
 import numba as nb
@@ -16,7 +17,8 @@ from numba import types
 from llvmlite import ir
 from numba.extending import intrinsic, overload
 
-from .work import WORKERS, take_item, work_items
+from . import check, threads
+from .work import first_item, next_item
 
 
 def _like(x, proto):
@@ -323,7 +325,7 @@ def _ray_state(k, proto):
 
 
 @nb.njit(cache=True, inline="always")
-def _ray_begin(cam, w2i, bounds_min, bounds_max, bg, out_rgba, out_depth, out_counts, pixels, G, r):
+def _ray_begin(cam, w2i, bounds_min, bounds_max, bg, out_rgba, out_depth, out_counts, pixels, G, r, rgb):
     """Set up ray ``r`` of ``pixels``: its output row, its constants (R), its first
     sample and whether it has samples to march.  A ray with none is written out here
     (background, no samples).  G: the scalars (width, height, nx, ny, nz, step,
@@ -334,7 +336,7 @@ def _ray_begin(cam, w2i, bounds_min, bounds_max, bg, out_rgba, out_depth, out_co
     o = pix if scatter else r
     if use_bounds and bounds_min[pix] == np.inf:
         # no occupied cell projects onto this pixel: background, no ray
-        _ray_end(out_rgba, out_depth, out_counts, bg, nc, o, _ray_state(0, zero))
+        _ray_end(out_rgba, out_depth, out_counts, bg, rgb, o, _ray_state(0, zero))
         return o, _NO_RAY, 0, False
     py = pix // width
     px = pix - py * width
@@ -349,16 +351,17 @@ def _ray_begin(cam, w2i, bounds_min, bounds_max, bg, out_rgba, out_depth, out_co
         klast = int(math.floor(t1 / step))
     R = (ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, cosf, klast)
     if k > klast:
-        _ray_end(out_rgba, out_depth, out_counts, bg, nc, o, _ray_state(k, zero))
+        _ray_end(out_rgba, out_depth, out_counts, bg, rgb, o, _ray_state(k, zero))
         return o, R, k, False
     return o, R, k, True
 
 
 @nb.njit(cache=True, inline="always")
-def _ray_end(out_rgba, out_depth, out_counts, bg, nc, o, S):
-    """Write a finished ray: its color over the background (eq. 2.11), α, depth, counts."""
+def _ray_end(out_rgba, out_depth, out_counts, bg, rgb, o, S):
+    """Write a finished ray: its color over the background (eq. 2.11), α, depth, counts.
+    ``rgb``: three color channels, else one (gray)."""
     k, m, col0, col1, col2, acc, depth, n_drawn, n_nonzero, n_cells = S
-    if nc == 1:
+    if not rgb:
         col1 = col0
         col2 = col0
     rem = 1.0 - np.float64(acc)
@@ -373,13 +376,15 @@ def _ray_end(out_rgba, out_depth, out_counts, bg, nc, o, S):
 
 
 @nb.njit(cache=True, inline="always")
-def _march(af, cf, pyr, pdims, poffs, m0f, Q, R, S):
+def _march(af, cf, pyr, pdims, poffs, m0f, Q, R, S, use_pyr, nearest, rgb, use_cue):
     """One step of a ray's march: a pyramid skip (§3.2.1), or one sample drawn and
     composited front to back (eq. 2.11), then with ``walk`` a short level-0 walk past
     samples of α = 0 (:func:`level0_walk`).  Returns the new state and whether the ray is
-    done (past its last sample, or terminated, §3.2.2)."""
-    (nlev, mfine, use_pyr, use_mask, nearest, lead, nx, ny, nz, sy_, sz_, ncu, nc,
-     step, inv_step, step_exp, term, use_cue, k1c, k2c, dnear, drange, proto, walk, m0y, m0x) = Q
+    done (past its last sample, or terminated, §3.2.2).  The flags ``use_pyr``,
+    ``nearest``, ``rgb`` and ``use_cue`` are arguments of their own (not in Q), so that
+    a kernel built with them constant compiles only their live branches."""
+    (nlev, mfine, use_mask, lead, nx, ny, nz, sy_, sz_, ncu,
+     step, inv_step, step_exp, term, k1c, k2c, dnear, drange, proto, walk, m0y, m0x) = Q
     ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, cosf, klast = R
     k, m, col0, col1, col2, acc, depth, n_drawn, n_nonzero, n_cells = S
     zero = _like(0.0, proto)
@@ -447,7 +452,7 @@ def _march(af, cf, pyr, pdims, poffs, m0f, Q, R, S):
         j000 = i000 * ncu
         if nearest:
             col0 += _like(cf[j000], proto) * wgt  # eq. 2.11
-            if nc == 3:
+            if rgb:
                 col1 += _like(cf[j000 + one], proto) * wgt
                 col2 += _like(cf[j000 + one + one], proto) * wgt
         else:
@@ -455,7 +460,7 @@ def _march(af, cf, pyr, pdims, poffs, m0f, Q, R, S):
             j001 = i001 * ncu
             j011 = i011 * ncu
             col0 += _trilinear(cf, j000, j010, j001, j011, ncu, wx, wy, wz, proto) * wgt  # eq. 2.11
-            if nc == 3:
+            if rgb:
                 col1 += _trilinear(cf, j000 + one, j010 + one, j001 + one, j011 + one, ncu,
                                    wx, wy, wz, proto) * wgt
                 col2 += _trilinear(cf, j000 + one + one, j010 + one + one, j001 + one + one,
@@ -472,7 +477,105 @@ def _march(af, cf, pyr, pdims, poffs, m0f, Q, R, S):
 _FAST = {"contract", "arcp", "nsz", "reassoc"}  # no nnan/ninf: the kernel compares with inf
 
 
-@nb.njit(parallel=True, cache=True, fastmath=_FAST)
+_FAST = {"contract", "arcp", "nsz", "reassoc"}  # no nnan/ninf: the kernel compares with inf
+
+
+@functools.lru_cache(maxsize=None)
+def composite_kernel(nearest, rgb):
+    """The compiled composite ray kernel for one combination of the scene's choices.
+
+    Each combination of nearest or trilinear resampling and gray or RGB colors is a
+    kernel of its own, compiled (or loaded from numba's cache) on first use only: the
+    flags are constants of the closure, so numba prunes the branches of the others, also
+    inside the inlined helpers.  The precision follows the dtype of ``fp`` (one compile
+    per dtype).  Brute force and hierarchical enumeration (``use_pyr``) and the depth cue
+    stay run-time choices inside one kernel: made constant, they saved no compile time
+    (CT skin over bone, CPU seconds of the compile: 9.5 with ``use_pyr`` constant, 9.8
+    without, and 8.3 more for the brute-force kernel), and moved LLVM's fused
+    multiply-adds, so the images changed in the last bit (a 1-ulp difference in 19% of
+    the pixels).  The kernel is serial and ``nogil``, without NRT (no array is made inside:
+    the flat views come in as arguments), and takes its rays from the shared work
+    counter ``ctl`` (see :mod:`.work`), so the thread team runs it on several threads.
+    Arguments as :func:`cast_rays_kernel` (less ``block`` and ``nearest``),
+    then the flat views ``af = alpha.reshape(-1)``, ``cf = color.reshape(-1)``,
+    ``m0f = mask0.reshape(-1)`` and ``ctl``.
+    """
+    nearest = bool(nearest)
+    rgb = bool(rgb)
+
+    @nb.njit(cache=True, fastmath=_FAST, error_model="numpy", nogil=True, _nrt=False)
+    def _composite(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_min, bounds_max, cam, w2i, width, height, pixels,
+                   step, step_exp, eps, bg, cue, out_rgba, out_depth, out_counts, fp, scatter, lead, af, cf, m0f,
+                   ctl):
+        nz = alpha.shape[0] - 2
+        ny = alpha.shape[1] - 2
+        nx = alpha.shape[2] - 2
+        # unsigned flat indices: numba then skips its negative-index wraparound test per load
+        sy_ = np.uint64(alpha.shape[2])
+        sz_ = np.uint64(alpha.shape[1] * alpha.shape[2])
+        ncu = np.uint64(color.shape[3])
+        nlev = pdims.shape[0]
+        npix = pixels.shape[0]
+        k1c = cue[0]
+        k2c = cue[1]
+        dnear = cue[2]
+        drange = cue[3] - cue[2]
+        if drange <= 0.0:
+            drange = 1.0
+        use_cue = k2c != 0.0 or k1c != 1.0
+        proto = fp[0]
+        zero = _like(0.0, proto)
+        term = _like(1.0 - eps, proto)
+        inv_step = 1.0 / step
+        use_bounds = use_pyr and bounds_min.shape[0] == width * height
+        # The finest level consulted.  Inside an occupied 4x4x4-voxel cell (level 2) a
+        # sample costs about what a finer lookup does, and an empty finer cell samples to
+        # exactly 0, so descending further saves nothing (measured on the CT head: level
+        # 0 48 ms, level 1 42 ms, level 2 39 ms per 512² frame on one core).
+        mfine = min(2, nlev - 1)
+        use_mask = (not use_pyr) and mask0.shape[0] > 0
+        walk = use_pyr and mask0.shape[0] > 0
+        m0y = mask0.shape[1]
+        m0x = mask0.shape[2]
+        Q = (nlev, mfine, use_mask, lead, nx, ny, nz, sy_, sz_, ncu,
+             step, inv_step, step_exp, term, k1c, k2c, dnear, drange, proto, walk, m0y, m0x)
+        G = (width, height, nx, ny, nz, step, use_bounds, scatter, 0, zero)
+        # Each thread takes the next work item from a shared counter when it is done with
+        # one, so a thread that runs slower (a shared core) takes fewer, and the items can
+        # follow the image's tile order: neighbouring items, worked on at the same time by
+        # the two threads, share cache lines (CT head 512², rays side by side against a
+        # static split of strided runs: bone -13 to -20%, skin over bone -3 to -10%, density
+        # map -4 to -17%, brute force -14%; a static split of the plain tile order is 14%
+        # slower, the middle of a head falling to one thread).
+        i0, i1 = first_item(ctl, npix)
+        while i0 < i1:
+            for r in range(i0, i1):
+                o, R, k0, live = _ray_begin(cam, w2i, bounds_min, bounds_max, bg, out_rgba, out_depth, out_counts,
+                                            pixels, G, r, rgb)
+                if not live:
+                    continue
+                S = _ray_state(k0, proto)
+                klast = R[10]
+                while True:
+                    if use_mask:
+                        # brute force through transparent cells: every sample is drawn and
+                        # counted, and one byte of level 0 says its α is 0.  A tight loop of
+                        # its own (position, byte, next) costs about 9 cycles a sample, half
+                        # of what the test costs inside the general loop.
+                        k, m, col0, col1, col2, acc, depth, n_drawn, n_nonzero, n_cells = S
+                        kn = level0_walk(m0f, m0y, m0x, R[0], R[1], R[2], R[3], R[4], R[5], step, k, klast + 1)
+                        S = (kn, m, col0, col1, col2, acc, depth, n_drawn + kn - k, n_nonzero, n_cells)
+                        if kn > klast:
+                            break
+                    S, done = _march(af, cf, pyr, pdims, poffs, m0f, Q, R, S, use_pyr, nearest, rgb, use_cue)
+                    if done:
+                        break
+                _ray_end(out_rgba, out_depth, out_counts, bg, rgb, o, S)
+            i0, i1 = next_item(ctl, npix)
+
+    return _composite
+
+
 def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_min, bounds_max,
                      cam, w2i, width, height, pixels,
                      step, step_exp, eps, bg, cue,
@@ -553,78 +656,58 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_min
         opacities and colors at ``lead`` further along the ray are requested, so that
         the ray finds them in cache (0 disables).  The kernel is bound by memory
         latency where rays are incoherent (the sparse batches of ch. 4).
+
+    Raises
+    ------
+    TypeError, ValueError
+        An argument of the wrong dtype, shape or layout (the message names it).
     """
-    nz = alpha.shape[0] - 2
-    ny = alpha.shape[1] - 2
-    nx = alpha.shape[2] - 2
-    nc = color.shape[3]
-    # unsigned flat indices: numba then skips its negative-index wraparound test per load
-    sy_ = np.uint64(alpha.shape[2])
-    sz_ = np.uint64(alpha.shape[1] * alpha.shape[2])
-    one = np.uint64(1)
-    ncu = np.uint64(color.shape[3])
-    af = alpha.reshape(-1)
-    cf = color.reshape(-1)
-    nlev = pdims.shape[0]
-    npix = pixels.shape[0]
-    k1c = cue[0]
-    k2c = cue[1]
-    dnear = cue[2]
-    drange = cue[3] - cue[2]
-    if drange <= 0.0:
-        drange = 1.0
-    use_cue = k2c != 0.0 or k1c != 1.0
-    proto = fp[0]
-    zero = _like(0.0, proto)
-    unit = _like(1.0, proto)
-    half = _like(0.5, proto)
-    term = _like(1.0 - eps, proto)
-    inv_step = 1.0 / step
-    use_bounds = use_pyr and bounds_min.shape[0] == width * height
-    # The finest level consulted.  Inside an occupied 4x4x4-voxel cell (level 2) a
-    # sample costs about what a finer lookup does, and an empty finer cell samples to
-    # exactly 0, so descending further saves nothing (measured on the CT head: level
-    # 0 48 ms, level 1 42 ms, level 2 39 ms per 512² frame on one core).
-    mfine = min(2, nlev - 1)
-    use_mask = (not use_pyr) and mask0.shape[0] > 0
-    walk = use_pyr and mask0.shape[0] > 0
-    m0f = mask0.reshape(-1)
-    m0y = mask0.shape[1]
-    m0x = mask0.shape[2]
-    Q = (nlev, mfine, use_pyr, use_mask, nearest, lead, nx, ny, nz, sy_, sz_, ncu, nc,
-         step, inv_step, step_exp, term, use_cue, k1c, k2c, dnear, drange, proto, walk, m0y, m0x)
-    G = (width, height, nx, ny, nz, step, use_bounds, scatter, nc, zero)
-    # Each thread takes the next work item from a shared counter when it is done with
-    # one, so a thread that runs slower (a shared core) takes fewer, and the items can
-    # follow the image's tile order: neighbouring items, worked on at the same time by
-    # the two threads, share cache lines (CT head 512², rays side by side against a
-    # static split of strided runs: bone -13 to -20%, skin over bone -3 to -10%, density
-    # map -4 to -17%, brute force -14%; a static split of the plain tile order is 14%
-    # slower, the middle of a head falling to one thread).
-    nitems, taken = work_items(npix, block)
-    for worker in nb.prange(WORKERS):
-        i0, i1 = take_item(taken, nitems, block, npix)
-        while i0 < i1:
-            for r in range(i0, i1):
-                o, R, k0, live = _ray_begin(cam, w2i, bounds_min, bounds_max, bg, out_rgba, out_depth, out_counts,
-                                            pixels, G, r)
-                if not live:
-                    continue
-                S = _ray_state(k0, proto)
-                klast = R[10]
-                while True:
-                    if use_mask:
-                        # brute force through transparent cells: every sample is drawn and
-                        # counted, and one byte of level 0 says its α is 0.  A tight loop of
-                        # its own (position, byte, next) costs about 9 cycles a sample, half
-                        # of what the test costs inside the general loop.
-                        k, m, col0, col1, col2, acc, depth, n_drawn, n_nonzero, n_cells = S
-                        kn = level0_walk(m0f, m0y, m0x, R[0], R[1], R[2], R[3], R[4], R[5], step, k, klast + 1)
-                        S = (kn, m, col0, col1, col2, acc, depth, n_drawn + kn - k, n_nonzero, n_cells)
-                        if kn > klast:
-                            break
-                    S, done = _march(af, cf, pyr, pdims, poffs, m0f, Q, R, S)
-                    if done:
-                        break
-                _ray_end(out_rgba, out_depth, out_counts, bg, nc, o, S)
-            i0, i1 = take_item(taken, nitems, block, npix)
+    nz, ny, nx = _check_volume(alpha, color, pyr, pdims, poffs, mask0)
+    npix = check.array("pixels", pixels, np.int64, 1)
+    check.array("bounds_min", bounds_min, np.float32, 1, contiguous=False)
+    check.array("bounds_max", bounds_max, np.float32, (bounds_min.shape[0],), contiguous=False)
+    if bounds_min.shape[0] not in (0, width * height):
+        raise ValueError(f"bounds_min: {bounds_min.shape[0]} entries, expected 0 or width * height = {width * height}")
+    _check_view(cam, w2i, bg, cue)
+    width, height = check.size(width, height)
+    check.proto("fp", fp)
+    rows = width * height if scatter else npix
+    if scatter and npix and (pixels.min() < 0 or pixels.max() >= rows):
+        raise ValueError(f"pixels: indices must lie in [0, width * height = {rows}) with scatter")
+    check.array("out_rgba", out_rgba, np.float32, (rows, 4))
+    check.array("out_depth", out_depth, np.float32, (rows,))
+    check.array("out_counts", out_counts, np.int32, (rows, 3))
+    if npix == 0:
+        return
+    kernel = composite_kernel(bool(nearest), color.shape[3] == 3)
+    threads.run(kernel, (alpha, color, pyr, pdims, poffs, bool(use_pyr), mask0, bounds_min, bounds_max, cam, w2i, width, height,
+                         pixels, float(step), float(step_exp), float(eps), bg, cue, out_rgba, out_depth, out_counts,
+                         fp, bool(scatter), float(lead), alpha.reshape(-1), color.reshape(-1), mask0.reshape(-1)),
+                block=max(int(block), 1))
+
+
+def _check_volume(alpha, color, pyr, pdims, poffs, mask0):
+    """Check the volume arguments of the ray kernels; return (nz, ny, nx)."""
+    check.array("alpha", alpha, np.float32, 3)
+    nz, ny, nx = (s - 2 for s in alpha.shape)
+    if min(nz, ny, nx) < 1:
+        raise ValueError(f"alpha: shape {alpha.shape}, expected a padded (nz + 2, ny + 2, nx + 2) volume, n >= 1")
+    check.array("color", color, np.float32, 4)
+    if color.shape[:3] != alpha.shape or color.shape[3] not in (1, 3):
+        raise ValueError(f"color: shape {color.shape}, expected {alpha.shape + ('1 or 3',)}")
+    check.array("pyr", pyr, np.uint8, 1)
+    nlev = check.array("pdims", pdims, np.int64, 2)
+    if pdims.shape[1] != 3 or nlev < 1:
+        raise ValueError(f"pdims: shape {pdims.shape}, expected (levels >= 1, 3)")
+    check.array("poffs", poffs, np.int64, (nlev,))
+    check.array("mask0", mask0, np.uint8, 3)
+    if mask0.size and mask0.shape != (nz + 1, ny + 1, nx + 1):
+        raise ValueError(f"mask0: shape {mask0.shape}, expected {(nz + 1, ny + 1, nx + 1)} or empty")
+    return nz, ny, nx
+
+
+def _check_view(cam, w2i, bg, cue):
+    check.array("cam", cam, np.float64, (15,), contiguous=False)
+    check.array("w2i", w2i, np.float64, (3, 4), contiguous=False)
+    check.array("bg", bg, np.float64, (3,), contiguous=False)
+    check.array("cue", cue, np.float64, (4,), contiguous=False)

@@ -3,7 +3,11 @@
 import numba as nb
 import numpy as np
 
+from . import check, threads
+from .work import first_item, next_item
 from .voxel import table2d, table_rows
+
+ROI_ITEM = 4096  # voxels of a list per work item
 
 
 @nb.njit(cache=True, inline="always")
@@ -49,7 +53,25 @@ def _unflatten(flat, ny, nx):
     return k, j, rem - j * nx
 
 
-@nb.njit(parallel=True, cache=True)
+@nb.njit(cache=True, nogil=True)
+def _roi_scale(alpha, i2w, bmin, bmax, width, scale, inside, zone_reach, out, zone, ctl):
+    """Work items of :func:`roi_scale_kernel` (see :mod:`.work`)."""
+    nz, ny, nx = alpha.shape
+    i0_, i1_ = first_item(ctl, nz)
+    while i0_ < i1_:
+        for ku in range(i0_, i1_):
+            k = np.int64(ku)
+            for j in range(ny):
+                for i in range(nx):
+                    w, sd = side_weight(i, j, k, i2w, bmin, bmax, width, inside)
+                    a = alpha[k, j, i] * (1.0 + (scale - 1.0) * w)
+                    if a > 1.0:
+                        a = 1.0
+                    out[k, j, i] = a
+                    zone[k, j, i] = 1 if abs(sd) <= zone_reach else 0
+        i0_, i1_ = next_item(ctl, nz)
+
+
 def roi_scale_kernel(alpha, i2w, bmin, bmax, width, scale, inside, zone_reach, out, zone):
     """Scale opacities by ``1 + (scale - 1) w`` (§2.4) and mark the transition zone.
 
@@ -59,20 +81,40 @@ def roi_scale_kernel(alpha, i2w, bmin, bmax, width, scale, inside, zone_reach, o
     which a voxel counts as zone; out: (nz, ny, nx) float32 (a view of a padded
     volume is fine); zone: (nz, ny, nx) uint8 out.
     """
-    nz, ny, nx = alpha.shape
-    for ku in nb.prange(nz):
-        k = np.int64(ku)
-        for j in range(ny):
-            for i in range(nx):
-                w, sd = side_weight(i, j, k, i2w, bmin, bmax, width, inside)
-                a = alpha[k, j, i] * (1.0 + (scale - 1.0) * w)
-                if a > 1.0:
-                    a = 1.0
-                out[k, j, i] = a
-                zone[k, j, i] = 1 if abs(sd) <= zone_reach else 0
+    check.array("alpha", alpha, np.float32, 3, contiguous=False)
+    _check_box(i2w, bmin, bmax)
+    check.array("out", out, np.float32, alpha.shape, contiguous=False)
+    check.array("zone", zone, np.uint8, alpha.shape, contiguous=False)
+    threads.run(_roi_scale, (alpha, i2w, bmin, bmax, width, scale, inside, zone_reach, out, zone), block=1)
 
 
-@nb.njit(parallel=True, cache=True)
+@nb.njit(cache=True, nogil=True)
+def _cap_zone(data, zone, i2w, bmin, bmax, width, scale, inside, f_air, sx, sy, sz, ref,
+                    lut, v0, v_scale, g_scale, clut, c0, c_scale, out_alpha, normals, base, ctl):
+    """Work items of :func:`cap_zone_kernel` (see :mod:`.work`)."""
+    nz, ny, nx = data.shape
+    i0_, i1_ = first_item(ctl, zone.shape[0])
+    while i0_ < i1_:
+        for q in range(i0_, i1_):
+            k, j, i = _unflatten(zone[q], ny, nx)
+            fc = _blended(data, k, j, i, i2w, bmin, bmax, width, scale, inside, f_air)
+            gx = _blend_diff(data, k, j, i, 2, nx, i2w, bmin, bmax, width, scale, inside, f_air, fc) / sx
+            gy = _blend_diff(data, k, j, i, 1, ny, i2w, bmin, bmax, width, scale, inside, f_air, fc) / sy
+            gz = _blend_diff(data, k, j, i, 0, nz, i2w, bmin, bmax, width, scale, inside, f_air, fc) / sz
+            gm = np.sqrt(gx * gx + gy * gy + gz * gz)
+            out_alpha[k, j, i] = table2d(lut, (fc - v0) * v_scale, gm * ref * g_scale)
+            if gm > 0.0:
+                normals[q, 0] = gx / gm
+                normals[q, 1] = gy / gm
+                normals[q, 2] = gz / gm
+            else:
+                normals[q, 0] = 0.0
+                normals[q, 1] = 0.0
+                normals[q, 2] = 0.0
+            table_rows(clut, (fc - c0) * c_scale, q, base)
+        i0_, i1_ = next_item(ctl, zone.shape[0])
+
+
 def cap_zone_kernel(data, zone, i2w, bmin, bmax, width, scale, inside, f_air, sx, sy, sz, ref,
                     lut, v0, v_scale, g_scale, clut, c0, c_scale, out_alpha, normals, base):
     """Classify and prepare for shading the zone voxels as if the removed region held air.
@@ -88,24 +130,19 @@ def cap_zone_kernel(data, zone, i2w, bmin, bmax, width, scale, inside, f_air, sx
     out_alpha: (nz, ny, nx) float32 view to write; normals: (m, 3) float32 out;
     base: (m, nc) float32 out.
     """
-    nz, ny, nx = data.shape
-    for q in nb.prange(zone.shape[0]):
-        k, j, i = _unflatten(zone[q], ny, nx)
-        fc = _blended(data, k, j, i, i2w, bmin, bmax, width, scale, inside, f_air)
-        gx = _blend_diff(data, k, j, i, 2, nx, i2w, bmin, bmax, width, scale, inside, f_air, fc) / sx
-        gy = _blend_diff(data, k, j, i, 1, ny, i2w, bmin, bmax, width, scale, inside, f_air, fc) / sy
-        gz = _blend_diff(data, k, j, i, 0, nz, i2w, bmin, bmax, width, scale, inside, f_air, fc) / sz
-        gm = np.sqrt(gx * gx + gy * gy + gz * gz)
-        out_alpha[k, j, i] = table2d(lut, (fc - v0) * v_scale, gm * ref * g_scale)
-        if gm > 0.0:
-            normals[q, 0] = gx / gm
-            normals[q, 1] = gy / gm
-            normals[q, 2] = gz / gm
-        else:
-            normals[q, 0] = 0.0
-            normals[q, 1] = 0.0
-            normals[q, 2] = 0.0
-        table_rows(clut, (fc - c0) * c_scale, q, base)
+    check.array("data", data, np.float32, 3, contiguous=False)
+    m = check.array("zone", zone, np.int64, 1, contiguous=False)
+    _check_box(i2w, bmin, bmax)
+    check.array("lut", lut, (np.float32, np.float64), 2, contiguous=False)
+    check.array("clut", clut, (np.float32, np.float64), 2, contiguous=False)
+    check.array("out_alpha", out_alpha, np.float32, data.shape, contiguous=False)
+    check.array("normals", normals, np.float32, (m, 3), contiguous=False)
+    check.array("base", base, np.float32, (m, clut.shape[1]), contiguous=False)
+    if m and (zone.min() < 0 or zone.max() >= data.size):
+        raise ValueError(f"zone: flat indices must lie in [0, {data.size})")
+    threads.run(_cap_zone, (data, zone, i2w, bmin, bmax, width, scale, inside, f_air, sx, sy, sz, ref,
+                       lut, v0, v_scale, g_scale, clut, c0, c_scale, out_alpha, normals, base), block=ROI_ITEM,
+                direct=m <= ROI_ITEM)
 
 
 @nb.njit(cache=True, inline="always")
@@ -137,7 +174,22 @@ def _blend_diff(data, k, j, i, axis, n, i2w, bmin, bmax, width, scale, inside, f
     return (f_hi - f_lo) / (hi - lo)
 
 
-@nb.njit(parallel=True, cache=True)
+@nb.njit(cache=True, nogil=True)
+def _roi_scale_list(alpha, voxels, voxels_padded, i2w, bmin, bmax, width, scale, inside, out, ctl):
+    """Work items of :func:`roi_scale_list_kernel` (see :mod:`.work`)."""
+    nz, ny, nx = alpha.shape
+    i0_, i1_ = first_item(ctl, voxels.shape[0])
+    while i0_ < i1_:
+        for q in range(i0_, i1_):
+            k, j, i = _unflatten(voxels[q], ny, nx)
+            w, _ = side_weight(i, j, k, i2w, bmin, bmax, width, inside)
+            a = alpha[k, j, i] * (1.0 + (scale - 1.0) * w)
+            if a > 1.0:
+                a = 1.0
+            out[voxels_padded[q]] = a
+        i0_, i1_ = next_item(ctl, voxels.shape[0])
+
+
 def roi_scale_list_kernel(alpha, voxels, voxels_padded, i2w, bmin, bmax, width, scale, inside, out):
     """:func:`roi_scale_kernel` over a list of voxels (those that can have α > 0).
 
@@ -145,11 +197,16 @@ def roi_scale_list_kernel(alpha, voxels, voxels_padded, i2w, bmin, bmax, width, 
     volume and in the one-voxel-padded output; out: padded volume, flattened (the
     caller zero-fills it, since α = 0 stays 0 whatever the scale).
     """
-    nz, ny, nx = alpha.shape
-    for q in nb.prange(voxels.shape[0]):
-        k, j, i = _unflatten(voxels[q], ny, nx)
-        w, _ = side_weight(i, j, k, i2w, bmin, bmax, width, inside)
-        a = alpha[k, j, i] * (1.0 + (scale - 1.0) * w)
-        if a > 1.0:
-            a = 1.0
-        out[voxels_padded[q]] = a
+    check.array("alpha", alpha, np.float32, 3, contiguous=False)
+    m = check.array("voxels", voxels, np.int64, 1, contiguous=False)
+    check.array("voxels_padded", voxels_padded, np.int64, (m,), contiguous=False)
+    _check_box(i2w, bmin, bmax)
+    check.array("out", out, np.float32, 1, contiguous=False)
+    threads.run(_roi_scale_list, (alpha, voxels, voxels_padded, i2w, bmin, bmax, width, scale, inside, out), block=ROI_ITEM,
+                direct=m <= ROI_ITEM)
+
+
+def _check_box(i2w, bmin, bmax):
+    check.array("i2w", i2w, np.float64, (3, 4), contiguous=False)
+    check.array("bmin", bmin, np.float64, (3,), contiguous=False)
+    check.array("bmax", bmax, np.float64, (3,), contiguous=False)

@@ -1,15 +1,19 @@
 """Per-voxel kernels: gradient (§2.2.1), opacity lookup (eqs. 2.2–2.4), shading (eq. 2.1).
 
-Kernels take arrays and scalars only; the validating wrappers live in
-``volrend.classify`` and ``volrend.render``.  Loops run in parallel over z slices or
-over voxel lists; the table shading kernels hand out work items to the threads in turn
-(see ``.work``).
+Each public ``*_kernel`` function is a front: it checks its arguments' dtypes, shapes
+and layout (one-line ``TypeError``/``ValueError`` naming the argument), then runs a
+private serial ``nogil`` kernel on the thread team (:mod:`.threads`), whose threads
+take z slices or runs of listed voxels as work items (see :mod:`.work`).
 """
 
 import numba as nb
 import numpy as np
 
-from .work import WORKERS, take_item, work_items
+from . import check, threads
+from .work import first_item, next_item
+
+# Voxels per work item of the per-voxel kernels that are not table lookups
+VOXEL_ITEM = 4096
 
 # Voxels per work item of the table shading kernels, taken by the threads in turn (see
 # .work): CT head 512², shading side by side against a static split, bone voxels 2.24 ->
@@ -17,58 +21,78 @@ from .work import WORKERS, take_item, work_items
 SHADE_ITEM = 16384
 
 
-@nb.njit(parallel=True, cache=True, fastmath=False)
+@nb.njit(cache=True, nogil=True, fastmath=False)
+def _gradient(data, sx, sy, sz, out, ctl):
+    """Work items of :func:`gradient_kernel` (see :mod:`.work`)."""
+    nz, ny, nx = data.shape
+    i0_, i1_ = first_item(ctl, nz)
+    while i0_ < i1_:
+        for k in range(i0_, i1_):
+            for j in range(ny):
+                for i in range(nx):
+                    # x
+                    if nx == 1:
+                        gx = 0.0
+                    elif i == 0:
+                        gx = (data[k, j, 1] - data[k, j, 0]) / sx
+                    elif i == nx - 1:
+                        gx = (data[k, j, nx - 1] - data[k, j, nx - 2]) / sx
+                    else:
+                        gx = 0.5 * (data[k, j, i + 1] - data[k, j, i - 1]) / sx
+                    if ny == 1:
+                        gy = 0.0
+                    elif j == 0:
+                        gy = (data[k, 1, i] - data[k, 0, i]) / sy
+                    elif j == ny - 1:
+                        gy = (data[k, ny - 1, i] - data[k, ny - 2, i]) / sy
+                    else:
+                        gy = 0.5 * (data[k, j + 1, i] - data[k, j - 1, i]) / sy
+                    if nz == 1:
+                        gz = 0.0
+                    elif k == 0:
+                        gz = (data[1, j, i] - data[0, j, i]) / sz
+                    elif k == nz - 1:
+                        gz = (data[nz - 1, j, i] - data[nz - 2, j, i]) / sz
+                    else:
+                        gz = 0.5 * (data[k + 1, j, i] - data[k - 1, j, i]) / sz
+                    out[k, j, i, 0] = gx
+                    out[k, j, i, 1] = gy
+                    out[k, j, i, 2] = gz
+        i0_, i1_ = next_item(ctl, nz)
+
+
 def gradient_kernel(data, sx, sy, sz, out):
     """Central differences divided by spacing; one-sided on the border (§2.2.1).
 
     data: (nz, ny, nx) float32; out: (nz, ny, nx, 3) float32 as (gx, gy, gz) per world unit.
     An axis of length 1 has zero derivative.
     """
-    nz, ny, nx = data.shape
-    for k in nb.prange(nz):
-        for j in range(ny):
-            for i in range(nx):
-                # x
-                if nx == 1:
-                    gx = 0.0
-                elif i == 0:
-                    gx = (data[k, j, 1] - data[k, j, 0]) / sx
-                elif i == nx - 1:
-                    gx = (data[k, j, nx - 1] - data[k, j, nx - 2]) / sx
-                else:
-                    gx = 0.5 * (data[k, j, i + 1] - data[k, j, i - 1]) / sx
-                if ny == 1:
-                    gy = 0.0
-                elif j == 0:
-                    gy = (data[k, 1, i] - data[k, 0, i]) / sy
-                elif j == ny - 1:
-                    gy = (data[k, ny - 1, i] - data[k, ny - 2, i]) / sy
-                else:
-                    gy = 0.5 * (data[k, j + 1, i] - data[k, j - 1, i]) / sy
-                if nz == 1:
-                    gz = 0.0
-                elif k == 0:
-                    gz = (data[1, j, i] - data[0, j, i]) / sz
-                elif k == nz - 1:
-                    gz = (data[nz - 1, j, i] - data[nz - 2, j, i]) / sz
-                else:
-                    gz = 0.5 * (data[k + 1, j, i] - data[k - 1, j, i]) / sz
-                out[k, j, i, 0] = gx
-                out[k, j, i, 1] = gy
-                out[k, j, i, 2] = gz
+    check.array("data", data, np.float32, 3, contiguous=False)
+    check.array("out", out, np.float32, data.shape + (3,), contiguous=False)
+    threads.run(_gradient, (data, sx, sy, sz, out), block=1)
 
 
-@nb.njit(parallel=True, cache=True)
+@nb.njit(cache=True, nogil=True)
+def _gradient_magnitude(grad, scale, out, ctl):
+    """Work items of :func:`gradient_magnitude_kernel` (see :mod:`.work`)."""
+    nz, ny, nx, _ = grad.shape
+    i0_, i1_ = first_item(ctl, nz)
+    while i0_ < i1_:
+        for k in range(i0_, i1_):
+            for j in range(ny):
+                for i in range(nx):
+                    gx = np.float64(grad[k, j, i, 0])
+                    gy = np.float64(grad[k, j, i, 1])
+                    gz = np.float64(grad[k, j, i, 2])
+                    out[k, j, i] = np.sqrt(gx * gx + gy * gy + gz * gz) * scale
+        i0_, i1_ = next_item(ctl, nz)
+
+
 def gradient_magnitude_kernel(grad, scale, out):
     """|∇f| times ``scale`` (world units per reference voxel) per voxel."""
-    nz, ny, nx, _ = grad.shape
-    for k in nb.prange(nz):
-        for j in range(ny):
-            for i in range(nx):
-                gx = np.float64(grad[k, j, i, 0])
-                gy = np.float64(grad[k, j, i, 1])
-                gz = np.float64(grad[k, j, i, 2])
-                out[k, j, i] = np.sqrt(gx * gx + gy * gy + gz * gz) * scale
+    check.array("grad", grad, np.float32, 4, contiguous=False)
+    check.array("out", out, (np.float32, np.float64), grad.shape[:3], contiguous=False)
+    threads.run(_gradient_magnitude, (grad, scale, out), block=1)
 
 
 @nb.njit(cache=True, inline="always")
@@ -100,22 +124,58 @@ def table_rows(lut, coord, out_row, out):
         out[out_row, c] = lut[i, c] * (1.0 - f) + lut[i1, c] * f
 
 
-@nb.njit(parallel=True, cache=True)
+@nb.njit(cache=True, nogil=True)
+def _lut2d_lookup(data, gmag, lut, v0, v_scale, g_scale, out, ctl):
+    """Work items of :func:`lut2d_lookup_kernel` (see :mod:`.work`)."""
+    nz, ny, nx = data.shape
+    i0_, i1_ = first_item(ctl, nz)
+    while i0_ < i1_:
+        for k in range(i0_, i1_):
+            for j in range(ny):
+                for i in range(nx):
+                    v = table2d(lut, (np.float64(data[k, j, i]) - v0) * v_scale, np.float64(gmag[k, j, i]) * g_scale)
+                    out[k, j, i] = v
+        i0_, i1_ = next_item(ctl, nz)
+
+
 def lut2d_lookup_kernel(data, gmag, lut, v0, v_scale, g_scale, out):
     """Bilinear lookup of a 2-D table over (value, gradient magnitude).
 
     lut: (nv, ng) float32 sampled at value v0 + a / v_scale and gradient b / g_scale.
     Outside the table the nearest entry is used.  out: (nz, ny, nx) float32.
     """
-    nz, ny, nx = data.shape
-    for k in nb.prange(nz):
-        for j in range(ny):
-            for i in range(nx):
-                v = table2d(lut, (np.float64(data[k, j, i]) - v0) * v_scale, np.float64(gmag[k, j, i]) * g_scale)
-                out[k, j, i] = v
+    check.array("data", data, np.float32, 3, contiguous=False)
+    check.array("gmag", gmag, np.float32, data.shape, contiguous=False)
+    check.array("lut", lut, (np.float32, np.float64), 2, contiguous=False)
+    check.array("out", out, np.float32, data.shape, contiguous=False)
+    threads.run(_lut2d_lookup, (data, gmag, lut, v0, v_scale, g_scale, out), block=1)
 
 
-@nb.njit(parallel=True, cache=True)
+@nb.njit(cache=True, nogil=True)
+def _surface_attributes(data, grad, voxels, color_lut, v0, v_scale, normals, base, ctl):
+    """Work items of :func:`surface_attributes_kernel` (see :mod:`.work`)."""
+    df = data.reshape(-1)
+    gf = grad.reshape(-1)
+    i0_, i1_ = first_item(ctl, voxels.shape[0])
+    while i0_ < i1_:
+        for q in range(i0_, i1_):
+            flat = voxels[q]
+            table_rows(color_lut, (np.float64(df[flat]) - v0) * v_scale, q, base)
+            gx = np.float64(gf[3 * flat])
+            gy = np.float64(gf[3 * flat + 1])
+            gz = np.float64(gf[3 * flat + 2])
+            gm = np.sqrt(gx * gx + gy * gy + gz * gz)
+            if gm > 0.0:
+                normals[q, 0] = gx / gm
+                normals[q, 1] = gy / gm
+                normals[q, 2] = gz / gm
+            else:
+                normals[q, 0] = 0.0
+                normals[q, 1] = 0.0
+                normals[q, 2] = 0.0
+        i0_, i1_ = next_item(ctl, voxels.shape[0])
+
+
 def surface_attributes_kernel(data, grad, voxels, color_lut, v0, v_scale, normals, base):
     """Unit normals and tissue colors of the listed voxels (camera-independent).
 
@@ -124,26 +184,49 @@ def surface_attributes_kernel(data, grad, voxels, color_lut, v0, v_scale, normal
     normals: (m, 3) float32 out, ``∇f / |∇f|`` or 0 where the gradient is 0 (§2.2.1);
     base: (m, nc) float32 out.
     """
-    df = data.reshape(-1)
-    gf = grad.reshape(-1)
-    for q in nb.prange(voxels.shape[0]):
-        flat = voxels[q]
-        table_rows(color_lut, (np.float64(df[flat]) - v0) * v_scale, q, base)
-        gx = np.float64(gf[3 * flat])
-        gy = np.float64(gf[3 * flat + 1])
-        gz = np.float64(gf[3 * flat + 2])
-        gm = np.sqrt(gx * gx + gy * gy + gz * gz)
-        if gm > 0.0:
-            normals[q, 0] = gx / gm
-            normals[q, 1] = gy / gm
-            normals[q, 2] = gz / gm
-        else:
-            normals[q, 0] = 0.0
-            normals[q, 1] = 0.0
-            normals[q, 2] = 0.0
+    check.array("data", data, np.float32, 3)
+    check.array("grad", grad, np.float32, data.shape + (3,))
+    m = check.array("voxels", voxels, np.int64, 1, contiguous=False)
+    check.array("color_lut", color_lut, (np.float32, np.float64), 2, contiguous=False)
+    check.array("normals", normals, np.float32, (m, 3), contiguous=False)
+    check.array("base", base, np.float32, (m, color_lut.shape[1]), contiguous=False)
+    threads.run(_surface_attributes, (data, grad, voxels, color_lut, v0, v_scale, normals, base), block=VOXEL_ITEM,
+                direct=m <= VOXEL_ITEM)
 
 
-@nb.njit(parallel=True, cache=True, fastmath={"contract", "arcp", "nsz", "reassoc"})
+@nb.njit(cache=True, nogil=True, fastmath={"contract", "arcp", "nsz", "reassoc"})
+def _shade(normals, base, voxels_padded, light_dirs, light_colors, halfways, ambient_color,
+                 ka, kd, ks, n_spec, n_int, out, ctl):
+    """Work items of :func:`shade_kernel` (see :mod:`.work`)."""
+    m, nc = base.shape
+    ns = light_dirs.shape[0]
+    of = out.reshape(-1)
+    i0_, i1_ = first_item(ctl, m)
+    while i0_ < i1_:
+        for q in range(i0_, i1_):
+            dst = voxels_padded[q] * nc
+            nx_ = np.float64(normals[q, 0])
+            ny_ = np.float64(normals[q, 1])
+            nz_ = np.float64(normals[q, 2])
+            for c in range(nc):
+                b = np.float64(base[q, c])
+                val = ka * ambient_color[c] * b
+                for s in range(ns):
+                    ndl = abs(nx_ * light_dirs[s, 0] + ny_ * light_dirs[s, 1] + nz_ * light_dirs[s, 2])
+                    term = kd * b * ndl
+                    if ks > 0.0:
+                        ndh = abs(nx_ * halfways[s, 0] + ny_ * halfways[s, 1] + nz_ * halfways[s, 2])
+                        if n_int > 0:
+                            term += ks * ndh ** n_int
+                        else:
+                            term += ks * ndh ** n_spec
+                    val += light_colors[s, c] * term
+                if val > 1.0:
+                    val = 1.0
+                of[dst + c] = val
+        i0_, i1_ = next_item(ctl, m)
+
+
 def shade_kernel(normals, base, voxels_padded, light_dirs, light_colors, halfways, ambient_color,
                  ka, kd, ks, n_spec, n_int, out):
     """Phong shading of the listed voxels (eq. 2.1 without the depth cue).
@@ -159,33 +242,47 @@ def shade_kernel(normals, base, voxels_padded, light_dirs, light_colors, halfway
     out: (nz + 2, ny + 2, nx + 2, nc) float32.  For nc = 1 only the first channel of
     the light and ambient colors is used.
     """
-    m, nc = base.shape
-    ns = light_dirs.shape[0]
-    of = out.reshape(-1)
-    for q in nb.prange(m):
-        dst = voxels_padded[q] * nc
-        nx_ = np.float64(normals[q, 0])
-        ny_ = np.float64(normals[q, 1])
-        nz_ = np.float64(normals[q, 2])
-        for c in range(nc):
-            b = np.float64(base[q, c])
-            val = ka * ambient_color[c] * b
-            for s in range(ns):
-                ndl = abs(nx_ * light_dirs[s, 0] + ny_ * light_dirs[s, 1] + nz_ * light_dirs[s, 2])
-                term = kd * b * ndl
-                if ks > 0.0:
-                    ndh = abs(nx_ * halfways[s, 0] + ny_ * halfways[s, 1] + nz_ * halfways[s, 2])
-                    if n_int > 0:
-                        term += ks * ndh ** n_int
-                    else:
-                        term += ks * ndh ** n_spec
-                val += light_colors[s, c] * term
-            if val > 1.0:
-                val = 1.0
-            of[dst + c] = val
+    m = check.array("normals", normals, np.float32, 2, contiguous=False)
+    check.array("base", base, np.float32, (m, None), contiguous=False)
+    check.array("voxels_padded", voxels_padded, np.int64, (m,), contiguous=False)
+    _check_lights(light_dirs, light_colors, halfways)
+    check.array("out", out, np.float32, 4)
+    threads.run(_shade, (normals, base, voxels_padded, light_dirs, light_colors, halfways, ambient_color,
+                       ka, kd, ks, n_spec, n_int, out), block=VOXEL_ITEM, direct=m <= VOXEL_ITEM)
 
 
-@nb.njit(parallel=True, cache=True)
+@nb.njit(cache=True, nogil=True)
+def _support_mask(alpha, out, ctl):
+    """Work items of :func:`support_mask_kernel` (see :mod:`.work`)."""
+    nz, ny, nx = alpha.shape
+    i0_, i1_ = first_item(ctl, nz)
+    while i0_ < i1_:
+        for ku in range(i0_, i1_):
+            k = np.int64(ku)
+            for j in range(ny):
+                for i in range(nx):
+                    v = 0
+                    for dk in range(-1, 2):
+                        kk = k + dk
+                        if kk < 0 or kk >= nz:
+                            continue
+                        for dj in range(-1, 2):
+                            jj = j + dj
+                            if jj < 0 or jj >= ny:
+                                continue
+                            for di in range(-1, 2):
+                                ii = i + di
+                                if ii >= 0 and ii < nx and alpha[kk, jj, ii] > 0.0:
+                                    v = 1
+                                    break
+                            if v:
+                                break
+                        if v:
+                            break
+                    out[k, j, i] = v
+        i0_, i1_ = next_item(ctl, nz)
+
+
 def support_mask_kernel(alpha, out):
     """Voxels within one voxel (26-neighbourhood) of a voxel with α > 0.
 
@@ -193,30 +290,9 @@ def support_mask_kernel(alpha, out):
     they are the only voxels whose color the ray caster ever reads with a non-zero
     weight.  alpha: (nz, ny, nx) float32 (any layout); out: (nz, ny, nx) uint8.
     """
-    nz, ny, nx = alpha.shape
-    for ku in nb.prange(nz):
-        k = np.int64(ku)
-        for j in range(ny):
-            for i in range(nx):
-                v = 0
-                for dk in range(-1, 2):
-                    kk = k + dk
-                    if kk < 0 or kk >= nz:
-                        continue
-                    for dj in range(-1, 2):
-                        jj = j + dj
-                        if jj < 0 or jj >= ny:
-                            continue
-                        for di in range(-1, 2):
-                            ii = i + di
-                            if ii >= 0 and ii < nx and alpha[kk, jj, ii] > 0.0:
-                                v = 1
-                                break
-                        if v:
-                            break
-                    if v:
-                        break
-                out[k, j, i] = v
+    check.array("alpha", alpha, np.float32, 3, contiguous=False)
+    check.array("out", out, np.uint8, alpha.shape, contiguous=False)
+    threads.run(_support_mask, (alpha, out), block=1)
 
 
 @nb.njit(cache=True, inline="always")
@@ -235,48 +311,48 @@ def _octa_encode(nx_, ny_, nz_, res):
     return iv * res + iu
 
 
-@nb.njit(parallel=True, cache=True)
+@nb.njit(cache=True, nogil=True)
+def _normal_codes(normals, res, out, ctl):
+    """Work items of :func:`normal_codes_kernel` (see :mod:`.work`)."""
+    i0_, i1_ = first_item(ctl, normals.shape[0])
+    while i0_ < i1_:
+        for q in range(i0_, i1_):
+            x = np.float64(normals[q, 0])
+            y = np.float64(normals[q, 1])
+            z = np.float64(normals[q, 2])
+            if x == 0.0 and y == 0.0 and z == 0.0:
+                out[q] = res * res
+            else:
+                out[q] = _octa_encode(x, y, z, res)
+        i0_, i1_ = next_item(ctl, normals.shape[0])
+
+
 def normal_codes_kernel(normals, res, out):
     """Octahedral codes of unit normals; zero normals get the extra code res*res.
 
     normals: (m, 3) float32; out: (m,) uint32.
     """
-    for q in nb.prange(normals.shape[0]):
-        x = np.float64(normals[q, 0])
-        y = np.float64(normals[q, 1])
-        z = np.float64(normals[q, 2])
-        if x == 0.0 and y == 0.0 and z == 0.0:
-            out[q] = res * res
-        else:
-            out[q] = _octa_encode(x, y, z, res)
+    m = check.array("normals", normals, np.float32, 2, contiguous=False)
+    check.array("out", out, np.uint32, (m,), contiguous=False)
+    threads.run(_normal_codes, (normals, res, out), block=SHADE_ITEM, direct=m <= SHADE_ITEM)
 
 
-@nb.njit(parallel=True, cache=True)
-def lighting_table_kernel(res, light_dirs, light_colors, halfways, kd, ks, n_spec, n_int, diffuse, specular):
-    """Diffuse and specular light per octahedral normal cell (eq. 2.1's sums).
-
-    ``diffuse[c, ch] = Σ_s Cs kd |N·Ls|`` and ``specular[c, ch] = Σ_s Cs ks |N·Hs|^n``
-    at the centre normal of each cell c; the extra last row (zero normal) is 0.
-    diffuse, specular: (res*res + 1, nc) float32.
-
-    A row of ``res`` normals at a time, each step one branch-free loop over the row
-    that LLVM vectorises; an integer power ``n_int`` by repeated squaring of the row.
-    Bit for bit the sums of a normal-by-normal loop, faster (one light, 65,537 rows:
-    0.48 -> 0.21 ms for one channel, 0.65 -> 0.41 ms for three).
-    """
+@nb.njit(cache=True, nogil=True)
+def _lighting_table(res, light_dirs, light_colors, halfways, kd, ks, n_spec, n_int, diffuse, specular, ctl):
+    """Work items of :func:`lighting_table_kernel`: rows ``iv`` of the map (see :mod:`.work`)."""
     nc = diffuse.shape[1]
     ns = light_dirs.shape[0]
     df = diffuse.reshape(-1)
     sf = specular.reshape(-1)
-    nchunk = 16
-    for ch in nb.prange(nchunk):
-        x = np.empty(res)
-        y = np.empty(res)
-        z = np.empty(res)
-        dl = np.empty((ns, res))  # kd |N·Ls| per light
-        sp = np.zeros((ns, res))  # ks |N·Hs|^n per light
-        h = np.empty(res)
-        for iv in range(ch * res // nchunk, (ch + 1) * res // nchunk):
+    x = np.empty(res)
+    y = np.empty(res)
+    z = np.empty(res)
+    dl = np.empty((ns, res))  # kd |N·Ls| per light
+    sp = np.zeros((ns, res))  # ks |N·Hs|^n per light
+    h = np.empty(res)
+    i0, i1 = first_item(ctl, res)
+    while i0 < i1:
+        for iv in range(i0, i1):
             yv = 2.0 * iv / (res - 1) - 1.0
             for iu in range(res):
                 xu = 2.0 * iu / (res - 1) - 1.0
@@ -327,9 +403,30 @@ def lighting_table_kernel(res, light_dirs, light_colors, halfways, kd, ks, n_spe
                         ss += light_colors[s, c] * sp[s, iu]
                     df[(base + iu) * nc + c] = dd
                     sf[(base + iu) * nc + c] = ss
-    for c in range(nc):
-        diffuse[res * res, c] = 0.0
-        specular[res * res, c] = 0.0
+        i0, i1 = next_item(ctl, res)
+
+
+def lighting_table_kernel(res, light_dirs, light_colors, halfways, kd, ks, n_spec, n_int, diffuse, specular):
+    """Diffuse and specular light per octahedral normal cell (eq. 2.1's sums).
+
+    ``diffuse[c, ch] = Σ_s Cs kd |N·Ls|`` and ``specular[c, ch] = Σ_s Cs ks |N·Hs|^n``
+    at the centre normal of each cell c; the extra last row (zero normal) is 0.
+    diffuse, specular: (res*res + 1, nc) float32.
+
+    A row of ``res`` normals at a time, each step one branch-free loop over the row
+    that LLVM vectorises; an integer power ``n_int`` by repeated squaring of the row.
+    Bit for bit the sums of a normal-by-normal loop, faster (one light, 65,537 rows:
+    0.48 -> 0.21 ms for one channel, 0.65 -> 0.41 ms for three).
+    """
+    _check_lights(light_dirs, light_colors, halfways)
+    check.array("diffuse", diffuse, np.float32, (res * res + 1, None))
+    check.array("specular", specular, np.float32, diffuse.shape)
+    if light_colors.shape[1] < diffuse.shape[1]:
+        raise ValueError(f"light_colors: {light_colors.shape[1]} channels, diffuse has {diffuse.shape[1]}")
+    threads.run(_lighting_table, (res, light_dirs, light_colors, halfways, kd, ks, n_spec, n_int, diffuse, specular),
+                block=max(1, res // 16))
+    diffuse[res * res] = 0.0
+    specular[res * res] = 0.0
 
 
 @nb.njit(cache=True, inline="always")
@@ -347,14 +444,9 @@ def _put_rgb(flat, d, r, g, b):
     flat[d + one + one] = b
 
 
-@nb.njit(parallel=True, cache=True)
-def shade_table_kernel(codes, base, voxels_padded, ambient, diffuse, specular, out):
-    """Eq. 2.1 per voxel from the lighting table: ``C = Cobj (ka Ca + D[N]) + S[N]``.
-
-    codes: (m,) uint32 octahedral normal codes; base: (m, nc) float32 tissue colors;
-    voxels_padded: (m,) int64; ambient: (nc,) float64 ``ka Ca``; diffuse, specular:
-    (res*res + 1, nc) float32; out: padded (nz + 2, ny + 2, nx + 2, nc) float32.
-    """
+@nb.njit(cache=True, nogil=True)
+def _shade_table(codes, base, voxels_padded, ambient, diffuse, specular, out, ctl):
+    """Work items of :func:`shade_table_kernel` (see :mod:`.work`)."""
     m, nc = base.shape
     of = out.reshape(-1)
     if nc == 3:
@@ -368,31 +460,77 @@ def shade_table_kernel(codes, base, voxels_padded, ambient, diffuse, specular, o
         three = np.uint64(3)
         u1 = np.uint64(1)
         u2 = np.uint64(2)
-        nitems, taken = work_items(m, SHADE_ITEM)
-        for worker in nb.prange(WORKERS):
-            i0, i1 = take_item(taken, nitems, SHADE_ITEM, m)
-            while i0 < i1:
-                for qq in range(i0, i1):
-                    q = np.uint64(qq)
-                    t = np.uint64(codes[q]) * three
-                    b = q * three
-                    _put_rgb(of, np.uint64(voxels_padded[q]) * three,
-                             min(bf[b] * (a0 + df[t]) + sf[t], top),
-                             min(bf[b + u1] * (a1 + df[t + u1]) + sf[t + u1], top),
-                             min(bf[b + u2] * (a2 + df[t + u2]) + sf[t + u2], top))
-                i0, i1 = take_item(taken, nitems, SHADE_ITEM, m)
+        i0, i1 = first_item(ctl, m)
+        while i0 < i1:
+            for qq in range(i0, i1):
+                q = np.uint64(qq)
+                t = np.uint64(codes[q]) * three
+                b = q * three
+                _put_rgb(of, np.uint64(voxels_padded[q]) * three,
+                         min(bf[b] * (a0 + df[t]) + sf[t], top),
+                         min(bf[b + u1] * (a1 + df[t + u1]) + sf[t + u1], top),
+                         min(bf[b + u2] * (a2 + df[t + u2]) + sf[t + u2], top))
+            i0, i1 = next_item(ctl, m)
         return
-    for q in nb.prange(m):
-        code = codes[q]
-        dst = voxels_padded[q] * nc
-        for c in range(nc):
-            val = base[q, c] * (ambient[c] + diffuse[code, c]) + specular[code, c]
-            if val > 1.0:
-                val = 1.0
-            of[dst + c] = val
+    i0, i1 = first_item(ctl, m)
+    while i0 < i1:
+        for q in range(i0, i1):
+            code = codes[q]
+            dst = voxels_padded[q] * nc
+            for c in range(nc):
+                val = base[q, c] * (ambient[c] + diffuse[code, c]) + specular[code, c]
+                if val > 1.0:
+                    val = 1.0
+                of[dst + c] = val
+        i0, i1 = next_item(ctl, m)
 
 
-@nb.njit(parallel=True, cache=True)
+def shade_table_kernel(codes, base, voxels_padded, ambient, diffuse, specular, out):
+    """Eq. 2.1 per voxel from the lighting table: ``C = Cobj (ka Ca + D[N]) + S[N]``.
+
+    codes: (m,) uint32 octahedral normal codes; base: (m, nc) float32 tissue colors;
+    voxels_padded: (m,) int64; ambient: (nc,) float64 ``ka Ca``; diffuse, specular:
+    (res*res + 1, nc) float32; out: padded (nz + 2, ny + 2, nx + 2, nc) float32.
+    """
+    m = check.array("codes", codes, np.uint32, 1)
+    check.array("base", base, np.float32, (m, None))
+    check.array("voxels_padded", voxels_padded, np.int64, (m,))
+    check.array("ambient", ambient, np.float64, (base.shape[1],), contiguous=False)
+    check.array("diffuse", diffuse, np.float32, (None, base.shape[1]))
+    check.array("specular", specular, np.float32, diffuse.shape)
+    check.array("out", out, np.float32, 4)
+    if out.shape[3] != base.shape[1]:
+        raise ValueError(f"out: {out.shape[3]} color channels, base has {base.shape[1]}")
+    threads.run(_shade_table, (codes, base, voxels_padded, ambient, diffuse, specular, out), block=SHADE_ITEM,
+                direct=m <= SHADE_ITEM)
+
+
+@nb.njit(cache=True, nogil=True)
+def _shade_table_one_color(codes, base, voxels_padded, ambient, light_color, table, out, ctl):
+    """Work items of :func:`shade_table_one_color_kernel` (see :mod:`.work`)."""
+    m = codes.shape[0]
+    bstep = np.uint64(3 if base.shape[0] == m else 0)
+    of = out.reshape(-1)
+    bf = base.reshape(-1)
+    tf = table.reshape(-1)
+    a0, a1, a2 = _rgb32(ambient)
+    l0, l1, l2 = _rgb32(light_color)
+    top = np.float32(1.0)
+    i0, i1 = first_item(ctl, m)
+    while i0 < i1:
+        for qq in range(i0, i1):
+            q = np.uint64(qq)
+            row = np.uint64(codes[q]) << np.uint64(1)  # the (d, s) pair of the voxel's normal
+            dd = tf[row]
+            ss = tf[row | np.uint64(1)]
+            b = q * bstep
+            _put_rgb(of, np.uint64(voxels_padded[q]) * np.uint64(3),
+                     min(bf[b] * (a0 + l0 * dd) + l0 * ss, top),
+                     min(bf[b + np.uint64(1)] * (a1 + l1 * dd) + l1 * ss, top),
+                     min(bf[b + np.uint64(2)] * (a2 + l2 * dd) + l2 * ss, top))
+        i0, i1 = next_item(ctl, m)
+
+
 def shade_table_one_color_kernel(codes, base, voxels_padded, ambient, light_color, table, out):
     """Eq. 2.1 per voxel when every light has one color ``Cl``: ``C = Cobj (ka Ca + Cl d[N]) + Cl s[N]``.
 
@@ -410,32 +548,52 @@ def shade_table_one_color_kernel(codes, base, voxels_padded, ambient, light_colo
     (res*res + 1, 2) float32 rows (d, s) from :func:`lighting_table_kernel` run with
     white light; out: padded (nz + 2, ny + 2, nx + 2, 3) float32.
     """
-    m = codes.shape[0]
-    bstep = np.uint64(3 if base.shape[0] == m else 0)
+    m = check.array("codes", codes, np.uint32, 1)
+    check.array("base", base, np.float32, 2)
+    if base.shape not in ((m, 3), (1, 3)):
+        raise ValueError(f"base: shape {base.shape}, expected ({m}, 3) or (1, 3)")
+    check.array("voxels_padded", voxels_padded, np.int64, (m,))
+    check.array("ambient", ambient, np.float64, (3,))
+    check.array("light_color", light_color, np.float64, (3,))
+    check.array("table", table, np.float32, (None, 2))
+    check.array("out", out, np.float32, 4)
+    threads.run(_shade_table_one_color, (codes, base, voxels_padded, ambient, light_color, table, out), block=SHADE_ITEM,
+                direct=m <= SHADE_ITEM)
+
+
+@nb.njit(cache=True, nogil=True, fastmath={"contract", "arcp", "nsz", "reassoc"})
+def _shade_shadow(normals, base, voxels_padded, light_dirs, light_colors, halfways, ambient_color,
+                        ka, kd, ks, n_spec, n_int, beta, out, ctl):
+    """Work items of :func:`shade_shadow_kernel` (see :mod:`.work`)."""
+    m, nc = base.shape
+    ns = light_dirs.shape[0]
     of = out.reshape(-1)
-    bf = base.reshape(-1)
-    tf = table.reshape(-1)
-    a0, a1, a2 = _rgb32(ambient)
-    l0, l1, l2 = _rgb32(light_color)
-    top = np.float32(1.0)
-    nitems, taken = work_items(m, SHADE_ITEM)
-    for worker in nb.prange(WORKERS):
-        i0, i1 = take_item(taken, nitems, SHADE_ITEM, m)
-        while i0 < i1:
-            for qq in range(i0, i1):
-                q = np.uint64(qq)
-                row = np.uint64(codes[q]) << np.uint64(1)  # the (d, s) pair of the voxel's normal
-                dd = tf[row]
-                ss = tf[row | np.uint64(1)]
-                b = q * bstep
-                _put_rgb(of, np.uint64(voxels_padded[q]) * np.uint64(3),
-                         min(bf[b] * (a0 + l0 * dd) + l0 * ss, top),
-                         min(bf[b + np.uint64(1)] * (a1 + l1 * dd) + l1 * ss, top),
-                         min(bf[b + np.uint64(2)] * (a2 + l2 * dd) + l2 * ss, top))
-            i0, i1 = take_item(taken, nitems, SHADE_ITEM, m)
+    i0_, i1_ = first_item(ctl, m)
+    while i0_ < i1_:
+        for q in range(i0_, i1_):
+            dst = voxels_padded[q] * nc
+            nx_ = np.float64(normals[q, 0])
+            ny_ = np.float64(normals[q, 1])
+            nz_ = np.float64(normals[q, 2])
+            for c in range(nc):
+                b = np.float64(base[q, c])
+                val = ka * ambient_color[c] * b
+                for s in range(ns):
+                    ndl = abs(nx_ * light_dirs[s, 0] + ny_ * light_dirs[s, 1] + nz_ * light_dirs[s, 2])
+                    term = kd * b * ndl
+                    if ks > 0.0:
+                        ndh = abs(nx_ * halfways[s, 0] + ny_ * halfways[s, 1] + nz_ * halfways[s, 2])
+                        if n_int > 0:
+                            term += ks * ndh ** n_int
+                        else:
+                            term += ks * ndh ** n_spec
+                    val += light_colors[s, c] * term * beta[q, s]  # eq. 5.5
+                if val > 1.0:
+                    val = 1.0
+                of[dst + c] = val
+        i0_, i1_ = next_item(ctl, m)
 
 
-@nb.njit(parallel=True, cache=True, fastmath={"contract", "arcp", "nsz", "reassoc"})
 def shade_shadow_kernel(normals, base, voxels_padded, light_dirs, light_colors, halfways, ambient_color,
                         ka, kd, ks, n_spec, n_int, beta, out):
     """Phong shading with light strengths (eqs. 5.3 and 5.5, without the depth cue).
@@ -445,33 +603,41 @@ def shade_shadow_kernel(normals, base, voxels_padded, light_dirs, light_colors, 
     that light at the voxel.  beta: (m, S) float32, 1 for lights without a buffer;
     other parameters as :func:`shade_kernel`.
     """
+    m = check.array("normals", normals, np.float32, 2, contiguous=False)
+    check.array("base", base, np.float32, (m, None), contiguous=False)
+    check.array("voxels_padded", voxels_padded, np.int64, (m,), contiguous=False)
+    _check_lights(light_dirs, light_colors, halfways)
+    check.array("beta", beta, np.float32, (m, light_dirs.shape[0]), contiguous=False)
+    check.array("out", out, np.float32, 4)
+    threads.run(_shade_shadow, (normals, base, voxels_padded, light_dirs, light_colors, halfways, ambient_color,
+                       ka, kd, ks, n_spec, n_int, beta, out), block=VOXEL_ITEM, direct=m <= VOXEL_ITEM)
+
+
+@nb.njit(cache=True, nogil=True)
+def _shade_table_shadow(codes, base, voxels_padded, ambient, diffuse, specular, beta, out, ctl):
+    """Work items of :func:`shade_table_shadow_kernel` (see :mod:`.work`)."""
     m, nc = base.shape
-    ns = light_dirs.shape[0]
+    ns = diffuse.shape[0]
     of = out.reshape(-1)
-    for q in nb.prange(m):
-        dst = voxels_padded[q] * nc
-        nx_ = np.float64(normals[q, 0])
-        ny_ = np.float64(normals[q, 1])
-        nz_ = np.float64(normals[q, 2])
-        for c in range(nc):
-            b = np.float64(base[q, c])
-            val = ka * ambient_color[c] * b
-            for s in range(ns):
-                ndl = abs(nx_ * light_dirs[s, 0] + ny_ * light_dirs[s, 1] + nz_ * light_dirs[s, 2])
-                term = kd * b * ndl
-                if ks > 0.0:
-                    ndh = abs(nx_ * halfways[s, 0] + ny_ * halfways[s, 1] + nz_ * halfways[s, 2])
-                    if n_int > 0:
-                        term += ks * ndh ** n_int
-                    else:
-                        term += ks * ndh ** n_spec
-                val += light_colors[s, c] * term * beta[q, s]  # eq. 5.5
-            if val > 1.0:
-                val = 1.0
-            of[dst + c] = val
+    i0_, i1_ = first_item(ctl, m)
+    while i0_ < i1_:
+        for q in range(i0_, i1_):
+            code = codes[q]
+            dst = voxels_padded[q] * nc
+            for c in range(nc):
+                d = ambient[c]
+                sp = 0.0
+                for s in range(ns):
+                    bs = beta[q, s]
+                    d += bs * diffuse[s, code, c]
+                    sp += bs * specular[s, code, c]
+                val = base[q, c] * d + sp
+                if val > 1.0:
+                    val = 1.0
+                of[dst + c] = val
+        i0_, i1_ = next_item(ctl, m)
 
 
-@nb.njit(parallel=True, cache=True)
 def shade_table_shadow_kernel(codes, base, voxels_padded, ambient, diffuse, specular, beta, out):
     """Eq. 5.5 per voxel from per-light lighting tables.
 
@@ -479,20 +645,18 @@ def shade_table_shadow_kernel(codes, base, voxels_padded, ambient, diffuse, spec
     (S, res*res + 1, nc) float32, one :func:`lighting_table_kernel` table per light;
     beta: (m, S) float32; other parameters as :func:`shade_table_kernel`.
     """
-    m, nc = base.shape
-    ns = diffuse.shape[0]
-    of = out.reshape(-1)
-    for q in nb.prange(m):
-        code = codes[q]
-        dst = voxels_padded[q] * nc
-        for c in range(nc):
-            d = ambient[c]
-            sp = 0.0
-            for s in range(ns):
-                bs = beta[q, s]
-                d += bs * diffuse[s, code, c]
-                sp += bs * specular[s, code, c]
-            val = base[q, c] * d + sp
-            if val > 1.0:
-                val = 1.0
-            of[dst + c] = val
+    m = check.array("codes", codes, np.uint32, 1, contiguous=False)
+    check.array("base", base, np.float32, (m, None), contiguous=False)
+    check.array("voxels_padded", voxels_padded, np.int64, (m,), contiguous=False)
+    check.array("diffuse", diffuse, np.float32, 3, contiguous=False)
+    check.array("specular", specular, np.float32, diffuse.shape, contiguous=False)
+    check.array("beta", beta, np.float32, (m, diffuse.shape[0]), contiguous=False)
+    check.array("out", out, np.float32, 4)
+    threads.run(_shade_table_shadow, (codes, base, voxels_padded, ambient, diffuse, specular, beta, out), block=VOXEL_ITEM,
+                direct=m <= VOXEL_ITEM)
+
+
+def _check_lights(light_dirs, light_colors, halfways):
+    ns = check.array("light_dirs", light_dirs, np.float64, (None, 3), contiguous=False)
+    check.array("light_colors", light_colors, np.float64, (ns, 3), contiguous=False)
+    check.array("halfways", halfways, np.float64, (ns, 3), contiguous=False)

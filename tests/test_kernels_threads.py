@@ -1,0 +1,133 @@
+"""The kernels' thread team: every item once, cancel, Ctrl-C and progress."""
+
+import _thread
+import threading
+import time
+
+import numba as nb
+import numpy as np
+import pytest
+
+from volrend._kernels import threads
+from volrend._kernels.work import first_item, next_item
+
+
+@nb.njit(nogil=True)
+def _slow_items(out, spin, ctl):
+    """Mark each entry of ``out`` with 1 + the times it was visited, spinning ``spin``
+    iterations per entry (a kernel whose length the test controls)."""
+    n = out.shape[0]
+    i0, i1 = first_item(ctl, n)
+    while i0 < i1:
+        for i in range(i0, i1):
+            x = 0.0
+            for k in range(spin):
+                x += np.sqrt(k + x)
+            out[i] += 1 + (x < 0.0)  # x >= 0: adds 1, and the loop cannot be optimised away
+        i0, i1 = next_item(ctl, n)
+
+
+def _seconds_per_entry():
+    out = np.zeros(64, np.int64)
+    threads.run(_slow_items, (out, 20000), block=1, threads=1)  # compile, warm
+    t = time.perf_counter()
+    threads.run(_slow_items, (out, 20000), block=1, threads=1)
+    return (time.perf_counter() - t) / 64
+
+
+@pytest.mark.parametrize("nthreads", [1, 2, 3])
+@pytest.mark.parametrize("block", [1, 5, 64, 1000])
+def test_every_entry_is_done_once(nthreads, block):
+    out = np.zeros(997, np.int64)
+    threads.run(_slow_items, (out, 10), block=block, threads=nthreads)
+    assert np.array_equal(out, np.ones(997, np.int64))
+
+
+def test_direct_run_in_the_calling_thread_does_every_entry():
+    out = np.zeros(100, np.int64)
+    threads.run(_slow_items, (out, 1), block=7, direct=True)
+    assert np.array_equal(out, np.ones(100, np.int64))
+
+
+
+
+def test_cancel_stops_a_long_kernel_early():
+    per = _seconds_per_entry()
+    n = max(400, int(3.0 / per))  # about 3 s of work on one thread
+    out = np.zeros(n, np.int64)
+    timer = threading.Timer(0.3, threads.cancel)
+    t0 = time.perf_counter()
+    timer.start()
+    with pytest.raises(threads.Cancelled):
+        threads.run(_slow_items, (out, 20000), block=1, threads=2)
+    elapsed = time.perf_counter() - t0
+    timer.join()
+    done = int(out.sum())
+    assert 0 < done < n  # it started, and it stopped early
+    assert out.max() == 1  # no entry twice
+    assert elapsed < 0.3 + 1.0  # within a fraction of a second of the cancel
+    time.sleep(0.2)
+    assert int(out.sum()) == done  # the threads have stopped: nothing more is written
+
+
+def test_ctrl_c_stops_the_threads_and_is_raised_again():
+    per = _seconds_per_entry()
+    n = max(400, int(3.0 / per))
+    out = np.zeros(n, np.int64)
+    timer = threading.Timer(0.3, _thread.interrupt_main)
+    t0 = time.perf_counter()
+    timer.start()
+    with pytest.raises(KeyboardInterrupt):
+        threads.run(_slow_items, (out, 20000), block=1, threads=2)
+    elapsed = time.perf_counter() - t0
+    timer.join()
+    done = int(out.sum())
+    assert 0 < done < n and out.max() == 1
+    assert elapsed < 0.3 + 1.0
+    time.sleep(0.2)
+    assert int(out.sum()) == done
+    # the team still works after an interrupt
+    out2 = np.zeros(50, np.int64)
+    threads.run(_slow_items, (out2, 10), block=3)
+    assert np.array_equal(out2, np.ones(50, np.int64))
+
+
+def test_progress_is_monotone_and_ends_at_the_total():
+    per = _seconds_per_entry()
+    n = max(200, int(0.8 / per))  # about 0.8 s on one thread: several reports
+    out = np.zeros(n, np.int64)
+    calls = []
+    with threads.progress_scope(lambda done, total: calls.append((time.perf_counter(), done, total))):
+        threads.run(_slow_items, (out, 20000), block=4, threads=1)
+    items = (n + 3) // 4
+    assert len(calls) >= 3
+    assert all(total == items for _, _, total in calls)
+    dones = [d for _, d, _ in calls]
+    assert dones == sorted(dones) and dones[-1] == items and dones[0] < items
+    gaps = np.diff([t for t, _, _ in calls[:-1]])
+    assert (gaps > 0.05).all()  # at most about ten a second
+    # outside the scope: no reports
+    calls.clear()
+    threads.run(_slow_items, (out, 10), block=4, threads=1)
+    assert calls == []
+
+
+def test_progress_scope_follows_the_thread():
+    calls = []
+    other = []
+
+    def elsewhere():
+        out = np.zeros(10, np.int64)
+        threads.run(_slow_items, (out, 1), block=1, threads=1)
+        other.append(out.sum())
+
+    with threads.progress_scope(lambda d, t: calls.append((d, t))):
+        th = threading.Thread(target=elsewhere)
+        th.start()
+        th.join()
+    assert other == [10] and calls == []
+
+
+def test_a_kernel_error_reaches_the_caller():
+    with pytest.raises(Exception):
+        threads.run(_slow_items, (np.zeros(3, np.float32).reshape(3, 1), 1), block=1)
