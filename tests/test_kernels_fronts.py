@@ -121,6 +121,9 @@ def test_pyramid_levels_and_bricks_whatever_the_threads():
     np.testing.assert_array_equal(nxt.astype(bool), p.reshape(nxt.shape[0], 2, nxt.shape[1], 2, nxt.shape[2], 2)
                                   .any(axis=(1, 3, 5)))
     with pytest.raises(ValueError, match="out: shape"):
+        b = [(d + 3) // 4 for d in lvl.shape]
+        pk.to_bricks_kernel(lvl, b[1], b[2], np.zeros(10, np.uint8))
+    with pytest.raises(ValueError, match="bricks_y, bricks_x"):
         pk.to_bricks_kernel(lvl, 1, 1, np.zeros(10, np.uint8))
 
 

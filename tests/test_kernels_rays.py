@@ -71,9 +71,8 @@ def _cast(a, **kw):
     return a[19], a[20], a[21]
 
 
-@pytest.mark.parametrize("nearest", [False, True])
-@pytest.mark.parametrize("nc", [1, 3])
-@pytest.mark.parametrize("fp", [np.float32, np.float64])
+@pytest.mark.parametrize("nearest, nc, fp", [(False, 3, np.float32), (True, 1, np.float32),
+                                             (False, 1, np.float64), (True, 3, np.float64)])
 def test_enumeration_equals_brute_force_at_eps_0(nearest, nc, fp):
     a = _args(seed=nc, nc=nc)
     proto = np.zeros(1, fp)

@@ -129,5 +129,11 @@ def test_progress_scope_follows_the_thread():
 
 
 def test_a_kernel_error_reaches_the_caller():
-    with pytest.raises(Exception):
-        threads.run(_slow_items, (np.zeros(3, np.float32).reshape(3, 1), 1), block=1)
+    from numba.core.errors import TypingError
+
+    threads.run(_slow_items, (np.zeros(3, np.int64), 1), block=1)  # compiled: the next call types in the threads
+    with pytest.raises(TypingError):
+        threads.run(_slow_items, (np.zeros(3, np.int64), "many"), block=1)
+    out = np.zeros(8, np.int64)
+    threads.run(_slow_items, (out, 1), block=1)  # and the team still works
+    assert out.sum() == 8
