@@ -137,3 +137,27 @@ def test_a_kernel_error_reaches_the_caller():
     out = np.zeros(8, np.int64)
     threads.run(_slow_items, (out, 1), block=1)  # and the team still works
     assert out.sum() == 8
+
+
+@pytest.mark.skipif(not hasattr(__import__("os"), "fork"), reason="needs fork")
+def test_a_forked_child_gets_a_team_of_its_own():
+    import multiprocessing as mp
+
+    out = np.zeros(10, np.int64)
+    threads.run(_slow_items, (out, 1), block=1, threads=2)  # the parent's team exists
+    ctx = mp.get_context("fork")
+    q = ctx.Queue()
+
+    def child(q):
+        o = np.zeros(20, np.int64)
+        threads.run(_slow_items, (o, 1), block=1, threads=2)
+        q.put(int(o.sum()))
+
+    p = ctx.Process(target=child, args=(q,))
+    p.start()
+    try:
+        assert q.get(timeout=60) == 20
+    finally:
+        p.join(timeout=10)
+        if p.is_alive():
+            p.kill()

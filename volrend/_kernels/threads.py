@@ -21,6 +21,7 @@ never done twice, and Ctrl-C interrupts it like any Python code).
 
 import contextlib
 import contextvars
+import os
 import threading
 import time
 from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
@@ -38,6 +39,19 @@ _lock = threading.Lock()
 _pool = None
 _pool_size = 0
 _active = set()  # the control arrays of the runs in progress (id -> array)
+
+
+def _after_fork():
+    # a forked child (a batch worker) has none of the parent's threads: start a new team
+    global _pool, _pool_size, _lock
+    _pool = None
+    _pool_size = 0
+    _lock = threading.Lock()
+    _active.clear()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_after_fork)
 
 
 class Cancelled(RuntimeError):
