@@ -277,8 +277,6 @@ def _progress_scope(progress):
     """The kernels' progress reporting for one frame (a no-op without a callback)."""
     if progress is None:
         return nullcontext()
-    try:
-        from ._kernels.threads import progress_scope
-    except ImportError:  # kernels without a thread team report nothing
-        return nullcontext()
+    from ._kernels.threads import progress_scope
+
     return progress_scope(progress)
