@@ -97,6 +97,7 @@ class ViewerController:
         self.roi_inside = True
         self.roi_scale = 0.0
         self.roi_cap = False
+        self.blend = self.preset.blend  # composite, or a projection (m cycles them)
         self.generation = 0
         self._sampler = None
         self._schedule = default_schedule(*self.size)
@@ -112,7 +113,7 @@ class ViewerController:
             roi = RegionOfInterest(self.roi_box[0], self.roi_box[1], scale=self.roi_scale,
                                    inside=self.roi_inside, cap=self.roi_cap)
         return Scene(self.preset.classification_for(self.level, self.width), self.camera, shading=self.shading,
-                     image_size=self.size, roi=roi)
+                     image_size=self.size, roi=roi if self.blend == "composite" else None, blend=self.blend)
 
     def _changed(self):
         """Any event: abandon the refinement in progress."""
@@ -142,6 +143,16 @@ class ViewerController:
     def set_camera(self, camera: Camera):
         self.camera = camera
         self._changed()
+
+    BLENDS = ("composite", "mip", "minip", "average")
+
+    def cycle_blend(self) -> str:
+        """The next blend mode (composite → MIP → MinIP → average → composite); returns it.
+        The window's two knobs keep working: for projections they map the projected value
+        to gray."""
+        self.blend = self.BLENDS[(self.BLENDS.index(self.blend) + 1) % len(self.BLENDS)]
+        self._changed()
+        return self.blend
 
     def toggle_projection(self):
         """Switch between orthographic and perspective projection."""
@@ -330,7 +341,8 @@ class ViewerController:
         if self.roi_enabled and self.roi_box is not None:
             roi = f" | ROI {'inside' if self.roi_inside else 'outside'} x{self.roi_scale:g}{' cap' if self.roi_cap else ''}"
         proj = "ortho" if self.camera.parallel_projection else "persp"
+        blend = "" if self.blend == "composite" else f" | {self.blend.upper() if self.blend != 'average' else 'AVG'}"
         return (f"{s.get('stage', '-')} | {s.get('frame_ms', 0):.0f} ms | {s.get('percent_rays', 0):.0f}% rays | "
-                f"L {self.level:.0f}{units} W {self.width:.0f}{units} | {self.preset.name} | {proj}{roi}"
+                f"L {self.level:.0f}{units} W {self.width:.0f}{units} | {self.preset.name}{blend} | {proj}{roi}"
                 + (f" | frame {self.frame_index}: {self.series.label_text(self.frame_index)}"
                    if self.series is not None and len(self.series) > 1 else ""))

@@ -9,7 +9,7 @@ which the mouse moves as in any VTK window.  Controls:
 * the box widget: region of interest; ``i`` scales inside/outside it, ``[`` / ``]``
   lower/raise its opacity scale, ``b`` turns it on/off, ``c`` caps the cut;
 * the yellow sphere: the light's direction (drag it around the volume);
-* ``o``: orthographic/perspective; ``n``: next preset; ``k``: save a screenshot;
+* ``o``: orthographic/perspective; ``n``: next preset; ``m``: next blend mode (composite, MIP, MinIP, average); ``k``: save a screenshot;
   ``h``: show/hide this help.
 
 While the user drags, each event gets one cheap adaptively sampled frame (ch. 4);
@@ -34,7 +34,7 @@ os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow" if not o
 
 HELP = ("drag: rotate   Ctrl+drag: level (x) / width (y)\n"
         "box: region   i: in/out   [ ]: scale   b: on/off   c: cap\n"
-        "sphere: light   o: ortho/persp   n: next preset\n"
+        "sphere: light   o: ortho/persp   n: next preset   m: blend mode\n"
         "r: reset view   k: screenshot   h: hide help")
 
 
@@ -161,6 +161,7 @@ class Viewer:
             "c": lambda: self._event(c.toggle_roi_cap),
             "o": self.toggle_projection,
             "n": self.next_preset,
+            "m": lambda: self._event(self.c.cycle_blend),
             "k": lambda: self.save_screenshot(),
             "h": self.toggle_help,
         }

@@ -142,3 +142,21 @@ def test_view_without_a_display_is_a_clear_error(monkeypatch, capsys):
     assert "needs a display" in capsys.readouterr().err
     assert main(["view", str(SAMPLE_CT), "--offscreen"]) == 2
     assert "--offscreen needs --screenshot" in capsys.readouterr().err
+
+
+def test_m_cycles_the_blend_modes_and_the_status_line_names_them():
+    from volrend.registry import get_preset
+
+    from phantoms import sphere_phantom
+    from volrend_app.controller import ViewerController
+
+    c = ViewerController(sphere_phantom(16, value=600.0), preset=get_preset("ct-bone"), size=(24, 20))
+    seen = []
+    for _ in range(4):
+        c.interactive_frame()
+        seen.append((c.blend, c.last_image.stats.ray_family, c.status_line()))
+        c.cycle_blend()
+    assert [b for b, _, _ in seen] == ["composite", "mip", "minip", "average"]
+    assert [f for _, f, _ in seen] == ["composite", "projection", "projection", "projection"]
+    assert "MIP" in seen[1][2] and "MINIP" in seen[2][2] and "AVG" in seen[3][2] and "MIP" not in seen[0][2]
+    assert c.blend == "composite"
