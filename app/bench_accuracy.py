@@ -296,7 +296,7 @@ def main(args) -> int:
     repeats = int(getattr(args, "repeats", 5))
     threads = int(getattr(args, "threads", 1))
     if views < 1 or repeats < 1 or threads < 1:
-        from volrend_app.cli import CLIError
+        from volrend_app.inputs import CLIError
 
         raise CLIError("--views, --repeats and --threads must be at least 1")
     cases = [("CT head", data.load_ct_head() if args.input is None else None, "ct-bone"),

@@ -1,230 +1,97 @@
 """The ``volrend`` command line: ``render``, ``info``, ``bench`` (and ``view``).
 
-Thin: parse, build a Scene, call the core, write the result.  User errors print one
-line ``volrend: error: ...`` and exit with status 2; outputs are written atomically.
+Thin: parse, build a Scene, call the core, write the result.  The parser lives in
+:mod:`volrend_app.arguments` (standard library only, so ``--help`` is instant);
+each handler imports the core when it runs.  :func:`main` turns every user error
+(``VolrendError``, ``OSError`` with its file name, ``MemoryError``) into one line
+``volrend: error: ...`` and exit status 2, a closed stdout (``volrend info ... | head``)
+into a quiet exit, and Ctrl-C into ``volrend: interrupted`` and exit status 130;
+outputs are written atomically, so none is left half-written.
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
+from volrend_app.arguments import EXIT_USAGE, build_parser
 
-from volrend.errors import VolrendError
-
-EXIT_USAGE = 2
-
-
-class CLIError(VolrendError):
-    """A command-line argument is invalid."""
+EXIT_INTERRUPTED = 130
+"""Exit status after Ctrl-C (128 + SIGINT), as shells report it."""
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, exit 2
-        self.exit(EXIT_USAGE, f"volrend: error: {message}\n")
+def check_output(out: Path, animated: bool) -> None:
+    """Refuse, before any rendering, an output that cannot be written.
 
-
-def _size(text: str):
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--size must be WIDTHxHEIGHT (e.g. 512x512), got {text!r}") from None
-    if w < 1 or h < 1 or w > 16384 or h > 16384:
-        raise argparse.ArgumentTypeError(f"--size must be between 1x1 and 16384x16384, got {text!r}")
-    return (w, h)
-
-
-def _color(text: str):
-    named = {"black": (0.0, 0.0, 0.0), "white": (1.0, 1.0, 1.0), "gray": (0.5, 0.5, 0.5), "grey": (0.5, 0.5, 0.5)}
-    if text.lower() in named:
-        return named[text.lower()]
-    t = text.lstrip("#")
-    if len(t) == 6 and all(c in "0123456789abcdefABCDEF" for c in t):
-        return tuple(int(t[i:i + 2], 16) / 255.0 for i in (0, 2, 4))
-    try:
-        vals = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        vals = ()
-    if len(vals) == 1:
-        vals = vals * 3
-    if len(vals) != 3 or not all(0.0 <= v <= 1.0 for v in vals):
-        raise argparse.ArgumentTypeError(f"--background must be a name (black, white, gray), #rrggbb, or r,g,b in [0, 1]; got {text!r}")
-    return vals
-
-
-def _positive(name, kind=float):
-    """An argparse type: a positive ``float`` (finite) or a whole number of at least 1."""
-    def parse(text):
-        try:
-            v = kind(text)
-        except ValueError:
-            what = "a number" if kind is float else "a whole number"
-            raise argparse.ArgumentTypeError(f"{name} must be {what}, got {text!r}") from None
-        if kind is float and (not v > 0 or not np.isfinite(v)):
-            raise argparse.ArgumentTypeError(f"{name} must be positive, got {text!r}")
-        if kind is int and v < 1:
-            raise argparse.ArgumentTypeError(f"{name} must be at least 1, got {text!r}")
-        return v
-    return parse
-
-
-def _adaptive_step(text: str):
-    from volrend.adaptive import RefinementStep
-
-    try:
-        wmax, wmin, eps = text.split(",")
-        return RefinementStep(int(wmax), int(wmin), float(eps))
-    except ValueError as exc:  # SceneError is a ValueError
-        detail = f": {exc}" if isinstance(exc, VolrendError) else ""
-        raise argparse.ArgumentTypeError(f"--adaptive must be WMAX,WMIN,EPS (e.g. 16,4,0.03), got {text!r}{detail}") from None
-
-
-def _add_input_options(p, optional=False):
-    if optional:  # render: the volume may come from --scene instead
-        p.add_argument("input", nargs="?", default=None, help="volume file or DICOM folder (not with --scene)")
-    else:
-        p.add_argument("input", help="volume file or DICOM folder")
-    p.add_argument("--reader", help="force a reader plugin by name")
-    p.add_argument("--series", help="DICOM Series Instance UID to load when a folder holds several")
-    p.add_argument("--strict", action="store_true", default=None,
-                   help="DICOM: refuse missing or unevenly spaced slices instead of resampling")
-    p.add_argument("--dims", help="raw input: dimensions X,Y,Z")
-    p.add_argument("--dtype", help="raw input: numpy dtype (e.g. int16, <u2, float32)")
-    p.add_argument("--spacing", help="raw input: voxel spacing X,Y,Z")
-
-
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="volrend", description="Levoy-style volume ray casting of CT, MR and electron-density data.")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-
-    r = sub.add_parser("render", help="render a volume to an image, a turntable or an animation")
-    _add_input_options(r, optional=True)
-    r.add_argument("--scene", metavar="FILE",
-                   help="render a scene file (TOML or JSON: volume, preset, camera, lights, meshes, ROI; thesis ch. 5) "
-                        "instead of INPUT; --stats-json applies"),
-    r.add_argument("-o", "--output", required=True, help="output image (.png, ...); with --frames also .gif or .mp4")
-    r.add_argument("--preset", default="ct-skin-bone", help="classification and shading preset (default ct-skin-bone)")
-    r.add_argument("--level", type=float, help="window level (data units, e.g. HU): moves the tissue ramps")
-    r.add_argument("--width", type=_positive("--width"), help="window width (data units): widens the ramps")
-    r.add_argument("--azimuth", type=float, default=0.0, help="degrees about the up axis")
-    r.add_argument("--elevation", type=float, default=0.0, help="degrees up")
-    r.add_argument("--zoom", type=_positive("--zoom"), default=1.0, help="magnification")
-    r.add_argument("--size", type=_size, default=(512, 512), help="image WIDTHxHEIGHT (default 512x512)")
-    r.add_argument("--perspective", action="store_true", help="perspective instead of orthographic projection")
-    r.add_argument("--view-angle", type=_positive("--view-angle"), default=30.0,
-                   help="perspective vertical view angle, degrees")
-    r.add_argument("--step", type=_positive("--step"), default=1.0,
-                   help="sample spacing along rays, in voxels of the finest spacing (default 1)")
-    r.add_argument("--epsilon", type=float, default=0.05,
-                   help="adaptive ray termination: stop at opacity 1 - epsilon (default 0.05; 0 disables)")
-    r.add_argument("--method", choices=("pyramid", "brute"), default="pyramid",
-                   help="hierarchical enumeration (default) or brute force")
-    r.add_argument("--interpolation", choices=("trilinear", "nearest"), default="trilinear",
-                   help="resampling at each ray sample (default trilinear)")
-    r.add_argument("--precision", choices=("float32", "float64"), default="float32",
-                   help="arithmetic of interpolation and compositing (default float32)")
-    r.add_argument("--supersample-z", type=int, default=1, metavar="N",
-                   help="resample the data to N times as many slices before classification (default 1: off)")
-    r.add_argument("--opacity-blur", type=float, default=0.0, metavar="SIGMA",
-                   help="Gaussian blur of the opacities, standard deviation in voxels (default 0: off)")
-    r.add_argument("--background", type=_color, default=(0.0, 0.0, 0.0), help="background color (default black)")
-    r.add_argument("--frames", type=int, default=1, help="render a turntable of N views about the up axis")
-    r.add_argument("--fps", type=_positive("--fps"), default=12.0, help="frame rate of .gif/.mp4 output")
-    r.add_argument("--stats-json", help="write per-frame timings and counters as JSON")
-    r.add_argument("--cost-image", help="write per-ray cost images (samples, samples with α>0, pyramid cells) "
-                                        "as PATH_samples.png, PATH_nonzero.png, PATH_cells.png")
-    r.add_argument("--progressive", action="store_true",
-                   help="progressive refinement (thesis ch. 4): write each frame of the default schedule as "
-                        "numbered images next to -o (out_000.png ...); the last is the full render")
-    r.add_argument("--adaptive", type=_adaptive_step, metavar="WMAX,WMIN,EPS",
-                   help="one adaptively sampled frame (thesis ch. 4): squares WMAX pixels wide, split down to "
-                        "WMIN while a color channel varies by more than EPS (full scale, 0-1) over the corners")
-    r.add_argument("--ray-mask", metavar="PATH",
-                   help="with --adaptive or --progressive: write where rays were cast (F flags, white) as an "
-                        "image (thesis fig. 4.4); numbered per frame with --progressive")
-    r.add_argument("--quiet", action="store_true", help="no progress bar")
-
-    b = sub.add_parser("bench", help="benchmarks (see bench/RESULTS.md)")
-    b.add_argument("which", nargs="?", default="vtk", choices=("vtk", "accuracy", "interactive"),
-                   help="which benchmark: vtk (ch. 2-3 paths against VTK), accuracy (fidelity knobs: "
-                        "error against time) or interactive (the viewer's frames per event)")
-    b.add_argument("--input", default=None, help="volume (default: the bundled CT head)")
-    b.add_argument("--size", type=_size, default=(512, 512))
-    b.add_argument("--views", type=_positive("--views", int), default=None,
-                   help="views per case (default: vtk 12, accuracy 3)")
-    b.add_argument("--output", default=None, help="write the results as JSON")
-    b.add_argument("--repeats", type=_positive("--repeats", int), default=5,
-                   help="accuracy: timed passes over the views (default 5)")
-    b.add_argument("--passes", type=_positive("--passes", int), default=3,
-                   help="vtk: passes over each turntable, the methods taking turns (default 3)")
-    b.add_argument("--threads", type=_positive("--threads", int), default=1,
-                   help="accuracy: threads for the timed frames (default 1)")
-    b.add_argument("--plot", default="bench/accuracy.png", help="accuracy: where to write the plot")
-    b.add_argument("--results", default=None,
-                   help="accuracy: a markdown file whose 'Accuracy versus time' section is replaced by the tables")
-
-    from volrend_app import info as info_cmd
-    from volrend_app import viewer as viewer_cmd
-
-    info_cmd.add_parser(sub)
-    viewer_cmd.add_parser(sub)
-    return parser
-
-
-def _input_options(args) -> dict:
-    opts = {}
-    for name in ("series", "strict"):
-        if getattr(args, name, None) is not None:
-            opts[name] = getattr(args, name)
-    if getattr(args, "dims", None):
-        opts["dims"] = _triple(args.dims, "--dims", int)
-    if getattr(args, "dtype", None):
-        opts["dtype"] = args.dtype
-    if getattr(args, "spacing", None):
-        opts["spacing"] = _triple(args.spacing, "--spacing", float)
-    return opts
-
-
-def _triple(text, name, kind):
-    try:
-        vals = tuple(kind(v) for v in text.replace("x", ",").split(","))
-    except ValueError:
-        raise CLIError(f"{name} must be three numbers X,Y,Z, got {text!r}") from None
-    if len(vals) != 3 or any(v <= 0 for v in vals):
-        raise CLIError(f"{name} must be three positive numbers X,Y,Z, got {text!r}")
-    return vals
-
-
-def load_input(args):
-    """Read the input volume named on the command line; returns (Volume, ReaderSpec).
-
-    Reader warnings (skipped files, resampled slices) are printed to stderr as
-    ``volrend: warning: ...`` lines.
+    Raises
+    ------
+    CLIError
+        No extension, an unknown image type, MP4 without the video extra, a missing
+        folder, or a path that is a folder.
     """
-    import warnings
+    from volrend.output import IMAGE_SUFFIXES
+    from volrend_app.inputs import CLIError
 
-    from volrend.registry import load_volume
+    suffix = out.suffix.lower()
+    if not suffix:
+        raise CLIError(f"{out}: the output needs a file extension (.png, .gif, .mp4 ...)")
+    if not animated and suffix not in IMAGE_SUFFIXES:
+        raise CLIError(f"{out}: unsupported image type {out.suffix!r}; use one of {', '.join(IMAGE_SUFFIXES)}"
+                       " (or .gif, .mp4 with --frames)")
+    if suffix == ".mp4":
+        import importlib.util
 
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        loaded = load_volume(args.input, reader=args.reader, **_input_options(args))
-    for w in caught:
-        print(f"volrend: warning: {w.message}", file=sys.stderr)
-    return loaded
+        if importlib.util.find_spec("imageio") is None or importlib.util.find_spec("imageio_ffmpeg") is None:
+            raise CLIError(f"{out}: MP4 output needs the video extra: pip install 'volrend[video]'")
+    if str(out.parent) and not out.parent.exists():
+        raise CLIError(f"output folder {out.parent} does not exist")
+    if out.is_dir():
+        raise CLIError(f"{out}: the output is a folder; give a file name")
+
+
+def startup_record(watch, first_frame_unix_s: float) -> dict:
+    """The ``startup`` record of ``--stats-json`` (read by ``volrend bench startup``).
+
+    Parameters
+    ----------
+    watch : volrend_app.compiling.CompileWatch
+        Listened to numba's compiles during the run.
+    first_frame_unix_s : float
+        ``time.time()`` when the first frame was done (seconds since the epoch, so that
+        another process can subtract its own clock reading from it).
+
+    Returns
+    -------
+    dict
+        ``compile_ms`` (numba compiles, outermost ones summed), ``compiles`` (compiled
+        specialisations), ``first_frame_unix_s``.
+    """
+    return {**watch.record(), "first_frame_unix_s": first_frame_unix_s}
 
 
 def cmd_render(args) -> int:
+    """Run ``volrend render``: one image, a turntable, a scene file or adaptive frames (see ``--help``)."""
+    from volrend_app.compiling import CompileWatch
+
+    with CompileWatch(quiet=args.quiet) as watch:
+        if args.scene:
+            return render_scene_cli(args, watch)
+        return render_volume_cli(args, watch)
+
+
+def render_volume_cli(args, watch) -> int:
+    """``render INPUT``: one view, or a turntable of ``--frames`` views (numbered images, .gif or .mp4)."""
+    import numpy as np
+
     from volrend.camera import orbit_camera
     from volrend.output import frame_paths, write_animation, write_image, write_json
     from volrend.registry import get_preset
     from volrend.render import Renderer
     from volrend.scene import Sampling, Scene
+    from volrend_app.inputs import CLIError, load_input
+    from volrend_app.progress import frame_progress
 
-    if args.scene:
-        return render_scene_cli(args)
     if args.input is None:
         raise CLIError("render needs an INPUT volume or --scene FILE")
     if args.frames < 1:
@@ -235,40 +102,45 @@ def cmd_render(args) -> int:
     animated = out.suffix.lower() in (".gif", ".mp4")
     if animated and args.frames < 2:
         raise CLIError(f"{out}: .gif/.mp4 output needs --frames N with N >= 2")
-    if not out.suffix:
-        raise CLIError(f"{out}: the output needs a file extension (.png, .gif, .mp4 ...)")
-    if not out.parent.exists() and str(out.parent):
-        raise CLIError(f"output folder {out.parent} does not exist")
+    adaptive = args.progressive or args.adaptive or args.ray_mask
+    check_output(out, animated and not adaptive)
     preset = get_preset(args.preset)
     volume, _ = load_input(args)
-    level, width = args.level, args.width
-    classification = preset.classification_for(level, width)
+    classification = preset.classification_for(args.level, args.width)
     renderer = Renderer(volume)
     sampling = Sampling(step=args.step, epsilon=args.epsilon, method=args.method, interpolation=args.interpolation,
                         precision=args.precision, supersample_z=args.supersample_z, opacity_blur=args.opacity_blur)
-    if args.progressive or args.adaptive or args.ray_mask:
-        return render_adaptive_cli(args, out, volume, renderer, classification, preset, sampling)
+    if adaptive:
+        return render_adaptive_cli(args, out, volume, renderer, classification, preset, sampling, watch)
     frames, stats = [], []
     angles = [args.azimuth + 360.0 * i / args.frames for i in range(args.frames)]
     iterator = angles
     if not args.quiet and args.frames > 1:
         from tqdm import tqdm
 
-        iterator = tqdm(angles, desc="rendering", unit="frame", file=sys.stderr)
+        iterator = tqdm(angles, desc="rendering", unit="frame", file=sys.stderr, leave=False)
     last = None
-    for i, az in enumerate(iterator):
-        camera = orbit_camera(volume, azimuth=az, elevation=args.elevation, zoom=args.zoom,
-                              perspective=args.perspective, view_angle=args.view_angle)
-        scene = Scene(classification, camera, shading=preset.shading, image_size=args.size,
-                      sampling=sampling, background=args.background)
-        t = time.perf_counter()
-        img = renderer.render(scene)
-        ms = 1e3 * (time.perf_counter() - t)
-        frames.append(img.to_uint8())
-        s = img.stats
-        stats.append({"frame": i, "azimuth": az, "ms": ms, "rays": s["rays"], "samples": s["samples"],
-                      "samples_nonzero": s["samples_nonzero"], "cells": s["cells"], "stages": s["stages"]})
-        last = img
+    first_frame_at = None
+    try:
+        for i, az in enumerate(iterator):
+            camera = orbit_camera(volume, azimuth=az, elevation=args.elevation, zoom=args.zoom,
+                                  perspective=args.perspective, view_angle=args.view_angle)
+            scene = Scene(classification, camera, shading=preset.shading, image_size=args.size,
+                          sampling=sampling, background=args.background)
+            t = time.perf_counter()
+            with frame_progress(enabled=not args.quiet and args.frames == 1):
+                img = renderer.render(scene)
+            ms = 1e3 * (time.perf_counter() - t)
+            if first_frame_at is None:
+                first_frame_at = time.time()
+            frames.append(img.to_uint8())
+            s = img.stats
+            stats.append({"frame": i, "azimuth": az, "ms": ms, "rays": s["rays"], "samples": s["samples"],
+                          "samples_nonzero": s["samples_nonzero"], "cells": s["cells"], "stages": s["stages"]})
+            last = img
+    finally:
+        if iterator is not angles:
+            iterator.close()
     if animated:
         write_animation(out, frames, fps=args.fps)
         written = [out]
@@ -289,29 +161,33 @@ def cmd_render(args) -> int:
                         "rays": int(sum(s["rays"] for s in stats)), "samples": int(sum(s["samples"] for s in stats)),
                         "samples_nonzero": int(sum(s["samples_nonzero"] for s in stats)),
                         "cells": int(sum(s["cells"] for s in stats))},
+            "startup": startup_record(watch, first_frame_at),
         })
     if not args.quiet:
         print(f"wrote {written[0]}" + (f" (+{len(written) - 1} more)" if len(written) > 1 else ""), file=sys.stderr)
     return 0
 
 
-def render_scene_cli(args) -> int:
+def render_scene_cli(args, watch) -> int:
     """``render --scene FILE``: a scene file with meshes, lights and camera (thesis ch. 5)."""
     from volrend.output import write_image, write_json
     from volrend.render import Renderer
     from volrend.scenefile import load_scene_file
+    from volrend_app.inputs import CLIError
+    from volrend_app.progress import frame_progress
 
     if args.input is not None:
         raise CLIError("give either an INPUT volume or --scene FILE, not both")
     out = Path(args.output)
-    if not out.suffix or out.suffix.lower() in (".gif", ".mp4"):
+    if out.suffix.lower() in (".gif", ".mp4"):
         raise CLIError(f"{out}: --scene renders one still image (.png, ...)")
-    if not out.parent.exists() and str(out.parent):
-        raise CLIError(f"output folder {out.parent} does not exist")
+    check_output(out, animated=False)
     sf = load_scene_file(args.scene)
     t = time.perf_counter()
-    img = Renderer(sf.volume).render(sf.scene)
+    with frame_progress(enabled=not args.quiet):
+        img = Renderer(sf.volume).render(sf.scene)
     ms = 1e3 * (time.perf_counter() - t)
+    first_frame_at = time.time()
     written = write_image(out, img.to_uint8())
     if args.stats_json:
         s = img.stats
@@ -320,18 +196,21 @@ def render_scene_cli(args) -> int:
         write_json(args.stats_json, {"scene": str(args.scene), "size": list(sf.scene.image_size), "ms": ms,
                                      "polygon_method": sf.scene.polygon_rendering.method,
                                      "meshes": [m.name for m in sf.scene.polygons], "stages": s["stages"],
-                                     **{k: s[k] for k in keep if k in s}})
+                                     **{k: s[k] for k in keep if k in s},
+                                     "startup": startup_record(watch, first_frame_at)})
     if not args.quiet:
         print(f"wrote {written}", file=sys.stderr)
     return 0
 
 
-def render_adaptive_cli(args, out, volume, renderer, classification, preset, sampling) -> int:
+def render_adaptive_cli(args, out, volume, renderer, classification, preset, sampling, watch) -> int:
     """``render --progressive`` / ``--adaptive`` / ``--ray-mask``: adaptive image sampling (ch. 4)."""
-    from volrend.adaptive import AdaptiveSampler, default_schedule, ray_mask_image
+    from volrend.adaptive import AdaptiveSampler, RefinementStep, default_schedule, ray_mask_image
     from volrend.camera import orbit_camera
+    from volrend.errors import SceneError
     from volrend.output import frame_paths, write_image, write_json
     from volrend.scene import Scene
+    from volrend_app.inputs import CLIError
 
     if args.progressive and args.adaptive:
         raise CLIError("--progressive and --adaptive exclude each other")
@@ -339,19 +218,27 @@ def render_adaptive_cli(args, out, volume, renderer, classification, preset, sam
         raise CLIError("--ray-mask needs --adaptive WMAX,WMIN,EPS or --progressive")
     if args.frames != 1 or out.suffix.lower() in (".gif", ".mp4"):
         raise CLIError("--progressive/--adaptive render one view to still images (no --frames, .gif or .mp4)")
+    step = None
+    if args.adaptive:
+        try:
+            step = RefinementStep(*args.adaptive)
+        except SceneError as exc:
+            text = ",".join(str(v) for v in args.adaptive)
+            raise CLIError(f"--adaptive must be WMAX,WMIN,EPS (e.g. 16,4,0.03), got {text!r}: {exc}") from None
     camera = orbit_camera(volume, azimuth=args.azimuth, elevation=args.elevation, zoom=args.zoom,
                           perspective=args.perspective, view_angle=args.view_angle)
     scene = Scene(classification, camera, shading=preset.shading, image_size=args.size,
                   sampling=sampling, background=args.background)
     sampler = AdaptiveSampler(renderer, scene)
-    if args.adaptive:
-        images = [sampler.frame(args.adaptive)]
+    if step is not None:
+        images = [sampler.frame(step)]
         paths = [out]
         masks = [args.ray_mask] if args.ray_mask else []
     else:
         images = list(sampler.refine(default_schedule(*args.size)))
         paths = frame_paths(out, len(images))
         masks = frame_paths(args.ray_mask, len(images)) if args.ray_mask else []
+    first_frame_at = time.time()
     written = [write_image(p, img.to_uint8()) for p, img in zip(paths, images)]
     for p, img in zip(masks, images):
         write_image(p, ray_mask_image(img))
@@ -366,6 +253,7 @@ def render_adaptive_cli(args, out, volume, renderer, classification, preset, sam
             "window": list(classification.window), "method": args.method, "step": args.step,
             "epsilon": args.epsilon, "mode": "adaptive" if args.adaptive else "progressive",
             "progressive": [{k: img.stats[k] for k in keep} for img in images],
+            "startup": startup_record(watch, first_frame_at),
         })
     if not args.quiet:
         print(f"wrote {written[0]}" + (f" (+{len(written) - 1} more)" if len(written) > 1 else ""), file=sys.stderr)
@@ -373,7 +261,22 @@ def render_adaptive_cli(args, out, volume, renderer, classification, preset, sam
 
 
 def write_cost_images(base, img):
-    """Per-ray cost images like thesis figures 3.7-3.9, each scaled to its own maximum."""
+    """Per-ray cost images like thesis figures 3.7-3.9, each scaled to its own maximum.
+
+    Parameters
+    ----------
+    base : str or Path
+        ``PATH.png`` gives ``PATH_samples.png``, ``PATH_nonzero.png``, ``PATH_cells.png``.
+    img : volrend.render.Image
+        Its ``counts`` (h, w, 3): samples, samples with α > 0, pyramid cells per ray.
+
+    Returns
+    -------
+    list of Path
+        The three (h, w) uint8 gray images written.
+    """
+    import numpy as np
+
     from volrend.output import write_image
 
     base = Path(base)
@@ -389,6 +292,11 @@ def write_cost_images(base, img):
 
 
 def cmd_bench(args) -> int:
+    """Run ``volrend bench vtk | accuracy | interactive | startup``."""
+    if args.which == "startup":
+        from volrend_app import bench_startup
+
+        return bench_startup.main(args)
     if args.which == "accuracy":
         from volrend_app import bench_accuracy
 
@@ -404,25 +312,100 @@ def cmd_bench(args) -> int:
     return bench.main_vtk(args)
 
 
-def main(argv=None) -> int:
-    """Entry point of the ``volrend`` console script."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    handlers = {"render": cmd_render, "bench": cmd_bench}
-    from volrend_app import info as info_cmd
+def cmd_info(args) -> int:
+    """Run ``volrend info``."""
+    from volrend_app import info
 
-    handlers["info"] = info_cmd.run
-    from volrend_app import viewer as viewer_cmd
+    return info.run(args)
 
-    handlers["view"] = viewer_cmd.run
+
+def cmd_view(args) -> int:
+    """Run ``volrend view`` (with the compile notice: the viewer renders too)."""
+    from volrend_app import viewer
+    from volrend_app.compiling import CompileWatch
+
+    with CompileWatch():
+        return viewer.run(args)
+
+
+HANDLERS = {"render": cmd_render, "bench": cmd_bench, "info": cmd_info, "view": cmd_view}
+
+
+def one_line(text: str) -> str:
+    """``text`` on one line: its lines joined by ``; ``, blank ones dropped."""
+    return "; ".join(line.strip() for line in str(text).splitlines() if line.strip())
+
+
+def describe_os_error(exc: OSError) -> str:
+    """``FILE: reason`` (or ``FILE -> FILE2: reason``) for an OSError, as one line."""
+    reason = exc.strerror or one_line(exc) or type(exc).__name__
+    names = [str(n) for n in (exc.filename, exc.filename2) if n is not None]
+    return f"{' -> '.join(names)}: {reason}" if names else one_line(reason)
+
+
+def stdout_is_broken() -> bool:
+    """Whether stdout is a pipe whose reader has gone (``volrend info ... | head -1``)."""
+    import os
+    import select
+
     try:
-        return handlers[args.command](args)
+        fd = sys.stdout.fileno()
+    except (AttributeError, ValueError, OSError):
+        return False
+    try:
+        poller = select.poll()
+        poller.register(fd, select.POLLOUT)
+        events = poller.poll(0)
+    except (OSError, ValueError):
+        return False
+    broken = any(ev & select.POLLERR for _, ev in events)
+    if broken:  # nothing more can reach the reader: send what is left to /dev/null so exit is quiet
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, fd)
+        os.close(devnull)
+    return broken
+
+
+def main(argv=None) -> int:
+    """Entry point of the ``volrend`` console script.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments after ``volrend`` (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        0 on success; 2 after a user error (one ``volrend: error: ...`` line on
+        stderr); 130 after Ctrl-C.  A closed stdout ends the command quietly with 0.
+        Only a bug ends in a traceback.
+    """
+    args = build_parser().parse_args(argv)
+    from volrend.errors import VolrendError
+
+    try:
+        status = HANDLERS[args.command](args)
+        sys.stdout.flush()  # a reader that went away shows here, not as a warning at exit
+        return status
     except VolrendError as exc:
-        print(f"volrend: error: {exc}", file=sys.stderr)
+        print(f"volrend: error: {one_line(exc)}", file=sys.stderr)
+        return EXIT_USAGE
+    except BrokenPipeError as exc:
+        if stdout_is_broken():
+            return 0
+        print(f"volrend: error: {describe_os_error(exc)}", file=sys.stderr)
+        return EXIT_USAGE
+    except OSError as exc:
+        print(f"volrend: error: {describe_os_error(exc)}", file=sys.stderr)
+        return EXIT_USAGE
+    except MemoryError as exc:
+        detail = one_line(exc)
+        print(f"volrend: error: out of memory{': ' + detail if detail else ''}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("volrend: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -3,22 +3,13 @@
 Prints the reader used, dimensions (x, y, z), spacing (mm, or Å for electron density),
 origin, direction, value range, units, modality, series description and default
 window.  Reader warnings (skipped files, resampled slices) are printed to stderr as
-``volrend: warning: ...`` lines.
+``volrend: warning: ...`` lines.  The arguments are defined in
+:func:`volrend_app.arguments.add_info_parser`.
 """
 
 from __future__ import annotations
 
 import json
-
-
-def add_parser(sub):
-    """Add the ``info`` subcommand to the argparse subparsers ``sub``."""
-    p = sub.add_parser("info", help="show what was read: reader, geometry, values, window")
-    from volrend_app.cli import _add_input_options
-
-    _add_input_options(p)
-    p.add_argument("--json", action="store_true", help="machine-readable output")
-    return p
 
 
 def length_unit(volume) -> str:
@@ -89,7 +80,7 @@ def format_text(record: dict) -> str:
 
 def run(args) -> int:
     """Run ``volrend info``; returns the exit status (errors propagate to ``main``)."""
-    from volrend_app.cli import load_input
+    from volrend_app.inputs import load_input
 
     volume, spec = load_input(args)
     record = describe(volume, spec)

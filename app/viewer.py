@@ -334,7 +334,7 @@ class Viewer:
 
 def run(args) -> int:
     """``volrend view INPUT``: open the viewer (or, with --screenshot, save one and exit)."""
-    from volrend_app.cli import CLIError, load_input
+    from volrend_app.inputs import CLIError, load_input
 
     if not args.offscreen and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         raise CLIError("volrend view needs a display (DISPLAY is not set); run it under X11 or xvfb-run, "
@@ -361,17 +361,3 @@ def run(args) -> int:
         viewer.on_done = finish
     viewer.show()
     return 0
-
-
-def add_parser(sub):
-    from volrend_app.cli import _add_input_options, _size
-
-    p = sub.add_parser("view", help="interactive viewer: rotate, two-knob window, region of interest, light")
-    _add_input_options(p)
-    p.add_argument("--preset", default=None, help="preset (default: by modality, else from the histogram)")
-    p.add_argument("--level", type=float, help="initial window level (data units)")
-    p.add_argument("--width", type=float, help="initial window width (data units)")
-    p.add_argument("--size", type=_size, default=(512, 512), help="window WIDTHxHEIGHT (default 512x512)")
-    p.add_argument("--screenshot", help="save a screenshot once the picture is fully refined, then exit")
-    p.add_argument("--offscreen", action="store_true", help="render without a window (with --screenshot)")
-    return p

@@ -99,7 +99,7 @@ def test_bad_option_values_exit_2(npz, tmp_path, capsys, flag):
     assert "volrend: error:" in capsys.readouterr().err
 
 
-def test_failed_write_leaves_nothing_behind(tmp_path, npz, monkeypatch):
+def test_failed_write_leaves_nothing_behind(tmp_path, npz, monkeypatch, capsys):
     import PIL.Image
 
     def broken_save(self, fp, *a, **k):
@@ -108,8 +108,8 @@ def test_failed_write_leaves_nothing_behind(tmp_path, npz, monkeypatch):
         raise OSError("disk full")
 
     monkeypatch.setattr(PIL.Image.Image, "save", broken_save)
-    with pytest.raises(OSError):
-        main(["render", str(npz), "-o", str(tmp_path / "x.png"), "--size", "8x8", "--quiet"])
+    assert main(["render", str(npz), "-o", str(tmp_path / "x.png"), "--size", "8x8", "--quiet"]) == 2
+    assert capsys.readouterr().err == "volrend: error: disk full\n"
     assert list(tmp_path.iterdir()) == [npz]
 
 

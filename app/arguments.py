@@ -1,0 +1,246 @@
+"""Every argument of the ``volrend`` command line, and nothing else.
+
+This module imports only the standard library, so that building the parser (and
+therefore ``volrend --help`` and every ``volrend <command> --help``) never loads the
+core, numpy, numba, VTK or PyVista.  The handlers in :mod:`volrend_app.cli`,
+:mod:`volrend_app.info` and :mod:`volrend_app.viewer` import what they need when they run.
+
+Argument types check syntax and ranges only; anything that needs the core (a
+preset name, a refinement step's consistency) is checked by the handler, which turns a
+failure into the same one-line ``volrend: error: ...`` and exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+EXIT_USAGE = 2
+"""Exit status of every user error (a bad argument, an unreadable file)."""
+
+NAMED_COLORS = {"black": (0.0, 0.0, 0.0), "white": (1.0, 1.0, 1.0), "gray": (0.5, 0.5, 0.5),
+                "grey": (0.5, 0.5, 0.5)}
+
+
+class Parser(argparse.ArgumentParser):
+    """An :class:`argparse.ArgumentParser` whose errors are one line, exit status 2."""
+
+    def error(self, message):
+        self.exit(EXIT_USAGE, f"volrend: error: {message}\n")
+
+
+def size(text: str) -> tuple[int, int]:
+    """Parse ``WIDTHxHEIGHT`` (e.g. ``512x512``) into ``(width, height)`` pixels, each in 1 … 16384."""
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--size must be WIDTHxHEIGHT (e.g. 512x512), got {text!r}") from None
+    if w < 1 or h < 1 or w > 16384 or h > 16384:
+        raise argparse.ArgumentTypeError(f"--size must be between 1x1 and 16384x16384, got {text!r}")
+    return (w, h)
+
+
+def color(text: str) -> tuple[float, float, float]:
+    """Parse a color: a name (black, white, gray), ``#rrggbb``, ``r,g,b`` or one gray value, in [0, 1].
+
+    Returns
+    -------
+    tuple of 3 float
+        Red, green, blue in [0, 1].
+    """
+    if text.lower() in NAMED_COLORS:
+        return NAMED_COLORS[text.lower()]
+    t = text.lstrip("#")
+    if len(t) == 6 and all(c in "0123456789abcdefABCDEF" for c in t):
+        return tuple(int(t[i:i + 2], 16) / 255.0 for i in (0, 2, 4))
+    try:
+        vals = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        vals = ()
+    if len(vals) == 1:
+        vals = vals * 3
+    if len(vals) != 3 or not all(0.0 <= v <= 1.0 for v in vals):
+        raise argparse.ArgumentTypeError(
+            f"--background must be a name (black, white, gray), #rrggbb, or r,g,b in [0, 1]; got {text!r}")
+    return vals
+
+
+def positive(name: str, kind=float):
+    """An argparse type for option ``name``: a finite positive ``float``, or (``kind=int``) a whole number ≥ 1."""
+    def parse(text):
+        try:
+            v = kind(text)
+        except ValueError:
+            what = "a number" if kind is float else "a whole number"
+            raise argparse.ArgumentTypeError(f"{name} must be {what}, got {text!r}") from None
+        if kind is float and (not v > 0 or not math.isfinite(v)):
+            raise argparse.ArgumentTypeError(f"{name} must be positive, got {text!r}")
+        if kind is int and v < 1:
+            raise argparse.ArgumentTypeError(f"{name} must be at least 1, got {text!r}")
+        return v
+    return parse
+
+
+def finite(name: str):
+    """An argparse type for option ``name``: any finite ``float`` (no inf, no nan)."""
+    def parse(text):
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"{name} must be a finite number, got {text!r}")
+        return v
+    return parse
+
+
+def adaptive_step(text: str) -> tuple[int, int, float]:
+    """Parse ``WMAX,WMIN,EPS`` (e.g. ``16,4,0.03``) into ``(wmax, wmin, eps)``.
+
+    Only the syntax is checked here; :class:`volrend.adaptive.RefinementStep` checks
+    the values when the handler builds it.
+    """
+    try:
+        wmax, wmin, eps = text.split(",")
+        return (int(wmax), int(wmin), float(eps))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--adaptive must be WMAX,WMIN,EPS (e.g. 16,4,0.03), got {text!r}") from None
+
+
+def add_input_options(p: argparse.ArgumentParser, optional: bool = False) -> None:
+    """Add INPUT and the reader options (``--reader --series --strict --dims --dtype --spacing``) to ``p``.
+
+    With ``optional`` INPUT may be left out (``render --scene`` takes the volume from the scene file).
+    :func:`volrend_app.inputs.reader_options` turns the parsed values into reader keywords.
+    """
+    if optional:
+        p.add_argument("input", nargs="?", default=None, help="volume file or DICOM folder (not with --scene)")
+    else:
+        p.add_argument("input", help="volume file or DICOM folder")
+    p.add_argument("--reader", help="force a reader plugin by name")
+    p.add_argument("--series", help="DICOM Series Instance UID to load when a folder holds several")
+    p.add_argument("--strict", action="store_true", default=None,
+                   help="DICOM: refuse missing or unevenly spaced slices instead of resampling")
+    p.add_argument("--dims", help="raw input: dimensions X,Y,Z")
+    p.add_argument("--dtype", help="raw input: numpy dtype (e.g. int16, <u2, float32)")
+    p.add_argument("--spacing", help="raw input: voxel spacing X,Y,Z")
+
+
+def add_render_parser(sub) -> argparse.ArgumentParser:
+    """Add ``render`` to the subparsers ``sub``."""
+    r = sub.add_parser("render", help="render a volume to an image, a turntable or an animation")
+    add_input_options(r, optional=True)
+    r.add_argument("--scene", metavar="FILE",
+                   help="render a scene file (TOML or JSON: volume, preset, camera, lights, meshes, ROI; thesis ch. 5) "
+                        "instead of INPUT; --stats-json applies")
+    r.add_argument("-o", "--output", required=True, help="output image (.png, ...); with --frames also .gif or .mp4")
+    r.add_argument("--preset", default="ct-skin-bone", help="classification and shading preset (default ct-skin-bone)")
+    r.add_argument("--level", type=finite("--level"), help="window level (data units, e.g. HU): moves the tissue ramps")
+    r.add_argument("--width", type=positive("--width"), help="window width (data units): widens the ramps")
+    r.add_argument("--azimuth", type=finite("--azimuth"), default=0.0, help="degrees about the up axis")
+    r.add_argument("--elevation", type=finite("--elevation"), default=0.0, help="degrees up")
+    r.add_argument("--zoom", type=positive("--zoom"), default=1.0, help="magnification")
+    r.add_argument("--size", type=size, default=(512, 512), help="image WIDTHxHEIGHT (default 512x512)")
+    r.add_argument("--perspective", action="store_true", help="perspective instead of orthographic projection")
+    r.add_argument("--view-angle", type=positive("--view-angle"), default=30.0,
+                   help="perspective vertical view angle, degrees")
+    r.add_argument("--step", type=positive("--step"), default=1.0,
+                   help="sample spacing along rays, in voxels of the finest spacing (default 1)")
+    r.add_argument("--epsilon", type=float, default=0.05,
+                   help="adaptive ray termination: stop at opacity 1 - epsilon (default 0.05; 0 disables)")
+    r.add_argument("--method", choices=("pyramid", "brute"), default="pyramid",
+                   help="hierarchical enumeration (default) or brute force")
+    r.add_argument("--interpolation", choices=("trilinear", "nearest"), default="trilinear",
+                   help="resampling at each ray sample (default trilinear)")
+    r.add_argument("--precision", choices=("float32", "float64"), default="float32",
+                   help="arithmetic of interpolation and compositing (default float32)")
+    r.add_argument("--supersample-z", type=int, default=1, metavar="N",
+                   help="resample the data to N times as many slices before classification (default 1: off)")
+    r.add_argument("--opacity-blur", type=float, default=0.0, metavar="SIGMA",
+                   help="Gaussian blur of the opacities, standard deviation in voxels (default 0: off)")
+    r.add_argument("--background", type=color, default=(0.0, 0.0, 0.0), help="background color (default black)")
+    r.add_argument("--frames", type=int, default=1, help="render a turntable of N views about the up axis")
+    r.add_argument("--fps", type=positive("--fps"), default=12.0, help="frame rate of .gif/.mp4 output")
+    r.add_argument("--stats-json", help="write per-frame timings and counters as JSON (with a 'startup' record: "
+                                        "numba compile time and when the first frame was done)")
+    r.add_argument("--cost-image", help="write per-ray cost images (samples, samples with α>0, pyramid cells) "
+                                        "as PATH_samples.png, PATH_nonzero.png, PATH_cells.png")
+    r.add_argument("--progressive", action="store_true",
+                   help="progressive refinement (thesis ch. 4): write each frame of the default schedule as "
+                        "numbered images next to -o (out_000.png ...); the last is the full render")
+    r.add_argument("--adaptive", type=adaptive_step, metavar="WMAX,WMIN,EPS",
+                   help="one adaptively sampled frame (thesis ch. 4): squares WMAX pixels wide, split down to "
+                        "WMIN while a color channel varies by more than EPS (full scale, 0-1) over the corners")
+    r.add_argument("--ray-mask", metavar="PATH",
+                   help="with --adaptive or --progressive: write where rays were cast (F flags, white) as an "
+                        "image (thesis fig. 4.4); numbered per frame with --progressive")
+    r.add_argument("--quiet", action="store_true",
+                   help="no progress bars, no notice while kernels compile, no 'wrote ...' line")
+    return r
+
+
+BENCHMARKS = ("vtk", "accuracy", "interactive", "startup")
+
+
+def add_bench_parser(sub) -> argparse.ArgumentParser:
+    """Add ``bench`` to the subparsers ``sub``."""
+    b = sub.add_parser("bench", help="benchmarks (see bench/RESULTS.md)")
+    b.add_argument("which", nargs="?", default="vtk", choices=BENCHMARKS,
+                   help="which benchmark: vtk (ch. 2-3 paths against VTK), accuracy (fidelity knobs: "
+                        "error against time), interactive (the viewer's frames per event) or startup "
+                        "(--help, and the README's main job with a cold and a warm numba cache, each in a "
+                        "fresh process)")
+    b.add_argument("--input", default=None, help="volume (default: the bundled CT head)")
+    b.add_argument("--size", type=size, default=(512, 512))
+    b.add_argument("--views", type=positive("--views", int), default=None,
+                   help="views per case (default: vtk 12, accuracy 3)")
+    b.add_argument("--output", default=None, help="write the results as JSON")
+    b.add_argument("--repeats", type=positive("--repeats", int), default=5,
+                   help="accuracy: timed passes over the views (default 5)")
+    b.add_argument("--passes", type=positive("--passes", int), default=3,
+                   help="vtk: passes over each turntable, the methods taking turns (default 3)")
+    b.add_argument("--threads", type=positive("--threads", int), default=1,
+                   help="accuracy: threads for the timed frames (default 1)")
+    b.add_argument("--plot", default="bench/accuracy.png", help="accuracy: where to write the plot")
+    b.add_argument("--results", default=None,
+                   help="accuracy: a markdown file whose 'Accuracy versus time' section is replaced by the tables")
+    b.add_argument("--cold", type=positive("--cold", int), default=3,
+                   help="startup: runs of the main job with an empty numba cache (default 3)")
+    b.add_argument("--warm", type=positive("--warm", int), default=5,
+                   help="startup: runs of the main job with a warm numba cache, and of --help (default 5)")
+    return b
+
+
+def add_info_parser(sub) -> argparse.ArgumentParser:
+    """Add ``info`` to the subparsers ``sub``."""
+    p = sub.add_parser("info", help="show what was read: reader, geometry, values, window")
+    add_input_options(p)
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    return p
+
+
+def add_view_parser(sub) -> argparse.ArgumentParser:
+    """Add ``view`` to the subparsers ``sub``."""
+    p = sub.add_parser("view", help="interactive viewer: rotate, two-knob window, region of interest, light")
+    add_input_options(p)
+    p.add_argument("--preset", default=None, help="preset (default: by modality, else from the histogram)")
+    p.add_argument("--level", type=finite("--level"), help="initial window level (data units)")
+    p.add_argument("--width", type=positive("--width"), help="initial window width (data units)")
+    p.add_argument("--size", type=size, default=(512, 512), help="window WIDTHxHEIGHT (default 512x512)")
+    p.add_argument("--screenshot", help="save a screenshot once the picture is fully refined, then exit")
+    p.add_argument("--offscreen", action="store_true", help="render without a window (with --screenshot)")
+    return p
+
+
+def build_parser() -> Parser:
+    """The ``volrend`` parser with its four subcommands: ``render``, ``bench``, ``info``, ``view``."""
+    parser = Parser(prog="volrend", description="Levoy-style volume ray casting of CT, MR and electron-density data.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
+    add_render_parser(sub)
+    add_bench_parser(sub)
+    add_info_parser(sub)
+    add_view_parser(sub)
+    return parser
+
+
+SUBCOMMANDS = ("render", "bench", "info", "view")

@@ -1,0 +1,88 @@
+"""What the front ends share once the arguments are parsed: the input volume and the CLI's error type.
+
+:func:`load_input` reads the volume named by INPUT and the reader options of
+:func:`volrend_app.arguments.add_input_options`, printing reader warnings (skipped
+files, resampled slices) as ``volrend: warning: ...`` lines; ``render``, ``info``
+and ``view`` all load through it.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from volrend.errors import VolrendError
+
+
+class CLIError(VolrendError):
+    """A command-line argument is invalid (reported as one ``volrend: error: ...`` line, exit status 2)."""
+
+
+def triple(text: str, name: str, kind=float) -> tuple:
+    """Parse ``X,Y,Z`` (or ``XxYxZ``) for option ``name`` into three positive numbers of type ``kind``.
+
+    Raises
+    ------
+    CLIError
+        Not three numbers, or one of them not positive.
+    """
+    try:
+        vals = tuple(kind(v) for v in text.replace("x", ",").split(","))
+    except ValueError:
+        raise CLIError(f"{name} must be three numbers X,Y,Z, got {text!r}") from None
+    if len(vals) != 3 or any(v <= 0 for v in vals):
+        raise CLIError(f"{name} must be three positive numbers X,Y,Z, got {text!r}")
+    return vals
+
+
+def reader_options(args) -> dict:
+    """The reader keywords (``series``, ``strict``, ``dims``, ``dtype``, ``spacing``) given on the command line.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Parsed by a parser with :func:`volrend_app.arguments.add_input_options`.
+
+    Returns
+    -------
+    dict
+        Only the options the user gave; ``dims`` (x, y, z) voxels as ints, ``spacing``
+        (x, y, z) as floats in the reader's length unit (mm, or Å for density maps).
+    """
+    opts = {}
+    for name in ("series", "strict"):
+        if getattr(args, name, None) is not None:
+            opts[name] = getattr(args, name)
+    if getattr(args, "dims", None):
+        opts["dims"] = triple(args.dims, "--dims", int)
+    if getattr(args, "dtype", None):
+        opts["dtype"] = args.dtype
+    if getattr(args, "spacing", None):
+        opts["spacing"] = triple(args.spacing, "--spacing", float)
+    return opts
+
+
+def load_input(args):
+    """Read the input volume named on the command line.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        With ``input`` (a file or DICOM folder), ``reader`` (a plugin name or None) and
+        the reader options of :func:`reader_options`.
+
+    Returns
+    -------
+    (Volume, ReaderSpec)
+        The volume (float32 (z, y, x) with its geometry) and the reader that made it.
+        Reader warnings are printed to stderr as ``volrend: warning: ...`` lines.
+    """
+    import warnings
+
+    from volrend.registry import load_volume
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        loaded = load_volume(args.input, reader=args.reader, **reader_options(args))
+    for w in caught:
+        print(f"volrend: warning: {w.message}", file=sys.stderr)
+    return loaded
