@@ -11,6 +11,8 @@ outputs are written atomically, so none is left half-written.
 
 from __future__ import annotations
 
+import contextlib
+import os
 import sys
 import time
 from pathlib import Path
@@ -44,10 +46,21 @@ def check_output(out: Path, animated: bool) -> None:
 
         if importlib.util.find_spec("imageio") is None or importlib.util.find_spec("imageio_ffmpeg") is None:
             raise CLIError(f"{out}: MP4 output needs the video extra: pip install 'volrend[video]'")
-    if str(out.parent) and not out.parent.exists():
-        raise CLIError(f"output folder {out.parent} does not exist")
-    if out.is_dir():
-        raise CLIError(f"{out}: the output is a folder; give a file name")
+    check_side_output(out, "-o/--output")
+
+
+def check_side_output(path, option: str) -> None:
+    """Refuse, before any rendering, an output path whose folder is missing or which is itself a folder."""
+    from volrend_app.inputs import CLIError
+
+    path = Path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.exists():
+        raise CLIError(f"output folder {folder} does not exist")
+    if not folder.is_dir():
+        raise CLIError(f"{option} {path}: {folder} is not a folder")
+    if path.is_dir():
+        raise CLIError(f"{option} {path} is a folder; give a file name")
 
 
 def startup_record(watch, first_frame_unix_s: float) -> dict:
@@ -100,10 +113,15 @@ def render_volume_cli(args, watch) -> int:
         raise CLIError(f"--epsilon must be in [0, 1), got {args.epsilon}")
     out = Path(args.output)
     animated = out.suffix.lower() in (".gif", ".mp4")
+    adaptive = args.progressive or args.adaptive or args.ray_mask
+    if adaptive and (args.frames != 1 or animated):
+        raise CLIError("--progressive/--adaptive render one view to still images (no --frames, .gif or .mp4)")
     if animated and args.frames < 2:
         raise CLIError(f"{out}: .gif/.mp4 output needs --frames N with N >= 2")
-    adaptive = args.progressive or args.adaptive or args.ray_mask
-    check_output(out, animated and not adaptive)
+    check_output(out, animated)
+    for option in ("stats_json", "cost_image", "ray_mask"):
+        if getattr(args, option):
+            check_side_output(getattr(args, option), "--" + option.replace("_", "-"))
     preset = get_preset(args.preset)
     volume, _ = load_input(args)
     classification = preset.classification_for(args.level, args.width)
@@ -141,28 +159,31 @@ def render_volume_cli(args, watch) -> int:
     finally:
         if iterator is not angles:
             iterator.close()
-    if animated:
-        write_animation(out, frames, fps=args.fps)
-        written = [out]
-    elif args.frames == 1:
-        written = [write_image(out, frames[0])]
-    else:
-        written = [write_image(p, f) for p, f in zip(frame_paths(out, args.frames), frames)]
+    with naming(out):
+        if animated:
+            write_animation(out, frames, fps=args.fps)
+            written = [out]
+        elif args.frames == 1:
+            written = [write_image(out, frames[0])]
+        else:
+            written = [write_image(p, f) for p, f in zip(frame_paths(out, args.frames), frames)]
     if args.cost_image:
-        write_cost_images(args.cost_image, last)
+        with naming(args.cost_image):
+            write_cost_images(args.cost_image, last)
     if args.stats_json:
         ms = [s["ms"] for s in stats]
-        write_json(args.stats_json, {
-            "input": str(args.input), "preset": preset.name, "size": list(args.size),
-            "window": list(classification.window), "method": args.method, "step": args.step,
-            "epsilon": args.epsilon,
-            "frames": stats,
-            "summary": {"frames": len(stats), "median_ms": float(np.median(ms)), "total_ms": float(np.sum(ms)),
-                        "rays": int(sum(s["rays"] for s in stats)), "samples": int(sum(s["samples"] for s in stats)),
-                        "samples_nonzero": int(sum(s["samples_nonzero"] for s in stats)),
-                        "cells": int(sum(s["cells"] for s in stats))},
-            "startup": startup_record(watch, first_frame_at),
-        })
+        with naming(args.stats_json):
+            write_json(args.stats_json, {
+                "input": str(args.input), "preset": preset.name, "size": list(args.size),
+                "window": list(classification.window), "method": args.method, "step": args.step,
+                "epsilon": args.epsilon,
+                "frames": stats,
+                "summary": {"frames": len(stats), "median_ms": float(np.median(ms)), "total_ms": float(np.sum(ms)),
+                            "rays": int(sum(s["rays"] for s in stats)), "samples": int(sum(s["samples"] for s in stats)),
+                            "samples_nonzero": int(sum(s["samples_nonzero"] for s in stats)),
+                            "cells": int(sum(s["cells"] for s in stats))},
+                "startup": startup_record(watch, first_frame_at),
+            })
     if not args.quiet:
         print(f"wrote {written[0]}" + (f" (+{len(written) - 1} more)" if len(written) > 1 else ""), file=sys.stderr)
     return 0
@@ -182,22 +203,26 @@ def render_scene_cli(args, watch) -> int:
     if out.suffix.lower() in (".gif", ".mp4"):
         raise CLIError(f"{out}: --scene renders one still image (.png, ...)")
     check_output(out, animated=False)
+    if args.stats_json:
+        check_side_output(args.stats_json, "--stats-json")
     sf = load_scene_file(args.scene)
     t = time.perf_counter()
     with frame_progress(enabled=not args.quiet):
         img = Renderer(sf.volume).render(sf.scene)
     ms = 1e3 * (time.perf_counter() - t)
     first_frame_at = time.time()
-    written = write_image(out, img.to_uint8())
+    with naming(out):
+        written = write_image(out, img.to_uint8())
     if args.stats_json:
         s = img.stats
         keep = ("rays", "samples", "samples_nonzero", "cells", "prepare_ms", "rays_ms", "total_ms", "stage_ms",
                 "supersampled_pixels", "supersample_rays", "polygon_hits", "triangles", "bvh_nodes")
-        write_json(args.stats_json, {"scene": str(args.scene), "size": list(sf.scene.image_size), "ms": ms,
-                                     "polygon_method": sf.scene.polygon_rendering.method,
-                                     "meshes": [m.name for m in sf.scene.polygons], "stages": s["stages"],
-                                     **{k: s[k] for k in keep if k in s},
-                                     "startup": startup_record(watch, first_frame_at)})
+        record = {"scene": str(args.scene), "size": list(sf.scene.image_size), "ms": ms,
+                  "polygon_method": sf.scene.polygon_rendering.method,
+                  "meshes": [m.name for m in sf.scene.polygons], "stages": s["stages"],
+                  **{k: s[k] for k in keep if k in s}, "startup": startup_record(watch, first_frame_at)}
+        with naming(args.stats_json):
+            write_json(args.stats_json, record)
     if not args.quiet:
         print(f"wrote {written}", file=sys.stderr)
     return 0
@@ -239,22 +264,28 @@ def render_adaptive_cli(args, out, volume, renderer, classification, preset, sam
         paths = frame_paths(out, len(images))
         masks = frame_paths(args.ray_mask, len(images)) if args.ray_mask else []
     first_frame_at = time.time()
-    written = [write_image(p, img.to_uint8()) for p, img in zip(paths, images)]
-    for p, img in zip(masks, images):
-        write_image(p, ray_mask_image(img))
+    with naming(out):
+        written = [write_image(p, img.to_uint8()) for p, img in zip(paths, images)]
+    if masks:
+        with naming(args.ray_mask):
+            for p, img in zip(masks, images):
+                write_image(p, ray_mask_image(img))
     if args.cost_image:
-        write_cost_images(args.cost_image, images[-1])
+        with naming(args.cost_image):
+            write_cost_images(args.cost_image, images[-1])
     if args.stats_json:
         keep = ("frame", "wmax", "wmin", "eps", "rays_added", "rays_total", "pixels", "percent_rays",
                 "incremental_ms", "elapsed_ms", "rays_ms", "bookkeeping_ms", "levels", "leaves", "interpolated",
                 "complete", "samples", "samples_nonzero", "cells")
-        write_json(args.stats_json, {
+        record = {
             "input": str(args.input), "preset": preset.name, "size": list(args.size),
             "window": list(classification.window), "method": args.method, "step": args.step,
             "epsilon": args.epsilon, "mode": "adaptive" if args.adaptive else "progressive",
             "progressive": [{k: img.stats[k] for k in keep} for img in images],
             "startup": startup_record(watch, first_frame_at),
-        })
+        }
+        with naming(args.stats_json):
+            write_json(args.stats_json, record)
     if not args.quiet:
         print(f"wrote {written[0]}" + (f" (+{len(written) - 1} more)" if len(written) > 1 else ""), file=sys.stderr)
     return 0
@@ -337,15 +368,46 @@ def one_line(text: str) -> str:
 
 
 def describe_os_error(exc: OSError) -> str:
-    """``FILE: reason`` (or ``FILE -> FILE2: reason``) for an OSError, as one line."""
-    reason = exc.strerror or one_line(exc) or type(exc).__name__
-    names = [str(n) for n in (exc.filename, exc.filename2) if n is not None]
-    return f"{' -> '.join(names)}: {reason}" if names else one_line(reason)
+    """``FILE: reason`` for an OSError, as one line.
+
+    For a two-file call (``os.replace(temporary, output)``) FILE is the second, the
+    file the user named.
+    """
+    reason = one_line(exc.strerror or exc) or type(exc).__name__
+    name = exc.filename2 if exc.filename2 is not None else exc.filename
+    return f"{name}: {reason}" if name is not None else reason
+
+
+@contextlib.contextmanager
+def naming(path):
+    """Name the output ``path`` in an OSError raised inside this block that names no file, or only a temporary.
+
+    Writers (PIL, imageio) report e.g. a full disk without the file's name, and
+    :func:`volrend.output.atomic_path` writes to a hidden temporary beside the output
+    (``.x.k2j4.png``); the one-line error should name the output the user asked for.
+    """
+    path = Path(path)
+    try:
+        yield
+    except OSError as exc:
+        if isinstance(exc, BrokenPipeError):
+            raise
+        name = exc.filename2 if exc.filename2 is not None else exc.filename
+        if name is not None and not is_temporary_beside(name, path):
+            raise
+        raise type(exc)(exc.errno, exc.strerror or one_line(exc) or type(exc).__name__, str(path)) from exc
+
+
+def is_temporary_beside(name, path: Path) -> bool:
+    """Whether file ``name`` is one of :func:`volrend.output.atomic_path`'s temporaries for output ``path``."""
+    if isinstance(name, int):  # a file descriptor
+        return False
+    name = Path(os.fsdecode(name))
+    return name.parent == path.parent and name.name.startswith(".") and name.name[1:].startswith(path.stem)
 
 
 def stdout_is_broken() -> bool:
     """Whether stdout is a pipe whose reader has gone (``volrend info ... | head -1``)."""
-    import os
     import select
 
     try:

@@ -109,7 +109,7 @@ def test_failed_write_leaves_nothing_behind(tmp_path, npz, monkeypatch, capsys):
 
     monkeypatch.setattr(PIL.Image.Image, "save", broken_save)
     assert main(["render", str(npz), "-o", str(tmp_path / "x.png"), "--size", "8x8", "--quiet"]) == 2
-    assert capsys.readouterr().err == "volrend: error: disk full\n"
+    assert capsys.readouterr().err == f"volrend: error: {tmp_path / 'x.png'}: disk full\n"
     assert list(tmp_path.iterdir()) == [npz]
 
 
