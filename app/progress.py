@@ -61,7 +61,7 @@ class DelayedBar:
                     return
                 from tqdm import tqdm
 
-                self._bar = tqdm(total=int(total), desc=self.desc, unit=self.unit, leave=False,
+                self._bar = tqdm(total=int(total), initial=int(done), desc=self.desc, unit=self.unit, leave=False,
                                  file=self.stream if self.stream is not None else sys.stderr,
                                  dynamic_ncols=True)
                 self.shown = True

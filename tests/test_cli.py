@@ -91,7 +91,8 @@ def test_user_errors_exit_2_with_one_line(tmp_path, npz, capsys, args, message):
     assert not list(tmp_path.glob("x.*")) and not list(tmp_path.glob(".x.*"))
 
 
-@pytest.mark.parametrize("flag", [["--size", "12"], ["--size", "0x5"], ["--zoom", "-1"], ["--background", "zz"]])
+@pytest.mark.parametrize("flag", [["--size", "12"], ["--size", "0x5"], ["--zoom", "-1"], ["--background", "zz"],
+                                  ["--azimuth", "inf"], ["--level", "nan"], ["--adaptive", "16,4"]])
 def test_bad_option_values_exit_2(npz, tmp_path, capsys, flag):
     with pytest.raises(SystemExit) as exc:
         main(["render", str(npz), "-o", str(tmp_path / "x.png")] + flag)

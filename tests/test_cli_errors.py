@@ -107,9 +107,9 @@ def test_a_write_error_without_a_file_name_gets_the_outputs_name(tmp_path, npz):
 
 
 def test_out_of_memory_is_one_line(tmp_path, npz):
-    # an 8000x8000 frame needs several GiB; an address-space limit of 2.5 GiB makes numpy refuse
+    # an 8000x8000 frame needs several GiB; an address-space limit of 1.8 GiB makes numpy refuse early
     def limit():
-        resource.setrlimit(resource.RLIMIT_AS, (2500 * 2**20, 2500 * 2**20))
+        resource.setrlimit(resource.RLIMIT_AS, (1800 * 2**20, 1800 * 2**20))
 
     proc = subprocess.run(CLI + ["render", str(npz), "-o", str(tmp_path / "big.png"), "--size", "8000x8000",
                                  "--quiet"], capture_output=True, text=True, timeout=600, preexec_fn=limit)
@@ -135,4 +135,11 @@ def test_ctrl_c_prints_interrupted_exits_130_and_leaves_no_output(tmp_path, npz)
     err = (seen + proc.stderr.read()).decode(errors="replace")
     assert proc.wait(timeout=60) == 130
     assert err.rstrip().endswith("volrend: interrupted") and "Traceback" not in err
+    assert leftovers(tmp_path, {"ball.npz"}) == []
+
+
+def test_an_inconsistent_adaptive_step_is_one_line(tmp_path, npz, capsys):
+    assert main(["render", str(npz), "-o", str(tmp_path / "x.png"), "--adaptive", "4,16,0.03", "--quiet"]) == 2
+    line = one_error_line(capsys.readouterr().err)
+    assert line.startswith("volrend: error: --adaptive must be WMAX,WMIN,EPS") and "'4,16,0.03'" in line
     assert leftovers(tmp_path, {"ball.npz"}) == []

@@ -1,0 +1,58 @@
+"""The delayed progress bar of one long frame (app/progress.py), drawn by the real tqdm."""
+
+from __future__ import annotations
+
+import io
+import time
+
+from volrend_app.progress import DelayedBar, frame_progress, kernel_progress_scope
+
+
+def test_nothing_is_drawn_before_the_delay():
+    stream = io.StringIO()
+    bar = DelayedBar(delay=60.0, stream=stream)
+    for done in range(0, 101, 10):
+        bar(done, 100)
+    bar.close()
+    assert not bar.shown and stream.getvalue() == ""
+
+
+def test_after_the_delay_the_bar_shows_progress_and_is_cleared_at_the_end():
+    stream = io.StringIO()
+    bar = DelayedBar(delay=0.05, desc="rendering", stream=stream)
+    bar(1, 40)  # too early: nothing yet
+    assert stream.getvalue() == "" and not bar.shown
+    time.sleep(0.1)
+    bar(10, 40)
+    assert bar.shown and "rendering" in stream.getvalue() and "10/40" in stream.getvalue()
+    time.sleep(0.15)  # tqdm redraws at most every 0.1 s
+    bar(30, 50)  # the kernels may learn the total late
+    assert "30/50" in stream.getvalue()
+    bar.close()
+    text = stream.getvalue()
+    tail = text[text.rindex("30/50"):]
+    assert tail.endswith("\r") and tail.count("\r") >= 1  # leave=False: the line is wiped
+    before = len(text)
+    bar(50, 50)  # after close: ignored
+    assert len(stream.getvalue()) == before
+
+
+def test_frame_progress_is_off_when_disabled_and_renders_either_way(ct_volume):
+    from volrend.camera import orbit_camera
+    from volrend.registry import get_preset
+    from volrend.render import Renderer
+    from volrend.scene import Sampling, Scene
+
+    with frame_progress(enabled=False) as bar:
+        assert bar is None
+    preset = get_preset("ct-bone")
+    scene = Scene(preset.classification_for(None, None), orbit_camera(ct_volume, azimuth=30), shading=preset.shading,
+                  image_size=(96, 96), sampling=Sampling(method="brute", epsilon=0.0))
+    stream = io.StringIO()
+    with frame_progress(delay=0.0, stream=stream) as bar:
+        img = Renderer(ct_volume).render(scene)
+    assert img.rgba.shape == (96, 96, 4)
+    if kernel_progress_scope() is None:  # a core without progress reporting: no bar, nothing drawn
+        assert bar is None and stream.getvalue() == ""
+    else:  # the kernels reported while they ran; the bar was drawn, then wiped
+        assert bar is not None and bar.shown and stream.getvalue().endswith("\r")
