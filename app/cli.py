@@ -136,7 +136,7 @@ def render_volume_cli(args, watch) -> int:
     if not args.quiet and args.frames > 1:
         from tqdm import tqdm
 
-        iterator = tqdm(angles, desc="rendering", unit="frame", file=sys.stderr, leave=False)
+        iterator = tqdm(angles, desc="rendering", unit="frame", file=sys.stderr)
     last = None
     first_frame_at = None
     try:

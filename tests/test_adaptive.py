@@ -403,9 +403,8 @@ def test_cli_progressive_and_ray_mask(tmp_path, sphere):
     assert main(["render", str(path), "-o", str(one), "--size", "40x30", "--preset", "ct-bone", "--level", "60",
                  "--width", "80", "--adaptive", "8,2,0.1", "--ray-mask", str(mask), "--quiet"]) == 0
     assert one.exists() and (np.asarray(PILImage.open(mask)) == 255).sum() < 40 * 30
-    with pytest.raises(SystemExit) as exc:
-        main(["render", str(path), "-o", str(one), "--adaptive", "8,16,0.1", "--quiet"])
-    assert exc.value.code == 2
+    # the values are checked by RefinementStep once the core is loaded (the parser imports no core)
+    assert main(["render", str(path), "-o", str(one), "--adaptive", "8,16,0.1", "--quiet"]) == 2
     assert main(["render", str(path), "-o", str(one), "--ray-mask", str(mask), "--quiet"]) == 2
 
 
