@@ -166,7 +166,7 @@ def render_volume_cli(args, watch) -> int:
         elif args.frames == 1:
             written = [write_image(out, frames[0])]
         else:
-            written = [write_image(p, f) for p, f in zip(frame_paths(out, args.frames), frames)]
+            written = write_all(write_image, zip(frame_paths(out, args.frames), frames))
     if args.cost_image:
         with naming(args.cost_image):
             write_cost_images(args.cost_image, last)
@@ -265,11 +265,10 @@ def render_adaptive_cli(args, out, volume, renderer, classification, preset, sam
         masks = frame_paths(args.ray_mask, len(images)) if args.ray_mask else []
     first_frame_at = time.time()
     with naming(out):
-        written = [write_image(p, img.to_uint8()) for p, img in zip(paths, images)]
+        written = write_all(write_image, ((p, img.to_uint8()) for p, img in zip(paths, images)))
     if masks:
         with naming(args.ray_mask):
-            for p, img in zip(masks, images):
-                write_image(p, ray_mask_image(img))
+            write_all(write_image, ((p, ray_mask_image(img)) for p, img in zip(masks, images)))
     if args.cost_image:
         with naming(args.cost_image):
             write_cost_images(args.cost_image, images[-1])
@@ -313,13 +312,40 @@ def write_cost_images(base, img):
     base = Path(base)
     stem = base.with_suffix("") if base.suffix else base
     names = ("samples", "nonzero", "cells")
-    paths = []
-    for c, name in enumerate(names):
+
+    def gray(c):
         chan = img.counts[..., c].astype(np.float64)
         top = chan.max()
-        gray = np.zeros(chan.shape, np.uint8) if top == 0 else np.rint(chan / top * 255).astype(np.uint8)
-        paths.append(write_image(Path(f"{stem}_{name}.png"), gray))
-    return paths
+        return np.zeros(chan.shape, np.uint8) if top == 0 else np.rint(chan / top * 255).astype(np.uint8)
+
+    return write_all(write_image, ((Path(f"{stem}_{name}.png"), gray(c)) for c, name in enumerate(names)))
+
+
+def write_all(write, items) -> list:
+    """Write a set of files (a turntable's frames, refinement frames, cost images): all of them or none.
+
+    Parameters
+    ----------
+    write : callable ``(path, pixels) -> Path``
+        Writes one file atomically (e.g. :func:`volrend.output.write_image`).
+    items : iterable of (path, pixels)
+        Produced lazily, so an error or Ctrl-C can come while making the next one.
+
+    Returns
+    -------
+    list of Path
+        The files written.  If anything fails (or Ctrl-C) before the last is written,
+        the ones already written by this call are removed and the error is raised again.
+    """
+    written = []
+    try:
+        for path, pixels in items:
+            written.append(write(path, pixels))
+    except BaseException:
+        for path in written:
+            Path(path).unlink(missing_ok=True)
+        raise
+    return written
 
 
 def cmd_bench(args) -> int:

@@ -143,3 +143,12 @@ def test_an_inconsistent_adaptive_step_is_one_line(tmp_path, npz, capsys):
     line = one_error_line(capsys.readouterr().err)
     assert line.startswith("volrend: error: --adaptive must be WMAX,WMIN,EPS") and "'4,16,0.03'" in line
     assert leftovers(tmp_path, {"ball.npz"}) == []
+
+
+def test_a_turntable_that_fails_on_one_frame_leaves_none_of_its_frames(tmp_path, npz, capsys):
+    (tmp_path / "turn_002.png").mkdir()  # the third frame's name is taken by a folder
+    assert main(["render", str(npz), "-o", str(tmp_path / "turn.png"), "--frames", "4", "--size", "8x8",
+                 "--quiet"]) == 2
+    line = one_error_line(capsys.readouterr().err)
+    assert line == f"volrend: error: {tmp_path / 'turn_002.png'}: Is a directory"
+    assert leftovers(tmp_path, {"ball.npz", "turn_002.png"}) == []  # frames 0 and 1 were removed again
