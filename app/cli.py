@@ -21,6 +21,12 @@ from volrend_app.arguments import EXIT_USAGE, build_parser
 
 EXIT_INTERRUPTED = 130
 """Exit status after Ctrl-C (128 + SIGINT), as shells report it."""
+EXIT_TERMINATED = 143
+"""Exit status after SIGTERM (128 + 15)."""
+
+
+class Terminated(BaseException):
+    """Raised in the main thread on SIGTERM, so that outputs in progress are cleaned up as after Ctrl-C."""
 
 
 def check_output(out: Path, animated: bool) -> None:
@@ -466,10 +472,37 @@ def main(argv=None) -> int:
     -------
     int
         0 on success; 2 after a user error (one ``volrend: error: ...`` line on
-        stderr); 130 after Ctrl-C.  A closed stdout ends the command quietly with 0.
+        stderr); 130 after Ctrl-C, 143 after SIGTERM (outputs in progress removed).
+        A closed stdout ends the command quietly with 0.
         Only a bug ends in a traceback.
     """
     args = build_parser().parse_args(argv)
+    with terminate_as_exception():
+        return run_handler(args)
+
+
+@contextlib.contextmanager
+def terminate_as_exception():
+    """While active (main thread only), SIGTERM raises :class:`Terminated`; the previous handler is restored after."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def on_sigterm(signum, frame):
+        raise Terminated()
+
+    previous = signal.signal(signal.SIGTERM, on_sigterm)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def run_handler(args) -> int:
+    """Run the subcommand's handler and turn what it raises into one line and an exit status (see :func:`main`)."""
     from volrend.errors import VolrendError
 
     try:
@@ -494,6 +527,9 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("volrend: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except Terminated:
+        print("volrend: terminated", file=sys.stderr)
+        return EXIT_TERMINATED
 
 
 if __name__ == "__main__":

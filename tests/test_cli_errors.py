@@ -152,3 +152,20 @@ def test_a_turntable_that_fails_on_one_frame_leaves_none_of_its_frames(tmp_path,
     line = one_error_line(capsys.readouterr().err)
     assert line == f"volrend: error: {tmp_path / 'turn_002.png'}: Is a directory"
     assert leftovers(tmp_path, {"ball.npz", "turn_002.png"}) == []  # frames 0 and 1 were removed again
+
+
+def test_sigterm_exits_143_with_one_line_and_leaves_nothing(tmp_path, npz):
+    out = tmp_path / "turn.gif"
+    proc = subprocess.Popen(CLI + ["render", str(npz), "-o", str(out), "--size", "16x16", "--frames", "100000"],
+                            stderr=subprocess.PIPE, stdout=subprocess.DEVNULL)
+    seen = b""
+    while b"frame" not in seen:
+        chunk = os.read(proc.stderr.fileno(), 4096)
+        if not chunk:
+            break
+        seen += chunk
+    proc.terminate()
+    err = (seen + proc.stderr.read()).decode(errors="replace")
+    assert proc.wait(timeout=60) == 143
+    assert err.rstrip().endswith("volrend: terminated") and "Traceback" not in err
+    assert leftovers(tmp_path, {"ball.npz"}) == []
