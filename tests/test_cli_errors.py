@@ -120,9 +120,13 @@ def test_out_of_memory_is_one_line(tmp_path, npz):
 
 def test_ctrl_c_prints_interrupted_exits_130_and_leaves_no_output(tmp_path, npz):
     out = tmp_path / "turn.png"
+
+    def default_sigint():  # a suite started in the background (`pytest &`) passes SIGINT on as ignored
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+
     proc = subprocess.Popen(CLI + ["render", str(npz), "-o", str(out), "--size", "16x16", "--frames", "100000",
                                    "--stats-json", str(tmp_path / "stats.json")],
-                            stderr=subprocess.PIPE, stdout=subprocess.DEVNULL)
+                            stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, preexec_fn=default_sigint)
     seen = b""
     deadline = time.monotonic() + 600
     while b"frame" not in seen and time.monotonic() < deadline:  # the turntable's bar: frames are rendering
