@@ -275,14 +275,6 @@ def write_secondary_captures(path, datasets) -> list:
 
 
 # ------------------------------------------------------------------ CLI glue
-def add_render_options(parser):
-    """Add ``--send URL`` to the ``render`` subcommand's parser."""
-    parser.add_argument("--send", metavar="URL",
-                        help="store the rendered views as DICOM Secondary Capture in a new series of the source "
-                             "study with STOW-RS at this DICOMweb base URL (e.g. http://pacs:8042/dicom-web); "
-                             "-o may then be .dcm (also written) or an image")
-
-
 def check_render_args(args, out: Path):
     """Refuse, before anything is read or rendered, DICOM output or ``--send`` where they cannot apply."""
     if getattr(args, "scene", None) and (getattr(args, "dicomweb", None) or getattr(args, "study", None)):

@@ -29,7 +29,7 @@ from dataclasses import asdict, dataclass
 
 from volrend.errors import VolrendError
 
-ENV_URL = "VOLREND_DICOMWEB"
+from volrend_app.arguments import DICOMWEB_URL_ENV as ENV_URL  # noqa: E402  (the parser names it too)
 TIMEOUT_S = 60.0
 RETRIES = 3
 _URL_FORM = re.compile(r"^(?P<base>https?://[^?#]+?)/studies/(?P<study>[0-9.]+)/series/(?P<series>[0-9.]+)/?$")
@@ -356,15 +356,6 @@ def store(url: str, datasets) -> None:
 
 
 # ------------------------------------------------------------------ CLI glue
-def add_source_options(parser):
-    """Add ``--dicomweb URL --study UID`` (``--series`` is the DICOM reader's) to render/info."""
-    parser.add_argument("--dicomweb", metavar="URL",
-                        help="read the series from this DICOMweb base URL (WADO-RS) instead of INPUT; "
-                             f"with --study and --series (or give INPUT as URL/studies/UID/series/UID); "
-                             f"default ${ENV_URL} when --study is given")
-    parser.add_argument("--study", metavar="UID", help="with --dicomweb: the Study Instance UID")
-
-
 def wants_dicomweb(args) -> bool:
     """True when the command line names a DICOMweb series (options or the URL form)."""
     return bool(getattr(args, "dicomweb", None) or getattr(args, "study", None)
@@ -401,23 +392,6 @@ def load_from_args(args):
         print(f"volrend: warning: {w.message}", file=sys.stderr)
     spec = ReaderSpec(name="dicomweb", load=lambda *a, **k: volume, description="DICOMweb series (WADO-RS)")
     return volume, spec
-
-
-def add_parser(sub):
-    """Add ``volrend pacs find`` to the argparse subparsers ``sub``."""
-    p = sub.add_parser("pacs", help="search a DICOMweb archive (QIDO-RS)")
-    psub = p.add_subparsers(dest="pacs_command", metavar="find", required=True, parser_class=type(p))
-    f = psub.add_parser("find", help="list the studies and series that match")
-    f.add_argument("--url", default=os.environ.get(ENV_URL),
-                   help=f"DICOMweb base URL, e.g. http://pacs:8042/dicom-web (default ${ENV_URL})")
-    f.add_argument("--modality", help="series modality, e.g. CT or MR")
-    f.add_argument("--date", help="study date YYYYMMDD or range YYYYMMDD-YYYYMMDD")
-    f.add_argument("--patient-id", help="Patient ID")
-    f.add_argument("--patient-name", help="Patient's Name (QIDO wildcards * and ?)")
-    f.add_argument("--study", metavar="UID", help="one Study Instance UID")
-    f.add_argument("--limit", type=int, help="at most this many studies")
-    f.add_argument("--json", action="store_true", help="one JSON list of series records")
-    return p
 
 
 def run(args) -> int:

@@ -3,22 +3,13 @@
 Prints the reader used, dimensions (x, y, z), spacing (mm, or Å for electron density),
 origin, direction, value range, units, modality, series description and default
 window.  Reader warnings (skipped files, resampled slices) are printed to stderr as
-``volrend: warning: ...`` lines.
+``volrend: warning: ...`` lines.  The arguments are defined in
+:func:`volrend_app.arguments.add_info_parser`.
 """
 
 from __future__ import annotations
 
 import json
-
-
-def add_parser(sub):
-    """Add the ``info`` subcommand to the argparse subparsers ``sub``."""
-    p = sub.add_parser("info", help="show what was read: reader, geometry, values, window")
-    from volrend_app.cli import _add_input_options
-
-    _add_input_options(p)
-    p.add_argument("--json", action="store_true", help="machine-readable output")
-    return p
 
 
 def length_unit(volume) -> str:
@@ -121,13 +112,9 @@ def describe_presets(volume) -> dict:
 
 def run(args) -> int:
     """Run ``volrend info``; returns the exit status (errors propagate to ``main``)."""
-    import sys
-    import warnings
-
     from volrend.errors import ReaderError, VolumeError
-    from volrend.registry import load_series
     from volrend_app import dicomweb
-    from volrend_app.cli import CLIError, _input_options
+    from volrend_app.inputs import load_input_series
 
     if dicomweb.wants_dicomweb(args):  # a series in an archive: one volume
         volume, spec = dicomweb.load_from_args(args)
@@ -135,13 +122,7 @@ def run(args) -> int:
         record["presets"] = describe_presets(volume)
         print(json.dumps(record, indent=2, ensure_ascii=False) if args.json else format_text(record))
         return 0
-    if args.input is None:
-        raise CLIError("give an INPUT volume, or --dicomweb URL --study UID --series UID")
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        series, spec = load_series(args.input, reader=args.reader, **_input_options(args))
-    for w in caught:
-        print(f"volrend: warning: {w.message}", file=sys.stderr)
+    series, spec = load_input_series(args)
     frame = args.frame or 0
     try:
         volume = series.frame(frame)

@@ -342,30 +342,9 @@ class Viewer:
         self.plotter.close()
 
 
-def load_input_series(args):
-    """The input as a VolumeSeries (reader warnings printed as ``volrend: warning:`` lines)."""
-    import sys
-    import warnings
-
-    from volrend.errors import ReaderError, VolumeError
-    from volrend.registry import load_series
-    from volrend_app.cli import _input_options
-
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        series, _ = load_series(args.input, reader=args.reader, **_input_options(args))
-    for w in caught:
-        print(f"volrend: warning: {w.message}", file=sys.stderr)
-    try:
-        series.frame(args.frame or 0)
-    except VolumeError as exc:
-        raise ReaderError(f"{args.input}: {exc}") from None
-    return series
-
-
 def run(args) -> int:
     """``volrend view INPUT``: open the viewer (or, with --screenshot, save one and exit)."""
-    from volrend_app.cli import CLIError
+    from volrend_app.inputs import CLIError
 
     if not args.offscreen and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         raise CLIError("volrend view needs a display (DISPLAY is not set); run it under X11 or xvfb-run, "
@@ -376,10 +355,12 @@ def run(args) -> int:
         raise CLIError("give either --preset NAME or --preset-file FILE, not both")
     preset = args.preset
     if args.preset_file:
-        from volrend.registry import resolve_preset
+        from volrend.preset_files import resolve_preset
 
         preset = resolve_preset(file=args.preset_file)
-    series = load_input_series(args)
+    from volrend_app.inputs import load_input_series
+
+    series, _ = load_input_series(args)
     volume = series.frame(args.frame or 0)
     controller = ViewerController(volume, preset=preset, size=args.size, series=series)
     if args.level is not None or args.width is not None:
@@ -400,19 +381,3 @@ def run(args) -> int:
         viewer.on_done = finish
     viewer.show()
     return 0
-
-
-def add_parser(sub):
-    from volrend_app.cli import _add_input_options, _size
-
-    p = sub.add_parser("view", help="interactive viewer: rotate, two-knob window, region of interest, light")
-    _add_input_options(p)
-    p.add_argument("--preset", default=None, help="preset (default: by modality, else from the histogram)")
-    p.add_argument("--preset-file", default=None, metavar="FILE",
-                   help="a preset file (volrend TOML/JSON, ParaView color-map JSON, 3D Slicer .vp)")
-    p.add_argument("--level", type=float, help="initial window level (data units)")
-    p.add_argument("--width", type=float, help="initial window width (data units)")
-    p.add_argument("--size", type=_size, default=(512, 512), help="window WIDTHxHEIGHT (default 512x512)")
-    p.add_argument("--screenshot", help="save a screenshot once the picture is fully refined, then exit")
-    p.add_argument("--offscreen", action="store_true", help="render without a window (with --screenshot)")
-    return p

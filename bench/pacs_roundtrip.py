@@ -36,7 +36,7 @@ def main(argv=None) -> int:
 
     from volrend.camera import orbit_camera
     from volrend.registry import get_preset
-    from volrend.render import Renderer
+    from volrend import Renderer
     from volrend.scene import Scene
     from volrend_app import dicomweb
     from volrend_app.dicom_output import RenderedView, secondary_captures

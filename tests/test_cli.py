@@ -91,7 +91,8 @@ def test_user_errors_exit_2_with_one_line(tmp_path, npz, capsys, args, message):
     assert not list(tmp_path.glob("x.*")) and not list(tmp_path.glob(".x.*"))
 
 
-@pytest.mark.parametrize("flag", [["--size", "12"], ["--size", "0x5"], ["--zoom", "-1"], ["--background", "zz"]])
+@pytest.mark.parametrize("flag", [["--size", "12"], ["--size", "0x5"], ["--zoom", "-1"], ["--background", "zz"],
+                                  ["--azimuth", "inf"], ["--level", "nan"], ["--adaptive", "16,4"]])
 def test_bad_option_values_exit_2(npz, tmp_path, capsys, flag):
     with pytest.raises(SystemExit) as exc:
         main(["render", str(npz), "-o", str(tmp_path / "x.png")] + flag)
@@ -99,7 +100,7 @@ def test_bad_option_values_exit_2(npz, tmp_path, capsys, flag):
     assert "volrend: error:" in capsys.readouterr().err
 
 
-def test_failed_write_leaves_nothing_behind(tmp_path, npz, monkeypatch):
+def test_failed_write_leaves_nothing_behind(tmp_path, npz, monkeypatch, capsys):
     import PIL.Image
 
     def broken_save(self, fp, *a, **k):
@@ -108,8 +109,8 @@ def test_failed_write_leaves_nothing_behind(tmp_path, npz, monkeypatch):
         raise OSError("disk full")
 
     monkeypatch.setattr(PIL.Image.Image, "save", broken_save)
-    with pytest.raises(OSError):
-        main(["render", str(npz), "-o", str(tmp_path / "x.png"), "--size", "8x8", "--quiet"])
+    assert main(["render", str(npz), "-o", str(tmp_path / "x.png"), "--size", "8x8", "--quiet"]) == 2
+    assert capsys.readouterr().err == f"volrend: error: {tmp_path / 'x.png'}: disk full\n"
     assert list(tmp_path.iterdir()) == [npz]
 
 

@@ -197,3 +197,28 @@ def test_bad_blend_and_slab_are_refused_in_one_line():
         Scene(cls, orbit_camera(vol), blend="mip", slab=-2)
     with pytest.raises(SceneError, match="needs sampling method 'pyramid'"):
         Scene(cls, orbit_camera(vol), slab=5.0, sampling=Sampling(method="brute"))
+
+
+def test_blend_and_slab_from_the_command_line_and_a_scene_file(tmp_path):
+    import json
+
+    from conftest import SAMPLE_CT
+    from volrend_app.cli import main
+
+    stats = tmp_path / "s.json"
+    assert main(["render", str(SAMPLE_CT), "--preset", "ct-mip", "--slab", "40", "--size", "48x40", "-o",
+                 str(tmp_path / "m.png"), "--quiet", "--stats-json", str(stats)]) == 0
+    rec = json.loads(stats.read_text())
+    assert rec["blend"] == "mip" and rec["slab"] == 40.0  # the preset's blend, the slab in mm
+    assert main(["render", str(SAMPLE_CT), "--blend", "minip", "--size", "32x32", "-o", str(tmp_path / "n.png"),
+                 "--quiet", "--stats-json", str(stats)]) == 0
+    assert json.loads(stats.read_text())["blend"] == "minip"
+    scene = tmp_path / "s.toml"
+    scene.write_text(f'volume = "{SAMPLE_CT}"\npreset = "ct-bone"\nblend = "average"\nslab = 20.0\nsize = [24, 24]\n')
+    from volrend.scenefile import load_scene_file
+
+    sf = load_scene_file(scene)
+    assert sf.scene.blend == "average" and sf.scene.slab == 20.0
+    with pytest.raises(SystemExit) as exc:  # argparse's one-line error, exit status 2
+        main(["render", str(SAMPLE_CT), "--blend", "max", "-o", str(tmp_path / "x.png")])
+    assert exc.value.code == 2

@@ -14,10 +14,11 @@ from phantoms import sphere_phantom
 from volrend import classify
 from volrend.camera import orbit_camera
 from volrend.errors import PresetError, SceneError
-from volrend.registry import (Preset, default_preset_for, get_preset, presets_for_modality, resolve_preset)
+from volrend.preset_files import load_preset_file, resolve_preset
+from volrend.registry import Preset, default_preset_for, get_preset, presets_for_modality
 from volrend import Renderer
 from volrend.scene import RegionBoundaries, Sampling, Scene, Shading, Tissue
-from volrend.transfer_function import TransferFunction, load_preset_file
+from volrend.transfer_function import TransferFunction
 from volrend.volume import Volume
 from volrend_app.cli import main
 from volrend_app.controller import ViewerController

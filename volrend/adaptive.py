@@ -16,7 +16,7 @@ Two flag images are kept: F (the pixel was ray-cast) and G (it was interpolated)
 ray is never cast twice; between frames the interpolated pixels are cleared, and the
 next frame, with smaller ``(wmax, wmin, eps)``, refines the same F image.  A schedule
 ends with ``wmax = 1``, where every pixel is ray-cast, so the last frame is exactly the
-full-resolution image of :meth:`volrend.render.Renderer.render` (each ray's result does
+full-resolution image of :meth:`volrend.Renderer.render` (each ray's result does
 not depend on which batch it was cast in).
 
 Subdivision is level-synchronous: at each level the corners needed by every active

@@ -151,35 +151,6 @@ def default_preset_for(modality: str):
     return (marked or same or [None])[0]
 
 
-def resolve_preset(name: str | None = None, file=None, modality: str = ""):
-    """A preset by name, from a preset file, or the default for ``modality``.
-
-    Parameters
-    ----------
-    name : str, optional
-        A registered preset's name.
-    file : str or Path, optional
-        A preset file (TOML/JSON, ParaView JSON, 3D Slicer ``.vp``); exclusive with ``name``.
-    modality : str
-        Used when neither is given (:func:`default_preset_for`), and recorded for
-        formats that state none.
-
-    Returns
-    -------
-    Preset or None
-        None when nothing was named and no preset fits the modality.
-    """
-    if name is not None and file is not None:
-        raise PresetError("give either a preset name or a preset file, not both")
-    if file is not None:
-        from .transfer_function import load_preset_file
-
-        return load_preset_file(file, modality="")
-    if name is not None:
-        return get_preset(name)
-    return default_preset_for(modality)
-
-
 def _load_group(group: str, kind: type) -> dict:
     found = {}
     for ep in metadata.entry_points(group=group):

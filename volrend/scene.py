@@ -17,6 +17,7 @@ import numpy as np
 
 from .camera import Camera
 from .errors import SceneError
+from .window import window_tuple as _window
 
 
 def _color(value, name) -> tuple:
@@ -230,16 +231,6 @@ class IsovalueContours:
         surfaces = tuple(replace(s, value=new[0] + (s.value - l0) * ratio, thickness=s.thickness * ratio)
                          for s in self.surfaces)
         return replace(self, surfaces=surfaces, window=new)
-
-
-def _window(value) -> tuple:
-    try:
-        level, width = (float(v) for v in value)
-    except (TypeError, ValueError):
-        raise SceneError(f"window must be (level, width), got {value!r}") from None
-    if not (math.isfinite(level) and math.isfinite(width) and width > 0):
-        raise SceneError(f"window width must be positive and both knobs finite, got level={level}, width={width}")
-    return (level, width)
 
 
 # --------------------------------------------------------------------------- arrays as parameters

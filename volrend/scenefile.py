@@ -58,7 +58,7 @@ def _parameter_names(function, exclude=()) -> frozenset:
 
 
 TOP = {"volume", "preset", "size", "background", "relative_to_center", "level", "width", "camera", "sampling",
-       "polygons", "lights", "shading", "roi", "meshes"}
+       "polygons", "lights", "shading", "roi", "meshes", "blend", "slab"}
 CAMERA = _parameter_names(orbit_camera, exclude=("volume",))
 SAMPLING = _field_names(Sampling)
 POLYGONS = _field_names(PolygonRendering)
@@ -264,7 +264,7 @@ def load_scene_file(path, size=None) -> SceneFile:
     image_size = tuple(size) if size is not None else tuple(doc.get("size", (512, 512)))
     scene = Scene(classification, camera, shading=shading, image_size=image_size, sampling=sampling,
                   background=doc.get("background", (0.0, 0.0, 0.0)), roi=roi, polygons=meshes,
-                  polygon_rendering=prend)
+                  polygon_rendering=prend, blend=doc.get("blend", preset.blend), slab=doc.get("slab"))
     return SceneFile(path, volume, scene, preset)
 
 
@@ -278,7 +278,7 @@ def _scene_preset(value, path: Path, volume):
     the volume states none).
     """
     from .registry import default_preset_for, get_preset
-    from .transfer_function import load_preset_file
+    from .preset_files import load_preset_file
 
     if value is None:
         return default_preset_for(volume.modality) or get_preset("ct-skin-bone")

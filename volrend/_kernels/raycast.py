@@ -640,7 +640,7 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_min
     block : int
         Rays per work item.  The threads take the items one after the other from a
         shared counter, so an item should be a run of neighbouring rays (``Renderer``
-        passes ``pixels`` in tile order and :func:`volrend.render.work_block` rays an item).
+        passes ``pixels`` in tile order and :func:`volrend.rays.composite.work_block` rays an item).
     nearest : bool
         Nearest-voxel resampling (one fetch per sample) instead of trilinear.  The
         nearest voxel is a corner of the sample's level-0 pyramid cell, so skipping
