@@ -466,6 +466,10 @@ def cmd_bench(args) -> int:
         args.views = 12
     if args.which == "interactive":
         return bench.main_interactive(args)
+    if args.blend:  # the intensity projections against VTK's blend modes
+        from volrend_app import bench_projection
+
+        return bench_projection.main(args)
     return bench.main_vtk(args)
 
 
