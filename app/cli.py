@@ -171,6 +171,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     info_cmd.add_parser(sub)
     viewer_cmd.add_parser(sub)
+    from volrend_app import batch as batch_cmd
+
+    batch_cmd.add_parser(sub)
     return parser
 
 
@@ -415,6 +418,9 @@ def main(argv=None) -> int:
     from volrend_app import viewer as viewer_cmd
 
     handlers["view"] = viewer_cmd.run
+    from volrend_app import batch as batch_cmd
+
+    handlers["batch"] = batch_cmd.run
     try:
         return handlers[args.command](args)
     except VolrendError as exc:

@@ -1,0 +1,604 @@
+"""``volrend batch JOBS``: render thousands of jobs on Dask, resumably.
+
+JOBS is a TOML, JSON or CSV jobs file (see :mod:`volrend_app.batch_jobs`), or folders
+and ``--glob`` patterns of DICOM series (one job per series).  Every job is validated
+before anything runs.  Without ``--scheduler`` a ``LocalCluster`` of worker processes
+sized to the machine runs the jobs (workers x numba threads = the cores); with
+``--scheduler ADDRESS`` they go to an existing Dask cluster.
+
+A task is one job's input and a range of its frames: the worker loads the volume once
+(and keeps it, with the renderer's cached stages, for the next task on the same
+input) and renders the frames, writing each output atomically.  The numba kernels are
+compiled once per machine, by one worker, before the jobs fan out.  The manifest in
+the output folder (:mod:`volrend_app.batch_manifest`) makes a rerun skip finished
+jobs; a failing job is recorded and the others go on; Dask reruns the tasks of a
+worker that dies; Ctrl-C stops the batch and leaves no partial file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import re
+import signal
+import sys
+import time
+import warnings
+from pathlib import Path
+
+from volrend.errors import VolrendError
+
+from .batch_jobs import JobFileError, jobs_from_tree, load_jobs, resolve_preset
+from .batch_manifest import MANIFEST_NAME, Manifest, file_sha256, param_hash, write_results
+
+WORKER_MEMORY_BYTES = 4 << 30  # what one worker may hold: a large CT, its gradients and opacities
+JOB_FILE_SUFFIXES = (".toml", ".json", ".csv")
+
+
+class BatchError(VolrendError):
+    """A ``volrend batch`` option is invalid or the cluster cannot be reached."""
+
+
+# --------------------------------------------------------------------------- command line
+def add_parser(sub):
+    """Add the ``batch`` subcommand to the argparse subparsers ``sub``."""
+    from volrend_app.cli import _positive, _size
+
+    p = sub.add_parser("batch", help="render many jobs (a jobs file or DICOM folder trees) on Dask, resumably",
+                       description="Render every job of a TOML/JSON/CSV jobs file, or every DICOM series under "
+                                   "folders or --glob patterns, on a local Dask cluster or --scheduler ADDRESS. "
+                                   "Finished jobs are recorded in a manifest in --out and skipped by a rerun.")
+    p.add_argument("jobs", nargs="*", metavar="JOBS",
+                   help="a jobs file (.toml, .json, .csv), or folders searched for DICOM series")
+    p.add_argument("--glob", action="append", default=[], metavar="PATTERN",
+                   help="files or folders to render, one job per DICOM series or volume file (** recurses); repeatable")
+    p.add_argument("--out", default=".", metavar="DIR",
+                   help="output folder: output patterns are relative to it; holds the manifest and results (default .)")
+    p.add_argument("--force", action="store_true", help="redo jobs the manifest records as done")
+    p.add_argument("--check", action="store_true", help="validate the jobs, list them and exit")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="submit to this Dask scheduler (tcp://host:port) instead of starting a local cluster")
+    p.add_argument("--workers", type=_positive("--workers", int), metavar="N",
+                   help="local cluster: worker processes (default: the cores, at most one per 4 GiB of memory)")
+    p.add_argument("--threads-per-worker", type=_positive("--threads-per-worker", int), metavar="N",
+                   help="numba threads in each worker (default: the cores of its machine / its workers)")
+    p.add_argument("--frames-per-task", type=_positive("--frames-per-task", int), metavar="N",
+                   help="split a job's frames into tasks of N frames (default: whole jobs, split only when there "
+                        "are fewer jobs than twice the workers); animations are never split")
+    p.add_argument("--dashboard-address", default="127.0.0.1:8787", metavar="HOST:PORT",
+                   help="local cluster: where the Dask dashboard listens (default 127.0.0.1:8787, "
+                        "another free port if taken)")
+    p.add_argument("--results", metavar="PATH.csv",
+                   help="per-job results table (default OUT/results.csv, and .json beside it)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    d = p.add_argument_group("render defaults", "apply to every job that does not set them (job files' "
+                                                "[defaults] and jobs' own keys take precedence)")
+    d.add_argument("--preset", help="preset name (default ct-skin-bone)")
+    d.add_argument("--preset-file", help="preset file (TOML/JSON) instead of --preset")
+    d.add_argument("--level", type=float, help="window level (data units)")
+    d.add_argument("--width", type=_positive("--width"), help="window width (data units)")
+    d.add_argument("--frames", type=_positive("--frames", int), help="turntable of N views (default 1)")
+    d.add_argument("--elevation", type=float, help="degrees up")
+    d.add_argument("--size", type=_size, help="WIDTHxHEIGHT (default 512x512)")
+    d.add_argument("--output", help="output path pattern (default {name}/frame_{frame:03d}.png)")
+    d.add_argument("--step", type=_positive("--step"), help="sample spacing in voxels (default 1)")
+    d.add_argument("--epsilon", type=float, help="adaptive ray termination (default 0.05)")
+    d.add_argument("--method", choices=("pyramid", "brute"), help="ray enumeration (default pyramid)")
+    d.add_argument("--fps", type=_positive("--fps"), help="animation frame rate (default 12)")
+    return p
+
+
+def _cli_defaults(args) -> dict:
+    out = {}
+    for key in ("preset", "preset_file", "level", "width", "frames", "elevation", "size", "output", "step",
+                "epsilon", "method", "fps"):
+        v = getattr(args, key, None)
+        if v is not None:
+            out[key] = str(Path(v).absolute()) if key == "preset_file" else v
+    return out
+
+
+def collect_jobs(args) -> list:
+    """The validated jobs named on the command line (a jobs file, folders and globs)."""
+    defaults = _cli_defaults(args)
+    files = [j for j in args.jobs if Path(j).suffix.lower() in JOB_FILE_SUFFIXES and not Path(j).is_dir()]
+    trees = [j for j in args.jobs if j not in files]
+    if not args.jobs and not args.glob:
+        raise BatchError("batch needs JOBS: a jobs file (.toml, .json, .csv), DICOM folders, or --glob PATTERN")
+    if files and (trees or args.glob):
+        raise BatchError("give either a jobs file or folders/--glob patterns, not both")
+    if len(files) > 1:
+        raise BatchError(f"give one jobs file, got {len(files)}: {', '.join(files)}")
+    for t in trees:
+        if not Path(t).exists():
+            raise BatchError(f"{t}: no such jobs file or folder")
+    if files:
+        return load_jobs(files[0], defaults)
+    return jobs_from_tree(trees + list(args.glob), defaults)
+
+
+# --------------------------------------------------------------------------- the worker side
+_LOADED = {}  # one entry: (input, reader, options) -> (Volume, Renderer, warnings)
+
+
+def _set_threads(threads) -> int:
+    """Give this thread's numba kernels ``threads`` threads (a number, or worker address -> number)."""
+    import numba
+
+    if isinstance(threads, dict):
+        try:
+            from distributed import get_worker
+
+            threads = threads.get(get_worker().address)
+        except ValueError:  # not on a worker
+            threads = None
+    n = int(threads) if threads else numba.config.NUMBA_NUM_THREADS
+    n = max(1, min(n, numba.config.NUMBA_NUM_THREADS))
+    numba.set_num_threads(n)
+    return n
+
+
+def _load(job):
+    from volrend.registry import load_volume
+    from volrend.render import Renderer
+
+    key = (job.input, job.reader, tuple(sorted((k, str(v)) for k, v in job.reader_options.items())))
+    if key not in _LOADED:
+        _LOADED.clear()  # one volume per worker at a time
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            volume, _ = load_volume(job.input, reader=job.reader, **job.reader_options)
+        _LOADED[key] = (volume, Renderer(volume), [str(w.message) for w in caught])
+    return _LOADED[key]
+
+
+def render_task(job, frames, out_dir, threads=None) -> dict:
+    """Render frames ``frames`` of ``job`` and write them (runs on a Dask worker).
+
+    Parameters
+    ----------
+    job : volrend_app.batch_jobs.Job
+    frames : sequence of int
+        Indices into ``job.views``; an animated job gets all of them.
+    out_dir : str
+        The batch's output folder (absolute).
+    threads : int or dict, optional
+        numba threads for this task, or a map worker address -> threads.
+
+    Returns
+    -------
+    dict
+        ``status`` (``done`` or ``failed``), ``error``, ``frames``, ``samples``,
+        ``rays``, ``render_s`` (seconds rendering), ``load_s`` (seconds reading the
+        input, 0 when the worker had it), ``start``/``end`` (epoch seconds),
+        ``outputs`` (``path``, ``size``, ``sha256`` of each file written),
+        ``warnings`` (reader warnings), ``worker`` (address or ``local``), ``threads``.
+    """
+    from volrend.camera import orbit_camera
+    from volrend.output import write_animation, write_image
+    from volrend.scene import Sampling, Scene
+
+    start = time.time()
+    result = {"status": "failed", "error": "", "frames": 0, "samples": 0, "rays": 0, "render_s": 0.0,
+              "load_s": 0.0, "start": start, "end": start, "outputs": [], "warnings": [], "worker": _worker_name(),
+              "frame_indices": list(frames)}
+    try:
+        result["threads"] = _set_threads(threads)
+        t = time.perf_counter()
+        had = bool(_LOADED) and next(iter(_LOADED))[0] == job.input
+        volume, renderer, reader_warnings = _load(job)
+        result["load_s"] = 0.0 if had else time.perf_counter() - t
+        result["warnings"] = reader_warnings
+        preset = resolve_preset(job)
+        classification = preset.classification_for(job.level, job.width)
+        sampling = Sampling(step=job.step, epsilon=job.epsilon, method=job.method)
+        paths = job.output_paths(out_dir)
+        images = []
+        for i in frames:
+            azimuth, elevation = job.views[i]
+            camera = orbit_camera(volume, azimuth=azimuth, elevation=elevation, zoom=job.zoom,
+                                  perspective=job.perspective, view_angle=job.view_angle)
+            scene = Scene(classification, camera, shading=preset.shading, image_size=job.size, sampling=sampling,
+                          background=job.background)
+            t = time.perf_counter()
+            img = renderer.render(scene)
+            result["render_s"] += time.perf_counter() - t
+            result["samples"] += int(img.stats["samples"])
+            result["rays"] += int(img.stats["rays"])
+            result["frames"] += 1
+            pixels = img.to_uint8()
+            if job.animated:
+                images.append(pixels)
+            else:
+                paths[i].parent.mkdir(parents=True, exist_ok=True)
+                write_image(paths[i], pixels)
+                result["outputs"].append(_output_record(paths[i]))
+        if job.animated:
+            paths[0].parent.mkdir(parents=True, exist_ok=True)
+            write_animation(paths[0], images, fps=job.fps)
+            result["outputs"].append(_output_record(paths[0]))
+        result["status"] = "done"
+    except VolrendError as exc:
+        result["error"] = str(exc)
+    except Exception as exc:  # a failing input fails its job only; the error is recorded
+        result["error"] = f"{type(exc).__name__}: {exc}"
+    result["end"] = time.time()
+    return result
+
+
+def _worker_name() -> str:
+    try:
+        from distributed import get_worker
+
+        return get_worker().address
+    except (ImportError, ValueError):
+        return "local"
+
+
+def _output_record(path: Path) -> dict:
+    return {"path": str(path), "size": path.stat().st_size, "sha256": file_sha256(path)}
+
+
+def warm_specs(jobs) -> list:
+    """One entry per distinct way of rendering among ``jobs`` (what the kernels specialise on)."""
+    seen, out = set(), []
+    for job in jobs:
+        key = (job.preset, job.preset_file, job.level, job.width, job.step, job.epsilon, job.method,
+               job.perspective)
+        if key not in seen:
+            seen.add(key)
+            out.append(job)
+    return out
+
+
+def warm_task(jobs, threads=None) -> dict:
+    """Render one tiny frame per job spec on a small synthetic volume, so numba compiles
+    (and caches on this machine's disk) the kernels the real jobs will use.
+
+    Parameters
+    ----------
+    jobs : list of Job
+        One per distinct render spec (see :func:`warm_specs`).
+    threads : int or dict, optional
+
+    Returns
+    -------
+    dict
+        ``seconds`` spent, ``specs`` warmed, ``worker``.
+    """
+    import numpy as np
+
+    from volrend.camera import orbit_camera
+    from volrend.render import Renderer
+    from volrend.scene import Sampling, Scene
+    from volrend.volume import Volume
+
+    t = time.perf_counter()
+    _set_threads(threads)
+    for job in jobs:
+        preset = resolve_preset(job)
+        classification = preset.classification_for(job.level, job.width)
+        items = getattr(classification, "tissues", None) or getattr(classification, "surfaces", ())
+        values = [float(x.value) for x in items]
+        lo, hi = min(values), max(values)
+        n = 12
+        zz, yy, xx = np.meshgrid(*[np.linspace(-1.0, 1.0, n)] * 3, indexing="ij")
+        ramp = np.clip(1.0 - np.sqrt(xx ** 2 + yy ** 2 + zz ** 2), 0.0, 1.0)
+        volume = Volume((lo + (hi - lo) * ramp).astype(np.float32), spacing=(1.0, 1.0, 1.0))
+        camera = orbit_camera(volume, azimuth=30.0, elevation=10.0, perspective=job.perspective)
+        Renderer(volume).render(Scene(classification, camera, shading=preset.shading, image_size=(8, 8),
+                                      sampling=Sampling(step=job.step, epsilon=job.epsilon, method=job.method)))
+    return {"seconds": time.perf_counter() - t, "specs": len(jobs), "worker": _worker_name()}
+
+
+# --------------------------------------------------------------------------- planning
+def plan_tasks(jobs, workers: int, frames_per_task: int | None = None) -> list:
+    """Split jobs into tasks: ``(job, frame indices)``.
+
+    Whole jobs while there are at least twice as many jobs as workers (a worker then
+    loads each volume once); otherwise still-image jobs are split into frame ranges so
+    every worker has work.  Animations are never split (one file of all frames).
+    """
+    if frames_per_task is None:
+        if len(jobs) >= 2 * workers:
+            frames_per_task = max(job.frames for job in jobs) if jobs else 1
+        else:
+            total = sum(job.frames for job in jobs)
+            frames_per_task = max(1, math.ceil(total / (2 * workers)))
+    tasks = []
+    for job in jobs:
+        if job.animated:
+            tasks.append((job, list(range(job.frames))))
+            continue
+        for a in range(0, job.frames, frames_per_task):
+            tasks.append((job, list(range(a, min(job.frames, a + frames_per_task)))))
+    return tasks
+
+
+def local_cluster_size(cores: int | None = None, memory: int | None = None, tasks: int | None = None,
+                       workers: int | None = None, threads: int | None = None) -> tuple:
+    """``(workers, numba threads per worker)`` for a local cluster: workers x threads <= cores.
+
+    Parameters
+    ----------
+    cores : int, optional
+        CPU cores this process may use (default: its affinity mask).
+    memory : int, optional
+        Bytes of memory (default: the machine's total); one worker per 4 GiB at most.
+    tasks : int, optional
+        No more workers than tasks.
+    workers, threads : int, optional
+        Requested values (``--workers``, ``--threads-per-worker``).
+    """
+    if cores is None:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    if memory is None:
+        import psutil
+
+        memory = psutil.virtual_memory().total
+    if workers is None:
+        workers = max(1, min(cores if threads is None else max(1, cores // threads),
+                             max(1, memory // WORKER_MEMORY_BYTES), tasks or cores))
+    if threads is None:
+        threads = max(1, cores // workers)
+    return workers, threads
+
+
+def threads_by_worker(info: dict, cpus: dict, requested: int | None = None) -> dict:
+    """numba threads for each worker of a cluster: its machine's cores / the Dask threads on that machine.
+
+    Parameters
+    ----------
+    info : dict
+        ``Client.scheduler_info()``.
+    cpus : dict
+        Worker address -> cores it may use (``Client.run`` of a core count).
+    requested : int, optional
+        ``--threads-per-worker``: the same number for every worker.
+    """
+    workers = info.get("workers", {})
+    per_host = {}
+    for addr, w in workers.items():
+        per_host[w.get("host")] = per_host.get(w.get("host"), 0) + int(w.get("nthreads", 1))
+    out = {}
+    for addr, w in workers.items():
+        if requested:
+            out[addr] = requested
+        else:
+            out[addr] = max(1, int(cpus.get(addr, 1)) // max(1, per_host[w.get("host")]))
+    return out
+
+
+def _cores() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+# --------------------------------------------------------------------------- the run
+def _temp_pattern(path: Path):
+    # volrend.output.atomic_path writes to mkstemp(prefix=".<stem>.", suffix=<suffix>) beside the output
+    return re.compile(rf"^\.{re.escape(path.stem)}\.[A-Za-z0-9_]+{re.escape(path.suffix)}$")
+
+
+def remove_temp_files(paths) -> list:
+    """Delete the temporary files that interrupted atomic writes of ``paths`` left behind."""
+    removed = []
+    by_folder = {}
+    for p in paths:
+        by_folder.setdefault(p.parent, []).append(_temp_pattern(p))
+    for folder, patterns in by_folder.items():
+        if not folder.is_dir():
+            continue
+        for entry in os.scandir(folder):
+            if entry.name.startswith(".") and any(rx.match(entry.name) for rx in patterns):
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(entry.path)
+                    removed.append(Path(entry.path))
+    return removed
+
+
+class _JobState:
+    def __init__(self, job, phash, ntasks):
+        self.job, self.phash, self.pending = job, phash, ntasks
+        self.results = []
+
+    def row(self, status=None, error=None) -> dict:
+        rs = self.results
+        failed = [r for r in rs if r["status"] != "done"]
+        st = status or ("failed" if failed else "done")
+        starts = [r["start"] for r in rs]
+        ends = [r["end"] for r in rs]
+        return {"job": self.job.name, "status": st,
+                "error": error if error is not None else "; ".join(sorted({r["error"] for r in failed if r["error"]})),
+                "wall_s": round(max(ends) - min(starts), 4) if rs else 0.0,
+                "render_s": round(sum(r["render_s"] for r in rs), 4),
+                "frames": sum(r["frames"] for r in rs), "samples": sum(r["samples"] for r in rs),
+                "rays": sum(r["rays"] for r in rs), "input": self.job.input, "where": self.job.where,
+                "outputs": sorted(o["path"] for r in rs for o in r["outputs"])}
+
+
+def run(args) -> int:
+    """``volrend batch``: validate, skip what the manifest has, render the rest on Dask.
+
+    Returns the exit status: 0 when every job is done (or skipped), 1 when some failed,
+    2 for invalid jobs or options (nothing runs), 130 on Ctrl-C.
+    """
+    try:
+        jobs = collect_jobs(args)
+    except JobFileError as exc:
+        for line in exc.lines():
+            print(f"volrend: error: {line}", file=sys.stderr)
+        n = len(exc.problems)
+        print(f"volrend: error: {n} bad job{'s' if n != 1 else ''}; nothing was run", file=sys.stderr)
+        return 2
+    if args.epsilon is not None and not 0.0 <= args.epsilon < 1.0:
+        raise BatchError(f"--epsilon must be in [0, 1), got {args.epsilon}")
+    out_dir = Path(args.out).absolute()
+    if out_dir.exists() and not out_dir.is_dir():
+        raise BatchError(f"--out {args.out}: not a folder")
+    if args.check:
+        for job in jobs:
+            print(f"{job.name}\t{job.frames} frame(s)\t{job.input}\t{job.where}")
+        print(f"{len(jobs)} job(s) valid", file=sys.stderr)
+        return 0
+    out_dir.mkdir(parents=True, exist_ok=True)
+    results_path = Path(args.results).absolute() if args.results else out_dir / "results.csv"
+    manifest = Manifest(out_dir / MANIFEST_NAME)
+    presets, states, rows, todo = {}, {}, {}, []
+    for job in jobs:
+        key = (job.preset, job.preset_file)
+        if key not in presets:
+            presets[key] = resolve_preset(job)
+        phash = param_hash(job, presets[key])
+        if not args.force and manifest.is_done(job.name, phash):
+            rec = manifest.records[job.name]
+            rows[job.name] = {**{k: rec.get(k) for k in ("wall_s", "render_s", "frames", "samples", "rays")},
+                              "job": job.name, "status": "skipped", "error": "", "input": job.input,
+                              "where": job.where, "outputs": [o["path"] for o in rec["outputs"]]}
+        else:
+            todo.append((job, phash))
+    say = (lambda *a: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr))
+    skipped = len(jobs) - len(todo)
+    if skipped:
+        say(f"volrend batch: {skipped} of {len(jobs)} job(s) done already (manifest {manifest.path}); "
+            f"{'--force redoes them' if todo else 'nothing to do (--force redoes them)'}")
+    all_outputs = [p for job, _ in todo for p in job.output_paths(out_dir)]
+    remove_temp_files(all_outputs)  # left by a run that was killed outright
+    if not todo:
+        write_results(results_path, [rows[j.name] for j in jobs])
+        manifest.close()
+        return 0
+    interrupted = False
+    try:
+        with _cluster(args, len(todo), say) as (client, threads):
+            nworkers = len(client.scheduler_info().get("workers", {})) or 1
+            tasks = plan_tasks([j for j, _ in todo], nworkers, args.frames_per_task)
+            for job, phash in todo:
+                states[job.name] = _JobState(job, phash, sum(1 for t in tasks if t[0] is job))
+            _warm(client, [j for j, _ in todo], threads, say)
+            _run_tasks(client, tasks, states, rows, manifest, threads, str(out_dir), args.quiet)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        old = signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not stop the clean-up
+        try:
+            remove_temp_files(all_outputs)
+            for job, _ in todo:
+                if job.name not in rows:
+                    st = states.get(job.name)
+                    rows[job.name] = (st.row(status="cancelled", error="interrupted") if st else
+                                      {"job": job.name, "status": "cancelled", "error": "interrupted",
+                                       "input": job.input, "where": job.where, "outputs": []})
+            write_results(results_path, [rows[j.name] for j in jobs])
+            manifest.close()
+        finally:
+            signal.signal(signal.SIGINT, old)
+    if interrupted:
+        raise KeyboardInterrupt
+    failed = [r for r in rows.values() if r["status"] == "failed"]
+    done = sum(1 for r in rows.values() if r["status"] == "done")
+    say(f"volrend batch: {done} done, {skipped} skipped, {len(failed)} failed; results {results_path}")
+    for r in failed:
+        print(f"volrend: job {r['job']} failed: {r['error']}", file=sys.stderr)
+    return 1 if failed else 0
+
+
+@contextlib.contextmanager
+def _cluster(args, ntasks, say):
+    """Yield ``(Client, numba threads)``: a LocalCluster's or an existing scheduler's."""
+    import logging
+
+    from distributed import Client, LocalCluster
+
+    if args.scheduler:
+        if args.workers:
+            raise BatchError("--workers sizes a local cluster; with --scheduler the cluster has its own workers")
+        try:
+            client = Client(args.scheduler, timeout="20s")
+        except (OSError, TimeoutError) as exc:
+            raise BatchError(f"--scheduler {args.scheduler}: cannot connect ({exc})") from None
+        try:
+            try:
+                client.wait_for_workers(1, timeout=60)
+            except TimeoutError:
+                raise BatchError(f"--scheduler {args.scheduler}: no workers joined within 60 s") from None
+            info = client.scheduler_info()
+            cpus = client.run(_cores)
+            threads = threads_by_worker(info, cpus, args.threads_per_worker)
+            say(f"volrend batch: scheduler {args.scheduler}, {len(info['workers'])} worker(s); "
+                f"dashboard {client.dashboard_link}")
+            yield client, threads
+        finally:
+            client.close()
+        return
+    workers, threads = local_cluster_size(tasks=ntasks, workers=args.workers, threads=args.threads_per_worker)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # "port in use, using another" is expected
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               dashboard_address=args.dashboard_address, silence_logs=logging.ERROR,
+                               env={"NUMBA_NUM_THREADS": str(threads), "OMP_NUM_THREADS": "1"})
+    try:
+        client = Client(cluster)
+        try:
+            say(f"volrend batch: local cluster, {workers} worker(s) x {threads} numba thread(s); "
+                f"dashboard {client.dashboard_link}")
+            yield client, threads
+        finally:
+            client.close()
+    finally:
+        cluster.close()
+
+
+def _warm(client, jobs, threads, say) -> None:
+    """Compile the kernels on one worker per machine before fanning out."""
+    specs = warm_specs(jobs)
+    hosts = {}
+    for addr, w in client.scheduler_info().get("workers", {}).items():
+        hosts.setdefault(w.get("host"), addr)
+    t = time.perf_counter()
+    futures = [client.submit(warm_task, specs, threads, workers=[addr], allow_other_workers=True, pure=False)
+               for addr in hosts.values()]
+    try:
+        client.gather(futures)
+    except Exception as exc:  # a spec that cannot even render a tiny phantom fails in its jobs, with the reason
+        say(f"volrend batch: warming the kernels failed ({type(exc).__name__}: {exc}); the jobs will compile them")
+    say(f"volrend batch: kernels ready on {len(hosts)} machine(s) in {time.perf_counter() - t:.1f} s "
+        f"({len(specs)} render spec(s))")
+
+
+def _run_tasks(client, tasks, states, rows, manifest, threads, out_dir, quiet) -> None:
+    from distributed import as_completed
+    from tqdm import tqdm
+
+    futures = {}
+    for job, frames in tasks:
+        fut = client.submit(render_task, job, frames, out_dir, threads, pure=False,
+                            key=f"render-{job.name}-{frames[0]}-{frames[-1]}-{os.getpid()}-{time.time_ns()}")
+        futures[fut] = (job, frames)
+    bar = tqdm(total=sum(len(f) for _, f in tasks), desc="batch", unit="frame", file=sys.stderr, disable=quiet)
+    try:
+        for fut in as_completed(list(futures)):
+            job, frames = futures.pop(fut)
+            try:
+                res = fut.result()
+            except Exception as exc:  # e.g. KilledWorker: the task killed every worker that tried it
+                now = time.time()
+                res = {"status": "failed", "error": f"{type(exc).__name__}: {exc}", "frames": 0, "samples": 0,
+                       "rays": 0, "render_s": 0.0, "start": now, "end": now, "outputs": []}
+            bar.update(len(frames))
+            st = states[job.name]
+            st.results.append(res)
+            st.pending -= 1
+            if st.pending == 0:
+                row = st.row()
+                rows[job.name] = row
+                manifest.record({"job": job.name, "params": st.phash, "status": row["status"], "error": row["error"],
+                                 "outputs": sorted((o for r in st.results for o in r["outputs"]),
+                                                   key=lambda o: o["path"]),
+                                 "wall_s": row["wall_s"], "render_s": row["render_s"], "frames": row["frames"],
+                                 "samples": row["samples"], "rays": row["rays"], "finished": time.time()})
+    except BaseException:
+        client.cancel(list(futures))
+        raise
+    finally:
+        bar.close()

@@ -1,0 +1,801 @@
+"""Jobs of ``volrend batch``: reading and validating job files and DICOM folder trees.
+
+A job names one input volume and how to render it: a preset (a registered name or a
+preset file), an optional window, the views (a turntable of ``frames`` or explicit
+``views``), the image size, the sampling, and an output path pattern.  Jobs come from
+
+* a **TOML** file: an optional ``[defaults]`` table and one ``[[job]]`` table per job;
+* a **JSON** file: ``{"defaults": {...}, "jobs": [{...}, ...]}`` or a bare list of jobs;
+* a **CSV** file: a header row of keys, one job per line (empty cells take the defaults);
+* a **folder tree** (or ``--glob`` patterns): one job per DICOM series found in it, and
+  one per other volume file a glob matches, rendered with the command line's options.
+
+Keys (each job, or ``[defaults]``):
+
+``name``          unique job name (default: the input's file stem)
+``input``         volume file or DICOM folder, relative to the jobs file
+``reader``, ``series``, ``strict``, ``dims``, ``dtype``, ``spacing``   reader options
+``preset``        registered preset name (default ``ct-skin-bone``)
+``preset_file``   a TOML/JSON preset file (see :func:`load_preset_file`), instead of ``preset``
+``level``, ``width``  window in data units (moves and widens the preset's ramps)
+``frames``        turntable: this many views about the up axis, from ``azimuth`` on (default 1)
+``views``         explicit (azimuth, elevation) pairs in degrees (CSV: ``0:0;90:10``)
+``azimuth``, ``elevation``, ``zoom``, ``perspective``, ``view_angle``   camera
+``size``          [width, height] in pixels (CSV: ``256x256``; default 512x512)
+``step``, ``epsilon``, ``method``   sampling (see :class:`volrend.scene.Sampling`)
+``background``    gray or [r, g, b] in [0, 1]
+``output``        path pattern relative to ``--out``, with ``{name}``, ``{frame}``,
+                  ``{azimuth}``, ``{elevation}`` fields (default ``{name}/frame_{frame:03d}.png``);
+                  ``.gif``/``.mp4`` write one animation of all the job's frames
+``fps``           frame rate of an animation (default 12)
+
+Every job is validated before anything renders; :class:`JobFileError` lists every bad
+job with its place (CSV line, TOML ``[[job]]`` index and line, JSON index) and reason.
+"""
+
+from __future__ import annotations
+
+import csv
+import glob as globmod
+import hashlib
+import json
+import math
+import os
+import re
+import string
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from volrend.errors import VolrendError
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
+ANIMATION_SUFFIXES = (".gif", ".mp4")
+DEFAULT_OUTPUT = "{name}/frame_{frame:03d}.png"
+DEFAULT_PRESET = "ct-skin-bone"
+OUTPUT_FIELDS = ("name", "frame", "azimuth", "elevation")
+METHODS = ("pyramid", "brute")
+
+
+class JobFileError(VolrendError):
+    """One or more jobs are invalid; ``problems`` lists ``(place, reason)`` pairs."""
+
+    def __init__(self, problems):
+        self.problems = list(problems)
+        super().__init__("; ".join(f"{where}: {why}" for where, why in self.problems))
+
+    def lines(self) -> list:
+        """One ``place: reason`` line per bad job."""
+        return [f"{where}: {why}" for where, why in self.problems]
+
+
+# --------------------------------------------------------------------------- field parsers
+# Each takes the raw value (a TOML/JSON value or a CSV string) and returns the
+# normalised value, or raises ValueError with the reason.
+
+def _number(name, positive=False, lo=None, hi=None, whole=False):
+    def parse(v):
+        if isinstance(v, bool):
+            raise ValueError(f"{name} must be a number, got {v!r}")
+        try:
+            x = float(v) if not whole else int(str(v).strip()) if isinstance(v, str) else v
+        except (TypeError, ValueError):
+            raise ValueError(f"{name} must be {'a whole number' if whole else 'a number'}, got {v!r}") from None
+        if whole and (not isinstance(x, int) or isinstance(x, bool)):
+            if isinstance(x, float) and x.is_integer():
+                x = int(x)
+            else:
+                raise ValueError(f"{name} must be a whole number, got {v!r}")
+        if not math.isfinite(x):
+            raise ValueError(f"{name} must be finite, got {v!r}")
+        if positive and not x > 0:
+            raise ValueError(f"{name} must be positive, got {v!r}")
+        if lo is not None and x < lo:
+            raise ValueError(f"{name} must be at least {lo}, got {v!r}")
+        if hi is not None and x > hi:
+            raise ValueError(f"{name} must be at most {hi}, got {v!r}")
+        return x
+    return parse
+
+
+def _text(name):
+    def parse(v):
+        if not isinstance(v, str) or not v.strip():
+            raise ValueError(f"{name} must be a non-empty string, got {v!r}")
+        return v.strip()
+    return parse
+
+
+def _bool(name):
+    def parse(v):
+        if isinstance(v, bool):
+            return v
+        if isinstance(v, str) and v.strip().lower() in ("true", "yes", "1", "false", "no", "0"):
+            return v.strip().lower() in ("true", "yes", "1")
+        raise ValueError(f"{name} must be true or false, got {v!r}")
+    return parse
+
+
+def _size(v):
+    if isinstance(v, str):
+        parts = v.lower().replace(",", "x").split("x")
+    elif isinstance(v, (list, tuple)):
+        parts = list(v)
+    else:
+        parts = []
+    try:
+        w, h = (_number("size", whole=True)(p) for p in parts)
+    except ValueError:
+        raise ValueError(f"size must be WIDTHxHEIGHT or [width, height], got {v!r}") from None
+    if not (1 <= w <= 16384 and 1 <= h <= 16384):
+        raise ValueError(f"size must be between 1x1 and 16384x16384, got {v!r}")
+    return (w, h)
+
+
+def _triple(name, kind):
+    def parse(v):
+        parts = v.replace("x", ",").split(",") if isinstance(v, str) else list(v) if isinstance(v, (list, tuple)) else []
+        try:
+            vals = tuple(kind(p) for p in parts)
+        except (TypeError, ValueError):
+            vals = ()
+        if len(vals) != 3 or any(x <= 0 for x in vals):
+            raise ValueError(f"{name} must be three positive numbers X,Y,Z, got {v!r}")
+        return vals
+    return parse
+
+
+def _views(v):
+    if isinstance(v, str):
+        items = [p.split(":") for p in v.replace(" ", "").split(";") if p]
+    elif isinstance(v, (list, tuple)):
+        items = [list(p) if isinstance(p, (list, tuple)) else [p] for p in v]
+    else:
+        items = []
+    out = []
+    for item in items:
+        if len(item) != 2:
+            raise ValueError(f"views must be (azimuth, elevation) pairs, e.g. [[0, 0], [90, 10]] (CSV 0:0;90:10), got {v!r}")
+        out.append(tuple(_number("view angle")(a) for a in item))
+    if not out:
+        raise ValueError(f"views must list at least one (azimuth, elevation) pair, got {v!r}")
+    return tuple(out)
+
+
+def _background(v):
+    named = {"black": 0.0, "white": 1.0, "gray": 0.5, "grey": 0.5}
+    if isinstance(v, str) and v.strip().lower() in named:
+        return (named[v.strip().lower()],) * 3
+    if isinstance(v, str):
+        v = [p for p in v.split(",") if p]
+    vals = list(v) if isinstance(v, (list, tuple)) else [v]
+    try:
+        vals = [_number("background", lo=0.0, hi=1.0)(x) for x in vals]
+    except ValueError:
+        vals = []
+    if len(vals) == 1:
+        vals = vals * 3
+    if len(vals) != 3:
+        raise ValueError(f"background must be black/white/gray, one gray level or [r, g, b] in [0, 1], got {v!r}")
+    return tuple(vals)
+
+
+def _method(v):
+    if v not in METHODS:
+        raise ValueError(f"method must be one of {', '.join(METHODS)}, got {v!r}")
+    return v
+
+
+def _epsilon(v):
+    x = _number("epsilon", lo=0.0)(v)
+    if not x < 1.0:
+        raise ValueError(f"epsilon must be in [0, 1), got {v!r}")
+    return x
+
+
+FIELDS = {
+    "name": _text("name"),
+    "input": _text("input"),
+    "reader": _text("reader"),
+    "series": _text("series"),
+    "strict": _bool("strict"),
+    "dims": _triple("dims", int),
+    "dtype": _text("dtype"),
+    "spacing": _triple("spacing", float),
+    "preset": _text("preset"),
+    "preset_file": _text("preset_file"),
+    "level": _number("level"),
+    "width": _number("width", positive=True),
+    "frames": _number("frames", whole=True, lo=1, hi=100_000),
+    "views": _views,
+    "azimuth": _number("azimuth"),
+    "elevation": _number("elevation"),
+    "zoom": _number("zoom", positive=True),
+    "perspective": _bool("perspective"),
+    "view_angle": _number("view_angle", positive=True, hi=179.0),
+    "size": _size,
+    "step": _number("step", positive=True),
+    "epsilon": _epsilon,
+    "method": _method,
+    "background": _background,
+    "output": _text("output"),
+    "fps": _number("fps", positive=True),
+}
+READER_OPTIONS = ("series", "strict", "dims", "dtype", "spacing")
+
+
+# --------------------------------------------------------------------------- the job
+@dataclass(frozen=True)
+class Job:
+    """One validated job: an input and how to render it.
+
+    Attributes
+    ----------
+    name : str
+        Unique within the batch; the manifest's key.
+    where : str
+        Where it was defined (``jobs.csv:4``, ``jobs.toml:12 job[2]``, ``tree/a/b``).
+    input : str
+        Absolute path of the volume file or DICOM folder.
+    reader : str or None
+    reader_options : dict
+        ``series``, ``strict``, ``dims``, ``dtype``, ``spacing`` where given.
+    preset : str or None
+        Registered preset name (``None`` when ``preset_file`` is given).
+    preset_file : str or None
+        Absolute path of a preset file.
+    level, width : float or None
+        Window in data units.
+    views : tuple of (azimuth, elevation)
+        Degrees; one frame per view.
+    zoom, perspective, view_angle
+        Camera (see :func:`volrend.camera.orbit_camera`).
+    size : (width, height)
+        Pixels.
+    step, epsilon, method
+        Sampling.
+    background : (r, g, b)
+    output : str
+        Output path pattern, relative to the batch's output folder unless absolute.
+    fps : float
+    """
+
+    name: str
+    where: str
+    input: str
+    reader: str | None = None
+    reader_options: dict = field(default_factory=dict)
+    preset: str | None = DEFAULT_PRESET
+    preset_file: str | None = None
+    level: float | None = None
+    width: float | None = None
+    views: tuple = ((0.0, 0.0),)
+    zoom: float = 1.0
+    perspective: bool = False
+    view_angle: float = 30.0
+    size: tuple = (512, 512)
+    step: float = 1.0
+    epsilon: float = 0.05
+    method: str = "pyramid"
+    background: tuple = (0.0, 0.0, 0.0)
+    output: str = DEFAULT_OUTPUT
+    fps: float = 12.0
+
+    @property
+    def frames(self) -> int:
+        """Number of frames (views) the job renders."""
+        return len(self.views)
+
+    @property
+    def animated(self) -> bool:
+        """True when the output is one ``.gif``/``.mp4`` of all frames."""
+        return Path(self.output).suffix.lower() in ANIMATION_SUFFIXES
+
+    def output_paths(self, out_dir) -> list:
+        """The files the job writes, as absolute Paths: one per frame, or one animation."""
+        base = Path(out_dir)
+        if self.animated:
+            names = [_fill(self.output, self.name, 0, *self.views[0])]
+        else:
+            names = [_fill(self.output, self.name, i, az, el) for i, (az, el) in enumerate(self.views)]
+        return [Path(os.path.abspath(base / n)) for n in names]
+
+    def spec(self) -> dict:
+        """Everything that determines the job's pictures (all fields but ``name`` and ``where``)."""
+        d = asdict(self)
+        del d["name"], d["where"]
+        return d
+
+
+def _fill(pattern, name, frame, azimuth, elevation) -> str:
+    return pattern.format(name=name, frame=frame, azimuth=azimuth, elevation=elevation)
+
+
+def _check_output(pattern, frames) -> None:
+    try:
+        used = {f for _, f, _, _ in string.Formatter().parse(pattern) if f is not None}
+        _fill(pattern, "x", 0, 0.0, 0.0)
+    except (ValueError, KeyError, IndexError, AttributeError) as exc:
+        raise ValueError(f"output pattern {pattern!r} is not valid ({exc}); fields: "
+                         f"{', '.join('{' + f + '}' for f in OUTPUT_FIELDS)}") from None
+    bad = sorted(f for f in used if f.split(".")[0].split("[")[0] not in OUTPUT_FIELDS)
+    if bad:
+        raise ValueError(f"output pattern {pattern!r} has unknown field {{{bad[0]}}}; valid: "
+                         f"{', '.join('{' + f + '}' for f in OUTPUT_FIELDS)}")
+    suffix = Path(pattern).suffix.lower()
+    if suffix in ANIMATION_SUFFIXES:
+        if frames < 2:
+            raise ValueError(f"output {pattern!r}: a {suffix} animation needs at least 2 frames")
+        return
+    if suffix not in IMAGE_SUFFIXES:
+        raise ValueError(f"output {pattern!r} must end in one of {', '.join(IMAGE_SUFFIXES + ANIMATION_SUFFIXES)}")
+    if frames > 1 and not ({"frame", "azimuth"} & {f.split(":")[0] for f in used}):
+        raise ValueError(f"output {pattern!r} names one file for {frames} frames; put {{frame}} in it "
+                         f"(e.g. {{name}}_{{frame:03d}}.png) or write a .gif/.mp4")
+
+
+def _default_name(input_text: str) -> str:
+    p = Path(input_text.rstrip("/\\"))
+    name = p.name
+    for suffix in (".gz", ".bz2", ".xz"):
+        if name.lower().endswith(suffix):
+            name = name[: -len(suffix)]
+    return Path(name).stem or name or "job"
+
+
+def build_job(raw: dict, defaults: dict, where: str, base_dir: Path) -> Job:
+    """Validate one job's keys (over ``defaults``) and resolve its paths.
+
+    Parameters
+    ----------
+    raw : dict
+        The job's own keys (TOML/JSON values or CSV strings; empty strings are unset).
+    defaults : dict
+        Keys applying to every job (already validated values or raw ones).
+    where : str
+        Place of the job in its file, for error messages.
+    base_dir : Path
+        Folder that relative ``input`` and ``preset_file`` paths are relative to.
+
+    Returns
+    -------
+    Job
+
+    Raises
+    ------
+    ValueError
+        The first problem found, as a reason without the place.
+    """
+    values = {}
+    for layer, source in (("defaults", defaults), ("job", raw)):
+        given = {k: v for k, v in source.items()
+                 if not (v is None or (isinstance(v, str) and v.strip() == ""))}
+        for key in given:
+            if key not in FIELDS:
+                raise ValueError(f"unknown key {key!r}; valid: {', '.join(FIELDS)}")
+        for a, b, what in (("preset", "preset_file", "preset (a registered name) or preset_file"),
+                           ("frames", "views", "frames (a turntable) or views (explicit angles)")):
+            if a in given and b in given:
+                raise ValueError(f"give {what}, not both" + (" (in the defaults)" if layer == "defaults" else ""))
+            for x, y in ((a, b), (b, a)):
+                if x in given:
+                    values.pop(y, None)  # a job's choice replaces the defaults' alternative
+        for key, value in given.items():
+            values[key] = FIELDS[key](value)
+    if "input" not in values:
+        raise ValueError("no input: every job needs input = a volume file or DICOM folder")
+    inp = Path(values["input"]).expanduser()
+    inp = Path(os.path.abspath(inp if inp.is_absolute() else base_dir / inp))
+    if not inp.exists():
+        raise ValueError(f"input {values['input']!r} does not exist ({inp})")
+    preset, preset_file = values.get("preset", DEFAULT_PRESET), None
+    if "preset_file" in values:
+        pf = Path(values["preset_file"]).expanduser()
+        pf = Path(os.path.abspath(pf if pf.is_absolute() else base_dir / pf))
+        load_preset_file(pf)  # raises with the reason
+        preset, preset_file = None, str(pf)
+    else:
+        from volrend.registry import get_preset
+
+        try:
+            get_preset(preset)
+        except VolrendError as exc:
+            raise ValueError(str(exc)) from None
+    az0, el = values.get("azimuth", 0.0), values.get("elevation", 0.0)
+    if "views" in values:
+        views = values["views"]
+    else:
+        n = values.get("frames", 1)
+        views = tuple((az0 + 360.0 * i / n, el) for i in range(n))
+    output = values.get("output", DEFAULT_OUTPUT)
+    _check_output(output, len(views))
+    if values.get("reader") is not None:
+        from volrend.registry import available_readers
+
+        readers = available_readers()
+        if values["reader"] not in readers:
+            raise ValueError(f"unknown reader {values['reader']!r}; valid: {', '.join(sorted(readers))}")
+    return Job(
+        name=values.get("name") or _default_name(values["input"]), where=where, input=str(inp),
+        reader=values.get("reader"), reader_options={k: values[k] for k in READER_OPTIONS if k in values},
+        preset=preset, preset_file=preset_file, level=values.get("level"), width=values.get("width"),
+        views=views, zoom=values.get("zoom", 1.0), perspective=values.get("perspective", False),
+        view_angle=values.get("view_angle", 30.0), size=values.get("size", (512, 512)),
+        step=values.get("step", 1.0), epsilon=values.get("epsilon", 0.05), method=values.get("method", "pyramid"),
+        background=values.get("background", (0.0, 0.0, 0.0)), output=output, fps=values.get("fps", 12.0))
+
+
+# --------------------------------------------------------------------------- preset files
+PRESET_KEYS = {"name", "base", "description", "tissues", "surfaces", "window", "gradient_scale", "shading"}
+SHADING_KEYS = {"ambient", "diffuse", "specular", "specular_power", "ambient_color", "lights", "depth_cue",
+                "quantized_normals"}
+
+
+def load_preset_file(path):
+    """Read a preset file (TOML or JSON) into a :class:`volrend.registry.Preset`.
+
+    Keys: ``name``; ``base`` (a registered preset to start from); ``tissues`` (a list of
+    ``{value, opacity, color}``: region boundaries, eq. 2.4) or ``surfaces`` (a list of
+    ``{value, opacity, thickness, color}``: isovalue contours, eq. 2.2); ``window``
+    [level, width] the values were authored for; ``gradient_scale``; ``shading`` (a
+    table of :class:`volrend.scene.Shading` fields, ``lights`` a list of
+    ``{direction, color, follow_camera}``).  Values are in the data's units.
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    Preset
+
+    Raises
+    ------
+    ValueError
+        The file is missing, unparsable, or a key or value is invalid (the reason names it).
+    """
+    from dataclasses import replace
+
+    from volrend.registry import Preset, get_preset
+    from volrend.scene import IsovalueContours, Isosurface, Light, RegionBoundaries, Shading, Tissue
+
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"preset file {path} not found")
+    try:
+        if path.suffix.lower() == ".json":
+            doc = json.loads(path.read_text())
+        else:
+            import tomllib
+
+            doc = tomllib.loads(path.read_text())
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ValueError(f"preset file {path}: not valid {'JSON' if path.suffix.lower() == '.json' else 'TOML'}: {exc}") from None
+    if not isinstance(doc, dict):
+        raise ValueError(f"preset file {path}: must be a table of keys")
+    unknown = sorted(set(doc) - PRESET_KEYS)
+    if unknown:
+        raise ValueError(f"preset file {path}: unknown key {unknown[0]!r}; valid: {', '.join(sorted(PRESET_KEYS))}")
+    try:
+        base = get_preset(doc["base"]) if "base" in doc else None
+        if "tissues" in doc and "surfaces" in doc:
+            raise ValueError("give tissues or surfaces, not both")
+        extra = {k: doc[k] for k in ("window", "gradient_scale") if k in doc}
+        if "tissues" in doc:
+            classification = RegionBoundaries(tissues=tuple(Tissue(**t) for t in doc["tissues"]),
+                                              **{k: (tuple(v) if isinstance(v, list) else v) for k, v in extra.items()})
+        elif "surfaces" in doc:
+            if "gradient_scale" in extra:
+                raise ValueError("gradient_scale applies to tissues, not surfaces")
+            classification = IsovalueContours(surfaces=tuple(Isosurface(**s) for s in doc["surfaces"]),
+                                              **({"window": tuple(extra["window"])} if "window" in extra else {}))
+        elif base is not None:
+            classification = base.classification
+            if extra:
+                classification = replace(classification, **{k: (tuple(v) if isinstance(v, list) else v)
+                                                            for k, v in extra.items()})
+        else:
+            raise ValueError("needs tissues, surfaces or base = a registered preset")
+        shading = base.shading if base is not None else Shading()
+        if "shading" in doc:
+            sh = doc["shading"]
+            if not isinstance(sh, dict):
+                raise ValueError("shading must be a table")
+            bad = sorted(set(sh) - SHADING_KEYS)
+            if bad:
+                raise ValueError(f"unknown shading key {bad[0]!r}; valid: {', '.join(sorted(SHADING_KEYS))}")
+            sh = {k: (tuple(v) if isinstance(v, list) and k != "lights" else v) for k, v in sh.items()}
+            if "lights" in sh:
+                sh["lights"] = tuple(Light(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in light.items()})
+                                     for light in sh["lights"])
+            shading = replace(shading, **sh)
+        return Preset(name=str(doc.get("name", path.stem)), classification=classification, shading=shading,
+                      description=str(doc.get("description", "")))
+    except (TypeError, ValueError, KeyError) as exc:
+        raise ValueError(f"preset file {path}: {exc}") from None
+
+
+def resolve_preset(job: Job):
+    """The job's Preset: the registered one, or read from its preset file."""
+    if job.preset_file is not None:
+        return load_preset_file(job.preset_file)
+    from volrend.registry import get_preset
+
+    return get_preset(job.preset)
+
+
+# --------------------------------------------------------------------------- job files
+def _toml_job_lines(text: str) -> list:
+    """Line numbers (1-based) of each ``[[job]]`` header, in order."""
+    return [n for n, line in enumerate(text.splitlines(), 1) if re.match(r"\s*\[\[\s*job\s*\]\]", line)]
+
+
+def load_jobs(path, defaults=None) -> list:
+    """Read and validate every job of a TOML, JSON or CSV jobs file.
+
+    Parameters
+    ----------
+    path : str or Path
+        The jobs file; relative inputs are relative to its folder.
+    defaults : dict, optional
+        Keys applying to every job below the file's own defaults (from the command line).
+
+    Returns
+    -------
+    list of Job
+
+    Raises
+    ------
+    JobFileError
+        Listing every bad job (place and reason), or the file itself when it cannot be read.
+    """
+    path = Path(path)
+    defaults = dict(defaults or {})
+    if not path.is_file():
+        raise JobFileError([(str(path), "jobs file not found")])
+    suffix = path.suffix.lower()
+    base = path.parent.absolute()
+    entries = []  # (where, raw dict)
+    file_defaults = {}
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise JobFileError([(str(path), f"cannot read: {exc}")]) from None
+    if suffix == ".toml":
+        import tomllib
+
+        try:
+            doc = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise JobFileError([(str(path), f"not valid TOML: {exc}")]) from None
+        unknown = sorted(set(doc) - {"defaults", "job"})
+        if unknown:
+            raise JobFileError([(str(path), f"unknown top-level key {unknown[0]!r}; use [defaults] and [[job]] tables")])
+        file_defaults = doc.get("defaults", {})
+        jobs = doc.get("job", [])
+        if not isinstance(jobs, list) or not all(isinstance(j, dict) for j in jobs):
+            raise JobFileError([(str(path), "job must be an array of tables: [[job]]")])
+        lines = _toml_job_lines(text)
+        for i, job in enumerate(jobs):
+            line = f":{lines[i]}" if i < len(lines) else ""
+            entries.append((f"{path}{line}: job[{i}]", job))
+    elif suffix == ".json":
+        try:
+            doc = json.loads(text)
+        except ValueError as exc:
+            raise JobFileError([(str(path), f"not valid JSON: {exc}")]) from None
+        if isinstance(doc, dict):
+            unknown = sorted(set(doc) - {"defaults", "jobs"})
+            if unknown:
+                raise JobFileError([(str(path), f"unknown top-level key {unknown[0]!r}; use \"defaults\" and \"jobs\"")])
+            file_defaults, jobs = doc.get("defaults", {}), doc.get("jobs", [])
+        else:
+            jobs = doc
+        if not isinstance(jobs, list):
+            raise JobFileError([(str(path), "jobs must be a list of objects")])
+        for i, job in enumerate(jobs):
+            entries.append((f"{path}: jobs[{i}]", job))
+    elif suffix == ".csv":
+        rows = csv.reader(text.splitlines())
+        try:
+            header = [h.strip() for h in next(rows)]
+        except StopIteration:
+            raise JobFileError([(str(path), "empty CSV file: the first line must name the columns")]) from None
+        bad = [h for h in header if h not in FIELDS]
+        if bad:
+            raise JobFileError([(f"{path}:1", f"unknown column {bad[0]!r}; valid: {', '.join(FIELDS)}")])
+        for row in rows:
+            if not any(c.strip() for c in row):
+                continue
+            where = f"{path}:{rows.line_num}"
+            if len(row) != len(header):
+                entries.append((where, ValueError(f"{len(row)} cells for {len(header)} columns")))
+            else:
+                entries.append((where, dict(zip(header, row))))
+    else:
+        raise JobFileError([(str(path), f"jobs file must be .toml, .json or .csv, not {suffix or 'no suffix'!r}")])
+    if not isinstance(file_defaults, dict):
+        raise JobFileError([(str(path), "defaults must be a table")])
+    if not entries:
+        raise JobFileError([(str(path), "no jobs in the file")])
+    try:
+        merged_defaults = _merge_defaults(defaults, file_defaults)
+    except ValueError as exc:
+        raise JobFileError([(f"{path}: defaults", str(exc))]) from None
+    return _build_all(entries, merged_defaults, base)
+
+
+def _merge_defaults(cli: dict, file_defaults: dict) -> dict:
+    for key in file_defaults:
+        if key not in FIELDS:
+            raise ValueError(f"unknown key {key!r}; valid: {', '.join(FIELDS)}")
+    return {**cli, **file_defaults}
+
+
+def _build_all(entries, defaults, base) -> list:
+    jobs, problems = [], []
+    for where, raw in entries:
+        if isinstance(raw, Exception):
+            problems.append((where, str(raw)))
+            continue
+        if not isinstance(raw, dict):
+            problems.append((where, f"a job must be a table/object of keys, got {type(raw).__name__}"))
+            continue
+        try:
+            jobs.append(build_job(raw, defaults, where, base))
+        except ValueError as exc:
+            label = raw.get("name") or raw.get("input")
+            problems.append((where + (f" ({label})" if isinstance(label, str) and label else ""), str(exc)))
+    problems.extend(_clashes(jobs))
+    if problems:
+        raise JobFileError(problems)
+    return jobs
+
+
+def _clashes(jobs) -> list:
+    """Jobs sharing a name or an output file."""
+    problems, names, outputs = [], {}, {}
+    for job in jobs:
+        if job.name in names:
+            problems.append((job.where, f"name {job.name!r} is also the name of the job at {names[job.name]}; "
+                                        "names must be unique (set name = ...)"))
+        else:
+            names[job.name] = job.where
+        for p in job.output_paths("."):
+            if p in outputs and outputs[p] != job.where:
+                problems.append((job.where, f"output {p} is also written by the job at {outputs[p]}"))
+                break
+            outputs[p] = job.where
+    return problems
+
+
+# --------------------------------------------------------------------------- DICOM trees and globs
+def scan_dicom_tree(folder) -> list:
+    """Every DICOM series under ``folder``, from file headers (no pixel data read).
+
+    Parameters
+    ----------
+    folder : str or Path
+
+    Returns
+    -------
+    list of dict
+        One per series, sorted by folder: ``folder`` (the deepest folder holding all its
+        files, a Path), ``series`` (Series Instance UID), ``number`` (Series Number or
+        None), ``description``, ``files`` (count), ``shared`` (True when other series
+        share that folder).
+    """
+    import pydicom
+    from pydicom.errors import InvalidDicomError
+
+    tags = ["SeriesInstanceUID", "SeriesNumber", "SeriesDescription", "Modality"]
+    found = {}
+    for root, dirs, files in os.walk(folder):
+        dirs[:] = sorted(d for d in dirs if not d.startswith("."))
+        for name in sorted(files):
+            if name.startswith(".") or name.upper() == "DICOMDIR":
+                continue
+            p = Path(root) / name
+            try:
+                ds = pydicom.dcmread(p, stop_before_pixels=True, specific_tags=tags)
+            except (InvalidDicomError, OSError, ValueError, EOFError, TypeError, AttributeError):
+                continue
+            uid = str(getattr(ds, "SeriesInstanceUID", "") or "")
+            if not uid:
+                continue
+            entry = found.setdefault(uid, {"dirs": set(), "files": 0,
+                                           "number": getattr(ds, "SeriesNumber", None),
+                                           "description": str(getattr(ds, "SeriesDescription", "") or "")})
+            entry["dirs"].add(Path(root))
+            entry["files"] += 1
+    series = []
+    for uid, e in found.items():
+        common = Path(os.path.commonpath([str(d) for d in e["dirs"]]))
+        series.append({"folder": common, "series": uid, "number": e["number"], "description": e["description"],
+                       "files": e["files"]})
+    for s in series:
+        s["shared"] = sum(1 for t in series if t["folder"] == s["folder"] or
+                          Path(t["folder"]).is_relative_to(s["folder"])) > 1
+    return sorted(series, key=lambda s: (str(s["folder"]), str(s["number"]), s["series"]))
+
+
+def _safe(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", text).strip("_") or "series"
+
+
+def jobs_from_tree(sources, defaults=None) -> list:
+    """One job per DICOM series (and per other volume file) found in folders or globs.
+
+    Parameters
+    ----------
+    sources : sequence of str
+        Folders (walked recursively) and glob patterns (``**`` recurses); a folder a
+        pattern matches is walked too, and a matched file that is not DICOM becomes one
+        job of its own (any format a reader plugin takes).
+    defaults : dict, optional
+        The render keys (from the command line) given to every job.
+
+    Returns
+    -------
+    list of Job
+        Named after the series' folder relative to the common root (``patient1_ct``),
+        with ``_s<series number>`` added where several series share a folder.
+
+    Raises
+    ------
+    JobFileError
+        Nothing found, or a job is invalid.
+    """
+    defaults = dict(defaults or {})
+    folders, files = [], []
+    for src in sources:
+        matches = [Path(src)] if Path(src).exists() else [Path(m) for m in sorted(globmod.glob(src, recursive=True))]
+        if not matches:
+            raise JobFileError([(src, "no file or folder matches")])
+        for m in matches:
+            (folders if m.is_dir() else files).append(m.absolute())
+    entries = []
+    series = []
+    seen = set()
+    for folder in folders:
+        for s in scan_dicom_tree(folder):
+            if s["series"] not in seen:
+                seen.add(s["series"])
+                series.append(s)
+    volume_files = []
+    for f in files:
+        if _is_dicom(f):
+            if f.parent not in folders:
+                folders.append(f.parent)
+                for s in scan_dicom_tree(f.parent):
+                    if s["series"] not in seen:
+                        seen.add(s["series"])
+                        series.append(s)
+        else:
+            volume_files.append(f)
+    if not series and not volume_files:
+        raise JobFileError([(", ".join(map(str, sources)), "no DICOM series or volume files found")])
+    roots = [s["folder"] for s in series] + [f.parent for f in volume_files]
+    root = Path(os.path.commonpath([str(r) for r in roots])) if roots else Path(".")
+    for s in series:
+        rel = s["folder"].relative_to(root) if s["folder"] != root else Path(s["folder"].name)
+        name = _safe("_".join(rel.parts) or s["folder"].name)
+        if s["shared"]:
+            name += f"_s{s['number']}" if s["number"] is not None else "_" + hashlib.sha1(s["series"].encode()).hexdigest()[:8]
+        raw = {"name": name, "input": str(s["folder"]), "series": s["series"]}
+        entries.append((f"{s['folder']} series {s['number'] if s['number'] is not None else s['series']}", raw))
+    for f in volume_files:
+        rel = f.relative_to(root)
+        name = _safe("_".join(rel.parent.parts + (_default_name(f.name),)))
+        entries.append((str(f), {"name": name, "input": str(f)}))
+    return _build_all(entries, defaults, Path.cwd())
+
+
+def _is_dicom(path: Path) -> bool:
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(132)
+    except OSError:
+        return False
+    if head[128:132] == b"DICM":
+        return True
+    return path.suffix.lower() in (".dcm", ".dicom", ".ima")
