@@ -413,7 +413,9 @@ class _JobState:
                 "wall_s": round(max(ends) - min(starts), 4) if rs else 0.0,
                 "render_s": round(sum(r["render_s"] for r in rs), 4),
                 "frames": sum(r["frames"] for r in rs), "samples": sum(r["samples"] for r in rs),
-                "rays": sum(r["rays"] for r in rs), "input": self.job.input, "where": self.job.where,
+                "rays": sum(r["rays"] for r in rs), "load_s": round(sum(r.get("load_s", 0.0) for r in rs), 4),
+                "workers": sorted({r["worker"] for r in rs if r.get("worker")}),
+                "input": self.job.input, "where": self.job.where,
                 "outputs": sorted(o["path"] for r in rs for o in r["outputs"])}
 
 

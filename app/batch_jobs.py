@@ -311,16 +311,18 @@ def _fill(pattern, name, frame, azimuth, elevation) -> str:
 
 
 def _check_output(pattern, frames) -> None:
+    fields = ", ".join("{" + f + "}" for f in OUTPUT_FIELDS)
     try:
         used = {f for _, f, _, _ in string.Formatter().parse(pattern) if f is not None}
-        _fill(pattern, "x", 0, 0.0, 0.0)
-    except (ValueError, KeyError, IndexError, AttributeError) as exc:
-        raise ValueError(f"output pattern {pattern!r} is not valid ({exc}); fields: "
-                         f"{', '.join('{' + f + '}' for f in OUTPUT_FIELDS)}") from None
+    except ValueError as exc:
+        raise ValueError(f"output pattern {pattern!r} is not valid ({exc}); fields: {fields}") from None
     bad = sorted(f for f in used if f.split(".")[0].split("[")[0] not in OUTPUT_FIELDS)
     if bad:
-        raise ValueError(f"output pattern {pattern!r} has unknown field {{{bad[0]}}}; valid: "
-                         f"{', '.join('{' + f + '}' for f in OUTPUT_FIELDS)}")
+        raise ValueError(f"output pattern {pattern!r} has unknown field {{{bad[0]}}}; valid: {fields}")
+    try:
+        _fill(pattern, "x", 0, 0.0, 0.0)
+    except (ValueError, KeyError, IndexError, AttributeError, TypeError) as exc:
+        raise ValueError(f"output pattern {pattern!r} is not valid ({exc}); fields: {fields}") from None
     suffix = Path(pattern).suffix.lower()
     if suffix in ANIMATION_SUFFIXES:
         if frames < 2:
@@ -328,7 +330,7 @@ def _check_output(pattern, frames) -> None:
         return
     if suffix not in IMAGE_SUFFIXES:
         raise ValueError(f"output {pattern!r} must end in one of {', '.join(IMAGE_SUFFIXES + ANIMATION_SUFFIXES)}")
-    if frames > 1 and not ({"frame", "azimuth"} & {f.split(":")[0] for f in used}):
+    if frames > 1 and "frame" not in used:
         raise ValueError(f"output {pattern!r} names one file for {frames} frames; put {{frame}} in it "
                          f"(e.g. {{name}}_{{frame:03d}}.png) or write a .gif/.mp4")
 
@@ -702,8 +704,12 @@ def scan_dicom_tree(folder) -> list:
             uid = str(getattr(ds, "SeriesInstanceUID", "") or "")
             if not uid:
                 continue
-            entry = found.setdefault(uid, {"dirs": set(), "files": 0,
-                                           "number": getattr(ds, "SeriesNumber", None),
+            number = getattr(ds, "SeriesNumber", None)
+            try:
+                number = int(number) if number not in (None, "") else None
+            except (TypeError, ValueError):
+                number = None
+            entry = found.setdefault(uid, {"dirs": set(), "files": 0, "number": number,
                                            "description": str(getattr(ds, "SeriesDescription", "") or "")})
             entry["dirs"].add(Path(root))
             entry["files"] += 1
@@ -715,7 +721,7 @@ def scan_dicom_tree(folder) -> list:
     for s in series:
         s["shared"] = sum(1 for t in series if t["folder"] == s["folder"] or
                           Path(t["folder"]).is_relative_to(s["folder"])) > 1
-    return sorted(series, key=lambda s: (str(s["folder"]), str(s["number"]), s["series"]))
+    return sorted(series, key=lambda s: (str(s["folder"]), s["number"] if s["number"] is not None else -1, s["series"]))
 
 
 def _safe(text: str) -> str:

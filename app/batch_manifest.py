@@ -11,7 +11,7 @@ the end of a run the log is rewritten, atomically, with one line per job.
 
 The results table (``results.csv`` and ``results.json`` beside it) has one row per job
 of the run: status (``done``, ``skipped``, ``failed``, ``cancelled``), error, wall time,
-frames, samples and outputs.
+frames, samples, rays, the workers that ran it and its outputs.
 """
 
 from __future__ import annotations
@@ -26,8 +26,8 @@ from pathlib import Path
 from volrend.output import atomic_path
 
 MANIFEST_NAME = "volrend-batch-manifest.jsonl"
-RESULT_COLUMNS = ("job", "status", "error", "wall_s", "render_s", "frames", "samples", "rays", "input", "where",
-                  "outputs")
+RESULT_COLUMNS = ("job", "status", "error", "wall_s", "render_s", "load_s", "frames", "samples", "rays", "workers",
+                  "input", "where", "outputs")
 
 
 def file_sha256(path) -> str:
@@ -168,7 +168,8 @@ def write_results(csv_path, rows) -> tuple:
     writer = csv.DictWriter(buf, fieldnames=RESULT_COLUMNS, extrasaction="ignore")
     writer.writeheader()
     for row in rows:
-        writer.writerow({**row, "outputs": ";".join(row.get("outputs") or [])})
+        writer.writerow({**row, "outputs": ";".join(row.get("outputs") or []),
+                         "workers": ";".join(row.get("workers") or [])})
     with atomic_path(csv_path) as tmp:
         tmp.write_text(buf.getvalue())
     with atomic_path(json_path) as tmp:
