@@ -534,11 +534,19 @@ def _cluster(args, ntasks, say):
             client.close()
         return
     workers, threads = local_cluster_size(tasks=ntasks, workers=args.workers, threads=args.threads_per_worker)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # "port in use, using another" is expected
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=args.dashboard_address, silence_logs=logging.ERROR,
-                               env={"NUMBA_NUM_THREADS": str(threads), "OMP_NUM_THREADS": "1"})
+    # The worker processes start with Ctrl-C ignored (a child keeps an ignored SIGINT across exec and
+    # Python leaves it ignored): a terminal's Ctrl-C reaches the whole process group, and it is this
+    # process that stops them, in order.  Their logs are silenced below CRITICAL: a job's errors are
+    # in the results, and a closing cluster's connection errors are noise.
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # "port in use, using another" is expected
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=args.dashboard_address, silence_logs=logging.CRITICAL,
+                                   env={"NUMBA_NUM_THREADS": str(threads), "OMP_NUM_THREADS": "1"})
+    finally:
+        signal.signal(signal.SIGINT, old)
     try:
         client = Client(cluster)
         try:
@@ -551,21 +559,36 @@ def _cluster(args, ntasks, say):
         cluster.close()
 
 
-def _warm(client, jobs, threads, say) -> None:
-    """Compile the kernels on one worker per machine before fanning out."""
+def _warm(client, jobs, threads, say) -> dict:
+    """Compile the kernels on one worker per machine, then load them on every other worker.
+
+    numba writes what the first worker compiles to its on-disk cache; the other workers
+    of that machine then only load it (in parallel, a second or two), so no two workers
+    compile the same kernels and no job's first frame pays for compiling.  Returns the
+    seconds of each step.
+    """
     specs = warm_specs(jobs)
-    hosts = {}
-    for addr, w in client.scheduler_info().get("workers", {}).items():
-        hosts.setdefault(w.get("host"), addr)
-    t = time.perf_counter()
-    futures = [client.submit(warm_task, specs, threads, workers=[addr], allow_other_workers=True, pure=False)
-               for addr in hosts.values()]
-    try:
-        client.gather(futures)
-    except Exception as exc:  # a spec that cannot even render a tiny phantom fails in its jobs, with the reason
-        say(f"volrend batch: warming the kernels failed ({type(exc).__name__}: {exc}); the jobs will compile them")
-    say(f"volrend batch: kernels ready on {len(hosts)} machine(s) in {time.perf_counter() - t:.1f} s "
-        f"({len(specs)} render spec(s))")
+    workers = client.scheduler_info().get("workers", {})
+    first = {}
+    for addr, w in workers.items():
+        first.setdefault(w.get("host"), addr)
+    times = {}
+    for step, addrs in (("compile", list(first.values())),
+                        ("load", [a for a in workers if a not in first.values()])):
+        if not addrs:
+            continue
+        t = time.perf_counter()
+        futures = [client.submit(warm_task, specs, threads, workers=[addr], allow_other_workers=True, pure=False)
+                   for addr in addrs]
+        try:
+            client.gather(futures)
+        except Exception as exc:  # a spec that cannot render a tiny phantom fails in its jobs, with the reason
+            say(f"volrend batch: warming the kernels failed ({type(exc).__name__}: {exc}); the jobs will compile them")
+            return times
+        times[step] = time.perf_counter() - t
+    say(f"volrend batch: kernels ready on {len(first)} machine(s), {len(workers)} worker(s) in "
+        f"{sum(times.values()):.1f} s ({len(specs)} render spec(s))")
+    return times
 
 
 def _run_tasks(client, tasks, states, rows, manifest, threads, out_dir, quiet) -> None:
