@@ -71,7 +71,7 @@ def add_parser(sub):
                         "another free port if taken)")
     p.add_argument("--results", metavar="PATH.csv",
                    help="per-job results table (default OUT/results.csv, and .json beside it)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--quiet", action="store_true", help="no progress bar (the cluster and summary lines stay)")
     d = p.add_argument_group("render defaults", "apply to every job that does not set them (job files' "
                                                 "[defaults] and jobs' own keys take precedence)")
     d.add_argument("--preset", help="preset name (default ct-skin-bone)")
@@ -425,16 +425,17 @@ def run(args) -> int:
     Returns the exit status: 0 when every job is done (or skipped), 1 when some failed,
     2 for invalid jobs or options (nothing runs), 130 on Ctrl-C.
     """
+    if args.scheduler and args.workers:
+        raise BatchError("--workers sizes a local cluster; with --scheduler the cluster has its own workers")
     try:
         jobs = collect_jobs(args)
     except JobFileError as exc:
         for line in exc.lines():
             print(f"volrend: error: {line}", file=sys.stderr)
         n = len(exc.problems)
-        print(f"volrend: error: {n} bad job{'s' if n != 1 else ''}; nothing was run", file=sys.stderr)
+        if not (n == 1 and exc.problems[0][0] in list(args.jobs) + list(args.glob)):  # not just "file not found"
+            print(f"volrend: error: {n} bad job{'s' if n != 1 else ''}; nothing was run", file=sys.stderr)
         return 2
-    if args.epsilon is not None and not 0.0 <= args.epsilon < 1.0:
-        raise BatchError(f"--epsilon must be in [0, 1), got {args.epsilon}")
     out_dir = Path(args.out).absolute()
     if out_dir.exists() and not out_dir.is_dir():
         raise BatchError(f"--out {args.out}: not a folder")
@@ -459,7 +460,9 @@ def run(args) -> int:
                               "where": job.where, "outputs": [o["path"] for o in rec["outputs"]]}
         else:
             todo.append((job, phash))
-    say = (lambda *a: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr))
+    def say(msg):
+        print(msg, file=sys.stderr)
+
     skipped = len(jobs) - len(todo)
     if skipped:
         say(f"volrend batch: {skipped} of {len(jobs)} job(s) done already (manifest {manifest.path}); "
@@ -470,9 +473,10 @@ def run(args) -> int:
         write_results(results_path, [rows[j.name] for j in jobs])
         manifest.close()
         return 0
-    interrupted = False
+    interrupted, started = False, False
     try:
         with _cluster(args, len(todo), say) as (client, threads):
+            started = True
             nworkers = len(client.scheduler_info().get("workers", {})) or 1
             tasks = plan_tasks([j for j, _ in todo], nworkers, args.frames_per_task)
             for job, phash in todo:
@@ -481,20 +485,13 @@ def run(args) -> int:
             _run_tasks(client, tasks, states, rows, manifest, threads, str(out_dir), args.quiet)
     except KeyboardInterrupt:
         interrupted = True
-    finally:
-        old = signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not stop the clean-up
-        try:
-            remove_temp_files(all_outputs)
-            for job, _ in todo:
-                if job.name not in rows:
-                    st = states.get(job.name)
-                    rows[job.name] = (st.row(status="cancelled", error="interrupted") if st else
-                                      {"job": job.name, "status": "cancelled", "error": "interrupted",
-                                       "input": job.input, "where": job.where, "outputs": []})
-            write_results(results_path, [rows[j.name] for j in jobs])
-            manifest.close()
-        finally:
-            signal.signal(signal.SIGINT, old)
+    except BaseException as exc:
+        if not started:  # the cluster did not come up (a bad address, say): nothing ran, nothing to record
+            raise
+        stopped_by = f"the batch stopped: {type(exc).__name__}: {exc}"
+        _finish(todo, states, rows, jobs, results_path, manifest, all_outputs, stopped_by)
+        raise
+    _finish(todo, states, rows, jobs, results_path, manifest, all_outputs, "interrupted")
     if interrupted:
         raise KeyboardInterrupt
     failed = [r for r in rows.values() if r["status"] == "failed"]
@@ -505,6 +502,23 @@ def run(args) -> int:
     return 1 if failed else 0
 
 
+def _finish(todo, states, rows, jobs, results_path, manifest, all_outputs, why) -> None:
+    """Remove stray temporary files; write the results (unfinished jobs ``cancelled``) and the manifest."""
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not stop the clean-up
+    try:
+        remove_temp_files(all_outputs)
+        for job, _ in todo:
+            if job.name not in rows:
+                st = states.get(job.name)
+                rows[job.name] = (st.row(status="cancelled", error=why) if st else
+                                  {"job": job.name, "status": "cancelled", "error": why,
+                                   "input": job.input, "where": job.where, "outputs": []})
+        write_results(results_path, [rows[j.name] for j in jobs])
+        manifest.close()
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
 @contextlib.contextmanager
 def _cluster(args, ntasks, say):
     """Yield ``(Client, numba threads)``: a LocalCluster's or an existing scheduler's."""
@@ -513,11 +527,9 @@ def _cluster(args, ntasks, say):
     from distributed import Client, LocalCluster
 
     if args.scheduler:
-        if args.workers:
-            raise BatchError("--workers sizes a local cluster; with --scheduler the cluster has its own workers")
         try:
             client = Client(args.scheduler, timeout="20s")
-        except (OSError, TimeoutError) as exc:
+        except (OSError, TimeoutError, ValueError, TypeError) as exc:
             raise BatchError(f"--scheduler {args.scheduler}: cannot connect ({exc})") from None
         try:
             try:

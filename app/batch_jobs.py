@@ -410,12 +410,15 @@ def build_job(raw: dict, defaults: dict, where: str, base_dir: Path) -> Job:
         views = tuple((az0 + 360.0 * i / n, el) for i in range(n))
     output = values.get("output", DEFAULT_OUTPUT)
     _check_output(output, len(views))
-    if values.get("reader") is not None:
-        from volrend.registry import available_readers
+    from volrend.registry import find_reader
 
-        readers = available_readers()
-        if values["reader"] not in readers:
-            raise ValueError(f"unknown reader {values['reader']!r}; valid: {', '.join(sorted(readers))}")
+    try:
+        spec = find_reader(inp, values.get("reader"))  # by name, file pattern or content: no volume is read
+    except VolrendError as exc:
+        raise ValueError(str(exc)) from None
+    bad = sorted(k for k in READER_OPTIONS if k in values and k not in spec.options)
+    if bad:
+        raise ValueError(f"reader {spec.name!r} does not take {', '.join(bad)}; it takes: {', '.join(spec.options) or 'none'}")
     return Job(
         name=values.get("name") or _default_name(values["input"]), where=where, input=str(inp),
         reader=values.get("reader"), reader_options={k: values[k] for k in READER_OPTIONS if k in values},

@@ -6,15 +6,17 @@ distinct studies would), each a ``--frames``-view ct-bone turntable at ``--size`
 Three ways run the same jobs, taking turns for ``--rounds`` rounds (the machine is
 shared; the median round is reported):
 
-* **serial**: ``volrend_app.batch.render_task`` called job after job in this process,
-  numba using every core;
+* **serial**: ``volrend_app.batch.render_task`` called job after job in one new process
+  (kernels warmed first, as for the workers), numba using every core;
 * **1 worker**: a LocalCluster of one worker process using every core (numba threads);
 * **2 workers**: two worker processes of cores/2 threads each.
 
 For the clusters the timed span is from the first submit to the last result; the
 cluster's start and the kernel warm-up (compiled once, then loaded on each worker) are
 reported beside it.  The scheduler's overhead at 1 worker is its time over the serial
-loop's.  It also times reading each input format of the head CT (for the scale plan).
+loop's, in wall-clock time and in CPU time (this process, which holds the client, the
+scheduler and the nannies, plus the worker processes), the second being the steadier
+on a shared machine.  It also times reading each input format of the head CT (for the scale plan).
 
     .venv/bin/python bench/bench_batch.py [--studies 6] [--frames 8] [--size 256] [--rounds 3] [--json out.json]
 """
@@ -56,12 +58,38 @@ def run_serial(jobs, out: Path, threads: int) -> dict:
     t = time.perf_counter()
     batch.warm_task(batch.warm_specs(jobs), threads)
     warm = time.perf_counter() - t
-    t = time.perf_counter()
+    t, cpu = time.perf_counter(), time.process_time()
     results = [batch.render_task(job, list(range(job.frames)), str(out), threads) for job in jobs]
-    span = time.perf_counter() - t
+    span, cpu = time.perf_counter() - t, time.process_time() - cpu
     batch._LOADED.clear()
     assert all(r["status"] == "done" for r in results), [r["error"] for r in results]
-    return {"span_s": span, "warm_s": warm, "start_s": 0.0, "results": results}
+    return {"span_s": span, "cpu_s": cpu, "warm_s": warm, "start_s": 0.0, "results": results}
+
+
+def run_serial_fresh(jobs_file: Path, out: Path, threads: int) -> dict:
+    """:func:`run_serial` in a new process, as a user's loop would start (imports, kernels loaded from
+    numba's cache, first-touch memory), the footing each cluster worker starts from."""
+    import subprocess
+
+    env = {**os.environ, "NUMBA_NUM_THREADS": str(threads)}
+    r = subprocess.run([sys.executable, __file__, "--serial-child", str(jobs_file), str(out), str(threads)],
+                       capture_output=True, text=True, env=env, check=True)
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def _serial_child(jobs_file, out, threads) -> int:
+    from volrend_app.batch_jobs import load_jobs
+
+    m = run_serial(load_jobs(jobs_file), Path(out), int(threads))
+    print(json.dumps(m))
+    return 0
+
+
+def _process_cpu() -> float:
+    import psutil
+
+    t = psutil.Process().cpu_times()
+    return t.user + t.system
 
 
 def run_cluster(jobs, out: Path, workers: int, threads: int) -> dict:
@@ -78,13 +106,16 @@ def run_cluster(jobs, out: Path, workers: int, threads: int) -> dict:
         states = {job.name: batch._JobState(job, "", sum(1 for t in tasks if t[0] is job)) for job in jobs}
         rows = {}
         manifest = Manifest(out / "manifest.jsonl")
-        t = time.perf_counter()
+        worker_cpu = client.run(_process_cpu)
+        t, cpu = time.perf_counter(), time.process_time()  # this process: client, scheduler and nannies
         batch._run_tasks(client, tasks, states, rows, manifest, numba_threads, str(out), True)
-        span = time.perf_counter() - t
+        span, cpu = time.perf_counter() - t, time.process_time() - cpu
+        worker_cpu = sum(v - worker_cpu[k] for k, v in client.run(_process_cpu).items())
         manifest.close()
     assert all(r["status"] == "done" for r in rows.values()), [r["error"] for r in rows.values()]
     results = [r for s in states.values() for r in s.results]
-    return {"span_s": span, "warm_s": sum(warm.values()), "start_s": start, "results": results}
+    return {"span_s": span, "cpu_s": cpu + worker_cpu, "client_cpu_s": cpu, "warm_s": sum(warm.values()),
+            "start_s": start, "results": results}
 
 
 def time_readers() -> dict:
@@ -110,9 +141,12 @@ def main(argv=None) -> int:
     p.add_argument("--size", type=int, default=256)
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--json", default=None, help="write the measurements here")
+    p.add_argument("--serial-child", nargs=3, help=argparse.SUPPRESS)
     a = p.parse_args(argv)
+    if a.serial_child:
+        return _serial_child(*a.serial_child)
     cores = len(os.sched_getaffinity(0))
-    ways = {"serial": lambda jobs, out: run_serial(jobs, out, cores),
+    ways = {"serial": lambda jobs, out: run_serial_fresh(out.parent / "jobs.toml", out, cores),
             "1 worker": lambda jobs, out: run_cluster(jobs, out, 1, cores),
             "2 workers": lambda jobs, out: run_cluster(jobs, out, 2, max(1, cores // 2))}
     measured = {k: [] for k in ways}
@@ -127,8 +161,9 @@ def main(argv=None) -> int:
                 m = fn(jobs, out)
                 m["fps"] = frames / m["span_s"]
                 measured[name].append(m)
-                print(f"round {r + 1} {name:9s}: {m['span_s']:6.2f} s = {m['fps']:5.2f} frames/s "
-                      f"(cluster start {m['start_s']:.1f} s, warm-up {m['warm_s']:.1f} s)", file=sys.stderr)
+                print(f"round {r + 1} {name:9s}: {m['span_s']:6.2f} s = {m['fps']:5.2f} frames/s, "
+                      f"CPU {m['cpu_s']:6.2f} s (cluster start {m['start_s']:.1f} s, warm-up {m['warm_s']:.1f} s)",
+                      file=sys.stderr)
         readers = time_readers()
     summary = {}
     for name, ms in measured.items():
@@ -136,6 +171,7 @@ def main(argv=None) -> int:
         med = statistics.median(spans)
         res = [x for m in ms for x in m["results"]]
         summary[name] = {"span_s": spans, "median_span_s": med, "fps": frames / med,
+                         "cpu_s": [m["cpu_s"] for m in ms], "median_cpu_s": statistics.median(m["cpu_s"] for m in ms),
                          "start_s": statistics.median(m["start_s"] for m in ms),
                          "warm_s": statistics.median(m["warm_s"] for m in ms),
                          "load_s_per_study": statistics.median(x["load_s"] for x in res),
@@ -143,10 +179,13 @@ def main(argv=None) -> int:
                          "samples_per_study": statistics.median(x["samples"] for x in res)}
     serial = summary["serial"]["median_span_s"]
     overhead = [(m["span_s"] - s["span_s"]) / s["span_s"] for m, s in zip(measured["1 worker"], measured["serial"])]
+    cpu_overhead = [(m["cpu_s"] - s["cpu_s"]) / s["cpu_s"] for m, s in zip(measured["1 worker"], measured["serial"])]
     report = {"cores": cores, "studies": a.studies, "frames_per_study": a.frames, "size": a.size,
               "rounds": a.rounds, "frames": frames, "ways": summary,
               "overhead_1_worker": {"per_round": overhead, "median": statistics.median(overhead),
-                                    "of_medians": summary["1 worker"]["median_span_s"] / serial - 1.0},
+                                    "of_medians": summary["1 worker"]["median_span_s"] / serial - 1.0,
+                                    "cpu_per_round": cpu_overhead, "cpu_median": statistics.median(cpu_overhead)},
+              "load_average": os.getloadavg(),
               "readers": readers}
     print(json.dumps(report, indent=2))
     if a.json:
