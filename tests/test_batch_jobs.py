@@ -141,6 +141,20 @@ def test_csv_lines_and_json_indices_are_named(tmp_path, ball):
     assert "frames must be at least 1" in err.value.problems[0][1]
 
 
+def test_inputs_no_reader_takes_are_caught_before_running(tmp_path, ball):
+    (tmp_path / "notes.txt").write_text("not a volume")
+    jobs = tmp_path / "jobs.toml"
+    jobs.write_text('[[job]]\nname="txt"\ninput="notes.txt"\n'
+                    '[[job]]\nname="npydims"\ninput="ball.npy"\ndims=[16, 16, 16]\n'
+                    '[[job]]\nname="forced"\ninput="ball.npy"\nreader="nosuch"\n')
+    with pytest.raises(JobFileError) as err:
+        load_jobs(jobs)
+    reasons = [r for _, r in err.value.problems]
+    assert "no reader recognises this file" in reasons[0]
+    assert reasons[1].startswith("reader 'numpy' does not take dims")
+    assert reasons[2].startswith("unknown reader 'nosuch'")
+
+
 def test_output_clash_and_unknown_field(tmp_path, ball):
     jobs = tmp_path / "jobs.toml"
     jobs.write_text('[[job]]\nname="a"\ninput="ball.npy"\noutput="same.png"\n'
