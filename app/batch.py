@@ -60,7 +60,10 @@ def add_parser(sub):
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="submit to this Dask scheduler (tcp://host:port) instead of starting a local cluster")
     p.add_argument("--workers", type=_positive("--workers", int), metavar="N",
-                   help="local cluster: worker processes (default: the cores, at most one per 4 GiB of memory)")
+                   help="local cluster: worker processes (default: the cores, at most one per --memory-per-worker)")
+    p.add_argument("--memory-per-worker", type=_positive("--memory-per-worker"), default=4.0, metavar="GIB",
+                   help="local cluster: memory one worker may need, which caps the workers (default 4 GiB, about "
+                        "60 million voxels at 65 bytes each; a 512x512x600 CT angiogram needs about 11)")
     p.add_argument("--threads-per-worker", type=_positive("--threads-per-worker", int), metavar="N",
                    help="numba threads in each worker (default: the cores of its machine / its workers)")
     p.add_argument("--frames-per-task", type=_positive("--frames-per-task", int), metavar="N",
@@ -317,7 +320,8 @@ def plan_tasks(jobs, workers: int, frames_per_task: int | None = None) -> list:
 
 
 def local_cluster_size(cores: int | None = None, memory: int | None = None, tasks: int | None = None,
-                       workers: int | None = None, threads: int | None = None) -> tuple:
+                       workers: int | None = None, threads: int | None = None,
+                       per_worker: int = WORKER_MEMORY_BYTES) -> tuple:
     """``(workers, numba threads per worker)`` for a local cluster: workers x threads <= cores.
 
     Parameters
@@ -325,7 +329,7 @@ def local_cluster_size(cores: int | None = None, memory: int | None = None, task
     cores : int, optional
         CPU cores this process may use (default: its affinity mask).
     memory : int, optional
-        Bytes of memory (default: the machine's total); one worker per 4 GiB at most.
+        Bytes of memory (default: the machine's total); one worker per ``per_worker`` bytes at most.
     tasks : int, optional
         No more workers than tasks.
     workers, threads : int, optional
@@ -339,7 +343,7 @@ def local_cluster_size(cores: int | None = None, memory: int | None = None, task
         memory = psutil.virtual_memory().total
     if workers is None:
         workers = max(1, min(cores if threads is None else max(1, cores // threads),
-                             max(1, memory // WORKER_MEMORY_BYTES), tasks or cores))
+                             max(1, int(memory // per_worker)), tasks or cores))
     if threads is None:
         threads = max(1, cores // workers)
     return workers, threads
@@ -545,7 +549,9 @@ def _cluster(args, ntasks, say):
         finally:
             client.close()
         return
-    workers, threads = local_cluster_size(tasks=ntasks, workers=args.workers, threads=args.threads_per_worker)
+    per_worker = int(float(getattr(args, "memory_per_worker", None) or WORKER_MEMORY_BYTES / 2 ** 30) * 2 ** 30)
+    workers, threads = local_cluster_size(tasks=ntasks, workers=args.workers, threads=args.threads_per_worker,
+                                          per_worker=per_worker)
     # The worker processes start with Ctrl-C ignored (a child keeps an ignored SIGINT across exec and
     # Python leaves it ignored): a terminal's Ctrl-C reaches the whole process group, and it is this
     # process that stops them, in order.  Their logs are silenced below CRITICAL: a job's errors are

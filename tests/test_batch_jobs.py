@@ -232,6 +232,7 @@ def test_plan_tasks_and_cluster_size(tmp_path, ball):
     assert batch.local_cluster_size(cores=16, memory=16 * gib) == (4, 4)  # one worker per 4 GiB
     assert batch.local_cluster_size(cores=16, memory=64 * gib, tasks=3) == (3, 5)
     assert batch.local_cluster_size(cores=16, memory=64 * gib, threads=4) == (4, 4)
+    assert batch.local_cluster_size(cores=16, memory=64 * gib, per_worker=11 * gib) == (5, 3)  # CT angiograms
     info = {"workers": {"tcp://a:1": {"host": "a", "nthreads": 1}, "tcp://a:2": {"host": "a", "nthreads": 1},
                         "tcp://b:1": {"host": "b", "nthreads": 2}}}
     assert batch.threads_by_worker(info, {"tcp://a:1": 8, "tcp://a:2": 8, "tcp://b:1": 8}) == \
