@@ -448,8 +448,10 @@ def run(args) -> int:
             print(f"{job.name}\t{job.frames} frame(s)\t{job.input}\t{job.where}")
         print(f"{len(jobs)} job(s) valid", file=sys.stderr)
         return 0
-    out_dir.mkdir(parents=True, exist_ok=True)
     results_path = Path(args.results).absolute() if args.results else out_dir / "results.csv"
+    if args.results and (results_path.suffix.lower() != ".csv" or not results_path.parent.is_dir()):
+        raise BatchError(f"--results {args.results}: must be a .csv file in an existing folder")
+    out_dir.mkdir(parents=True, exist_ok=True)
     manifest = Manifest(out_dir / MANIFEST_NAME)
     presets, states, rows, todo = {}, {}, {}, []
     for job in jobs:
@@ -464,6 +466,7 @@ def run(args) -> int:
                               "where": job.where, "outputs": [o["path"] for o in rec["outputs"]]}
         else:
             todo.append((job, phash))
+
     def say(msg):
         print(msg, file=sys.stderr)
 
