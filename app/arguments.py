@@ -310,6 +310,57 @@ def add_pacs_parser(sub) -> argparse.ArgumentParser:
     return p
 
 
+def add_batch_parser(sub) -> argparse.ArgumentParser:
+    """Add ``batch`` (many jobs on Dask, resumably: :mod:`volrend_app.batch`) to the subparsers ``sub``."""
+    p = sub.add_parser("batch", help="render many jobs (a jobs file or DICOM folder trees) on Dask, resumably",
+                       description="Render every job of a TOML/JSON/CSV jobs file, or every DICOM series under "
+                                   "folders or --glob patterns, on a local Dask cluster or --scheduler ADDRESS. "
+                                   "Finished jobs are recorded in a manifest in --out and skipped by a rerun.")
+    p.add_argument("jobs", nargs="*", metavar="JOBS",
+                   help="a jobs file (.toml, .json, .csv), or folders searched for DICOM series")
+    p.add_argument("--glob", action="append", default=[], metavar="PATTERN",
+                   help="files or folders to render, one job per DICOM series or volume file (** recurses); repeatable")
+    p.add_argument("--out", default=".", metavar="DIR",
+                   help="output folder: output patterns are relative to it; holds the manifest and results (default .)")
+    p.add_argument("--force", action="store_true", help="redo jobs the manifest records as done")
+    p.add_argument("--check", action="store_true", help="validate the jobs, list them and exit")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="submit to this Dask scheduler (tcp://host:port) instead of starting a local cluster")
+    p.add_argument("--workers", type=positive("--workers", int), metavar="N",
+                   help="local cluster: worker processes (default: the cores, at most one per --memory-per-worker)")
+    p.add_argument("--memory-per-worker", type=positive("--memory-per-worker"), default=4.0, metavar="GIB",
+                   help="local cluster: memory one worker may need, which caps the workers (default 4 GiB, about "
+                        "60 million voxels at 65 bytes each; a 512x512x600 CT angiogram needs about 11)")
+    p.add_argument("--threads-per-worker", type=positive("--threads-per-worker", int), metavar="N",
+                   help="numba threads in each worker (default: the cores of its machine / its workers)")
+    p.add_argument("--frames-per-task", type=positive("--frames-per-task", int), metavar="N",
+                   help="split a job's frames into tasks of N frames (default: whole jobs, split only when there "
+                        "are fewer jobs than twice the workers); animations are never split")
+    p.add_argument("--dashboard-address", default="127.0.0.1:8787", metavar="HOST:PORT",
+                   help="local cluster: where the Dask dashboard listens (default 127.0.0.1:8787, "
+                        "another free port if taken)")
+    p.add_argument("--results", metavar="PATH.csv",
+                   help="per-job results table (default OUT/results.csv, and .json beside it)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar (the cluster and summary lines stay)")
+    d = p.add_argument_group("render defaults", "apply to every job that does not set them (job files' "
+                                                "[defaults] and jobs' own keys take precedence)")
+    d.add_argument("--preset", help="preset name (default ct-skin-bone)")
+    d.add_argument("--preset-file", help="preset file (TOML/JSON) instead of --preset")
+    d.add_argument("--level", type=float, help="window level (data units)")
+    d.add_argument("--width", type=positive("--width"), help="window width (data units)")
+    d.add_argument("--frames", type=positive("--frames", int), help="turntable of N views (default 1)")
+    d.add_argument("--elevation", type=float, help="degrees up")
+    d.add_argument("--size", type=size, help="WIDTHxHEIGHT (default 512x512)")
+    d.add_argument("--output", help="output path pattern (default {name}/frame_{frame:03d}.png)")
+    d.add_argument("--step", type=positive("--step"), help="sample spacing in voxels (default 1)")
+    d.add_argument("--epsilon", type=float, help="adaptive ray termination (default 0.05)")
+    d.add_argument("--method", choices=("pyramid", "brute"), help="ray enumeration (default pyramid)")
+    d.add_argument("--blend", choices=BLEND_MODES, help="composite or an intensity projection (default: the preset's)")
+    d.add_argument("--slab", type=positive("--slab"), metavar="MM", help="thin slab thickness, mm (default: none)")
+    d.add_argument("--fps", type=positive("--fps"), help="animation frame rate (default 12)")
+    return p
+
+
 def build_parser() -> Parser:
     """The ``volrend`` parser with its subcommands: ``render``, ``bench``, ``info``, ``view``, ``pacs``."""
     parser = Parser(prog="volrend", description="Levoy-style volume ray casting of CT, MR and electron-density data.")
@@ -319,7 +370,8 @@ def build_parser() -> Parser:
     add_info_parser(sub)
     add_view_parser(sub)
     add_pacs_parser(sub)
+    add_batch_parser(sub)
     return parser
 
 
-SUBCOMMANDS = ("render", "bench", "info", "view", "pacs")
+SUBCOMMANDS = ("render", "bench", "info", "view", "pacs", "batch")

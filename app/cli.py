@@ -496,7 +496,15 @@ def cmd_pacs(args) -> int:
     return dicomweb.run(args)
 
 
-HANDLERS = {"render": cmd_render, "bench": cmd_bench, "info": cmd_info, "view": cmd_view, "pacs": cmd_pacs}
+def cmd_batch(args) -> int:
+    """Run ``volrend batch`` (Dask)."""
+    from volrend_app import batch
+
+    return batch.run(args)
+
+
+HANDLERS = {"render": cmd_render, "bench": cmd_bench, "info": cmd_info, "view": cmd_view, "pacs": cmd_pacs,
+            "batch": cmd_batch}
 
 
 def one_line(text: str) -> str:
