@@ -436,7 +436,7 @@ def _clear_frame(cast, depth, counts, ctl):
 def clear_frame_kernel(cast, depth, counts):
     """Start a scene: no pixel ray-cast, no depth (NaN), no ray counters (0).
 
-    One parallel pass instead of three NumPy fills (the first frame's latency counts).
+    One pass shared by the threads instead of three NumPy fills (the first frame's latency counts).
     cast: (n,) uint8, depth: (n,) float32, counts: (n, 3) int32.
     """
     n = check.array("cast", cast, np.uint8, 1, contiguous=False)

@@ -319,7 +319,7 @@ def rasterize_bounds_kernel(rects, depths, width, height, bands, slack, dmin, dm
     depth; rays may start at ``dmin`` and stop at ``dmax`` (divided by the cosine of
     their angle with the view axis) without missing a sample with α > 0.  The
     rectangles are first dealt into ``bands`` horizontal bands of rows (a rectangle
-    goes to each band it overlaps); then each band, in parallel, fills its rows with
+    goes to each band it overlaps); then each band, a work item of the thread team, fills its rows with
     ``inf`` / ``-inf`` and takes the min / max over its own rectangles, so no two
     threads write one pixel and no band reads rectangles outside it.
     rects: (m, 4) int64, depths: (m, 2) float64 from :func:`project_cells_kernel`;

@@ -6,6 +6,12 @@ sample ``k`` of a ray lies at distance ``t = k * step`` from the camera plane
 cells but never moves a sample, so with ``eps = 0`` its image equals the brute-force
 image.  Rays are given as a list of flat pixel indices, so callers (the adaptive
 image sampler of ch. 4) can cast any subset in one call.
+
+The family's front is :func:`cast_rays_kernel`: it checks every argument (a one-line
+``TypeError``/``ValueError`` naming it), picks the compiled specialisation the scene
+needs (:func:`composite_kernel`: nearest or trilinear, gray or RGB; float32 or float64
+by the dtype of ``fp``), compiling it on first use only, and runs it on the thread team
+(:mod:`.threads`), whose threads take runs of rays from a shared counter.
 """
 
 import functools
