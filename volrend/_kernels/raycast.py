@@ -21,24 +21,28 @@ import numba as nb
 import numpy as np
 from numba import types
 from llvmlite import ir
-from numba.extending import intrinsic, overload
+from numba.extending import intrinsic
 
 from . import check, threads
 from .work import first_item, next_item
 
 
-def _like(x, proto):
-    """``x`` converted to the floating type of ``proto`` (compiled: see the overload)."""
-    return type(proto)(x)
+@intrinsic
+def _like(typingctx, x, proto):
+    """``x`` converted to the floating type of ``proto`` (float32 or float64), resolved
+    at compile time: the kernel's arithmetic precision follows the type of its ``fp``
+    argument, with no run-time test per sample.  The cast ``np.float32(x)`` /
+    ``np.float64(x)`` would emit, written in place (an inlined overload would be
+    copied and typed again at each of its call sites: slower to compile, same code)."""
+    if not isinstance(x, (types.Float, types.Integer, types.Boolean)):
+        return None
+    target = types.float32 if proto == types.float32 else types.float64
+    sig = target(x, proto)
 
+    def codegen(context, builder, signature, args):
+        return context.cast(builder, args[0], signature.args[0], signature.return_type)
 
-@overload(_like, inline="always")
-def _like_overload(x, proto):
-    # resolved at compile time: the kernel's arithmetic precision follows the type of
-    # its ``fp`` argument (float32 or float64), with no run-time test per sample
-    if proto == types.float32:
-        return lambda x, proto: np.float32(x)
-    return lambda x, proto: np.float64(x)
+    return sig, codegen
 
 
 @intrinsic
