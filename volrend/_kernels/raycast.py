@@ -6,6 +6,12 @@ sample ``k`` of a ray lies at distance ``t = k * step`` from the camera plane
 cells but never moves a sample, so with ``eps = 0`` its image equals the brute-force
 image.  Rays are given as a list of flat pixel indices, so callers (the adaptive
 image sampler of ch. 4) can cast any subset in one call.
+
+The family's front is :func:`cast_rays_kernel`: it checks every argument (a one-line
+``TypeError``/``ValueError`` naming it), picks the compiled specialisation the scene
+needs (:func:`composite_kernel`: nearest or trilinear, gray or RGB; float32 or float64
+by the dtype of ``fp``), compiling it on first use only, and runs it on the thread team
+(:mod:`.threads`), whose threads take runs of rays from a shared counter.
 """
 
 import functools
@@ -15,24 +21,28 @@ import numba as nb
 import numpy as np
 from numba import types
 from llvmlite import ir
-from numba.extending import intrinsic, overload
+from numba.extending import intrinsic
 
 from . import check, threads
 from .work import first_item, next_item
 
 
-def _like(x, proto):
-    """``x`` converted to the floating type of ``proto`` (compiled: see the overload)."""
-    return type(proto)(x)
+@intrinsic
+def _like(typingctx, x, proto):
+    """``x`` converted to the floating type of ``proto`` (float32 or float64), resolved
+    at compile time: the kernel's arithmetic precision follows the type of its ``fp``
+    argument, with no run-time test per sample.  The cast ``np.float32(x)`` /
+    ``np.float64(x)`` would emit, written in place (an inlined overload would be
+    copied and typed again at each of its call sites: slower to compile, same code)."""
+    if not isinstance(x, (types.Float, types.Integer, types.Boolean)):
+        return None
+    target = types.float32 if proto == types.float32 else types.float64
+    sig = target(x, proto)
 
+    def codegen(context, builder, signature, args):
+        return context.cast(builder, args[0], signature.args[0], signature.return_type)
 
-@overload(_like, inline="always")
-def _like_overload(x, proto):
-    # resolved at compile time: the kernel's arithmetic precision follows the type of
-    # its ``fp`` argument (float32 or float64), with no run-time test per sample
-    if proto == types.float32:
-        return lambda x, proto: np.float32(x)
-    return lambda x, proto: np.float64(x)
+    return sig, codegen
 
 
 @intrinsic
