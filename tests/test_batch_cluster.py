@@ -228,9 +228,12 @@ def test_ctrl_c_leaves_no_partial_files_and_a_rerun_finishes(tmp_path):
     jobs.write_text("name,input,level,frames,size,preset\n" + "".join(
         f"j{i},{SAMPLE_CT},{300 + 50 * i},6,96x96,ct-bone\n" for i in range(6)))
     out = tmp_path / "out"
+    def default_sigint():  # a suite started in the background (`pytest &`) passes SIGINT on as ignored
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+
     proc = subprocess.Popen([VOLREND, "batch", str(jobs), "--out", str(out), "--workers", "2", "--quiet",
                              "--dashboard-address", "127.0.0.1:0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True)
+                            text=True, start_new_session=True, preexec_fn=default_sigint)
     try:
         deadline = time.time() + 240
         while not list(out.glob("j*/*.png")):

@@ -1,6 +1,7 @@
 """The kernels' thread team: every item once, cancel, Ctrl-C and progress."""
 
 import _thread
+import signal
 import threading
 import time
 
@@ -75,12 +76,18 @@ def test_ctrl_c_stops_the_threads_and_is_raised_again():
     n = max(400, int(3.0 / per))
     out = np.zeros(n, np.int64)
     timer = threading.Timer(0.3, _thread.interrupt_main)
-    t0 = time.perf_counter()
-    timer.start()
-    with pytest.raises(KeyboardInterrupt):
-        threads.run(_slow_items, (out, 20000), block=1, threads=2)
-    elapsed = time.perf_counter() - t0
-    timer.join()
+    # a suite started in the background inherits SIGINT as ignored, and interrupt_main
+    # then does nothing: Python's own handler for the length of the test
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        t0 = time.perf_counter()
+        timer.start()
+        with pytest.raises(KeyboardInterrupt):
+            threads.run(_slow_items, (out, 20000), block=1, threads=2)
+        elapsed = time.perf_counter() - t0
+        timer.join()
+    finally:
+        signal.signal(signal.SIGINT, previous)
     done = int(out.sum())
     assert 0 < done < n and out.max() == 1
     assert elapsed < 0.3 + 1.0

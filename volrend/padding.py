@@ -39,12 +39,20 @@ def border_pairs(shape):
     the arrays are read-only.
     """
     nz, ny, nx = shape
-    kk, jj, ii = np.meshgrid(np.arange(nz + 2), np.arange(ny + 2), np.arange(nx + 2), indexing="ij")
-    border = (kk == 0) | (kk == nz + 1) | (jj == 0) | (jj == ny + 1) | (ii == 0) | (ii == nx + 1)
-    k, j, i = kk[border], jj[border], ii[border]
+    Z, Y, X = nz + 2, ny + 2, nx + 2
+    parts = []  # the six faces, each border cell once (no full-volume grids: the CT's is 7 M cells)
+    j, i = (a.ravel() for a in np.mgrid[0:Y, 0:X])
+    parts += [(np.full(j.size, k), j, i) for k in (0, Z - 1)]
+    k, i = (a.ravel() for a in np.mgrid[1:Z - 1, 0:X])
+    parts += [(k, np.full(k.size, j), i) for j in (0, Y - 1)]
+    k, j = (a.ravel() for a in np.mgrid[1:Z - 1, 1:Y - 1])
+    parts += [(k, j, np.full(k.size, i)) for i in (0, X - 1)]
+    k, j, i = (np.concatenate([p[n] for p in parts]).astype(np.int64) for n in range(3))
     sk, sj, si = np.clip(k, 1, nz), np.clip(j, 1, ny), np.clip(i, 1, nx)
-    dst = (k * (ny + 2) + j) * (nx + 2) + i
-    src = (sk * (ny + 2) + sj) * (nx + 2) + si
+    dst = (k * Y + j) * X + i
+    order = np.argsort(dst, kind="stable")  # increasing padded index, as a scan of the volume gives
+    k, j, i, sk, sj, si, dst = (a[order] for a in (k, j, i, sk, sj, si, dst))
+    src = (sk * Y + sj) * X + si
     plain = ((sk - 1) * ny + sj - 1) * nx + si - 1
     out = dst.astype(np.int64), src.astype(np.int64), plain.astype(np.int64)
     for a in out:

@@ -241,34 +241,39 @@ def load_vtk(path: Path, allow_outside_data: bool = False) -> Volume:
 
     ``allow_outside_data`` applies to NRRD only (see :func:`load_nrrd`).
     """
-    import vtk
+    # the three IO modules, not ``import vtk`` (which loads all of VTK: 0.9 s of a warm render)
+    from vtkmodules.vtkCommonCore import vtkOutputWindow, vtkStringOutputWindow
 
     name = path.name.lower()
     if name.endswith((".nrrd", ".nhdr")):
         return load_nrrd(path, allow_outside_data=bool(allow_outside_data))
     if name.endswith(".vti"):
-        reader = vtk.vtkXMLImageDataReader()
+        from vtkmodules.vtkIOXML import vtkXMLImageDataReader
+
+        reader = vtkXMLImageDataReader()
     elif name.endswith((".mha", ".mhd")):
-        reader = vtk.vtkMetaImageReader()
+        from vtkmodules.vtkIOImage import vtkMetaImageReader
+
+        reader = vtkMetaImageReader()
     elif name.endswith((".nii", ".nii.gz")):
-        reader = vtk.vtkNIFTIImageReader()
+        from vtkmodules.vtkIOImage import vtkNIFTIImageReader
+
+        reader = vtkNIFTIImageReader()
     else:
         raise ReaderError(f"{path}: not a VTK-readable image extension")
     if hasattr(reader, "CanReadFile") and not name.endswith(".vti") and not reader.CanReadFile(str(path)):
         raise ReaderError(f"{path}: {reader.GetClassName()} cannot read this file")
     reader.SetFileName(str(path))
-    errors = vtk.vtkStringOutputWindow() if hasattr(vtk, "vtkStringOutputWindow") else None
-    if errors is not None:
-        previous = vtk.vtkOutputWindow.GetInstance()
-        vtk.vtkOutputWindow.SetInstance(errors)
+    errors = vtkStringOutputWindow()
+    previous = vtkOutputWindow.GetInstance()
+    vtkOutputWindow.SetInstance(errors)
     try:
         reader.Update()
     finally:
-        if errors is not None:
-            vtk.vtkOutputWindow.SetInstance(previous)
+        vtkOutputWindow.SetInstance(previous)
     image = reader.GetOutput()
     if image is None or image.GetNumberOfPoints() == 0:
-        detail = errors.GetOutput().strip().splitlines()[-1:] if errors is not None else []
+        detail = errors.GetOutput().strip().splitlines()[-1:]
         raise ReaderError(f"{path}: could not be read as an image{(' (' + detail[0] + ')') if detail else ''}")
     try:
         vol = image_data_to_volume(image, name=path.name)

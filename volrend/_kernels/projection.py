@@ -18,7 +18,7 @@ import numba as nb
 import numpy as np
 
 from . import threads
-from .raycast import camera_ray, ray_interval, ray_inverse
+from .raycast import _trilinear, camera_ray, ray_interval, ray_inverse
 from .work import first_item, next_item
 
 MAXIMUM = 0
@@ -39,16 +39,7 @@ def _value(vf, ix, iy, iz, wx, wy, wz, sy_, sz_, nearest):
         if wz >= 0.5:
             i000 += sz_
         return vf[i000]
-    i010 = i000 + sy_
-    i001 = i000 + sz_
-    i011 = i001 + sy_
-    c00 = vf[i000] + wx * (vf[i000 + one] - vf[i000])
-    c10 = vf[i010] + wx * (vf[i010 + one] - vf[i010])
-    c01 = vf[i001] + wx * (vf[i001 + one] - vf[i001])
-    c11 = vf[i011] + wx * (vf[i011 + one] - vf[i011])
-    c0 = c00 + wy * (c10 - c00)
-    c1 = c01 + wy * (c11 - c01)
-    return c0 + wz * (c1 - c0)
+    return _trilinear(vf, i000, i000 + sy_, i000 + sz_, i000 + sz_ + sy_, one, wx, wy, wz, np.float32(0.0))
 
 
 @nb.njit(cache=True, inline="always")

@@ -25,8 +25,19 @@ from .volume import working_volume
 NORMAL_TABLE_RES = 256  # octahedral normal map: 65,536 directions, about 0.4° apart
 
 
+class ValueKeyed:
+    """Equality and hashing by the ``key`` attribute: the result of a ``keyed_by_value``
+    stage, whose dependents key on what it holds rather than on what it was computed from."""
+
+    def __eq__(self, other):
+        return type(other) is type(self) and other.key == self.key
+
+    def __hash__(self):
+        return hash(self.key)
+
+
 @dataclass(frozen=True, eq=False)
-class LightDirections:
+class LightDirections(ValueKeyed):
     """World directions toward each light and the halfway vectors (eq. 2.1).
 
     Attributes
@@ -40,12 +51,6 @@ class LightDirections:
     directions: np.ndarray
     halfways: np.ndarray
     key: tuple
-
-    def __eq__(self, other):
-        return isinstance(other, LightDirections) and other.key == self.key
-
-    def __hash__(self):
-        return hash(self.key)
 
 
 def _lighting(context):
@@ -61,7 +66,7 @@ def _lighting(context):
 
 
 @dataclass(frozen=True, eq=False)
-class ShadowLights:
+class ShadowLights(ValueKeyed):
     """The lights that need a light-strength buffer (shadows or a projected texture).
 
     Attributes
@@ -78,12 +83,6 @@ class ShadowLights:
     indices: tuple
     directions: np.ndarray
     key: tuple
-
-    def __eq__(self, other):
-        return isinstance(other, ShadowLights) and other.key == self.key
-
-    def __hash__(self):
-        return hash(self.key)
 
 
 def _shadow_lights(context):
