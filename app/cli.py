@@ -159,8 +159,8 @@ def render_volume_cli(args, watch) -> int:
             cameras.append(camera)
             scene = make_scene(args, classification, camera, preset, sampling)
             t = time.perf_counter()
-            with frame_progress(enabled=not args.quiet and args.frames == 1):
-                img = renderer.render(scene)
+            with frame_progress(enabled=not args.quiet and args.frames == 1) as bar:
+                img = renderer.render(scene, progress=bar)
             ms = 1e3 * (time.perf_counter() - t)
             if first_frame_at is None:
                 first_frame_at = time.time()
@@ -308,8 +308,8 @@ def render_scene_cli(args, watch) -> int:
         check_side_output(args.stats_json, "--stats-json")
     sf = load_scene_file(args.scene)
     t = time.perf_counter()
-    with frame_progress(enabled=not args.quiet):
-        img = Renderer(sf.volume).render(sf.scene)
+    with frame_progress(enabled=not args.quiet) as bar:
+        img = Renderer(sf.volume).render(sf.scene, progress=bar)
     ms = 1e3 * (time.perf_counter() - t)
     first_frame_at = time.time()
     with naming(out):

@@ -2,7 +2,8 @@
 
 :class:`DelayedBar` is a callback ``(done, total)``; it shows nothing until ``delay``
 seconds have passed since it was made, then a bar on stderr, which :meth:`DelayedBar.close`
-clears.  :func:`frame_progress` connects it to the ray kernels through
+clears.  :func:`frame_progress` makes one for ``Renderer.render(scene, progress=bar)``,
+which connects it to the ray kernels through
 ``volrend._kernels.threads.progress_scope(callback)`` (the
 kernels then call the callback about ten times a second with their items done and
 the items in all).
@@ -100,11 +101,8 @@ def frame_progress(enabled: bool = True, delay: float = DELAY_S, desc: str = "re
     if not enabled:
         yield None
         return
-    from volrend._kernels.threads import progress_scope
-
     bar = DelayedBar(delay=delay, desc=desc, stream=stream)
     try:
-        with progress_scope(bar):
-            yield bar
+        yield bar  # pass it as ``Renderer.render(scene, progress=bar)``: the rays report, not the stages
     finally:
         bar.close()

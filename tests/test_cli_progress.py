@@ -50,7 +50,7 @@ def test_frame_progress_is_off_when_disabled_and_renders_either_way(ct_volume):
                   image_size=(96, 96), sampling=Sampling(method="brute", epsilon=0.0))
     stream = io.StringIO()
     with frame_progress(delay=0.0, stream=stream) as bar:
-        img = Renderer(ct_volume).render(scene)
+        img = Renderer(ct_volume).render(scene, progress=bar)
     assert img.rgba.shape == (96, 96, 4)
     # the kernels reported while they ran; the bar was drawn, then wiped
     assert bar is not None and bar.shown and stream.getvalue().endswith("\r")
