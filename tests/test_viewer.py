@@ -58,6 +58,7 @@ def _run(args, env=None, timeout=600):
     return subprocess.run(args, capture_output=True, text=True, env=env, timeout=timeout)
 
 
+@pytest.mark.gl
 def test_offscreen_viewer_matches_batch_renderer_after_interactions():
     proc = _run([sys.executable, "-c", OFFSCREEN, str(SAMPLE_CT)],
                 env={"VTK_DEFAULT_OPENGL_WINDOW": "vtkEGLRenderWindow", "DISPLAY": ""})
@@ -74,6 +75,7 @@ def test_offscreen_viewer_matches_batch_renderer_after_interactions():
 
 @pytest.mark.skipif(shutil.which("xvfb-run") is None,
                     reason="xvfb-run missing: `make test` installs Debian's xvfb; run the suite through it")
+@pytest.mark.gl
 def test_real_window_under_xvfb(tmp_path):
     out = tmp_path / "shot.png"
     env = {"VTK_DEFAULT_OPENGL_WINDOW": "vtkXOpenGLRenderWindow"}

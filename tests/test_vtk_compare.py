@@ -11,7 +11,11 @@ import sys
 import textwrap
 
 
+import pytest
+
 from conftest import SAMPLE_CT
+
+pytestmark = pytest.mark.gl
 
 SCRIPT = textwrap.dedent("""
     import json, sys
