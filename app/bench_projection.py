@@ -11,7 +11,6 @@ over the pixels either renders).
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 

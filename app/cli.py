@@ -335,7 +335,6 @@ def render_adaptive_cli(args, out, volume, renderer, classification, preset, sam
     from volrend.camera import orbit_camera
     from volrend.errors import SceneError
     from volrend.output import frame_paths, write_image, write_json
-    from volrend.scene import Scene
     from volrend_app.inputs import CLIError
 
     if args.progressive and args.adaptive:

@@ -24,3 +24,17 @@ def ct_volume():
 
     vol, _ = load_volume(SAMPLE_CT)
     return vol
+
+
+def run_vtk_script(script: str, *args) -> list:
+    """Run a comparison script against VTK in a subprocess (VTK's EGL window: a missing GL
+    library kills the process rather than raising) and return the JSON list it prints last."""
+    import json
+    import subprocess
+    import sys
+
+    env = dict(os.environ, VTK_DEFAULT_OPENGL_WINDOW="vtkEGLRenderWindow")
+    proc = subprocess.run([sys.executable, "-c", script, *map(str, args)], capture_output=True, text=True,
+                          env=env, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return json.loads(proc.stdout.strip().splitlines()[-1])

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from conftest import REPO, SAMPLE_CT
+from conftest import SAMPLE_CT
 from phantoms import sphere_phantom
 
 BIN = Path(sys.executable).parent

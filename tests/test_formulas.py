@@ -160,7 +160,8 @@ def test_shaded_color_clamped_to_one():
 def test_support_voxels_cover_every_corner_of_non_empty_cells():
     a = np.zeros((5, 5, 5), np.float32)
     a[2, 2, 2] = 0.5
-    flat, padded, mask = support_voxels(a)
+    v = support_voxels(a)
+    flat, padded, mask = v.flat, v.padded, v.mask
     assert len(flat) == 27 and mask.sum() == 27 and mask[1:4, 1:4, 1:4].all()
     k, j, i = np.unravel_index(flat, a.shape)
     assert set(k) == {1, 2, 3}
@@ -171,7 +172,7 @@ def test_support_voxels_cover_every_corner_of_non_empty_cells():
     b = (rng.random((7, 9, 11)) > 0.95).astype(np.float32)
     ref = np.empty(b.shape, np.uint8)
     support_mask_kernel(b, ref)
-    np.testing.assert_array_equal(support_voxels(b)[2], ref)
+    np.testing.assert_array_equal(support_voxels(b).mask, ref)
 
 
 def test_light_following_camera_points_toward_viewer():

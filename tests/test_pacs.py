@@ -31,7 +31,8 @@ RENDER = ["--size", "48x40", "--preset", "ct-bone", "--elevation", "10", "--quie
 def pacs(tmp_path_factory):
     """A running Orthanc holding the bundled CT series and a small dated study."""
     if orthanc_helper.orthanc_binary() is None or orthanc_helper.dicomweb_plugin() is None:
-        pytest.skip("Orthanc and its DicomWeb plugin are not installed (make setup installs them)")
+        pytest.fail("Orthanc and its DicomWeb plugin are not installed: run make setup (its Debian packages "
+                    "orthanc and orthanc-dicomweb)")
     work = tmp_path_factory.mktemp("orthanc")
     server = orthanc_helper.Orthanc(work).start()
     try:

@@ -153,7 +153,8 @@ def test_pyramid_level0_and_bricks_match_their_definitions(shape):
     # eq. 3.1a and the brick layout written out in NumPy, on odd and flat shapes
     a = (np.random.default_rng(sum(shape)).random(shape) > 0.9).astype(np.float32)
     a.flat[a.size // 2] = 0.5
-    flat, bricks, offs, levels = build_pyramid(a)
+    p = build_pyramid(a)
+    flat, bricks, offs, levels = p.flat, p.bricks, p.offsets, p.levels
     nz, ny, nx = shape
     pad = np.pad(a > 0, 1, mode="edge")
     ref = np.zeros((nz + 1, ny + 1, nx + 1), bool)

@@ -4,16 +4,12 @@ VTK needs an OpenGL (EGL) window even for its CPU mapper, and a missing GL libra
 kills the process rather than raising, so the VTK side runs in a subprocess.
 """
 
-import json
-import os
-import subprocess
-import sys
 import textwrap
 
 
 import pytest
 
-from conftest import SAMPLE_CT
+from conftest import SAMPLE_CT, run_vtk_script
 
 pytestmark = pytest.mark.gl
 
@@ -55,11 +51,7 @@ SCRIPT = textwrap.dedent("""
 
 
 def test_silhouette_matches_vtk_fixed_point_mapper():
-    env = dict(os.environ, VTK_DEFAULT_OPENGL_WINDOW="vtkEGLRenderWindow")
-    proc = subprocess.run([sys.executable, "-c", SCRIPT, str(SAMPLE_CT)], capture_output=True, text=True,
-                          env=env, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    results = json.loads(proc.stdout.strip().splitlines()[-1])
+    results = run_vtk_script(SCRIPT, SAMPLE_CT)
     assert len(results) == 3
     for res in results:
         assert res["ours"] > 2000, res  # the skull covers a good part of the image

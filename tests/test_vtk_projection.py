@@ -12,15 +12,11 @@ mode, so the average is checked against the mean of the samples in test_projecti
 The VTK side needs an EGL window, hence the subprocess.
 """
 
-import json
-import os
-import subprocess
-import sys
 import textwrap
 
 import pytest
 
-from conftest import SAMPLE_CT
+from conftest import SAMPLE_CT, run_vtk_script
 
 SCRIPT = textwrap.dedent("""
     import json, sys
@@ -55,11 +51,7 @@ SCRIPT = textwrap.dedent("""
 
 @pytest.mark.gl
 def test_mip_and_minip_agree_with_vtk_fixed_point_mapper():
-    env = dict(os.environ, VTK_DEFAULT_OPENGL_WINDOW="vtkEGLRenderWindow")
-    proc = subprocess.run([sys.executable, "-c", SCRIPT, str(SAMPLE_CT)], capture_output=True, text=True,
-                          env=env, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    results = json.loads(proc.stdout.strip().splitlines()[-1])
+    results = run_vtk_script(SCRIPT, SAMPLE_CT)
     assert len(results) == 6
     for res in results:
         assert res["pixels"] > 3000, res  # the head fills a good part of the image

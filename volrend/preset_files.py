@@ -4,9 +4,7 @@ objects, and :func:`resolve_preset`, which picks a preset by name, file or modal
 
 from __future__ import annotations
 
-import math
 
-import numpy as np
 
 from .errors import PresetError, SceneError
 from .registry import Preset, default_preset_for, get_preset

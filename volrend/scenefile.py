@@ -203,7 +203,7 @@ def load_scene_file(path, size=None) -> SceneFile:
         Unknown keys (named with their table and the file), missing or invalid values,
         unreadable volumes or meshes.
     """
-    from .registry import get_preset, load_volume
+    from .registry import load_volume
 
     path = Path(path)
     doc = _read(path)

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from types import SimpleNamespace
 
 _FAMILIES: list = []
 
 
-class RayFamily:
+class RayFamily(ABC):
     """What a ray caster provides to the renderer (subclass it and :func:`register` it).
 
     Attributes
@@ -21,17 +22,17 @@ class RayFamily:
     name = ""
     stages: tuple = ()
 
+    @abstractmethod
     def applies(self, scene) -> bool:
         """True when this family draws ``scene``."""
-        raise NotImplementedError
 
+    @abstractmethod
     def inputs(self, renderer, scene, plan):
         """The kernel inputs for ``scene`` (a frozen dataclass) from the plan's results."""
-        raise NotImplementedError
 
+    @abstractmethod
     def cast_into(self, renderer, scene, inputs, pixels, rgba, depth, counts, scatter) -> None:
         """Cast the rays of flat pixel indices ``pixels`` (see :meth:`Renderer.cast_into`)."""
-        raise NotImplementedError
 
     def render(self, renderer, scene, prepared):
         """A full frame: ``(rgba (n, 4), depth (n,), counts (n, 3), extra stats dict)``, or

@@ -3,7 +3,7 @@ ray-traced polygons at once, with adaptive supersampling of visible polygon edge
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -123,7 +123,7 @@ class HybridFamily(RayFamily):
             from ..stages.pyramid import box_depths
 
             d = box_depths(renderer.volume_for(plan), scene.camera)
-            volume = _replace(volume, depth_cue=np.array([1.0, 0.0, d.min(), d.max()], dtype=np.float64))
+            volume = replace(volume, depth_cue=np.array([1.0, 0.0, d.min(), d.max()], dtype=np.float64))
         lighting = plan["lighting"]
         return HybridInputs(volume, plan["polygons"], polygon_shading(scene, lighting.directions, lighting.halfways),
                             _polygon_strengths(plan["light_buffer"], len(scene.shading.lights)))
@@ -196,9 +196,3 @@ class HybridFamily(RayFamily):
                  "polygon_hits": int(counts[:, 3].sum(dtype=np.int64)), "triangles": geo.n_triangles,
                  "bvh_nodes": geo.bvh_nodes, "supersampled": mask.reshape(h, w)}
         return rgba, depth, np.ascontiguousarray(counts[:, :3]), w * h + n_extra, extra
-
-
-def _replace(inputs, **changes):
-    from dataclasses import replace
-
-    return replace(inputs, **changes)

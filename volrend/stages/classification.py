@@ -31,9 +31,6 @@ class OpacityTable:
     value_scale: float
     gradient_scale: float
 
-    def __iter__(self):
-        return iter((self.table, self.value_origin, self.value_scale, self.gradient_scale))
-
 
 def _opacity_table(context):
     gradient = context["gradient"]
@@ -93,9 +90,6 @@ class VisibleVoxels:
     flat: np.ndarray
     padded: np.ndarray
     mask: np.ndarray
-
-    def __getitem__(self, i):
-        return (self.flat, self.padded, self.mask)[i]
 
 
 def grown(workspace, name, n, dtype, columns=None):
@@ -180,9 +174,6 @@ class ColorTable:
     table: np.ndarray
     value_origin: float
     value_scale: float
-
-    def __iter__(self):
-        return iter((self.table, self.value_origin, self.value_scale))
 
 
 def _color_table(context):

@@ -45,12 +45,6 @@ class Pyramid:
     offsets: np.ndarray
     levels: tuple
 
-    def __getitem__(self, i):
-        return (self.flat, self.bricks, self.offsets, self.levels)[i]
-
-    def __len__(self):
-        return 4
-
 
 def build_pyramid(alpha: np.ndarray, reuse: Pyramid | None = None) -> Pyramid:
     """The pyramid of an opacity volume (eqs. 3.1a–b).
