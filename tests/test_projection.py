@@ -135,6 +135,28 @@ def test_cell_skipping_gives_the_brute_force_projection_exactly(seed, shape, az,
     assert a.stats.samples <= b.stats.samples
 
 
+@settings(max_examples=12, deadline=None)
+@given(seed=st.integers(0, 10_000), az=st.floats(-180, 180), el=st.floats(-89, 89), persp=st.booleans(),
+       blend=st.sampled_from(["mip", "minip"]), levels=st.sampled_from([3, 6, 40]))
+def test_cells_out_of_depth_order_keep_the_first_sample_of_a_tie(seed, az, el, persp, blend, levels):
+    # a volume of many coarse (16-voxel) cells whose values take a few levels only, on
+    # plateaus, so the extreme is reached in several cells at once: the cells are sampled
+    # most promising first, and the image and the depth must still be brute force's
+    rng = np.random.default_rng(seed)
+    shape = (37, 41, 45)
+    coarse = rng.integers(0, levels, size=(4, 4, 4)).astype(np.float32)
+    data = np.kron(coarse, np.ones((10, 11, 12), np.float32))[:shape[0], :shape[1], :shape[2]] * 100.0
+    vol = Volume(np.ascontiguousarray(data), spacing=(1.0, 0.8, 1.3))
+    cam = orbit_camera(vol, azimuth=az, elevation=el, perspective=persp, zoom=1.1)
+    cls = _window_classification(0.5 * (levels - 1) * 100.0, levels * 100.0)
+    fast = Scene(cls, cam, image_size=(29, 23), blend=blend)
+    r = Renderer(vol)
+    a, b = r.render(fast), r.render(fast.replace(sampling=Sampling(method="brute")))
+    np.testing.assert_array_equal(a.rgba, b.rgba)
+    np.testing.assert_array_equal(a.depth, b.depth)
+    assert a.stats.samples < b.stats.samples
+
+
 def test_cell_skipping_is_exact_on_the_ct_and_draws_far_fewer_samples():
     from volrend import data
 

@@ -10,16 +10,26 @@ it is.  The ray's extreme starts at the window's floor (ceiling for MinIP), so c
 that lie wholly below the floor are skipped too and a ray whose samples all lie there
 keeps the background.  Without skipping (``use_ranges`` False) the kernel draws every
 sample: the brute-force projection, with the same result.
+
+A ray walks the coarse cells it crosses with a 3-D DDA (Amanatides & Woo 1987: one
+comparison and one addition a cell, no sample position to recompute), keeps those that
+could change the projection, and samples them in order of their bounds, the highest
+maximum first (for MinIP the lowest minimum), each by its fine cells front to back; so
+the extreme is near its final value early and the cells left are skipped, most of them
+without a look at their fine cells.  Visiting cells out of depth order keeps the result
+exact, the depth too: on a tie the earlier sample wins, as in brute force's single pass
+front to back.
 """
 
 import math
 
+import numba
 import numba as nb
 import numpy as np
 
 from . import threads
 from .raycast import _trilinear, camera_ray, ray_interval, ray_inverse
-from .work import first_item, next_item
+from .work import first_item, next_item, thread_slot
 
 MAXIMUM = 0
 MINIMUM = 1
@@ -66,17 +76,98 @@ def _cell_exit_index(ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, cx, cy, cz,
 
 
 @nb.njit(cache=True, inline="always")
-def _skippable(ranges, cx, cy, cz, mode, best):
-    """True when no sample in the cell can change the projection (its maximum is at
-    most the ray's maximum; for MinIP its minimum at least the ray's minimum)."""
-    if mode == MAXIMUM:
-        return ranges[cz, cy, cx, 1] <= best
-    return ranges[cz, cy, cx, 0] >= best
+def _skippable(ranges, cx, cy, cz, mode, best, start, chosen):
+    """True when no sample in the cell can change the projection: its maximum is below
+    the ray's maximum (for MinIP its minimum above the ray's minimum), or equal to it
+    with the cell starting past the chosen sample (a tie there would not be the first
+    sample with that value).  ``chosen`` < 0: nothing counted yet, ``best`` is the
+    floor, and values at the floor never count."""
+    bound = ranges[cz, cy, cx, 1] if mode == MAXIMUM else ranges[cz, cy, cx, 0]
+    if bound == best:
+        return chosen < 0 or start > chosen
+    return bound < best if mode == MAXIMUM else bound > best
+
+
+@nb.njit(cache=True, inline="always")
+def _better(v, k, best, chosen, mode):
+    """True when sample k of value v becomes the projection: a new extreme, or the
+    extreme again at an earlier sample than the chosen one (cells are not always
+    visited front to back, and brute force keeps the first sample of the extreme)."""
+    if v == best:
+        return chosen >= 0 and k < chosen
+    return v > best if mode == MAXIMUM else v < best
+
+
+@nb.njit(cache=True, inline="always")
+def _sample_at(vf, ox, oy, oz, dx, dy, dz, t, sy_, sz_, nearest):
+    """The value of the ray's sample at parameter t (index space)."""
+    sx = ox + t * dx
+    sy = oy + t * dy
+    sz = oz + t * dz
+    ix = int(sx)
+    iy = int(sy)
+    iz = int(sz)
+    return _value(vf, ix, iy, iz, np.float32(sx - ix), np.float32(sy - iy), np.float32(sz - iz), sy_, sz_, nearest)
+
+
+@nb.njit(cache=True, inline="always")
+def _axis_start(o, d, inv, t, shift, count):
+    """Where a ray at parameter t starts along one axis of a grid of cells of
+    ``2**shift`` voxels: its cell (clamped to ``count`` cells), the parameter of its next
+    cell boundary on that axis, the parameter between two boundaries, and the step."""
+    size = 1 << shift
+    c = min(max(int(o + t * d) >> shift, 0), count - 1)
+    if d > 0.0:
+        return c, ((c + 1) * size - o) * inv, size * inv, 1
+    if d < 0.0:
+        return c, (c * size - o) * inv, -size * inv, -1
+    return c, np.inf, np.inf, 0
+
+
+@nb.njit(cache=True, inline="always")
+def _extreme_span(vf, ranges, shift, mode, nearest, ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, step, inv_step,
+                  ka, kb, sy_, sz_, best, chosen, drawn, changed, cells):
+    """MIP/MinIP over the samples ``ka <= k < kb`` (one coarse cell's), walking its fine
+    cells (3-D DDA, Amanatides & Woo 1987): a cell that cannot change the projection is
+    skipped whole, every sample of one that can is drawn."""
+    cx, tx, ddx, stx = _axis_start(ox, dx, inv_dx, ka * step, shift, ranges.shape[2])
+    cy, ty, ddy, sty = _axis_start(oy, dy, inv_dy, ka * step, shift, ranges.shape[1])
+    cz, tz, ddz, stz = _axis_start(oz, dz, inv_dz, ka * step, shift, ranges.shape[0])
+    k = ka
+    while k < kb:
+        if tx <= ty and tx <= tz:
+            kn = int(math.ceil(tx * inv_step))
+        elif ty <= tz:
+            kn = int(math.ceil(ty * inv_step))
+        else:
+            kn = int(math.ceil(tz * inv_step))
+        kn = min(kn, kb)
+        if kn > k:  # the cell holds samples k .. kn - 1
+            cells += 1
+            if not _skippable(ranges, cx, cy, cz, mode, best, k, chosen):
+                for j in range(k, kn):
+                    v = _sample_at(vf, ox, oy, oz, dx, dy, dz, j * step, sy_, sz_, nearest)
+                    drawn += 1
+                    if _better(v, j, best, chosen, mode):
+                        best = v
+                        chosen = j
+                        changed += 1
+            k = kn
+        if tx <= ty and tx <= tz:
+            cx += stx
+            tx += ddx
+        elif ty <= tz:
+            cy += sty
+            ty += ddy
+        else:
+            cz += stz
+            tz += ddz
+    return best, chosen, drawn, changed, cells
 
 
 @nb.njit(cache=True, fastmath={"contract", "arcp", "nsz", "reassoc"}, error_model="numpy", nogil=True, _nrt=False)
 def project_rays_kernel(values, vf, ranges, coarse, shift, use_ranges, mode, nearest, cam, w2i, width, height, pixels,
-                        step, slab, floor, out_value, out_depth, out_counts, scatter, ctl):
+                        step, slab, floor, out_value, out_depth, out_counts, scatter, bounds, spans, ctl):
     """Project the data value along the rays of ``pixels``.
 
     A serial ``nogil`` kernel: the thread team runs it on several threads, each taking
@@ -130,6 +221,9 @@ def project_rays_kernel(values, vf, ranges, coarse, shift, use_ranges, mode, nea
         Samples drawn, samples that changed the projection, cells visited.
     scatter : bool
         Write ray r's results at row ``pixels[r]`` instead of row r.
+    bounds : (T, M) float32, spans : (T, M, 2) int64
+        Scratch rows, one per thread of the team (T threads; M at least the coarse cells
+        a ray can cross): a ray's candidate coarse cells, their bounds and sample ranges.
     ctl : (8,) int64
         The thread team's control array (work items, cancel flag, progress).
     """
@@ -138,11 +232,12 @@ def project_rays_kernel(values, vf, ranges, coarse, shift, use_ranges, mode, nea
     nx = values.shape[2] - 2
     sy_ = np.uint64(values.shape[2])
     sz_ = np.uint64(values.shape[1] * values.shape[2])
-    size = 1 << shift
     coarse_shift = shift + 2
-    coarse_size = 1 << coarse_shift
     inv_step = 1.0 / step
     npix = pixels.shape[0]
+    slot = thread_slot(ctl)
+    bound_row = bounds[slot]
+    span_row = spans[slot]
     i0, i1 = first_item(ctl, npix)
     while i0 < i1:
         for r in range(i0, i1):
@@ -164,53 +259,86 @@ def project_rays_kernel(values, vf, ranges, coarse, shift, use_ranges, mode, nea
             drawn = 0
             changed = 0
             cells = 0
+            chosen = -1  # the lattice index of the chosen sample (MIP, MinIP)
             if t1 >= t0:
-                k = int(math.ceil(t0 * inv_step))
-                klast = int(math.floor(t1 * inv_step))
-                while k <= klast:
-                    t = k * step
-                    sx = ox + t * dx
-                    sy = oy + t * dy
-                    sz = oz + t * dz
-                    ix = int(sx)
-                    iy = int(sy)
-                    iz = int(sz)
-                    if use_ranges:
-                        cx = ix >> coarse_shift
-                        cy = iy >> coarse_shift
-                        cz = iz >> coarse_shift
-                        cells += 1
-                        if _skippable(coarse, cx, cy, cz, mode, best):  # no sample in it can change the projection
-                            k = _cell_exit_index(ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, cx, cy, cz,
-                                                 coarse_size, inv_step, k)
-                            continue
-                        cx = ix >> shift
-                        cy = iy >> shift
-                        cz = iz >> shift
-                        cells += 1
-                        if _skippable(ranges, cx, cy, cz, mode, best):
-                            k = _cell_exit_index(ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, cx, cy, cz,
-                                                 size, inv_step, k)
-                            continue
-                    v = _value(vf, ix, iy, iz, np.float32(sx - ix), np.float32(sy - iy), np.float32(sz - iz),
-                               sy_, sz_, nearest)
-                    drawn += 1
-                    if mode == MAXIMUM:
-                        if v > best:
-                            best = v
-                            depth = t * cosf
+                kfirst = int(math.ceil(t0 * inv_step))
+                kend = int(math.floor(t1 * inv_step)) + 1
+                if use_ranges:
+                    # the coarse cells that could change the projection (3-D DDA,
+                    # Amanatides & Woo 1987), with their bounds ...
+                    cx, tx, ddx, stx = _axis_start(ox, dx, inv_dx, kfirst * step, coarse_shift, coarse.shape[2])
+                    cy, ty, ddy, sty = _axis_start(oy, dy, inv_dy, kfirst * step, coarse_shift, coarse.shape[1])
+                    cz, tz, ddz, stz = _axis_start(oz, dz, inv_dz, kfirst * step, coarse_shift, coarse.shape[0])
+                    m = 0
+                    k = kfirst
+                    while k < kend:
+                        if tx <= ty and tx <= tz:
+                            kn = int(math.ceil(tx * inv_step))
+                        elif ty <= tz:
+                            kn = int(math.ceil(ty * inv_step))
+                        else:
+                            kn = int(math.ceil(tz * inv_step))
+                        kn = min(kn, kend)
+                        if kn > k:
+                            cells += 1
+                            if not _skippable(coarse, cx, cy, cz, mode, best, k, chosen):
+                                if m < bound_row.shape[0]:
+                                    # ... kept in order of their bounds, most promising first
+                                    # (insertion: a ray crosses a few dozen cells)
+                                    b = coarse[cz, cy, cx, 1] if mode == MAXIMUM else coarse[cz, cy, cx, 0]
+                                    j = m
+                                    while j > 0 and ((bound_row[j - 1] < b) if mode == MAXIMUM
+                                                     else (bound_row[j - 1] > b)):
+                                        bound_row[j] = bound_row[j - 1]
+                                        span_row[j, 0] = span_row[j - 1, 0]
+                                        span_row[j, 1] = span_row[j - 1, 1]
+                                        j -= 1
+                                    bound_row[j] = b
+                                    span_row[j, 0] = k
+                                    span_row[j, 1] = kn
+                                    m += 1
+                                else:  # no room left (the rows hold every cell a ray crosses): draw it now
+                                    best, chosen, drawn, changed, cells = _extreme_span(
+                                        vf, ranges, shift, mode, nearest, ox, oy, oz, dx, dy, dz, inv_dx, inv_dy,
+                                        inv_dz, step, inv_step, k, kn, sy_, sz_, best, chosen, drawn, changed, cells)
+                            k = kn
+                        if tx <= ty and tx <= tz:
+                            cx += stx
+                            tx += ddx
+                        elif ty <= tz:
+                            cy += sty
+                            ty += ddy
+                        else:
+                            cz += stz
+                            tz += ddz
+                    # sampled in that order, so the extreme is reached early and the cells
+                    # left can no longer change it
+                    for j in range(m):
+                        b = bound_row[j]
+                        if b == best:
+                            if chosen < 0 or span_row[j, 0] > chosen:
+                                continue  # a tie past the chosen sample (or at the floor)
+                        elif (b < best) if mode == MAXIMUM else (b > best):
+                            break  # this bound and every one after it
+                        best, chosen, drawn, changed, cells = _extreme_span(
+                            vf, ranges, shift, mode, nearest, ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz,
+                            step, inv_step, span_row[j, 0], span_row[j, 1], sy_, sz_, best, chosen, drawn, changed,
+                            cells)
+                else:
+                    for k in range(kfirst, kend):
+                        v = _sample_at(vf, ox, oy, oz, dx, dy, dz, k * step, sy_, sz_, nearest)
+                        drawn += 1
+                        if mode == AVERAGE:
+                            total += v
                             changed += 1
-                    elif mode == MINIMUM:
-                        if v < best:
+                            if depth == np.inf:
+                                depth = k * step * cosf
+                        elif _better(v, k, best, chosen, mode):
                             best = v
-                            depth = t * cosf
+                            chosen = k
                             changed += 1
-                    else:
-                        total += v
-                        changed += 1
-                        if depth == np.inf:
-                            depth = t * cosf
-                    k += 1
+                if chosen >= 0:
+                    depth = chosen * step * cosf
             if mode == AVERAGE:
                 out_value[o] = total / drawn if drawn > 0 else np.nan
             elif changed > 0:
@@ -282,6 +410,71 @@ def value_ranges_kernel(values, shift, out, ctl):
         z0, z1 = next_item(ctl, cz_n)
 
 
+@nb.njit(cache=True, nogil=True, _nrt=False)
+def window_pixels_kernel(value, pixels, scatter, low, width, background, rgba, ctl):
+    """Projected values to gray through a window, into RGBA rows (see :func:`window_pixels`)."""
+    low32 = np.float32(low)
+    width32 = np.float32(width)
+    zero = np.float32(0.0)
+    one = np.float32(1.0)
+    b0 = np.float32(background[0])
+    b1 = np.float32(background[1])
+    b2 = np.float32(background[2])
+    n = pixels.shape[0]
+    i0, i1 = first_item(ctl, n)
+    while i0 < i1:
+        for r in range(i0, i1):
+            o = pixels[r] if scatter else r
+            v = value[o]
+            if np.isfinite(v):
+                g = (v - low32) / width32
+                g = min(max(g, zero), one)
+                rgba[o, 0] = g
+                rgba[o, 1] = g
+                rgba[o, 2] = g
+                rgba[o, 3] = one
+            else:
+                rgba[o, 0] = b0
+                rgba[o, 1] = b1
+                rgba[o, 2] = b2
+                rgba[o, 3] = zero
+        i0, i1 = next_item(ctl, n)
+
+
+def window_pixels(value, pixels, scatter, window, background, rgba):
+    """Map projected values to gray through a (level, width) window, into RGBA rows.
+
+    Parameters
+    ----------
+    value : (n,) float32, or (N,) with ``scatter``
+        Projected values, data units; NaN where a ray saw no sample.
+    pixels : (n,) int64
+        The rays' flat pixel indices.
+    scatter : bool
+        Row ``pixels[r]`` of ``value`` and ``rgba`` holds ray r (else row r).
+    window : (level, width)
+        Data units: gray ``(v - level + width / 2) / width`` clipped to [0, 1], in float32.
+    background : (3,) float
+        The color (alpha 0) of rays that saw no sample.
+    rgba : (n, 4) or (N, 4) float32
+        Written at the rays' rows.
+    """
+    _check(value, "value", np.float32, 1)
+    _check(pixels, "pixels", np.int64, 1)
+    _check(rgba, "rgba", np.float32, 2)
+    rows = value.shape[0]
+    if rgba.shape != (rows, 4) or (not scatter and rows != pixels.shape[0]):
+        raise ValueError(f"rgba must be ({rows}, 4) for {pixels.shape[0]} rays, got {rgba.shape}")
+    level, width = (float(w) for w in window)
+    if not width > 0:
+        raise ValueError(f"window width must be positive, got {width!r}")
+    back = np.ascontiguousarray(background, dtype=np.float64)
+    if back.shape != (3,):
+        raise ValueError(f"background must be 3 numbers, got shape {back.shape}")
+    threads.run(window_pixels_kernel, (value, pixels, bool(scatter), level - 0.5 * width, width, back, rgba),
+                block=16384, direct=pixels.shape[0] <= 16384)
+
+
 def project_rays(values, ranges, coarse, shift, use_ranges, mode, nearest, cam, w2i, width, height, pixels, step,
                  slab, floor, out_value, out_depth, out_counts, block, scatter):
     """Validate the inputs of :func:`project_rays_kernel` and run it on the thread team
@@ -306,7 +499,11 @@ def project_rays(values, ranges, coarse, shift, use_ranges, mode, nearest, cam, 
             bool(nearest), np.ascontiguousarray(cam, dtype=np.float64), np.ascontiguousarray(w2i, dtype=np.float64),
             int(width), int(height), pixels, float(step), np.ascontiguousarray(slab, dtype=np.float64), float(floor),
             out_value, out_depth, out_counts, bool(scatter))
-    threads.run(project_rays_kernel, args, block=int(block))
+    team = numba.get_num_threads()
+    crossed = sum(coarse.shape[:3]) + 1  # coarse cells a ray can cross, at most
+    bounds = np.empty((team, crossed), dtype=np.float32)
+    spans = np.empty((team, crossed, 2), dtype=np.int64)
+    threads.run(project_rays_kernel, args + (bounds, spans), block=int(block), threads=team)
 
 
 def value_ranges(values, shift):

@@ -35,6 +35,7 @@ DONE = 1     # work items finished
 CANCEL = 2   # non-zero: take no more items
 TOTAL = 3    # the number of work items (written by the kernel)
 BLOCK = 4    # entries per work item (written by the caller)
+SLOT = 5     # thread slots handed out (see thread_slot)
 CTL_SIZE = 8
 
 
@@ -84,3 +85,11 @@ def next_item(ctl, n):
     block = ctl[BLOCK]
     nitems = (n + block - 1) // block
     return _take(ctl, n, block, nitems)
+
+
+@nb.njit(cache=True, nogil=True)
+def thread_slot(ctl):
+    """A number of this thread's own in the run, 0, 1, ... (one call per thread at the
+    start of a kernel): the row of a per-thread scratch array.  A team of n threads gets
+    0 .. n - 1."""
+    return fetch_add(ctl, SLOT, 1)

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._kernels.projection import AVERAGE, MAXIMUM, MINIMUM, project_rays
+from .._kernels.projection import AVERAGE, MAXIMUM, MINIMUM, project_rays, window_pixels
 from ..stages.volume import working_volume
 from .composite import work_block
 from .family import RayFamily, results_view
@@ -105,10 +105,4 @@ class ProjectionFamily(RayFamily):
         n = inputs.width * inputs.height if scatter else pixels.shape[0]
         value = np.empty(n, dtype=np.float32)
         self.project(inputs, pixels, value, depth, counts, scatter)
-        rows = pixels if scatter else slice(None)
-        v = value[rows]
-        seen = np.isfinite(v)
-        gray = window_gray(np.where(seen, v, 0.0), inputs.window)
-        out = np.where(seen[:, None], gray[:, None], inputs.background[None, :].astype(np.float32))
-        rgba[rows, :3] = out
-        rgba[rows, 3] = seen.astype(np.float32)
+        window_pixels(value, pixels, scatter, inputs.window, inputs.background, rgba)
