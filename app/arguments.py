@@ -312,10 +312,13 @@ def add_pacs_parser(sub) -> argparse.ArgumentParser:
 
 def add_batch_parser(sub) -> argparse.ArgumentParser:
     """Add ``batch`` (many jobs on Dask, resumably: :mod:`volrend_app.batch`) to the subparsers ``sub``."""
-    p = sub.add_parser("batch", help="render many jobs (a jobs file or DICOM folder trees) on Dask, resumably",
-                       description="Render every job of a TOML/JSON/CSV jobs file, or every DICOM series under "
-                                   "folders or --glob patterns, on a local Dask cluster or --scheduler ADDRESS. "
-                                   "Finished jobs are recorded in a manifest in --out and skipped by a rerun.")
+    p = sub.add_parser("batch", help="render many jobs (a jobs file, DICOM folder trees or a PACS query) on Dask, "
+                                     "resumably",
+                       description="Render every job of a TOML/JSON/CSV jobs file, every DICOM series under "
+                                   "folders or --glob patterns, or every series a DICOMweb query finds, on a local "
+                                   "Dask cluster or --scheduler ADDRESS, and send the views to a DICOMweb archive "
+                                   "(--send, --send-back). Finished jobs are recorded in a manifest in --out and "
+                                   "skipped by a rerun.")
     p.add_argument("jobs", nargs="*", metavar="JOBS",
                    help="a jobs file (.toml, .json, .csv), or folders searched for DICOM series")
     p.add_argument("--glob", action="append", default=[], metavar="PATTERN",
@@ -342,6 +345,26 @@ def add_batch_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--results", metavar="PATH.csv",
                    help="per-job results table (default OUT/results.csv, and .json beside it)")
     p.add_argument("--quiet", action="store_true", help="no progress bar (the cluster and summary lines stay)")
+    q = p.add_argument_group("DICOMweb query", "instead of JOBS: one job per series that a QIDO-RS search finds "
+                                               "(as volrend pacs find), retrieved with WADO-RS by the worker; "
+                                               "volrend's own rendered views are left out")
+    q.add_argument("--dicomweb", metavar="URL",
+                   help=f"the archive's DICOMweb base URL, e.g. http://pacs:8042/dicom-web (default "
+                        f"${DICOMWEB_URL_ENV} when a query option is given)")
+    q.add_argument("--modality", help="series modality, e.g. CT or MR")
+    q.add_argument("--date", "--study-date", dest="date", metavar="DATE",
+                   help="study date YYYYMMDD or range YYYYMMDD-YYYYMMDD (either end may be left out)")
+    q.add_argument("--patient-id", help="Patient ID")
+    q.add_argument("--patient-name", help="Patient's Name (QIDO wildcards * and ?)")
+    q.add_argument("--study", metavar="UID", help="one Study Instance UID")
+    q.add_argument("--series-description", metavar="TEXT",
+                   help="Series Description (wildcards * and ?, e.g. '*ANGIO*'; case-sensitive, as DICOM matches)")
+    q.add_argument("--limit", type=positive("--limit", int), help="at most this many studies")
+    o = p.add_argument_group("sending the views", "each job's views become Secondary Capture instances in a new "
+                                                  "series of the source study, stored with STOW-RS")
+    o.add_argument("--send", metavar="URL", help="store them at this DICOMweb base URL (any job source)")
+    o.add_argument("--send-back", action="store_true",
+                   help="with a DICOMweb query: store them in the archive each series came from")
     d = p.add_argument_group("render defaults", "apply to every job that does not set them (job files' "
                                                 "[defaults] and jobs' own keys take precedence)")
     d.add_argument("--preset", help="preset name (default ct-skin-bone)")
@@ -349,9 +372,12 @@ def add_batch_parser(sub) -> argparse.ArgumentParser:
     d.add_argument("--level", type=float, help="window level (data units)")
     d.add_argument("--width", type=positive("--width"), help="window width (data units)")
     d.add_argument("--frames", type=positive("--frames", int), help="turntable of N views (default 1)")
+    d.add_argument("--views", metavar="AZ:EL;AZ:EL",
+                   help="explicit views, (azimuth, elevation) pairs in degrees, e.g. '0:0;90:10' (instead of --frames)")
     d.add_argument("--elevation", type=float, help="degrees up")
     d.add_argument("--size", type=size, help="WIDTHxHEIGHT (default 512x512)")
-    d.add_argument("--output", help="output path pattern (default {name}/frame_{frame:03d}.png)")
+    d.add_argument("--output", help="output path pattern under --out (default {name}/frame_{frame:03d}.png; "
+                                    ".dcm: Secondary Capture; with a DICOMweb query: none, the views are only sent)")
     d.add_argument("--step", type=positive("--step"), help="sample spacing in voxels (default 1)")
     d.add_argument("--epsilon", type=float, help="adaptive ray termination (default 0.05)")
     d.add_argument("--method", choices=("pyramid", "brute"), help="ray enumeration (default pyramid)")

@@ -1,7 +1,11 @@
 """``volrend batch JOBS``: render thousands of jobs on Dask, resumably.
 
 JOBS is a TOML, JSON or CSV jobs file (see :mod:`volrend_app.batch_jobs`), or folders
-and ``--glob`` patterns of DICOM series (one job per series).  Every job is validated
+and ``--glob`` patterns of DICOM series (one job per series), or a QIDO-RS query of a
+DICOMweb archive (``--dicomweb URL --modality CT --date ...``: one job per series found,
+retrieved with WADO-RS by the worker that renders it).  A job's views can be stored with
+STOW-RS (``--send URL``, or ``--send-back`` to the archive of the query) as Secondary
+Capture instances in a new series of the source study.  Every job is validated
 before anything runs.  Without ``--scheduler`` a ``LocalCluster`` of worker processes
 sized to the machine runs the jobs (workers x numba threads = the cores); with
 ``--scheduler ADDRESS`` they go to an existing Dask cluster.
@@ -29,11 +33,13 @@ from pathlib import Path
 
 from volrend.errors import VolrendError
 
-from .batch_jobs import JobFileError, jobs_from_tree, load_jobs, resolve_preset
+from .batch_jobs import JobFileError, jobs_from_query, jobs_from_tree, load_jobs, resolve_preset
 from .batch_manifest import MANIFEST_NAME, Manifest, file_sha256, param_hash, write_results
 
 WORKER_MEMORY_BYTES = 4 << 30  # what one worker may hold: a large CT, its gradients and opacities
 JOB_FILE_SUFFIXES = (".toml", ".json", ".csv")
+QUERY_OPTIONS = ("modality", "date", "patient_id", "patient_name", "study", "series_description", "limit")
+"""The ``volrend batch`` options of a QIDO-RS query (as ``volrend pacs find``'s)."""
 
 
 class BatchError(VolrendError):
@@ -43,17 +49,72 @@ class BatchError(VolrendError):
 # --------------------------------------------------------------------------- command line
 def _cli_defaults(args) -> dict:
     out = {}
-    for key in ("preset", "preset_file", "level", "width", "frames", "elevation", "size", "output", "step",
-                "epsilon", "method", "fps", "blend", "slab"):
+    for key in ("preset", "preset_file", "level", "width", "frames", "views", "elevation", "size", "output", "step",
+                "epsilon", "method", "fps", "blend", "slab", "send"):
         v = getattr(args, key, None)
         if v is not None:
             out[key] = str(Path(v).absolute()) if key == "preset_file" else v
     return out
 
 
-def collect_jobs(args) -> list:
-    """The validated jobs named on the command line (a jobs file, folders and globs)."""
+def wants_query(args) -> bool:
+    """True when the command line asks for a DICOMweb query as the job source."""
+    return bool(getattr(args, "dicomweb", None) or any(getattr(args, k, None) for k in QUERY_OPTIONS))
+
+
+def jobs_from_pacs(args, defaults: dict, say=None) -> list:
+    """The jobs of a QIDO-RS query: one per series found, minus volrend's own rendered views.
+
+    Everything that can be checked before work starts is: the query's values, the
+    archive answers it, the ``--send`` archive answers, and at least one series matches.
+
+    Raises
+    ------
+    BatchError, PacsError
+        One line each: a missing URL or send target, a bad value, an unreachable server
+        or an HTTP error, no matching series.
+    """
+    from .dicomweb import ENV_URL, check_reachable, check_url, find_series
+
+    url = getattr(args, "dicomweb", None) or os.environ.get(ENV_URL)
+    if not url:
+        given = [f"--{k.replace('_', '-')}" for k in QUERY_OPTIONS if getattr(args, k, None)]
+        raise BatchError(f"{'/'.join(given)} query a DICOMweb archive: give --dicomweb URL (or ${ENV_URL})")
+    base = check_url(url, "--dicomweb")
+    if args.send and args.send_back:
+        raise BatchError("give --send URL or --send-back (to the archive of the query), not both")
+    if not (args.send or args.send_back or args.output):
+        raise BatchError("a DICOMweb batch needs --send URL or --send-back to store the views, "
+                         "or --output PATTERN to keep them here")
+    records = find_series(base, modality=args.modality, date=args.date, patient_id=args.patient_id,
+                          patient_name=args.patient_name, study=args.study, limit=args.limit,
+                          series_description=args.series_description)
+    if args.send and check_url(args.send, "--send") != base:
+        check_reachable(args.send, "--send")
+    own = [r for r in records if r.rendered_view]
+    records = [r for r in records if not r.rendered_view]
+    if not records:
+        query = ", ".join(f"--{k.replace('_', '-')} {getattr(args, k)}" for k in QUERY_OPTIONS
+                          if getattr(args, k, None)) or "no filters"
+        left = f" ({len(own)} series of volrend's own views left out)" if own else ""
+        raise BatchError(f"{base}: no series match the query ({query}){left}")
+    if say is not None:
+        studies = len({r.study_uid for r in records})
+        say(f"volrend batch: {len(records)} series in {studies} stud{'y' if studies == 1 else 'ies'} found at {base}"
+            + (f"; {len(own)} series of volrend's own views left out" if own else ""))
+    return jobs_from_query(records, defaults, send_back=bool(args.send_back))
+
+
+def collect_jobs(args, say=None) -> list:
+    """The validated jobs named on the command line (a jobs file, folders and globs, or a query)."""
     defaults = _cli_defaults(args)
+    if wants_query(args):
+        if args.jobs or args.glob:
+            raise BatchError("give either JOBS/--glob or a DICOMweb query (--dicomweb URL --modality ...), not both")
+        return jobs_from_pacs(args, defaults, say)
+    if getattr(args, "send_back", False):
+        raise BatchError("--send-back stores the views in the archive they came from: it needs a DICOMweb query "
+                         "(--dicomweb URL ...); give --send URL for other inputs")
     files = [j for j in args.jobs if Path(j).suffix.lower() in JOB_FILE_SUFFIXES and not Path(j).is_dir()]
     trees = [j for j in args.jobs if j not in files]
     if not args.jobs and not args.glob:
@@ -100,13 +161,18 @@ def _load(job):
         _LOADED.clear()  # one volume per worker at a time
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            volume, _ = load_volume(job.input, reader=job.reader, **job.reader_options)
+            if job.remote:  # WADO-RS, here on the worker: the client only ran the query
+                from .dicomweb import load_url
+
+                volume = load_url(job.input, strict=bool(job.reader_options.get("strict", False)))
+            else:
+                volume, _ = load_volume(job.input, reader=job.reader, **job.reader_options)
         _LOADED[key] = (volume, Renderer(volume), [str(w.message) for w in caught])
     return _LOADED[key]
 
 
-def render_task(job, frames, out_dir, threads=None) -> dict:
-    """Render frames ``frames`` of ``job`` and write them (runs on a Dask worker).
+def render_task(job, frames, out_dir, threads=None, series_uid=None) -> dict:
+    """Render frames ``frames`` of ``job``, write them and send them (runs on a Dask worker).
 
     Parameters
     ----------
@@ -117,6 +183,9 @@ def render_task(job, frames, out_dir, threads=None) -> dict:
         The batch's output folder (absolute).
     threads : int or dict, optional
         numba threads for this task, or a map worker address -> threads.
+    series_uid : str, optional
+        Series Instance UID of the job's Secondary Capture views (a ``.dcm`` output or
+        ``job.send``); every task of the job passes the same one.  Default: a new UID.
 
     Returns
     -------
@@ -125,6 +194,7 @@ def render_task(job, frames, out_dir, threads=None) -> dict:
         ``rays``, ``render_s`` (seconds rendering), ``load_s`` (seconds reading the
         input, 0 when the worker had it), ``start``/``end`` (epoch seconds),
         ``outputs`` (``path``, ``size``, ``sha256`` of each file written),
+        ``sent`` (``series``, ``instances``, ``url``; empty when nothing was sent),
         ``warnings`` (reader warnings), ``worker`` (address or ``local``), ``threads``.
     """
     from volrend.camera import orbit_camera
@@ -133,8 +203,8 @@ def render_task(job, frames, out_dir, threads=None) -> dict:
 
     start = time.time()
     result = {"status": "failed", "error": "", "frames": 0, "samples": 0, "rays": 0, "render_s": 0.0,
-              "load_s": 0.0, "start": start, "end": start, "outputs": [], "warnings": [], "worker": _worker_name(),
-              "frame_indices": list(frames)}
+              "load_s": 0.0, "start": start, "end": start, "outputs": [], "sent": {}, "warnings": [],
+              "worker": _worker_name(), "frame_indices": list(frames)}
     try:
         result["threads"] = _set_threads(threads)
         t = time.perf_counter()
@@ -146,7 +216,8 @@ def render_task(job, frames, out_dir, threads=None) -> dict:
         classification = preset.classification_for(job.level, job.width)
         sampling = Sampling(step=job.step, epsilon=job.epsilon, method=job.method)
         paths = job.output_paths(out_dir)
-        images = []
+        images, cameras = [], []
+        dicom_files = job.output is not None and not job.animated and Path(job.output).suffix.lower() == ".dcm"
         for i in frames:
             azimuth, elevation = job.views[i]
             camera = orbit_camera(volume, azimuth=azimuth, elevation=elevation, zoom=job.zoom,
@@ -160,9 +231,10 @@ def render_task(job, frames, out_dir, threads=None) -> dict:
             result["rays"] += int(img.stats["rays"])
             result["frames"] += 1
             pixels = img.to_uint8()
-            if job.animated:
+            if job.animated or job.dicom:
                 images.append(pixels)
-            else:
+                cameras.append(camera)
+            if not (job.animated or dicom_files or job.output is None):  # a still image per frame
                 paths[i].parent.mkdir(parents=True, exist_ok=True)
                 write_image(paths[i], pixels)
                 result["outputs"].append(_output_record(paths[i]))
@@ -170,6 +242,9 @@ def render_task(job, frames, out_dir, threads=None) -> dict:
             paths[0].parent.mkdir(parents=True, exist_ok=True)
             write_animation(paths[0], images, fps=job.fps)
             result["outputs"].append(_output_record(paths[0]))
+        if job.dicom:
+            _dicom_views(job, list(frames), images, cameras, volume, preset, classification, series_uid,
+                         [paths[i] for i in frames] if dicom_files else None, result)
         result["status"] = "done"
     except VolrendError as exc:
         result["error"] = str(exc)
@@ -177,6 +252,40 @@ def render_task(job, frames, out_dir, threads=None) -> dict:
         result["error"] = f"{type(exc).__name__}: {exc}"
     result["end"] = time.time()
     return result
+
+
+def _dicom_views(job, frames, pixels, cameras, volume, preset, classification, series_uid, paths, result) -> None:
+    """Make the frames Secondary Capture instances of one series; write them to ``paths``
+    (when given) and store them at ``job.send`` (when set), recording both in ``result``.
+
+    SOP Instance UIDs derive from the series UID and the view index, so a task that Dask
+    runs again (a worker died after the send) stores the same instances, not a copy.
+    """
+    from pydicom.uid import generate_uid
+
+    from .dicom_output import RenderedView, secondary_captures, write_secondary_captures
+
+    series_uid = series_uid or generate_uid()
+    source = volume.source
+    if source is None:  # not DICOM: a new study without patient data, the same for every task of the job
+        source = {"StudyInstanceUID": generate_uid(entropy_srcs=[series_uid, "study"])}
+        result["warnings"].append(f"{job.input} is not DICOM: the views go into a new study without patient data")
+    blend = job.blend or preset.blend or "composite"
+    window = tuple(float(v) for v in classification.window)
+    views = [RenderedView(preset.name, window, blend, float(job.views[i][0]), float(job.views[i][1]), camera,
+                          volume.units) for i, camera in zip(frames, cameras)]
+    datasets = secondary_captures(pixels, views, source, series_uid=series_uid, first_instance=frames[0] + 1,
+                                  total=job.frames, instance_uids=[generate_uid(entropy_srcs=[series_uid, str(i)])
+                                                                   for i in frames])
+    for path, ds in zip(paths or [], datasets):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_secondary_captures(path, [ds])
+        result["outputs"].append(_output_record(path))
+    if job.send:
+        from .dicomweb import store
+
+        store(job.send, datasets)
+        result["sent"] = {"series": series_uid, "instances": len(datasets), "url": job.send}
 
 
 def _worker_name() -> str:
@@ -250,7 +359,8 @@ def plan_tasks(jobs, workers: int, frames_per_task: int | None = None) -> list:
 
     Whole jobs while there are at least twice as many jobs as workers (a worker then
     loads each volume once); otherwise still-image jobs are split into frame ranges so
-    every worker has work.  Animations are never split (one file of all frames).
+    every worker has work.  Animations are never split (one file of all frames), nor
+    jobs that send their views (one STOW-RS request stores the whole series).
     """
     if frames_per_task is None:
         if len(jobs) >= 2 * workers:
@@ -260,7 +370,7 @@ def plan_tasks(jobs, workers: int, frames_per_task: int | None = None) -> list:
             frames_per_task = max(1, math.ceil(total / (2 * workers)))
     tasks = []
     for job in jobs:
-        if job.animated:
+        if job.animated or job.send:
             tasks.append((job, list(range(job.frames))))
             continue
         for a in range(0, job.frames, frames_per_task):
@@ -354,6 +464,14 @@ class _JobState:
     def __init__(self, job, phash, ntasks):
         self.job, self.phash, self.pending = job, phash, ntasks
         self.results = []
+        self.series_uid = series_uid_for(job, phash)
+
+    def sent(self) -> dict:
+        """What the job's tasks stored: ``series``, ``instances``, ``url`` (empty when nothing)."""
+        sent = [r["sent"] for r in self.results if r.get("sent")]
+        if not sent:
+            return {}
+        return {"series": sent[0]["series"], "instances": sum(x["instances"] for x in sent), "url": sent[0]["url"]}
 
     def row(self, status=None, error=None) -> dict:
         rs = self.results
@@ -369,7 +487,23 @@ class _JobState:
                 "rays": sum(r["rays"] for r in rs), "load_s": round(sum(r.get("load_s", 0.0) for r in rs), 4),
                 "workers": sorted({r["worker"] for r in rs if r.get("worker")}),
                 "input": self.job.input, "where": self.job.where,
-                "outputs": sorted(o["path"] for r in rs for o in r["outputs"])}
+                "outputs": sorted(o["path"] for r in rs for o in r["outputs"]),
+                "sent_series": self.sent().get("series", ""), "sent_instances": self.sent().get("instances", 0)}
+
+
+def series_uid_for(job, phash: str):
+    """The Series Instance UID of a job's Secondary Capture views, or None for a job without them.
+
+    Derived from the parameter hash (which holds the source series, the render settings
+    and where the views go): a job run again with the same parameters (``--force``, a
+    lost manifest, a retried task) makes the same series and instances, which an
+    archive keeps once, instead of a second copy of the views.
+    """
+    if not job.dicom:
+        return None
+    from pydicom.uid import generate_uid
+
+    return generate_uid(entropy_srcs=["volrend batch series", phash])
 
 
 def run(args) -> int:
@@ -378,10 +512,13 @@ def run(args) -> int:
     Returns the exit status: 0 when every job is done (or skipped), 1 when some failed,
     2 for invalid jobs or options (nothing runs), 130 on Ctrl-C.
     """
+    def say(msg):
+        print(msg, file=sys.stderr)
+
     if args.scheduler and args.workers:
         raise BatchError("--workers sizes a local cluster; with --scheduler the cluster has its own workers")
     try:
-        jobs = collect_jobs(args)
+        jobs = collect_jobs(args, say)
     except JobFileError as exc:
         for line in exc.lines():
             print(f"volrend: error: {line}", file=sys.stderr)
@@ -410,14 +547,13 @@ def run(args) -> int:
         phash = param_hash(job, presets[key])
         if not args.force and manifest.is_done(job.name, phash):
             rec = manifest.records[job.name]
+            sent = rec.get("sent") or {}
             rows[job.name] = {**{k: rec.get(k) for k in ("wall_s", "render_s", "frames", "samples", "rays")},
                               "job": job.name, "status": "skipped", "error": "", "input": job.input,
-                              "where": job.where, "outputs": [o["path"] for o in rec["outputs"]]}
+                              "where": job.where, "outputs": [o["path"] for o in rec["outputs"]],
+                              "sent_series": sent.get("series", ""), "sent_instances": sent.get("instances", 0)}
         else:
             todo.append((job, phash))
-
-    def say(msg):
-        print(msg, file=sys.stderr)
 
     skipped = len(jobs) - len(todo)
     if skipped:
@@ -452,7 +588,10 @@ def run(args) -> int:
         raise KeyboardInterrupt
     failed = [r for r in rows.values() if r["status"] == "failed"]
     done = sum(1 for r in rows.values() if r["status"] == "done")
-    say(f"volrend batch: {done} done, {skipped} skipped, {len(failed)} failed; results {results_path}")
+    sent = [r for r in rows.values() if r["status"] == "done" and r.get("sent_instances")]
+    sent_text = (f" ({sum(r['sent_instances'] for r in sent)} instances sent in {len(sent)} series)"
+                 if sent else "")
+    say(f"volrend batch: {done} done{sent_text}, {skipped} skipped, {len(failed)} failed; results {results_path}")
     for r in failed:
         print(f"volrend: job {r['job']} failed: {r['error']}", file=sys.stderr)
     return 1 if failed else 0
@@ -567,7 +706,7 @@ def _run_tasks(client, tasks, states, rows, manifest, threads, out_dir, quiet) -
 
     futures = {}
     for job, frames in tasks:
-        fut = client.submit(render_task, job, frames, out_dir, threads, pure=False,
+        fut = client.submit(render_task, job, frames, out_dir, threads, states[job.name].series_uid, pure=False,
                             key=f"render-{job.name}-{frames[0]}-{frames[-1]}-{os.getpid()}-{time.time_ns()}")
         futures[fut] = (job, frames)
     bar = tqdm(total=sum(len(f) for _, f in tasks), desc="batch", unit="frame", file=sys.stderr, disable=quiet)
@@ -579,7 +718,7 @@ def _run_tasks(client, tasks, states, rows, manifest, threads, out_dir, quiet) -
             except Exception as exc:  # e.g. KilledWorker: the task killed every worker that tried it
                 now = time.time()
                 res = {"status": "failed", "error": f"{type(exc).__name__}: {exc}", "frames": 0, "samples": 0,
-                       "rays": 0, "render_s": 0.0, "start": now, "end": now, "outputs": []}
+                       "rays": 0, "render_s": 0.0, "start": now, "end": now, "outputs": [], "sent": {}}
             bar.update(len(frames))
             st = states[job.name]
             st.results.append(res)
@@ -590,6 +729,7 @@ def _run_tasks(client, tasks, states, rows, manifest, threads, out_dir, quiet) -
                 manifest.record({"job": job.name, "params": st.phash, "status": row["status"], "error": row["error"],
                                  "outputs": sorted((o for r in st.results for o in r["outputs"]),
                                                    key=lambda o: o["path"]),
+                                 "sent": st.sent(),
                                  "wall_s": row["wall_s"], "render_s": row["render_s"], "frames": row["frames"],
                                  "samples": row["samples"], "rays": row["rays"], "finished": time.time()})
     except BaseException:

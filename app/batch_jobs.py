@@ -8,12 +8,15 @@ preset file), an optional window, the views (a turntable of ``frames`` or explic
 * a **JSON** file: ``{"defaults": {...}, "jobs": [{...}, ...]}`` or a bare list of jobs;
 * a **CSV** file: a header row of keys, one job per line (empty cells take the defaults);
 * a **folder tree** (or ``--glob`` patterns): one job per DICOM series found in it, and
-  one per other volume file a glob matches, rendered with the command line's options.
+  one per other volume file a glob matches, rendered with the command line's options;
+* a **QIDO-RS query** of a DICOMweb archive (:func:`jobs_from_query`): one job per
+  series found, its input the series URL, retrieved (WADO-RS) by the worker.
 
 Keys (each job, or ``[defaults]``):
 
 ``name``          unique job name (default: the input's file stem)
-``input``         volume file or DICOM folder, relative to the jobs file
+``input``         volume file or DICOM folder, relative to the jobs file, or a DICOMweb
+                  series URL ``BASE/studies/UID/series/UID``
 ``reader``, ``series``, ``strict``, ``dims``, ``dtype``, ``spacing``   reader options
 ``preset``        registered preset name (default ``ct-skin-bone``)
 ``preset_file``   a TOML/JSON preset file (see :func:`load_preset_file`), instead of ``preset``
@@ -26,8 +29,12 @@ Keys (each job, or ``[defaults]``):
 ``background``    gray or [r, g, b] in [0, 1]
 ``output``        path pattern relative to ``--out``, with ``{name}``, ``{frame}``,
                   ``{azimuth}``, ``{elevation}`` fields (default ``{name}/frame_{frame:03d}.png``);
-                  ``.gif``/``.mp4`` write one animation of all the job's frames
+                  ``.gif``/``.mp4`` write one animation of all the job's frames;
+                  ``.dcm`` one Secondary Capture instance per frame, the job's views
+                  one new series of the source study
 ``fps``           frame rate of an animation (default 12)
+``send``          DICOMweb base URL: store the job's views there with STOW-RS, as
+                  Secondary Capture instances in a new series of the source study
 
 Every job is validated before anything renders; :class:`JobFileError` lists every bad
 job with its place (CSV line, TOML ``[[job]]`` index and line, JSON index) and reason.
@@ -50,6 +57,7 @@ from volrend.errors import VolrendError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
 ANIMATION_SUFFIXES = (".gif", ".mp4")
+DICOM_SUFFIXES = (".dcm",)
 DEFAULT_OUTPUT = "{name}/frame_{frame:03d}.png"
 DEFAULT_PRESET = "ct-skin-bone"
 OUTPUT_FIELDS = ("name", "frame", "azimuth", "elevation")
@@ -194,6 +202,15 @@ def _blend(v):
     return v
 
 
+def _send(v):
+    from volrend_app.dicomweb import PacsError, check_url
+
+    try:
+        return check_url(v, "send")
+    except PacsError as exc:
+        raise ValueError(str(exc)) from None
+
+
 def _epsilon(v):
     x = _number("epsilon", lo=0.0)(v)
     if not x < 1.0:
@@ -230,6 +247,7 @@ FIELDS = {
     "background": _background,
     "output": _text("output"),
     "fps": _number("fps", positive=True),
+    "send": _send,
 }
 READER_OPTIONS = ("series", "strict", "dims", "dtype", "spacing")
 
@@ -265,9 +283,15 @@ class Job:
     step, epsilon, method
         Sampling.
     background : (r, g, b)
-    output : str
-        Output path pattern, relative to the batch's output folder unless absolute.
+    output : str or None
+        Output path pattern, relative to the batch's output folder unless absolute;
+        None: nothing is written locally (a job that only sends its views).
     fps : float
+    send : str or None
+        DICOMweb base URL the views are stored at (STOW-RS), or None.
+    source_instances : int or None
+        For a DICOMweb input: the series' instance count the query reported (part of
+        the parameter hash, so a series that has grown since is rendered again).
     """
 
     name: str
@@ -292,6 +316,8 @@ class Job:
     fps: float = 12.0
     blend: str | None = None
     slab: float | None = None
+    send: str | None = None
+    source_instances: int | None = None
 
     @property
     def frames(self) -> int:
@@ -301,11 +327,25 @@ class Job:
     @property
     def animated(self) -> bool:
         """True when the output is one ``.gif``/``.mp4`` of all frames."""
-        return Path(self.output).suffix.lower() in ANIMATION_SUFFIXES
+        return self.output is not None and Path(self.output).suffix.lower() in ANIMATION_SUFFIXES
+
+    @property
+    def dicom(self) -> bool:
+        """True when the job makes Secondary Capture instances (a ``.dcm`` output or ``send``)."""
+        return self.send is not None or (self.output is not None and Path(self.output).suffix.lower() in DICOM_SUFFIXES)
+
+    @property
+    def remote(self) -> bool:
+        """True when the input is a DICOMweb series URL (retrieved by the worker)."""
+        from volrend_app.dicomweb import parse_series_url
+
+        return parse_series_url(self.input) is not None
 
     def output_paths(self, out_dir) -> list:
         """The files the job writes, as absolute Paths: one per frame, or one animation."""
         base = Path(out_dir)
+        if self.output is None:
+            return []
         if self.animated:
             names = [_fill(self.output, self.name, 0, *self.views[0])]
         else:
@@ -341,8 +381,9 @@ def _check_output(pattern, frames) -> None:
         if frames < 2:
             raise ValueError(f"output {pattern!r}: a {suffix} animation needs at least 2 frames")
         return
-    if suffix not in IMAGE_SUFFIXES:
-        raise ValueError(f"output {pattern!r} must end in one of {', '.join(IMAGE_SUFFIXES + ANIMATION_SUFFIXES)}")
+    if suffix not in IMAGE_SUFFIXES + DICOM_SUFFIXES:
+        raise ValueError(f"output {pattern!r} must end in one of "
+                         f"{', '.join(IMAGE_SUFFIXES + DICOM_SUFFIXES + ANIMATION_SUFFIXES)}")
     if frames > 1 and "frame" not in used:
         raise ValueError(f"output {pattern!r} names one file for {frames} frames; put {{frame}} in it "
                          f"(e.g. {{name}}_{{frame:03d}}.png) or write a .gif/.mp4")
@@ -357,7 +398,7 @@ def _default_name(input_text: str) -> str:
     return Path(name).stem or name or "job"
 
 
-def build_job(raw: dict, defaults: dict, where: str, base_dir: Path) -> Job:
+def build_job(raw: dict, defaults: dict, where: str, base_dir: Path, default_output: str | None = DEFAULT_OUTPUT) -> Job:
     """Validate one job's keys (over ``defaults``) and resolve its paths.
 
     Parameters
@@ -370,6 +411,9 @@ def build_job(raw: dict, defaults: dict, where: str, base_dir: Path) -> Job:
         Place of the job in its file, for error messages.
     base_dir : Path
         Folder that relative ``input`` and ``preset_file`` paths are relative to.
+    default_output : str or None
+        The output pattern of a job that names none; None: such a job writes nothing
+        locally and must ``send`` its views.
 
     Returns
     -------
@@ -398,10 +442,16 @@ def build_job(raw: dict, defaults: dict, where: str, base_dir: Path) -> Job:
             values[key] = FIELDS[key](value)
     if "input" not in values:
         raise ValueError("no input: every job needs input = a volume file or DICOM folder")
-    inp = Path(values["input"]).expanduser()
-    inp = Path(os.path.abspath(inp if inp.is_absolute() else base_dir / inp))
-    if not inp.exists():
-        raise ValueError(f"input {values['input']!r} does not exist ({inp})")
+    from volrend_app.dicomweb import parse_series_url
+
+    remote = parse_series_url(values["input"]) is not None
+    if remote:
+        inp = values["input"].rstrip("/")
+    else:
+        inp = Path(values["input"]).expanduser()
+        inp = Path(os.path.abspath(inp if inp.is_absolute() else base_dir / inp))
+        if not inp.exists():
+            raise ValueError(f"input {values['input']!r} does not exist ({inp})")
     preset, preset_file = values.get("preset", DEFAULT_PRESET), None
     if "preset_file" in values:
         pf = Path(values["preset_file"]).expanduser()
@@ -421,26 +471,40 @@ def build_job(raw: dict, defaults: dict, where: str, base_dir: Path) -> Job:
     else:
         n = values.get("frames", 1)
         views = tuple((az0 + 360.0 * i / n, el) for i in range(n))
-    output = values.get("output", DEFAULT_OUTPUT)
-    _check_output(output, len(views))
-    from volrend.registry import find_reader
+    output = values.get("output", default_output)
+    if output is None and "send" not in values:
+        raise ValueError("nothing to write: give send (a DICOMweb URL to store the views at) or output (a pattern)")
+    if output is not None:
+        _check_output(output, len(views))
+        if "send" in values and Path(output).suffix.lower() in ANIMATION_SUFFIXES:
+            raise ValueError(f"send stores DICOM views, one instance per view; output {output!r} is an animation "
+                             "(write .dcm or stills)")
+    if remote:
+        bad = sorted(k for k in READER_OPTIONS if k in values and k != "strict")
+        if "reader" in values or bad:
+            raise ValueError(f"a DICOMweb series URL is read by the DICOMweb retrieval, which takes only strict, "
+                             f"not {', '.join((['reader'] if 'reader' in values else []) + bad)}")
+    else:
+        from volrend.registry import find_reader
 
-    try:
-        spec = find_reader(inp, values.get("reader"))  # by name, file pattern or content: no volume is read
-    except VolrendError as exc:
-        raise ValueError(str(exc)) from None
-    bad = sorted(k for k in READER_OPTIONS if k in values and k not in spec.options)
-    if bad:
-        raise ValueError(f"reader {spec.name!r} does not take {', '.join(bad)}; it takes: {', '.join(spec.options) or 'none'}")
+        try:
+            spec = find_reader(inp, values.get("reader"))  # by name, file pattern or content: no volume is read
+        except VolrendError as exc:
+            raise ValueError(str(exc)) from None
+        bad = sorted(k for k in READER_OPTIONS if k in values and k not in spec.options)
+        if bad:
+            raise ValueError(f"reader {spec.name!r} does not take {', '.join(bad)}; it takes: "
+                             f"{', '.join(spec.options) or 'none'}")
     return Job(
-        name=values.get("name") or _default_name(values["input"]), where=where, input=str(inp),
+        name=values.get("name") or (parse_series_url(inp)[2] if remote else _default_name(values["input"])),
+        where=where, input=str(inp),
         reader=values.get("reader"), reader_options={k: values[k] for k in READER_OPTIONS if k in values},
         preset=preset, preset_file=preset_file, level=values.get("level"), width=values.get("width"),
         views=views, zoom=values.get("zoom", 1.0), perspective=values.get("perspective", False),
         view_angle=values.get("view_angle", 30.0), size=values.get("size", (512, 512)),
         step=values.get("step", 1.0), epsilon=values.get("epsilon", 0.05), method=values.get("method", "pyramid"),
         background=values.get("background", (0.0, 0.0, 0.0)), output=output, fps=values.get("fps", 12.0),
-        blend=values.get("blend"), slab=values.get("slab"))
+        blend=values.get("blend"), slab=values.get("slab"), send=values.get("send"))
 
 
 # --------------------------------------------------------------------------- preset files
@@ -576,7 +640,7 @@ def _merge_defaults(cli: dict, file_defaults: dict) -> dict:
     return {**cli, **file_defaults}
 
 
-def _build_all(entries, defaults, base) -> list:
+def _build_all(entries, defaults, base, default_output=DEFAULT_OUTPUT) -> list:
     jobs, problems = [], []
     for where, raw in entries:
         if isinstance(raw, Exception):
@@ -586,7 +650,7 @@ def _build_all(entries, defaults, base) -> list:
             problems.append((where, f"a job must be a table/object of keys, got {type(raw).__name__}"))
             continue
         try:
-            jobs.append(build_job(raw, defaults, where, base))
+            jobs.append(build_job(raw, defaults, where, base, default_output))
         except ValueError as exc:
             label = raw.get("name") or raw.get("input")
             problems.append((where + (f" ({label})" if isinstance(label, str) and label else ""), str(exc)))
@@ -748,3 +812,45 @@ def _is_dicom(path: Path) -> bool:
     if head[128:132] == b"DICM":
         return True
     return path.suffix.lower() in (".dcm", ".dicom", ".ima")
+
+
+# --------------------------------------------------------------------------- a QIDO-RS query
+def jobs_from_query(records, defaults=None, send_back: bool = False) -> list:
+    """One job per series a QIDO-RS query found (:func:`volrend_app.dicomweb.find_series`).
+
+    Parameters
+    ----------
+    records : sequence of volrend_app.dicomweb.SeriesRecord
+        The series to render; each job's input is the record's series URL, which the
+        worker retrieves (WADO-RS).
+    defaults : dict, optional
+        The render keys (from the command line) given to every job; ``send`` stores the
+        views at that DICOMweb URL, ``output`` keeps them locally too.  Without
+        ``output`` a job writes nothing locally.
+    send_back : bool
+        Store each job's views at the archive its series came from.
+
+    Returns
+    -------
+    list of Job
+        Named after the Series Instance UID (stable across runs: the manifest's key),
+        with the instance count the query reported in ``source_instances``.
+
+    Raises
+    ------
+    JobFileError
+        A job is invalid (the reasons, per series).
+    """
+    import dataclasses
+
+    defaults = dict(defaults or {})
+    entries = []
+    for r in records:
+        raw = {"name": r.series_uid, "input": r.url}
+        if send_back:
+            raw["send"] = r.base
+        label = f"#{r.series_number} " if r.series_number else ""
+        entries.append((f"study {r.study_uid} series {label}{r.series_uid}", raw))
+    jobs = _build_all(entries, defaults, Path.cwd(), default_output=None)
+    counts = {r.series_uid: r.instances for r in records}
+    return [dataclasses.replace(job, source_instances=counts.get(job.name)) for job in jobs]

@@ -4,14 +4,17 @@ The manifest (``volrend-batch-manifest.jsonl`` in the output folder) is a log: o
 JSON line per finished job, appended and flushed as each job ends, so a crash or a
 Ctrl-C loses at most the line being written (a torn last line is ignored on reading).
 Each line holds the job's name, the hash of its parameters (every render setting, the
-preset's contents, the input files' names, sizes and modification times, and the
-volrend version) and the SHA-256 of every output file.  A rerun skips a job whose
-parameter hash is unchanged and whose outputs all exist with the recorded hashes; at
-the end of a run the log is rewritten, atomically, with one line per job.
+preset's contents, the input files' names, sizes and modification times — for a
+DICOMweb series its URL and instance count —, where the views are sent, and the volrend
+version), the SHA-256 of every output file, and the series and instances sent.  A rerun
+skips a job whose parameter hash is unchanged and whose outputs all exist with the
+recorded hashes (a job that only sent its views: whose views were sent); at the end of
+a run the log is rewritten, atomically, with one line per job.
 
 The results table (``results.csv`` and ``results.json`` beside it) has one row per job
 of the run: status (``done``, ``skipped``, ``failed``, ``cancelled``), error, wall time,
-frames, samples, rays, the workers that ran it and its outputs.
+frames, samples, rays, the workers that ran it, its outputs, and the series it sent
+(Series Instance UID and instance count).
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ from volrend.output import atomic_path
 
 MANIFEST_NAME = "volrend-batch-manifest.jsonl"
 RESULT_COLUMNS = ("job", "status", "error", "wall_s", "render_s", "load_s", "frames", "samples", "rays", "workers",
-                  "input", "where", "outputs")
+                  "input", "where", "outputs", "sent_series", "sent_instances")
 
 
 def file_sha256(path) -> str:
@@ -80,8 +83,9 @@ def param_hash(job, preset) -> str:
     """
     import volrend
 
+    remote = getattr(job, "remote", False)  # a DICOMweb series: its URL and instance count are in the spec
     doc = {"spec": job.spec(), "preset": repr((preset.classification, preset.shading)),
-           "input": input_fingerprint(job.input), "volrend": getattr(volrend, "__version__", "")}
+           "input": [] if remote else input_fingerprint(job.input), "volrend": getattr(volrend, "__version__", "")}
     text = json.dumps(doc, sort_keys=True, default=repr)
     return hashlib.sha256(text.encode()).hexdigest()
 
@@ -109,12 +113,13 @@ class Manifest:
         self._fh = None
 
     def is_done(self, name: str, phash: str) -> bool:
-        """True when job ``name`` finished with parameters ``phash`` and its outputs are intact."""
+        """True when job ``name`` finished with parameters ``phash`` and its outputs are intact
+        (or, for a job that writes nothing locally, its views were sent)."""
         rec = self.records.get(name)
         if not rec or rec.get("status") != "done" or rec.get("params") != phash:
             return False
         outputs = rec.get("outputs") or []
-        if not outputs:
+        if not outputs and not (rec.get("sent") or {}).get("instances"):
             return False
         for out in outputs:
             p = Path(out["path"])

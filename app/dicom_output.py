@@ -151,7 +151,8 @@ def derivation_description(view, source, total: int, index: int) -> str:
 
 # ------------------------------------------------------------------ datasets
 def secondary_captures(frames, views, source=None, *, series_uid: str | None = None,
-                       series_number: int | None = None, first_instance: int = 1, total: int | None = None) -> list:
+                       series_number: int | None = None, first_instance: int = 1, total: int | None = None,
+                       instance_uids=None) -> list:
     """Secondary Capture datasets for rendered frames, one instance per frame.
 
     Parameters
@@ -172,6 +173,10 @@ def secondary_captures(frames, views, source=None, *, series_uid: str | None = N
         turntable passes 13 and the turntable's ``series_uid``).
     total : int, optional
         Views in the whole series, for the descriptions (default: ``len(frames)``).
+    instance_uids : sequence of str, optional
+        SOP Instance UIDs, one per frame (default: new UIDs).  A batch job derives them
+        from its series UID and view index, so a task that is run again stores the same
+        instances rather than a second copy.
 
     Returns
     -------
@@ -202,6 +207,11 @@ def secondary_captures(frames, views, source=None, *, series_uid: str | None = N
             series_number = 1000
     total = len(frames) if total is None else int(total)
     description = series_description(views, src, total)
+    if instance_uids is None:
+        instance_uids = [generate_uid() for _ in frames]
+    instance_uids = list(instance_uids)
+    if len(instance_uids) != len(frames):
+        raise DicomOutputError(f"need one SOP Instance UID per frame, got {len(instance_uids)} for {len(frames)} frames")
     out = []
     for i, (pixels, view) in enumerate(zip(frames, views)):
         pixels = np.asarray(pixels)
@@ -213,7 +223,7 @@ def secondary_captures(frames, views, source=None, *, series_uid: str | None = N
             # highdicom takes one letter per direction; oblique views get all their letters below
             coordinate_system="PATIENT", patient_orientation=tuple(o[0] for o in orientation),
             study_instance_uid=study_uid, series_instance_uid=series_uid, series_number=series_number,
-            sop_instance_uid=generate_uid(), instance_number=first_instance + i, manufacturer=MANUFACTURER,
+            sop_instance_uid=instance_uids[i], instance_number=first_instance + i, manufacturer=MANUFACTURER,
             series_description=description, manufacturer_model_name="volrend ray caster",
             transfer_syntax_uid=ExplicitVRLittleEndian,
         )

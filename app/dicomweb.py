@@ -21,6 +21,7 @@ instances back (built by :func:`volrend_app.dicom_output.secondary_captures`).
 from __future__ import annotations
 
 import datetime
+import fnmatch
 import json
 import os
 import re
@@ -122,6 +123,19 @@ class SeriesRecord:
     patient_name: str
     patient_id: str
     url: str
+    manufacturer: str = ""
+
+    @property
+    def base(self) -> str:
+        """The DICOMweb base URL the series was found at."""
+        return self.url.split("/studies/", 1)[0]
+
+    @property
+    def rendered_view(self) -> bool:
+        """True for a series of volrend's own rendered views (Manufacturer ``volrend``)."""
+        from volrend_app.dicom_output import MANUFACTURER
+
+        return self.manufacturer == MANUFACTURER
 
     def to_dict(self) -> dict:
         """The record as a JSON-ready dict."""
@@ -157,8 +171,19 @@ def _value(record: dict, tag: str, default=""):
     return v
 
 
+def check_query(modality: str | None = None, study: str | None = None, limit: int | None = None) -> None:
+    """PacsError for a query value no archive can match (before any request is made)."""
+    if modality is not None and not re.match(r"^[A-Za-z0-9_]{1,16}$", modality):
+        raise PacsError(f"--modality must be a DICOM modality such as CT or MR, got {modality!r}")
+    if study is not None and not re.match(r"^[0-9]+(\.[0-9]+)*$", study):
+        raise PacsError(f"--study must be a Study Instance UID (digits and dots), got {study!r}")
+    if limit is not None and limit < 1:
+        raise PacsError(f"--limit must be at least 1, got {limit}")
+
+
 def find_series(url: str, modality: str | None = None, date: str | None = None, patient_id: str | None = None,
-                patient_name: str | None = None, study: str | None = None, limit: int | None = None) -> list:
+                patient_name: str | None = None, study: str | None = None, limit: int | None = None,
+                series_description: str | None = None) -> list:
     """Search an archive for series (QIDO-RS: the matching studies, then their series).
 
     Parameters
@@ -176,6 +201,10 @@ def find_series(url: str, modality: str | None = None, date: str | None = None, 
         One Study Instance UID.
     limit : int, optional
         At most this many studies.
+    series_description : str, optional
+        Series Description, with QIDO's ``*`` and ``?`` wildcards (case-sensitive, as
+        DICOM matches it); sent to the archive and checked again here, for archives
+        that do not match on it.
 
     Returns
     -------
@@ -185,9 +214,10 @@ def find_series(url: str, modality: str | None = None, date: str | None = None, 
     Raises
     ------
     PacsError
-        Unreachable server, an HTTP error, a bad date.
+        Unreachable server, an HTTP error, a bad date, modality or study UID.
     """
     base = check_url(url)
+    check_query(modality, study, limit)
     client = _client(base)
     filters = {}
     if modality:
@@ -212,18 +242,25 @@ def find_series(url: str, modality: str | None = None, date: str | None = None, 
         if not study_uid:
             continue
         series_filters = {"Modality": modality.upper()} if modality else {}
+        if series_description:
+            series_filters["SeriesDescription"] = series_description
+        # Manufacturer (a series attribute: General Equipment) tells volrend's own views apart.
         found = _call(base, f"searching for the series of study {study_uid} (QIDO-RS)", client.search_for_series,
-                      study_uid, search_filters=series_filters)
+                      study_uid, search_filters=series_filters, fields=["Manufacturer"])
         rows = []
         for se in found:
             series_uid = str(_value(se, "0020000E"))
+            if series_description and not fnmatch.fnmatchcase(str(_value(se, "0008103E")),
+                                                               series_description.replace("[", "[[]")):
+                continue
             count = _value(se, "00201209", None)
             rows.append(SeriesRecord(
                 study_uid=study_uid, series_uid=series_uid, modality=str(_value(se, "00080060")),
                 series_number=str(_value(se, "00200011")), series_description=str(_value(se, "0008103E")),
                 instances=None if count in (None, "") else int(count), study_date=str(_value(st, "00080020")),
                 study_description=str(_value(st, "00081030")), patient_name=str(_value(st, "00100010")),
-                patient_id=str(_value(st, "00100020")), url=series_url(base, study_uid, series_uid)))
+                patient_id=str(_value(st, "00100020")), url=series_url(base, study_uid, series_uid),
+                manufacturer=str(_value(se, "00080070"))))
         rows.sort(key=lambda r: (float(r.series_number) if _isnum(r.series_number) else float("inf"), r.series_uid))
         out.extend(rows)
     return out
@@ -300,17 +337,21 @@ def load_series(url: str, study: str, series: str, strict: bool = False):
 
 
 def _check_volume_like(datasets, where: str):
-    """PacsError for a series of colour or Secondary Capture images (e.g. volrend's own views)."""
+    """PacsError for a series of colour or Secondary Capture images (e.g. volrend's own views), or of
+    one 2-D image (a localizer, a screenshot): nothing to cast rays through."""
     from pydicom.uid import UID
 
     colour = [ds for ds in datasets if int(ds.get("SamplesPerPixel", 1) or 1) != 1]
     no_position = [ds for ds in datasets if "ImagePositionPatient" not in ds
                    and "PerFrameFunctionalGroupsSequence" not in ds and "SharedFunctionalGroupsSequence" not in ds]
-    if colour or (no_position and len(no_position) == len(datasets)):
+    frames = sum(int(ds.get("NumberOfFrames", 1) or 1) for ds in datasets)
+    if colour or (no_position and len(no_position) == len(datasets)) or frames < 2:
         kinds = sorted({UID(str(ds.get("SOPClassUID", ""))).name or "unknown SOP class" for ds in datasets})
-        why = "colour (RGB) images" if colour else "images without Image Position (Patient)"
+        why = ("colour (RGB) images" if colour else "images without Image Position (Patient)" if no_position
+               else "a single 2-D image")
         raise PacsError(f"{where}: not a volume: {len(datasets)} instance{'s' if len(datasets) != 1 else ''} of "
-                        f"{', '.join(kinds)}, {why} (a rendered view series cannot be rendered again)")
+                        f"{', '.join(kinds)}, {why}"
+                        + (" (a rendered view series cannot be rendered again)" if colour or no_position else ""))
 
 
 def load_url(text: str, strict: bool = False):
@@ -325,6 +366,20 @@ def load_url(text: str, strict: bool = False):
     if parsed is None:
         raise PacsError(f"{text!r} is not a DICOMweb series URL (BASE/studies/UID/series/UID)")
     return load_series(*parsed, strict=strict)
+
+
+def check_reachable(url: str, what: str = "--send") -> str:
+    """The base URL, after a one-study QIDO-RS search shows that the archive answers there.
+
+    Raises
+    ------
+    PacsError
+        A URL that is not http(s), an unreachable server, or an HTTP error (e.g. 404 for a
+        wrong DICOMweb root).
+    """
+    base = check_url(url, what)
+    _call(base, f"checking the archive named by {what} (QIDO-RS)", _client(base).search_for_studies, limit=1)
+    return base
 
 
 # ------------------------------------------------------------------ STOW-RS
