@@ -79,7 +79,7 @@ def jobs_from_pacs(args, defaults: dict, say=None) -> list:
     url = getattr(args, "dicomweb", None) or os.environ.get(ENV_URL)
     if not url:
         given = [f"--{k.replace('_', '-')}" for k in QUERY_OPTIONS if getattr(args, k, None)]
-        raise BatchError(f"{'/'.join(given)} query a DICOMweb archive: give --dicomweb URL (or ${ENV_URL})")
+        raise BatchError(f"the query ({', '.join(given)}) needs --dicomweb URL (or ${ENV_URL})")
     base = check_url(url, "--dicomweb")
     if args.send and args.send_back:
         raise BatchError("give --send URL or --send-back (to the archive of the query), not both")
@@ -464,7 +464,7 @@ class _JobState:
     def __init__(self, job, phash, ntasks):
         self.job, self.phash, self.pending = job, phash, ntasks
         self.results = []
-        self.series_uid = series_uid_for(job, phash)
+        self.series_uid = series_uid_for(job)
 
     def sent(self) -> dict:
         """What the job's tasks stored: ``series``, ``instances``, ``url`` (empty when nothing)."""
@@ -491,19 +491,24 @@ class _JobState:
                 "sent_series": self.sent().get("series", ""), "sent_instances": self.sent().get("instances", 0)}
 
 
-def series_uid_for(job, phash: str):
+def series_uid_for(job):
     """The Series Instance UID of a job's Secondary Capture views, or None for a job without them.
 
-    Derived from the parameter hash (which holds the source series, the render settings
-    and where the views go): a job run again with the same parameters (``--force``, a
+    Derived from the parameter hash (:func:`volrend_app.batch_manifest.param_hash`: the
+    source series, the render settings, where the views are sent) of the job without
+    its local output pattern: a job run again with the same parameters (``--force``, a
     lost manifest, a retried task) makes the same series and instances, which an
     archive keeps once, instead of a second copy of the views.
     """
     if not job.dicom:
         return None
+    import dataclasses
+
     from pydicom.uid import generate_uid
 
-    return generate_uid(entropy_srcs=["volrend batch series", phash])
+    # Where the views are kept locally is no part of what the series is: hash the job without it.
+    local = dataclasses.replace(job, output=None, fps=12.0)
+    return generate_uid(entropy_srcs=["volrend batch series", param_hash(local, resolve_preset(job))])
 
 
 def run(args) -> int:

@@ -202,9 +202,10 @@ def find_series(url: str, modality: str | None = None, date: str | None = None, 
     limit : int, optional
         At most this many studies.
     series_description : str, optional
-        Series Description, with QIDO's ``*`` and ``?`` wildcards (case-sensitive, as
-        DICOM matches it); sent to the archive and checked again here, for archives
-        that do not match on it.
+        Series Description, with the wildcards ``*`` and ``?`` (case-sensitive, as DICOM
+        matches it).  Matched here on the description every series record returns, not
+        sent to the archive: Orthanc 1.10 matches nothing once a value's ``*`` or space
+        is percent-encoded in the URL, and a comma would make it a list of values.
 
     Returns
     -------
@@ -242,8 +243,6 @@ def find_series(url: str, modality: str | None = None, date: str | None = None, 
         if not study_uid:
             continue
         series_filters = {"Modality": modality.upper()} if modality else {}
-        if series_description:
-            series_filters["SeriesDescription"] = series_description
         # Manufacturer (a series attribute: General Equipment) tells volrend's own views apart.
         found = _call(base, f"searching for the series of study {study_uid} (QIDO-RS)", client.search_for_series,
                       study_uid, search_filters=series_filters, fields=["Manufacturer"])
