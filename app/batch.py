@@ -91,8 +91,10 @@ def jobs_from_pacs(args, defaults: dict, say=None) -> list:
                           series_description=args.series_description)
     if args.send and check_url(args.send, "--send") != base:
         check_reachable(args.send, "--send")
-    own = [r for r in records if r.rendered_view]
-    records = [r for r in records if not r.rendered_view]
+    from .dicom_output import MANUFACTURER
+
+    own = [r for r in records if r.manufacturer == MANUFACTURER]  # volrend's own views (Secondary Capture)
+    records = [r for r in records if r.manufacturer != MANUFACTURER]
     if not records:
         query = ", ".join(f"--{k.replace('_', '-')} {getattr(args, k)}" for k in QUERY_OPTIONS
                           if getattr(args, k, None)) or "no filters"

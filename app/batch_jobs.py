@@ -849,8 +849,8 @@ def jobs_from_query(records, defaults=None, send_back: bool = False) -> list:
         raw = {"name": r.series_uid, "input": r.url}
         if send_back:
             raw["send"] = r.base
-        label = f"#{r.series_number} " if r.series_number else ""
-        entries.append((f"study {r.study_uid} series {label}{r.series_uid}", raw))
+        number = f" series #{r.series_number}" if r.series_number else ""
+        entries.append((f"{r.base} study {r.study_uid}{number}", raw))  # the series UID: the name, added to errors
     jobs = _build_all(entries, defaults, Path.cwd(), default_output=None)
     counts = {r.series_uid: r.instances for r in records}
     return [dataclasses.replace(job, source_instances=counts.get(job.name)) for job in jobs]

@@ -130,13 +130,6 @@ class SeriesRecord:
         """The DICOMweb base URL the series was found at."""
         return self.url.split("/studies/", 1)[0]
 
-    @property
-    def rendered_view(self) -> bool:
-        """True for a series of volrend's own rendered views (Manufacturer ``volrend``)."""
-        from volrend_app.dicom_output import MANUFACTURER
-
-        return self.manufacturer == MANUFACTURER
-
     def to_dict(self) -> dict:
         """The record as a JSON-ready dict."""
         return asdict(self)

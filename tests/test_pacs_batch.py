@@ -179,3 +179,69 @@ def test_check_lists_the_query_jobs(archive, capsys):
     assert [(name, frames) for name, frames, *_ in listed] == [(src["series"], "2 frame(s)"),
                                                               (SCOUT_SERIES, "2 frame(s)")]
     assert listed[0][2] == f"{archive.dicomweb}/studies/{src['study']}/series/{src['series']}"
+
+
+# --------------------------------------------------------------------------- without a server
+def _record(series: str, study: str = "1.2.3", base: str = "http://pacs.example:8042/dicom-web", **kw):
+    from volrend_app.dicomweb import SeriesRecord, series_url
+
+    fields = dict(study_uid=study, series_uid=series, modality="CT", series_number="1", series_description="",
+                  instances=120, study_date="20240612", study_description="", patient_name="", patient_id="",
+                  url=series_url(base, study, series))
+    return SeriesRecord(**{**fields, **kw})
+
+
+def test_query_jobs_take_the_series_url_and_are_validated_before_anything_runs():
+    from volrend_app import batch
+    from volrend_app.batch_jobs import JobFileError, jobs_from_query
+
+    records = [_record("1.2.3.4"), _record("1.2.3.5", instances=3)]
+    jobs = jobs_from_query(records, {"frames": 3, "size": (32, 32), "preset": "ct-bone"}, send_back=True)
+    assert [(j.name, j.input, j.send, j.source_instances, j.output) for j in jobs] == [
+        ("1.2.3.4", records[0].url, "http://pacs.example:8042/dicom-web", 120, None),
+        ("1.2.3.5", records[1].url, "http://pacs.example:8042/dicom-web", 3, None)]
+    assert all(j.remote and j.dicom and j.output_paths("/out") == [] for j in jobs)
+    # a job that sends its views is one task (one STOW-RS request), even with idle workers
+    assert [len(frames) for _, frames in batch.plan_tasks(jobs[:1], workers=4)] == [3]
+    # UIDs: one series per job, the same on every run of the same job, another for other settings
+    assert batch.series_uid_for(jobs[0]) == batch.series_uid_for(jobs_from_query(
+        records[:1], {"frames": 3, "size": (32, 32), "preset": "ct-bone", "output": "{name}/v{frame}.dcm"},
+        send_back=True)[0])
+    others = [jobs[1], jobs_from_query(records[:1], {"frames": 3, "size": (32, 32), "preset": "ct-skin-bone"},
+                                       send_back=True)[0],
+              jobs_from_query([_record("1.2.3.4", instances=121)], {"frames": 3, "size": (32, 32),
+                                                                    "preset": "ct-bone"}, send_back=True)[0]]
+    assert len({batch.series_uid_for(j) for j in [jobs[0], *others]}) == 4
+    for defaults, reason in (({"frames": 2}, "nothing to write: give send"),
+                             ({"frames": 2, "send": "http://x/dicom-web", "output": "{name}.gif"}, "is an animation"),
+                             ({"frames": 2, "send": "http://x/dicom-web", "reader": "dicom"}, "takes only strict"),
+                             ({"frames": 2, "send": "ftp://x"}, "must be a DICOMweb base URL"),
+                             ({"frames": 2, "send": "http://x/dicom-web", "preset": "no-such"}, "unknown preset")):
+        with pytest.raises(JobFileError) as info:
+            jobs_from_query(records, defaults)
+        assert len(info.value.problems) == 2 and all(reason in why for _, why in info.value.problems), info.value
+        assert info.value.problems[0][0] == "http://pacs.example:8042/dicom-web study 1.2.3 series #1 (1.2.3.4)"
+
+
+def test_dcm_outputs_of_a_split_job_make_one_series_and_rerun_to_the_same_instances(tmp_path):
+    from phantoms import sphere_phantom
+
+    from volrend_app import batch
+    from volrend_app.batch_jobs import load_jobs
+
+    np.save(tmp_path / "ball.npy", sphere_phantom(16, value=1000.0).data)
+    (tmp_path / "jobs.toml").write_text('[[job]]\nname = "ball"\ninput = "ball.npy"\npreset = "ct-bone"\n'
+                                        'frames = 3\nsize = [24, 20]\noutput = "{name}/v{frame:02d}.dcm"\n')
+    (job,) = load_jobs(tmp_path / "jobs.toml")
+    uid = batch.series_uid_for(job)
+    first = batch.render_task(job, [0, 1], str(tmp_path / "out"), threads=1, series_uid=uid)
+    second = batch.render_task(job, [2], str(tmp_path / "out"), threads=1, series_uid=uid)
+    assert first["status"] == second["status"] == "done", (first["error"], second["error"])
+    assert "not DICOM" in first["warnings"][-1] and first["sent"] == {}
+    views = [pydicom.dcmread(tmp_path / "out" / "ball" / f"v{i:02d}.dcm") for i in range(3)]
+    assert {ds.SeriesInstanceUID for ds in views} == {uid} and len({ds.StudyInstanceUID for ds in views}) == 1
+    assert [ds.InstanceNumber for ds in views] == [1, 2, 3] and len({ds.SOPInstanceUID for ds in views}) == 3
+    assert [ds.pixel_array.shape for ds in views] == [(20, 24, 3)] * 3 and views[0].pixel_array.std() > 5
+    assert "view 3 of 3" in views[2].DerivationDescription
+    again = batch.render_task(job, [1], str(tmp_path / "again"), threads=1, series_uid=uid)  # a task run again
+    assert pydicom.dcmread(again["outputs"][0]["path"]).SOPInstanceUID == views[1].SOPInstanceUID
