@@ -34,6 +34,7 @@ from volrend_app.arguments import DICOMWEB_URL_ENV as ENV_URL  # noqa: E402  (th
 TIMEOUT_S = 60.0
 RETRIES = 3
 _URL_FORM = re.compile(r"^(?P<base>https?://[^?#]+?)/studies/(?P<study>[0-9.]+)/series/(?P<series>[0-9.]+)/?$")
+_URL_SAFE = re.compile(r"^[A-Za-z0-9._-]+$")  # a query value that urlencode leaves as it is
 _DATE = re.compile(r"^(\d{8})?(-)?(\d{8})?$")
 
 
@@ -189,7 +190,11 @@ def find_series(url: str, modality: str | None = None, date: str | None = None, 
     date : str, optional
         Study Date, ``YYYYMMDD`` or a range ``YYYYMMDD-YYYYMMDD`` (open ends allowed).
     patient_id, patient_name : str, optional
-        Patient ID and Patient's Name (``*`` wildcards as QIDO allows).
+        Patient ID and Patient's Name, with the wildcards ``*`` and ``?`` (the name
+        case-insensitive, as archives match names).  A value that a URL carries
+        unchanged (letters, digits, ``.-_``) is sent to the archive; every value is
+        matched here on the study records too, because Orthanc 1.10 matches nothing once
+        a ``*``, ``^`` or space is percent-encoded in the URL.
     study : str, optional
         One Study Instance UID.
     limit : int, optional
@@ -219,17 +224,25 @@ def find_series(url: str, modality: str | None = None, date: str | None = None, 
     date = check_date(date)
     if date:
         filters["StudyDate"] = date
-    if patient_id:
-        filters["PatientID"] = patient_id
-    if patient_name:
-        filters["PatientName"] = patient_name
+    matched_here = []  # (tag, pattern, case-insensitive) checked on each study record
+    for keyword, tag, value, fold in (("PatientID", "00100020", patient_id, False),
+                                      ("PatientName", "00100010", patient_name, True)):
+        if value:
+            matched_here.append((tag, value, fold))
+            if _URL_SAFE.match(value):
+                filters[keyword] = value
     if study:
         filters["StudyInstanceUID"] = study
     # One page per query, not dicomweb-client's get_remaining (it did not return in a trial
     # against Orthanc 1.10): Orthanc answers with every match unless its LimitFindResults
-    # is set, and --limit caps the studies.
+    # is set, and --limit caps the studies (here, after the matching, when a value was not sent).
+    sent_all = all(_URL_SAFE.match(value) for _, value, _ in matched_here)
     studies = _call(base, "searching for studies (QIDO-RS)", client.search_for_studies, search_filters=filters,
-                    limit=limit, fields=["StudyDescription"])
+                    limit=limit if sent_all else None, fields=["StudyDescription"])
+    studies = [st for st in studies if all(_matches(str(_value(st, tag)), value, fold)
+                                           for tag, value, fold in matched_here)]
+    if limit is not None:
+        studies = studies[:limit]
     out = []
     for st in studies:
         study_uid = str(_value(st, "0020000D"))
@@ -242,8 +255,7 @@ def find_series(url: str, modality: str | None = None, date: str | None = None, 
         rows = []
         for se in found:
             series_uid = str(_value(se, "0020000E"))
-            if series_description and not fnmatch.fnmatchcase(str(_value(se, "0008103E")),
-                                                               series_description.replace("[", "[[]")):
+            if series_description and not _matches(str(_value(se, "0008103E")), series_description):
                 continue
             count = _value(se, "00201209", None)
             rows.append(SeriesRecord(
@@ -256,6 +268,13 @@ def find_series(url: str, modality: str | None = None, date: str | None = None, 
         rows.sort(key=lambda r: (float(r.series_number) if _isnum(r.series_number) else float("inf"), r.series_uid))
         out.extend(rows)
     return out
+
+
+def _matches(text: str, pattern: str, fold: bool = False) -> bool:
+    """DICOM wildcard matching: ``*`` any run of characters, ``?`` one; nothing else special."""
+    if fold:
+        text, pattern = text.upper(), pattern.upper()
+    return fnmatch.fnmatchcase(text, pattern.replace("[", "[[]"))
 
 
 def _isnum(text: str) -> bool:

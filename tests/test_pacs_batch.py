@@ -60,7 +60,7 @@ def archive(tmp_path_factory):
                 server.upload(work / "old.dcm")
         first = pydicom.dcmread(files[0], stop_before_pixels=True)
         server.source = {"study": first.StudyInstanceUID, "series": first.SeriesInstanceUID,
-                         "patient": first.PatientID}
+                         "patient": first.PatientID, "name": str(first.PatientName)}
         yield server
     finally:
         server.stop()
@@ -179,6 +179,22 @@ def test_check_lists_the_query_jobs(archive, capsys):
     assert [(name, frames) for name, frames, *_ in listed] == [(src["series"], "2 frame(s)"),
                                                               (SCOUT_SERIES, "2 frame(s)")]
     assert listed[0][2] == f"{archive.dicomweb}/studies/{src['study']}/series/{src['series']}"
+
+
+def test_names_and_descriptions_match_with_wildcards_whatever_the_url_encoding(archive):
+    from volrend_app.dicomweb import find_series
+
+    src = archive.source
+    assert "^" in src["name"]  # sent as %5E, which Orthanc 1.10 does not match: volrend matches it
+    exact = {r.series_uid for r in find_series(archive.dicomweb, patient_name=src["name"])}
+    assert {src["series"], SCOUT_SERIES, OLD_SERIES} <= exact
+    assert {r.series_uid for r in find_series(archive.dicomweb, patient_name=src["name"][:4].lower() + "*")} == exact
+    assert find_series(archive.dicomweb, patient_name="Nobody^*") == []
+    assert find_series(archive.dicomweb, patient_id=src["patient"] + "X") == []
+    found = find_series(archive.dicomweb, study=src["study"], series_description="one ima?e")
+    assert [r.series_uid for r in found] == [SCOUT_SERIES]
+    assert [r.series_uid for r in find_series(archive.dicomweb, patient_name=src["name"], limit=1,
+                                              date="-20231231")] == [OLD_SERIES]
 
 
 # --------------------------------------------------------------------------- without a server
