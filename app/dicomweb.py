@@ -32,6 +32,7 @@ from volrend.errors import VolrendError
 
 from volrend_app.arguments import DICOMWEB_URL_ENV as ENV_URL  # noqa: E402  (the parser names it too)
 TIMEOUT_S = 60.0
+DUPLICATE_SOP_INSTANCE = 0x0111  # PS3.4 storage status "Duplicate SOP Instance" (a STOW-RS FailureReason)
 RETRIES = 3
 _URL_FORM = re.compile(r"^(?P<base>https?://[^?#]+?)/studies/(?P<study>[0-9.]+)/series/(?P<series>[0-9.]+)/?$")
 _URL_SAFE = re.compile(r"^[A-Za-z0-9._-]+$")  # a query value that urlencode leaves as it is
@@ -407,7 +408,9 @@ def store(url: str, datasets) -> None:
     Raises
     ------
     PacsError
-        Unreachable server, an HTTP error, or a reply that lists failed instances.
+        Unreachable server, an HTTP error, or a reply that lists failed instances (other
+        than "Duplicate SOP Instance": the archive holds that instance already, as after
+        a batch job that is run again with the same UIDs).
     """
     base = check_url(url, "--send")
     datasets = list(datasets)
@@ -415,10 +418,18 @@ def store(url: str, datasets) -> None:
     reply = _call(base, f"storing {len(datasets)} instances (STOW-RS)", _client(base).store_instances, datasets,
                   study_instance_uid=study)
     failed = reply.get("FailedSOPSequence") if reply is not None else None
+    failed = [item for item in failed or [] if _failure_reason(item) != DUPLICATE_SOP_INSTANCE]
     if failed:
         reasons = sorted({str(item.get("FailureReason", "?")) for item in failed})
         raise PacsError(f"{base}: the server refused {len(failed)} of {len(datasets)} instances "
                         f"(STOW-RS failure reason {', '.join(reasons)})")
+
+
+def _failure_reason(item) -> int | None:
+    try:
+        return int(item.get("FailureReason"))
+    except (TypeError, ValueError):
+        return None
 
 
 # ------------------------------------------------------------------ CLI glue
