@@ -197,6 +197,20 @@ def test_names_and_descriptions_match_with_wildcards_whatever_the_url_encoding(a
                                               date="-20231231")] == [OLD_SERIES]
 
 
+def test_a_series_gone_from_the_archive_fails_its_task_with_the_404(archive, tmp_path):
+    from volrend_app import batch
+    from volrend_app.batch_jobs import jobs_from_query
+
+    gone = f"{ROOT}.99"  # listed by a query, deleted before its worker retrieves it
+    (job,) = jobs_from_query([_record(gone, study=archive.source["study"], base=archive.dicomweb)],
+                             {"frames": 1, "size": (16, 16), "preset": "ct-bone"}, send_back=True)
+    instances = len(archive.get_json("/instances"))
+    res = batch.render_task(job, [0], str(tmp_path), threads=1, series_uid=batch.series_uid_for(job))
+    assert res["status"] == "failed" and res["sent"] == {} and res["outputs"] == []
+    assert "not found (HTTP 404) while retrieving the series (WADO-RS)" in res["error"] and gone in res["error"]
+    assert len(archive.get_json("/instances")) == instances and list(tmp_path.iterdir()) == []
+
+
 # --------------------------------------------------------------------------- without a server
 def _record(series: str, study: str = "1.2.3", base: str = "http://pacs.example:8042/dicom-web", **kw):
     from volrend_app.dicomweb import SeriesRecord, series_url
