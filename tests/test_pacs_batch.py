@@ -94,6 +94,7 @@ def test_a_query_renders_every_series_on_the_cluster_and_sends_the_views_back(ar
     src = archive.source
     out = tmp_path / "out"
     args = ["--dicomweb", archive.dicomweb, *QUERY, *RENDER, "--send-back", "--out", out, "--workers", "2"]
+    before = set(_series(archive, src["study"]))
     r = _batch(*args, "--output", "{name}/view_{frame:03d}.dcm")
     assert r.returncode == 1, r.stderr  # the one-image series failed, and only it
     assert "2 series in 1 study found" in r.stderr and "Traceback" not in r.stderr
@@ -107,8 +108,7 @@ def test_a_query_renders_every_series_on_the_cluster_and_sends_the_views_back(ar
 
     # the archive now has one more series in the source study: the two views, Secondary Capture
     series = _series(archive, src["study"])
-    new = set(series) - {src["series"], SCOUT_SERIES}
-    assert new == {ct["sent_series"]}
+    assert set(series) - before == {ct["sent_series"]}
     tags, sop_uids = series[ct["sent_series"]]
     assert tags["Manufacturer"] == MANUFACTURER and tags["Modality"] == "CT" and len(sop_uids) == 2
     assert "ct-bone" in tags["SeriesDescription"] and "2 views" in tags["SeriesDescription"]
@@ -209,6 +209,26 @@ def test_a_series_gone_from_the_archive_fails_its_task_with_the_404(archive, tmp
     assert res["status"] == "failed" and res["sent"] == {} and res["outputs"] == []
     assert "not found (HTTP 404) while retrieving the series (WADO-RS)" in res["error"] and gone in res["error"]
     assert len(archive.get_json("/instances")) == instances and list(tmp_path.iterdir()) == []
+
+
+def test_a_dicom_folder_job_sends_its_views_into_the_folder_study(archive, tmp_path):
+    from volrend_app import batch
+    from volrend_app.batch_jobs import jobs_from_tree
+
+    (job,) = jobs_from_tree([str(CT_DICOM)], {"views": "30:10", "size": (24, 20), "preset": "ct-bone",
+                                              "send": archive.dicomweb})
+    uid = batch.series_uid_for(job)
+    res = batch.render_task(job, [0], str(tmp_path), threads=1, series_uid=uid)
+    assert res["status"] == "done" and res["sent"] == {"series": uid, "instances": 1, "url": archive.dicomweb}
+    tags, sop_uids = _series(archive, archive.source["study"])[uid]
+    assert tags["Manufacturer"] == MANUFACTURER and len(sop_uids) == 1
+    from dicomweb_client.api import DICOMwebClient
+    from PIL import Image
+
+    (sent,) = DICOMwebClient(archive.dicomweb).retrieve_series(archive.source["study"], uid)
+    (png,) = [o["path"] for o in res["outputs"]]  # a folder job keeps its default PNG output as well
+    assert np.array_equal(sent.pixel_array, np.asarray(Image.open(png).convert("RGB")))
+    assert "azimuth 30 elevation 10" in sent.DerivationDescription
 
 
 # --------------------------------------------------------------------------- without a server
