@@ -21,6 +21,7 @@ instances back (built by :func:`volrend_app.dicom_output.secondary_captures`).
 from __future__ import annotations
 
 import datetime
+import fnmatch
 import json
 import os
 import re
@@ -31,8 +32,10 @@ from volrend.errors import VolrendError
 
 from volrend_app.arguments import DICOMWEB_URL_ENV as ENV_URL  # noqa: E402  (the parser names it too)
 TIMEOUT_S = 60.0
+DUPLICATE_SOP_INSTANCE = 0x0111  # PS3.4 storage status "Duplicate SOP Instance" (a STOW-RS FailureReason)
 RETRIES = 3
 _URL_FORM = re.compile(r"^(?P<base>https?://[^?#]+?)/studies/(?P<study>[0-9.]+)/series/(?P<series>[0-9.]+)/?$")
+_URL_SAFE = re.compile(r"^[A-Za-z0-9._-]+$")  # a query value that urlencode leaves as it is
 _DATE = re.compile(r"^(\d{8})?(-)?(\d{8})?$")
 
 
@@ -122,6 +125,12 @@ class SeriesRecord:
     patient_name: str
     patient_id: str
     url: str
+    manufacturer: str = ""
+
+    @property
+    def base(self) -> str:
+        """The DICOMweb base URL the series was found at."""
+        return self.url.split("/studies/", 1)[0]
 
     def to_dict(self) -> dict:
         """The record as a JSON-ready dict."""
@@ -157,8 +166,19 @@ def _value(record: dict, tag: str, default=""):
     return v
 
 
+def check_query(modality: str | None = None, study: str | None = None, limit: int | None = None) -> None:
+    """PacsError for a query value no archive can match (before any request is made)."""
+    if modality is not None and not re.match(r"^[A-Za-z0-9_]{1,16}$", modality):
+        raise PacsError(f"--modality must be a DICOM modality such as CT or MR, got {modality!r}")
+    if study is not None and not re.match(r"^[0-9]+(\.[0-9]+)*$", study):
+        raise PacsError(f"--study must be a Study Instance UID (digits and dots), got {study!r}")
+    if limit is not None and limit < 1:
+        raise PacsError(f"--limit must be at least 1, got {limit}")
+
+
 def find_series(url: str, modality: str | None = None, date: str | None = None, patient_id: str | None = None,
-                patient_name: str | None = None, study: str | None = None, limit: int | None = None) -> list:
+                patient_name: str | None = None, study: str | None = None, limit: int | None = None,
+                series_description: str | None = None) -> list:
     """Search an archive for series (QIDO-RS: the matching studies, then their series).
 
     Parameters
@@ -171,11 +191,20 @@ def find_series(url: str, modality: str | None = None, date: str | None = None, 
     date : str, optional
         Study Date, ``YYYYMMDD`` or a range ``YYYYMMDD-YYYYMMDD`` (open ends allowed).
     patient_id, patient_name : str, optional
-        Patient ID and Patient's Name (``*`` wildcards as QIDO allows).
+        Patient ID and Patient's Name, with the wildcards ``*`` and ``?`` (the name
+        case-insensitive, as archives match names).  A value that a URL carries
+        unchanged (letters, digits, ``.-_``) is sent to the archive; every value is
+        matched here on the study records too, because Orthanc 1.10 matches nothing once
+        a ``*``, ``^`` or space is percent-encoded in the URL.
     study : str, optional
         One Study Instance UID.
     limit : int, optional
         At most this many studies.
+    series_description : str, optional
+        Series Description, with the wildcards ``*`` and ``?`` (case-sensitive, as DICOM
+        matches it).  Matched here on the description every series record returns, not
+        sent to the archive: Orthanc 1.10 matches nothing once a value's ``*`` or space
+        is percent-encoded in the URL, and a comma would make it a list of values.
 
     Returns
     -------
@@ -185,9 +214,10 @@ def find_series(url: str, modality: str | None = None, date: str | None = None, 
     Raises
     ------
     PacsError
-        Unreachable server, an HTTP error, a bad date.
+        Unreachable server, an HTTP error, a bad date, modality or study UID.
     """
     base = check_url(url)
+    check_query(modality, study, limit)
     client = _client(base)
     filters = {}
     if modality:
@@ -195,38 +225,57 @@ def find_series(url: str, modality: str | None = None, date: str | None = None, 
     date = check_date(date)
     if date:
         filters["StudyDate"] = date
-    if patient_id:
-        filters["PatientID"] = patient_id
-    if patient_name:
-        filters["PatientName"] = patient_name
+    matched_here = []  # (tag, pattern, case-insensitive) checked on each study record
+    for keyword, tag, value, fold in (("PatientID", "00100020", patient_id, False),
+                                      ("PatientName", "00100010", patient_name, True)):
+        if value:
+            matched_here.append((tag, value, fold))
+            if _URL_SAFE.match(value):
+                filters[keyword] = value
     if study:
         filters["StudyInstanceUID"] = study
     # One page per query, not dicomweb-client's get_remaining (it did not return in a trial
     # against Orthanc 1.10): Orthanc answers with every match unless its LimitFindResults
-    # is set, and --limit caps the studies.
+    # is set, and --limit caps the studies (here, after the matching, when a value was not sent).
+    sent_all = all(_URL_SAFE.match(value) for _, value, _ in matched_here)
     studies = _call(base, "searching for studies (QIDO-RS)", client.search_for_studies, search_filters=filters,
-                    limit=limit, fields=["StudyDescription"])
+                    limit=limit if sent_all else None, fields=["StudyDescription"])
+    studies = [st for st in studies if all(_matches(str(_value(st, tag)), value, fold)
+                                           for tag, value, fold in matched_here)]
+    if limit is not None:
+        studies = studies[:limit]
     out = []
     for st in studies:
         study_uid = str(_value(st, "0020000D"))
         if not study_uid:
             continue
         series_filters = {"Modality": modality.upper()} if modality else {}
+        # Manufacturer (a series attribute: General Equipment) tells volrend's own views apart.
         found = _call(base, f"searching for the series of study {study_uid} (QIDO-RS)", client.search_for_series,
-                      study_uid, search_filters=series_filters)
+                      study_uid, search_filters=series_filters, fields=["Manufacturer"])
         rows = []
         for se in found:
             series_uid = str(_value(se, "0020000E"))
+            if series_description and not _matches(str(_value(se, "0008103E")), series_description):
+                continue
             count = _value(se, "00201209", None)
             rows.append(SeriesRecord(
                 study_uid=study_uid, series_uid=series_uid, modality=str(_value(se, "00080060")),
                 series_number=str(_value(se, "00200011")), series_description=str(_value(se, "0008103E")),
                 instances=None if count in (None, "") else int(count), study_date=str(_value(st, "00080020")),
                 study_description=str(_value(st, "00081030")), patient_name=str(_value(st, "00100010")),
-                patient_id=str(_value(st, "00100020")), url=series_url(base, study_uid, series_uid)))
+                patient_id=str(_value(st, "00100020")), url=series_url(base, study_uid, series_uid),
+                manufacturer=str(_value(se, "00080070"))))
         rows.sort(key=lambda r: (float(r.series_number) if _isnum(r.series_number) else float("inf"), r.series_uid))
         out.extend(rows)
     return out
+
+
+def _matches(text: str, pattern: str, fold: bool = False) -> bool:
+    """DICOM wildcard matching: ``*`` any run of characters, ``?`` one; nothing else special."""
+    if fold:
+        text, pattern = text.upper(), pattern.upper()
+    return fnmatch.fnmatchcase(text, pattern.replace("[", "[[]"))
 
 
 def _isnum(text: str) -> bool:
@@ -300,17 +349,21 @@ def load_series(url: str, study: str, series: str, strict: bool = False):
 
 
 def _check_volume_like(datasets, where: str):
-    """PacsError for a series of colour or Secondary Capture images (e.g. volrend's own views)."""
+    """PacsError for a series of colour or Secondary Capture images (e.g. volrend's own views), or of
+    one 2-D image (a localizer, a screenshot): nothing to cast rays through."""
     from pydicom.uid import UID
 
     colour = [ds for ds in datasets if int(ds.get("SamplesPerPixel", 1) or 1) != 1]
     no_position = [ds for ds in datasets if "ImagePositionPatient" not in ds
                    and "PerFrameFunctionalGroupsSequence" not in ds and "SharedFunctionalGroupsSequence" not in ds]
-    if colour or (no_position and len(no_position) == len(datasets)):
+    frames = sum(int(ds.get("NumberOfFrames", 1) or 1) for ds in datasets)
+    if colour or (no_position and len(no_position) == len(datasets)) or frames < 2:
         kinds = sorted({UID(str(ds.get("SOPClassUID", ""))).name or "unknown SOP class" for ds in datasets})
-        why = "colour (RGB) images" if colour else "images without Image Position (Patient)"
+        why = ("colour (RGB) images" if colour else "images without Image Position (Patient)" if no_position
+               else "a single 2-D image")
         raise PacsError(f"{where}: not a volume: {len(datasets)} instance{'s' if len(datasets) != 1 else ''} of "
-                        f"{', '.join(kinds)}, {why} (a rendered view series cannot be rendered again)")
+                        f"{', '.join(kinds)}, {why}"
+                        + (" (a rendered view series cannot be rendered again)" if colour or no_position else ""))
 
 
 def load_url(text: str, strict: bool = False):
@@ -327,6 +380,20 @@ def load_url(text: str, strict: bool = False):
     return load_series(*parsed, strict=strict)
 
 
+def check_reachable(url: str, what: str = "--send") -> str:
+    """The base URL, after a one-study QIDO-RS search shows that the archive answers there.
+
+    Raises
+    ------
+    PacsError
+        A URL that is not http(s), an unreachable server, or an HTTP error (e.g. 404 for a
+        wrong DICOMweb root).
+    """
+    base = check_url(url, what)
+    _call(base, f"checking the archive named by {what} (QIDO-RS)", _client(base).search_for_studies, limit=1)
+    return base
+
+
 # ------------------------------------------------------------------ STOW-RS
 def store(url: str, datasets) -> None:
     """Store instances with STOW-RS.
@@ -341,7 +408,9 @@ def store(url: str, datasets) -> None:
     Raises
     ------
     PacsError
-        Unreachable server, an HTTP error, or a reply that lists failed instances.
+        Unreachable server, an HTTP error, or a reply that lists failed instances (other
+        than "Duplicate SOP Instance": the archive holds that instance already, as after
+        a batch job that is run again with the same UIDs).
     """
     base = check_url(url, "--send")
     datasets = list(datasets)
@@ -349,10 +418,18 @@ def store(url: str, datasets) -> None:
     reply = _call(base, f"storing {len(datasets)} instances (STOW-RS)", _client(base).store_instances, datasets,
                   study_instance_uid=study)
     failed = reply.get("FailedSOPSequence") if reply is not None else None
+    failed = [item for item in failed or [] if _failure_reason(item) != DUPLICATE_SOP_INSTANCE]
     if failed:
         reasons = sorted({str(item.get("FailureReason", "?")) for item in failed})
         raise PacsError(f"{base}: the server refused {len(failed)} of {len(datasets)} instances "
                         f"(STOW-RS failure reason {', '.join(reasons)})")
+
+
+def _failure_reason(item) -> int | None:
+    try:
+        return int(item.get("FailureReason"))
+    except (TypeError, ValueError):
+        return None
 
 
 # ------------------------------------------------------------------ CLI glue
