@@ -175,25 +175,25 @@ def test_oblique_orientation_keeps_geometry(tmp_path):
     np.testing.assert_allclose(_world(vol, (3, 2, 1)), positions[1] + 3 * 0.4 * row + 2 * 0.5 * col, atol=1e-5)
 
 
-def test_gantry_tilt_resampled_onto_orthogonal_grid(tmp_path):
+def test_gantry_tilt_kept_as_a_skewed_grid_without_resampling(tmp_path):
     # Axial slices, table moving along z, but slices stacked with a shift of one row per slice
-    # along the column direction: tilt = atan(0.5 mm / 2 mm).
+    # along the column direction: tilt = atan(0.5 mm / 2 mm) = 14.04 degrees.
     rows, cols, nz = 8, 5, 4
     base = np.zeros((rows, cols), np.int32)
     base[2, :] = 1000
     data = np.stack([base] * nz).astype(np.uint16)
     positions = [(0.0, 0.5 * k, 2.0 * k) for k in range(nz)]
     write_series(tmp_path, data, positions=positions, pixel_spacing=(0.5, 0.5))
-    with pytest.warns(DicomWarning, match="gantry tilt of 14.04 degrees"):
-        vol = load_dicom(tmp_path)
-    np.testing.assert_allclose(vol.origin, (0.0, 0.0, 0.0), atol=1e-9)
-    np.testing.assert_allclose(vol.spacing, (0.5, 0.5, 2.0))
-    # The bright row of slice k lies at y = 0.5 k + 1 mm, i.e. grid row 2 + k after resampling.
-    for k in range(nz):
-        assert np.argmax(vol.data[k, :, 0]) == 2 + k
-        assert vol.data[k, 2 + k, 0] == 1000.0
-    with pytest.raises(ReaderError, match="gantry tilt.*strict mode refuses"):
-        load_dicom(tmp_path, strict=True)
+    for strict in (False, True):  # nothing is resampled, so strict mode accepts it too
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", DicomWarning)
+            vol = load_dicom(tmp_path, strict=strict)
+        assert vol.skewed
+        np.testing.assert_array_equal(vol.data, data.astype(np.float32))  # the pixels as stored
+        # every voxel sits where its slice's Image Position (Patient) puts it
+        for k in range(nz):
+            np.testing.assert_allclose(_world(vol, (3, 2, k)), np.array(positions[k]) + (1.5, 1.0, 0.0), atol=1e-9)
+        assert vol.axis_angles[1] == pytest.approx(90.0) and vol.axis_angles[0] == pytest.approx(90 - 14.036, abs=1e-3)
 
 
 def test_missing_slice_warns_with_gap_and_resamples(tmp_path):

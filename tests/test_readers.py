@@ -198,8 +198,8 @@ def test_mrc_bad_axes_and_oblique_cell(tmp_path):
         load_volume(path)
     _write_mrc(path, CUBE.astype(np.float32), (1, 2, 3), (0, 0, 0), cell=(6.0, 5.0, 4.0), sampling=(6, 5, 4))
     with mrcfile.open(path, mode="r+") as mrc:
-        mrc.header.cellb = (90.0, 90.0, 120.0)
-    with pytest.raises(ReaderError, match="non-orthogonal cell"):
+        mrc.header.cellb = (30.0, 30.0, 150.0)  # three axes that cannot close a cell
+    with pytest.raises(ReaderError, match=r"bad\.mrc: cell angles \[30\.0, 30\.0, 150\.0\] degrees do not form a cell"):
         load_volume(path)
 
 

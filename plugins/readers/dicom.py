@@ -17,8 +17,8 @@ What it does, in order, so that nothing is half-loaded:
    name or Instance Number — and the slice spacing comes from those positions, never
    from Slice Thickness.  The direction matrix has the columns (row, column, normal),
    so oblique series keep their orientation.  A gantry-tilted series (slices stacked
-   along a line that is not the normal) is resampled in-plane onto the orthogonal grid
-   of its first slice, with a warning.
+   along a line that is not the normal) keeps that sheared grid: the third column is the
+   unit direction of the slice-to-slice step, no resampling (a skewed Volume).
 4. **Check the spacing**: missing or unevenly spaced slices give a warning that names
    each gap and are resampled (linear interpolation along the normal) onto a regular
    grid; with ``strict=True`` they are a ReaderError instead.
@@ -343,7 +343,6 @@ class _Geometry:
     order: list  # frames in slice order
     positions: np.ndarray  # (n, 3) corrected positions of the output grid slices
     d: np.ndarray  # position of each sorted frame along the normal
-    shifts: np.ndarray  # (n, 2) in-plane shift in pixels (columns, rows) of each sorted frame
     spacing: tuple
     origin: np.ndarray
     direction: np.ndarray
@@ -373,7 +372,7 @@ def _geometry(frames: list, where: str, strict: bool) -> _Geometry:
                       "identity direction", DicomWarning, stacklevel=4)
         ds = first.instance.ds
         dz = _first_number(ds.get("SpacingBetweenSlices")) or _first_number(ds.get("SliceThickness")) or 1.0
-        return _Geometry([first], np.zeros((1, 3)), np.zeros(1), np.zeros((1, 2)), (ps[1], ps[0], abs(dz)),
+        return _Geometry([first], np.zeros((1, 3)), np.zeros(1), (ps[1], ps[0], abs(dz)),
                          np.zeros(3), np.eye(3), np.zeros(1))
     iop0 = first.orientation
     for f in frames:
@@ -391,7 +390,7 @@ def _geometry(frames: list, where: str, strict: bool) -> _Geometry:
     if n == 1:
         ds = first.instance.ds
         dz = _first_number(ds.get("SpacingBetweenSlices")) or _first_number(ds.get("SliceThickness")) or 1.0
-        return _Geometry(frames, pos, d, np.zeros((1, 2)), (ps[1], ps[0], abs(dz)), pos[0],
+        return _Geometry(frames, pos, d, (ps[1], ps[0], abs(dz)), pos[0],
                          np.column_stack([row, col, normal]), d)
     diffs = np.diff(d)
     dup = np.flatnonzero(diffs < 1e-3 * min(ps))
@@ -402,20 +401,16 @@ def _geometry(frames: list, where: str, strict: bool) -> _Geometry:
     # In-plane offsets of each slice from the first (mm along row and column).
     rel = pos - pos[0]
     inplane = np.column_stack([rel @ row, rel @ col])
-    shifts = np.zeros((n, 2))
+    slice_axis = normal  # world direction of one slice step, per mm along the normal
     if np.max(np.abs(inplane)) > 1e-3 * min(ps):
         t = d - d[0]
         slope_ = (inplane.T @ t) / (t @ t)
         if np.max(np.abs(inplane - np.outer(t, slope_))) > 0.05 * min(ps):
             raise ReaderError(f"{where}: slice positions do not lie on a line (largest in-plane offset "
                               f"{np.max(np.abs(inplane)):.3f} mm); cannot build a regular volume")
-        tilt = np.degrees(np.arctan(np.linalg.norm(slope_)))
-        if strict:
-            raise ReaderError(f"{where}: slices are stacked at {tilt:.2f} degrees to their normal (gantry tilt); "
-                              "strict mode refuses to resample them onto an orthogonal grid")
-        warnings.warn(f"{where}: gantry tilt of {tilt:.2f} degrees; slices resampled in-plane onto the "
-                      "orthogonal grid of the first slice", DicomWarning, stacklevel=4)
-        shifts = np.column_stack([inplane[:, 0] / ps[1], inplane[:, 1] / ps[0]])
+        # gantry tilt: the slices step along a line at an angle to their normal; the
+        # volume keeps that sheared (skewed) grid, with no resampling
+        slice_axis = normal + slope_[0] * row + slope_[1] * col
     median = float(np.median(diffs))
     tol = max(1e-3, 0.01 * median)
     uneven = np.flatnonzero(np.abs(diffs - median) > tol)
@@ -440,8 +435,9 @@ def _geometry(frames: list, where: str, strict: bool) -> _Geometry:
         grid_d = d.copy()
         spacing_z = (d[-1] - d[0]) / (n - 1)
     origin = pos[0]
-    return _Geometry(frames, pos, d, shifts, (ps[1], ps[0], float(spacing_z)), origin,
-                     np.column_stack([row, col, normal]), grid_d)
+    stretch = float(np.linalg.norm(slice_axis))  # 1 / cos(tilt)
+    return _Geometry(frames, pos, d, (ps[1], ps[0], float(spacing_z) * stretch), origin,
+                     np.column_stack([row, col, slice_axis / stretch]), grid_d)
 
 
 # --------------------------------------------------------------------------- pixels
@@ -495,26 +491,6 @@ def _stored_range(ds) -> tuple:
     return (0.0, 2.0 ** bits - 1)
 
 
-def _shift_plane(img: np.ndarray, sx: float, sy: float, fill: float) -> np.ndarray:
-    """``out[r, c] = img(r + sy, c + sx)`` by bilinear interpolation; ``fill`` outside."""
-    rows, cols = img.shape
-    out = np.full_like(img, fill)
-    r = np.arange(rows) + sy
-    c = np.arange(cols) + sx
-    r0, c0 = np.floor(r).astype(int), np.floor(c).astype(int)
-    fr, fc = r - r0, c - c0
-    pad = np.pad(img, 1, mode="constant", constant_values=fill)
-    ri, ci = np.clip(r0 + 1, 0, rows), np.clip(c0 + 1, 0, cols)
-    a = pad[np.ix_(ri, ci)]
-    b = pad[np.ix_(ri, np.clip(ci + 1, 0, cols + 1))]
-    cc = pad[np.ix_(np.clip(ri + 1, 0, rows + 1), ci)]
-    dd = pad[np.ix_(np.clip(ri + 1, 0, rows + 1), np.clip(ci + 1, 0, cols + 1))]
-    val = (a * (1 - fc) + b * fc) * (1 - fr)[:, None] + (cc * (1 - fc) + dd * fc) * fr[:, None]
-    inside = ((r > -1) & (r < rows))[:, None] & ((c > -1) & (c < cols))[None, :]
-    out[inside] = val[inside]
-    return out
-
-
 def _units(ds, modality: str) -> str:
     rtype = str(ds.get("RescaleType", "") or "").strip()
     if modality == "CT":
@@ -537,8 +513,8 @@ def load_dicom(path, series: str | None = None, strict: bool = False) -> Volume:
     series : str, optional
         Series Instance UID to load when the input holds several series.
     strict : bool
-        Refuse (ReaderError) missing, unevenly spaced or tilted slices instead of
-        resampling them with a warning.
+        Refuse (ReaderError) missing or unevenly spaced slices instead of resampling
+        them with a warning (tilted slices are kept as a skewed grid either way).
 
     Returns
     -------
@@ -609,9 +585,6 @@ def _assemble_volume(chosen: list, frames: list, where: str, strict: bool, name:
                 window = ((lo + hi) - window[0], window[1])
         if window is not None:
             windows.append(window)
-        if np.any(geom.shifts[k]):
-            # Slice k is offset by +shift pixels in its own plane: sample it at (grid - shift).
-            value = _shift_plane(value, -geom.shifts[k][0], -geom.shifts[k][1], float(value.min()))
         planes.append(value)
     stack = np.stack(planes)
     if len(geom.grid_d) != len(geom.d) or not np.array_equal(geom.grid_d, geom.d):
@@ -681,7 +654,7 @@ def load_dicom_datasets(datasets, series: str | None = None, strict: bool = Fals
     series : str, optional
         Series Instance UID to use when the datasets hold several series.
     strict : bool
-        Refuse missing, unevenly spaced or tilted slices instead of resampling them.
+        Refuse missing or unevenly spaced slices instead of resampling them.
     where : str
         What the datasets are, for error messages (e.g. the DICOMweb series URL).
     name : str

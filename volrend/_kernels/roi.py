@@ -89,7 +89,7 @@ def roi_scale_kernel(alpha, i2w, bmin, bmax, width, scale, inside, zone_reach, o
 
 
 @nb.njit(cache=True, nogil=True)
-def _cap_zone(data, zone, i2w, bmin, bmax, width, scale, inside, f_air, sx, sy, sz, ref,
+def _cap_zone(data, zone, i2w, bmin, bmax, width, scale, inside, f_air, divisors, normal, axis_aligned, ref,
                     lut, v0, v_scale, g_scale, clut, c0, c_scale, out_alpha, normals, base, ctl):
     """Work items of :func:`cap_zone_kernel` (see :mod:`.work`)."""
     nz, ny, nx = data.shape
@@ -98,9 +98,17 @@ def _cap_zone(data, zone, i2w, bmin, bmax, width, scale, inside, f_air, sx, sy, 
         for q in range(i0_, i1_):
             k, j, i = _unflatten(zone[q], ny, nx)
             fc = _blended(data, k, j, i, i2w, bmin, bmax, width, scale, inside, f_air)
-            gx = _blend_diff(data, k, j, i, 2, nx, i2w, bmin, bmax, width, scale, inside, f_air, fc) / sx
-            gy = _blend_diff(data, k, j, i, 1, ny, i2w, bmin, bmax, width, scale, inside, f_air, fc) / sy
-            gz = _blend_diff(data, k, j, i, 0, nz, i2w, bmin, bmax, width, scale, inside, f_air, fc) / sz
+            di = _blend_diff(data, k, j, i, 2, nx, i2w, bmin, bmax, width, scale, inside, f_air, fc)
+            dj = _blend_diff(data, k, j, i, 1, ny, i2w, bmin, bmax, width, scale, inside, f_air, fc)
+            dk = _blend_diff(data, k, j, i, 0, nz, i2w, bmin, bmax, width, scale, inside, f_air, fc)
+            if axis_aligned:
+                gx = di / divisors[0]
+                gy = dj / divisors[1]
+                gz = dk / divisors[2]
+            else:  # ∇f = A^-T ∇_index f (a skewed grid)
+                gx = normal[0, 0] * di + normal[0, 1] * dj + normal[0, 2] * dk
+                gy = normal[1, 0] * di + normal[1, 1] * dj + normal[1, 2] * dk
+                gz = normal[2, 0] * di + normal[2, 1] * dj + normal[2, 2] * dk
             gm = np.sqrt(gx * gx + gy * gy + gz * gz)
             out_alpha[k, j, i] = table2d(lut, (fc - v0) * v_scale, gm * ref * g_scale)
             if gm > 0.0:
@@ -115,13 +123,15 @@ def _cap_zone(data, zone, i2w, bmin, bmax, width, scale, inside, f_air, sx, sy, 
         i0_, i1_ = next_item(ctl, zone.shape[0])
 
 
-def cap_zone_kernel(data, zone, i2w, bmin, bmax, width, scale, inside, f_air, sx, sy, sz, ref,
+def cap_zone_kernel(data, zone, i2w, bmin, bmax, width, scale, inside, f_air, ref,
                     lut, v0, v_scale, g_scale, clut, c0, c_scale, out_alpha, normals, base):
     """Classify and prepare for shading the zone voxels as if the removed region held air.
 
     The data are blended toward ``f_air`` by the removed fraction
     ``r = (1 - scale) w``: ``f' = (1 - r) f + r f_air``; each zone voxel's gradient of
-    ``f'`` (central differences, one-sided on the border, divided by spacing), its
+    ``f'`` (index-space central differences, one-sided on the border, mapped to world
+    through the inverse transpose of ``i2w``'s linear part: divided by spacing on an
+    axis-aligned grid), its
     opacity from the 2-D table at ``(f', |∇f'| ref)`` and its tissue color from ``clut``
     at ``f'`` are what shading and compositing then use there (fig. 2.14).
 
@@ -140,9 +150,13 @@ def cap_zone_kernel(data, zone, i2w, bmin, bmax, width, scale, inside, f_air, sx
     check.array("base", base, np.float32, (m, clut.shape[1]), contiguous=False)
     if m and (zone.min() < 0 or zone.max() >= data.size):
         raise ValueError(f"zone: flat indices must lie in [0, {data.size})")
-    threads.run(_cap_zone, (data, zone, i2w, bmin, bmax, width, scale, inside, f_air, sx, sy, sz, ref,
-                       lut, v0, v_scale, g_scale, clut, c0, c_scale, out_alpha, normals, base), block=ROI_ITEM,
-                direct=m <= ROI_ITEM)
+    linear = np.ascontiguousarray(i2w[:, :3])
+    divisors = np.ascontiguousarray(np.diag(linear))
+    axis_aligned = bool(np.count_nonzero(linear - np.diag(divisors)) == 0)
+    normal = np.ascontiguousarray(np.linalg.inv(linear).T)
+    threads.run(_cap_zone, (data, zone, i2w, bmin, bmax, width, scale, inside, f_air, divisors, normal, axis_aligned,
+                            ref, lut, v0, v_scale, g_scale, clut, c0, c_scale, out_alpha, normals, base),
+                block=ROI_ITEM, direct=m <= ROI_ITEM)
 
 
 @nb.njit(cache=True, inline="always")

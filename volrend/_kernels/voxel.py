@@ -21,55 +21,122 @@ VOXEL_ITEM = 4096
 SHADE_ITEM = 16384
 
 
+# Largest finite float32: gradients and magnitudes are stored clamped to it
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
+@nb.njit(cache=True, inline="always")
+def _index_difference(data, k, j, i, axis, n):
+    """df/d(index) along one array axis (0: k, 1: j, 2: i) at voxel (k, j, i), float64:
+    central differences, one-sided at the border, 0 on an axis of length 1 (§2.2.1).
+    Computed in float64, so two values near ±FLT_MAX do not overflow."""
+    c = (k, j, i)[axis]
+    if n == 1:
+        return 0.0
+    lo = c - 1 if c > 0 else c
+    hi = c + 1 if c < n - 1 else c
+    if axis == 0:
+        d = np.float64(data[hi, j, i]) - np.float64(data[lo, j, i])
+    elif axis == 1:
+        d = np.float64(data[k, hi, i]) - np.float64(data[k, lo, i])
+    else:
+        d = np.float64(data[k, j, hi]) - np.float64(data[k, j, lo])
+    return 0.5 * d if hi - lo == 2 else d
+
+
+@nb.njit(cache=True, inline="always")
+def store_clamped(out, k, j, i, gx, gy, gz):
+    """Store a float64 gradient as float32, scaled down as a whole (its direction kept)
+    when a component would overflow float32; a non-finite one (impossible from finite
+    data) is stored as zero."""
+    big = max(abs(gx), max(abs(gy), abs(gz)))
+    if not big <= FLOAT32_MAX:
+        if big == np.inf or big != big:
+            gx = 0.0
+            gy = 0.0
+            gz = 0.0
+        else:
+            f = FLOAT32_MAX / big
+            gx = min(max(gx * f, -FLOAT32_MAX), FLOAT32_MAX)
+            gy = min(max(gy * f, -FLOAT32_MAX), FLOAT32_MAX)
+            gz = min(max(gz * f, -FLOAT32_MAX), FLOAT32_MAX)
+    out[k, j, i, 0] = gx
+    out[k, j, i, 1] = gy
+    out[k, j, i, 2] = gz
+
+
 @nb.njit(cache=True, nogil=True, fastmath=False)
-def _gradient(data, sx, sy, sz, out, ctl):
-    """Work items of :func:`gradient_kernel` (see :mod:`.work`)."""
+def _gradient(data, divisors, normal, axis_aligned, out, ctl):
+    """Work items of :func:`gradient_kernel` and :func:`sheared_gradient_kernel` (see
+    :mod:`.work`)."""
     nz, ny, nx = data.shape
     i0_, i1_ = first_item(ctl, nz)
     while i0_ < i1_:
         for k in range(i0_, i1_):
             for j in range(ny):
                 for i in range(nx):
-                    # x
-                    if nx == 1:
-                        gx = 0.0
-                    elif i == 0:
-                        gx = (data[k, j, 1] - data[k, j, 0]) / sx
-                    elif i == nx - 1:
-                        gx = (data[k, j, nx - 1] - data[k, j, nx - 2]) / sx
-                    else:
-                        gx = 0.5 * (data[k, j, i + 1] - data[k, j, i - 1]) / sx
-                    if ny == 1:
-                        gy = 0.0
-                    elif j == 0:
-                        gy = (data[k, 1, i] - data[k, 0, i]) / sy
-                    elif j == ny - 1:
-                        gy = (data[k, ny - 1, i] - data[k, ny - 2, i]) / sy
-                    else:
-                        gy = 0.5 * (data[k, j + 1, i] - data[k, j - 1, i]) / sy
-                    if nz == 1:
-                        gz = 0.0
-                    elif k == 0:
-                        gz = (data[1, j, i] - data[0, j, i]) / sz
-                    elif k == nz - 1:
-                        gz = (data[nz - 1, j, i] - data[nz - 2, j, i]) / sz
-                    else:
-                        gz = 0.5 * (data[k + 1, j, i] - data[k - 1, j, i]) / sz
-                    out[k, j, i, 0] = gx
-                    out[k, j, i, 1] = gy
-                    out[k, j, i, 2] = gz
+                    di = _index_difference(data, k, j, i, 2, nx)
+                    dj = _index_difference(data, k, j, i, 1, ny)
+                    dk = _index_difference(data, k, j, i, 0, nz)
+                    if axis_aligned:
+                        gx = di / divisors[0]
+                        gy = dj / divisors[1]
+                        gz = dk / divisors[2]
+                    else:  # ∇f = A^-T ∇_index f: normals through the inverse transpose
+                        gx = normal[0, 0] * di + normal[0, 1] * dj + normal[0, 2] * dk
+                        gy = normal[1, 0] * di + normal[1, 1] * dj + normal[1, 2] * dk
+                        gz = normal[2, 0] * di + normal[2, 1] * dj + normal[2, 2] * dk
+                    store_clamped(out, k, j, i, gx, gy, gz)
         i0_, i1_ = next_item(ctl, nz)
 
 
 def gradient_kernel(data, sx, sy, sz, out):
-    """Central differences divided by spacing; one-sided on the border (§2.2.1).
+    """Central differences divided by spacing; one-sided at the border (§2.2.1).
 
-    data: (nz, ny, nx) float32; out: (nz, ny, nx, 3) float32 as (gx, gy, gz) per world unit.
-    An axis of length 1 has zero derivative.
+    Parameters
+    ----------
+    data : (nz, ny, nx) float32
+    sx, sy, sz : float
+        World length of one index step along i, j, k (signed: an axis that runs
+        against its world axis has a negative one); the grid's axes are the world axes.
+    out : (nz, ny, nx, 3) float32
+        (gx, gy, gz) per world unit.  Differences are taken in float64; a gradient
+        beyond float32 is stored scaled down to the largest float32 (direction kept).
+        An axis of length 1 has zero derivative.
     """
     check.array("data", data, np.float32, 3, contiguous=False)
     check.array("out", out, np.float32, data.shape + (3,), contiguous=False)
-    threads.run(_gradient, (data, sx, sy, sz, out), block=1)
+    divisors = np.array([sx, sy, sz], dtype=np.float64)
+    if not (np.all(np.isfinite(divisors)) and np.all(divisors != 0)):
+        raise ValueError(f"sx, sy, sz: must be finite and non-zero, got {divisors.tolist()}")
+    threads.run(_gradient, (data, divisors, np.eye(3), True, out), block=1)
+
+
+def sheared_gradient_kernel(data, linear, out):
+    """The world gradient on any grid: index-space central differences (one-sided at
+    the border, §2.2.1) mapped through the inverse transpose of the index → world linear
+    part, ``∇f = A^-T ∇_index f``.
+
+    Parameters
+    ----------
+    data : (nz, ny, nx) float32
+    linear : (3, 3) float64
+        ``A``, the index → world linear part (columns: world steps of i, j, k);
+        non-singular.  A diagonal ``A`` takes :func:`gradient_kernel`'s arithmetic
+        (divided by the diagonal), so an axis-aligned grid gets exactly its gradient.
+    out : (nz, ny, nx, 3) float32
+        (gx, gy, gz) per world unit, float64 arithmetic stored as float32 (clamped as in
+        :func:`gradient_kernel`).
+    """
+    check.array("data", data, np.float32, 3, contiguous=False)
+    check.array("linear", linear, np.float64, (3, 3), contiguous=False)
+    check.array("out", out, np.float32, data.shape + (3,), contiguous=False)
+    if not np.all(np.isfinite(linear)) or not abs(np.linalg.det(linear)) > 0:
+        raise ValueError("linear: must be a finite, non-singular 3x3 matrix")
+    diagonal = np.ascontiguousarray(np.diag(linear))
+    axis_aligned = bool(np.count_nonzero(linear - np.diag(diagonal)) == 0)
+    normal = np.ascontiguousarray(np.linalg.inv(linear).T)
+    threads.run(_gradient, (data, diagonal, normal, axis_aligned, out), block=1)
 
 
 @nb.njit(cache=True, nogil=True)
@@ -84,12 +151,13 @@ def _gradient_magnitude(grad, scale, out, ctl):
                     gx = np.float64(grad[k, j, i, 0])
                     gy = np.float64(grad[k, j, i, 1])
                     gz = np.float64(grad[k, j, i, 2])
-                    out[k, j, i] = np.sqrt(gx * gx + gy * gy + gz * gz) * scale
+                    out[k, j, i] = min(np.sqrt(gx * gx + gy * gy + gz * gz) * scale, FLOAT32_MAX)
         i0_, i1_ = next_item(ctl, nz)
 
 
 def gradient_magnitude_kernel(grad, scale, out):
-    """|∇f| times ``scale`` (world units per reference voxel) per voxel."""
+    """|∇f| times ``scale`` (world units per reference voxel) per voxel, in float64,
+    stored clamped to the largest float32 (never inf)."""
     check.array("grad", grad, np.float32, 4, contiguous=False)
     check.array("out", out, (np.float32, np.float64), grad.shape[:3], contiguous=False)
     threads.run(_gradient_magnitude, (grad, scale, out), block=1)
@@ -98,7 +166,7 @@ def gradient_magnitude_kernel(grad, scale, out):
 @nb.njit(cache=True, inline="always")
 def table_cell(coord, n):
     """Clamp a table coordinate to [0, n - 1]; return lower index, upper index, fraction."""
-    if coord <= 0.0:
+    if not coord > 0.0:  # NaN too: it never reaches an integer index
         coord = 0.0
     if coord >= n - 1:
         coord = n - 1.0

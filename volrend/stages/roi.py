@@ -78,9 +78,8 @@ def _roi(context):
         colors = context["color_table"]
         normals = np.empty((idx.size, 3), dtype=np.float32)
         base = np.empty((idx.size, colors.table.shape[1]), dtype=np.float32)
-        sx, sy, sz = volume.spacing
         cap_zone_kernel(volume.data, idx, i2w, bmin, bmax, width, roi.scale, roi.inside,
-                        context["value_range"].low, sx, sy, sz, reference, lut.table, lut.value_origin,
+                        context["value_range"].low, reference, lut.table, lut.value_origin,
                         lut.value_scale, lut.gradient_scale, colors.table, colors.value_origin, colors.value_scale,
                         padded[1:-1, 1:-1, 1:-1], normals, base)
         k, j, i = np.unravel_index(idx, volume.shape)

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._kernels.voxel import gradient_kernel, gradient_magnitude_kernel
+from .._kernels.voxel import gradient_magnitude_kernel, sheared_gradient_kernel
 from ..planner import Stage
 
 
@@ -49,7 +49,10 @@ class GradientField:
     Attributes
     ----------
     vectors : (nz, ny, nx, 3) float32
-        (gx, gy, gz) per world unit (central differences, one-sided at the border).
+        (gx, gy, gz) per world unit along the world axes: index-space central
+        differences (one-sided at the border) through the inverse transpose of the
+        index → world linear part, so a rotated, flipped or skewed grid shades in world
+        space; float64 arithmetic, stored clamped to the largest float32.
     magnitude : (nz, ny, nx) float32
         |∇f| in data units per reference voxel.
     maximum : float
@@ -66,9 +69,9 @@ class GradientField:
 
 def _gradient(context):
     volume = working_volume(context)
-    sx, sy, sz = volume.spacing
+    linear = np.ascontiguousarray(volume.index_to_world_matrix()[:3, :3])
     grad = np.empty(volume.shape + (3,), dtype=np.float32)
-    gradient_kernel(volume.data, sx, sy, sz, grad)  # §2.2.1
+    sheared_gradient_kernel(volume.data, linear, grad)  # §2.2.1, ∇f = A^-T ∇_index f
     magnitude = np.empty(volume.shape, dtype=np.float32)
     gradient_magnitude_kernel(grad, context.settings["reference_spacing"], magnitude)
     g_max = float(magnitude.max())
