@@ -1,7 +1,8 @@
 """``volrend info INPUT [--json]``: what a reader made of a file.
 
 Prints the reader used, dimensions (x, y, z), spacing (mm, or Å for electron density),
-origin, direction, value range, units, modality, series description and default
+origin, direction, the index → world affine (and whether the grid is skewed, with the
+angles between its axes), value range, units, modality, series description and default
 window.  Reader warnings (skipped files, resampled slices) are printed to stderr as
 ``volrend: warning: ...`` lines.  The arguments are defined in
 :func:`volrend_app.arguments.add_info_parser`.
@@ -31,7 +32,10 @@ def describe(volume, spec) -> dict:
     dict
         ``reader``; ``dims`` [x, y, z]; ``spacing`` [x, y, z] and ``origin`` [x, y, z] in
         ``length_unit``; ``direction`` 3x3 as rows (its columns are the i, j, k axes in
-        world space); ``range`` [min, max] in ``units``; ``units``; ``modality``;
+        world space); ``affine`` 4x4 as rows (index (i, j, k, 1) → world, in
+        ``length_unit``); ``grid`` ``"orthogonal"`` or ``"skewed"``; ``axis_angles``
+        [alpha, beta, gamma] in degrees (between j and k, i and k, i and j);
+        ``range`` [min, max] in ``units``; ``units``; ``modality``;
         ``window`` [level, width] or null; ``description``; ``name``;
         ``length_unit``.
     """
@@ -42,6 +46,9 @@ def describe(volume, spec) -> dict:
         "spacing": [float(v) for v in volume.spacing],
         "origin": [float(v) for v in volume.origin],
         "direction": [[float(v) for v in row] for row in volume.direction],
+        "affine": [[float(v) for v in row] for row in volume.index_to_world_matrix()],
+        "grid": "skewed" if volume.skewed else "orthogonal",
+        "axis_angles": [float(v) for v in volume.axis_angles],
         "range": [lo, hi],
         "units": volume.units,
         "modality": volume.modality,
@@ -54,6 +61,13 @@ def describe(volume, spec) -> dict:
 
 def _fmt(values, digits=6) -> str:
     return "(" + ", ".join(f"{v:.{digits}g}" for v in values) + ")"
+
+
+def _grid_text(record: dict) -> str:
+    if record["grid"] != "skewed":
+        return "orthogonal"
+    alpha, beta, gamma = record["axis_angles"]
+    return f"skewed (axis angles alpha {alpha:.4g}, beta {beta:.4g}, gamma {gamma:.4g} degrees)"
 
 
 def format_text(record: dict) -> str:
@@ -71,6 +85,9 @@ def format_text(record: dict) -> str:
         f"spacing:     {_fmt(record['spacing'])} {u}",
         f"origin:      {_fmt(record['origin'])} {u}",
         "direction:   " + "\n             ".join(_fmt(row, 4) for row in d) + "  (columns: i, j, k axes)",
+        "affine:      " + "\n             ".join(_fmt(row, 6) for row in record["affine"][:3])
+        + f"  (index -> world {u})",
+        "grid:        " + _grid_text(record),
         f"range:       {record['range'][0]:.6g} .. {record['range'][1]:.6g} {units}",
         f"units:       {record['units'] or '-'}",
         "window:      " + (f"level {window[0]:.6g}, width {window[1]:.6g}" if window else "-"),

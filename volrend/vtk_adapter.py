@@ -28,7 +28,10 @@ def volume_from_vtk_image(image, **metadata) -> Volume:
     """Convert a ``vtkImageData`` with one-component point scalars into a Volume.
 
     Spacing, origin (including a non-zero extent start) and the direction matrix are
-    kept.  ``metadata`` (units, modality, name ...) is passed to :class:`Volume`.
+    kept.  VTK's index → physical map is ``origin + direction @ (spacing * ijk)`` with any
+    non-singular direction: one whose columns are not orthonormal (a skewed grid, or
+    columns that carry a scale) becomes a skewed Volume with the same map.
+    ``metadata`` (units, modality, name ...) is passed to :class:`Volume`.
     """
     scalars = image.GetPointData().GetScalars()
     if scalars is None:
@@ -43,7 +46,30 @@ def volume_from_vtk_image(image, **metadata) -> Volume:
     spacing = np.array(image.GetSpacing())
     start = np.array(image.GetExtent()[0::2], dtype=np.float64)
     origin = np.array(image.GetOrigin()) + direction @ (spacing * start)
-    return Volume(data.copy(), spacing=tuple(spacing), origin=tuple(origin), direction=direction, **metadata)
+    if np.allclose(direction.T @ direction, np.eye(3), atol=1e-4):
+        return Volume(data.copy(), spacing=tuple(spacing), origin=tuple(origin), direction=direction, **metadata)
+    affine = np.eye(4)
+    affine[:3, :3] = direction @ np.diag(spacing)
+    affine[:3, 3] = origin
+    return Volume(data.copy(), affine=affine, **metadata)
+
+
+def volume_to_vtk_image(volume: Volume):
+    """A ``vtkImageData`` holding ``volume``'s values (point scalars ``scalars``, float32)
+    and its geometry: spacing, origin and direction matrix, so VTK's index → physical map
+    equals the volume's :meth:`~Volume.index_to_world_matrix` (a skewed grid's direction
+    is not orthonormal; VTK's image data accepts that, though some of its filters and
+    mappers assume an orthonormal one).  :func:`volume_from_vtk_image` reads it back."""
+    image = vtkImageData()
+    nx, ny, nz = volume.dims
+    image.SetDimensions(nx, ny, nz)
+    image.SetSpacing(*volume.spacing)
+    image.SetOrigin(*volume.origin)
+    image.SetDirectionMatrix(*(float(v) for v in np.asarray(volume.direction).ravel()))
+    scalars = numpy_to_vtk(volume.data.ravel(), deep=True)
+    scalars.SetName("scalars")
+    image.GetPointData().SetScalars(scalars)
+    return image
 
 
 class VolrendImageSource(VTKPythonAlgorithmBase):
