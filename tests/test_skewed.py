@@ -271,3 +271,34 @@ def test_a_cell_that_cannot_close_is_refused_in_one_line():
 
     with pytest.raises(ReaderError, match="do not form a cell"):
         cell_vectors((10, 10, 10), (30, 30, 150))
+
+
+@pytest.mark.parametrize("method", ["hybrid", "scan"])
+def test_a_polygon_through_a_skewed_volume_mixes_in_depth_as_on_the_orthogonal_grid(phantoms, method):
+    from volrend import polygons
+    from volrend.scene import PolygonRendering
+
+    skewed, orthogonal = phantoms
+    # a plane through a semi-transparent ellipsoid, tilted toward the camera
+    plane = polygons.plane((2.0, 0.0, 0.0), (1.0, -0.6, 0.3), 10.0, color=(0.2, 0.4, 1.0), opacity=0.9)
+    scene = Scene(IsovalueContours((Isosurface(0.0, 0.3, 1.5),)),
+                  orbit_camera(orthogonal, azimuth=35, elevation=25, zoom=1.3), image_size=(48, 48),
+                  polygons=(plane,), polygon_rendering=PolygonRendering(method=method, supersample=1))
+    image = Renderer(skewed).render(scene).rgba
+    reference = Renderer(orthogonal).render(scene).rgba
+    blue = reference[..., 2] - reference[..., 0] > 0.2
+    assert blue.mean() > 0.1  # the plane shows, inside the ellipsoid and outside it
+    assert np.sqrt(np.mean((image - reference) ** 2)) < RMSE_BOUND
+
+
+def test_scan_converted_sheet_keeps_its_optical_depth_on_a_skewed_grid(phantoms):
+    # the window integrates to 1 in world space, so sum(sigma) * voxel volume = tau * area
+    # (a window along the sheared index axes would give 6 % less at beta = 110 degrees)
+    from volrend import polygons
+
+    plane = polygons.plane((0.5, 0.3, -0.2), (1.0, -0.6, 0.3), 6.0, opacity=0.5)
+    for volume in phantoms:
+        grid = polygons.scan_convert(volume, (plane,), 4.0, SPACING)
+        sigma = -np.log1p(-grid.alpha.astype(np.float64)) / SPACING  # alpha = 1 - exp(-sigma ref)
+        voxel_volume = abs(np.linalg.det(volume.index_to_world_matrix()[:3, :3]))
+        assert sigma.sum() * voxel_volume == pytest.approx(-np.log(0.5) * 36.0, rel=1e-3)

@@ -437,7 +437,11 @@ def scan_convert(volume, meshes, filter_width, reference_spacing) -> ScanGrid:
     v_idx = arrs["v"] @ w2i[:3, :3].T + w2i[:3, 3]
     half = 0.5 * filter_width * reference_spacing  # world units
     spacing = np.asarray(volume.spacing, dtype=np.float64)
-    half_wide = half / spacing + 1.5  # index units: one voxel and a half beyond the window
+    linear = np.ascontiguousarray(volume.index_to_world_matrix()[:3, :3])
+    if volume.skewed:  # the index box that holds the world box [-half, half]^3, and a voxel and a half
+        half_wide = half * np.abs(w2i[:3, :3]).sum(axis=1) + 1.5
+    else:  # index units: one voxel and a half beyond the window
+        half_wide = half / spacing + 1.5
     pts, areas, tris = _surface_points(arrs["v"], v_idx, 0.5 * min(reference_spacing, half))
     tau = -np.log1p(-np.minimum(arrs["alpha"], 0.999))
     weight = areas * tau[tris]
@@ -463,8 +467,8 @@ def scan_convert(volume, meshes, filter_width, reference_spacing) -> ScanGrid:
     wsum = np.zeros(m)
     if m:
         splat_kernel(pts, weight, tris, np.ascontiguousarray(arrs["color"]), np.ascontiguousarray(arrs["n"]),
-                     start, end, half, np.ascontiguousarray(half_wide), spacing, index_map.reshape(nz, ny, nx),
-                     sigma, csum, tensor, wsum)
+                     start, end, half, np.ascontiguousarray(half_wide), spacing, linear, volume.skewed,
+                     index_map.reshape(nz, ny, nx), sigma, csum, tensor, wsum)
     alpha = np.empty(m, dtype=np.float32)
     base = np.empty((m, 3), dtype=np.float32)
     normals = np.empty((m, 3), dtype=np.float32)

@@ -69,7 +69,7 @@ def reach_mask_kernel(pts, slice_start, slice_end, reach, out):
 
 
 @nb.njit(cache=True, nogil=True)
-def _splat(pts, weight, ptri, tri_col, tri_n, slice_start, slice_end, half, half_wide, spacing,
+def _splat(pts, weight, ptri, tri_col, tri_n, slice_start, slice_end, half, half_wide, spacing, linear, skewed,
                  index_map, sigma, csum, tensor, wsum, ctl):
     """Work items of :func:`splat_kernel` (see :mod:`.work`)."""
     nz, ny, nx = index_map.shape
@@ -78,10 +78,9 @@ def _splat(pts, weight, ptri, tri_col, tri_n, slice_start, slice_end, half, half
     while i0_ < i1_:
         for k in range(i0_, i1_):
             for p in range(slice_start[k], slice_end[k]):
-                dzw = (k - pts[p, 2]) * spacing[2]
                 if abs(k - pts[p, 2]) >= half_wide[2]:
                     continue
-                wz = _tent(dzw, half)
+                wz = _tent((k - pts[p, 2]) * spacing[2], half)
                 wzc = _tent(k - pts[p, 2], half_wide[2])
                 x = pts[p, 0]
                 y = pts[p, 1]
@@ -101,9 +100,19 @@ def _splat(pts, weight, ptri, tri_col, tri_n, slice_start, slice_end, half, half
                         q = index_map[k, j, i]
                         if q < 0:
                             continue
-                        wx = _tent((i - x) * spacing[0], half)
+                        if not skewed:  # the window along the grid's axes
+                            wx = _tent((i - x) * spacing[0], half)
+                            wyw = wy
+                            wzw = wz
+                        else:  # a skewed grid: the window along the world axes of the offset
+                            di = i - x
+                            dj = j - y
+                            dk = k - pts[p, 2]
+                            wx = _tent(linear[0, 0] * di + linear[0, 1] * dj + linear[0, 2] * dk, half)
+                            wyw = _tent(linear[1, 0] * di + linear[1, 1] * dj + linear[1, 2] * dk, half)
+                            wzw = _tent(linear[2, 0] * di + linear[2, 1] * dj + linear[2, 2] * dk, half)
                         wxc = _tent(i - x, half_wide[0])
-                        sigma[q] += w * norm * wx * wy * wz  # σ = τ ∫ K dA, Bartlett window
+                        sigma[q] += w * norm * wx * wyw * wzw  # σ = τ ∫ K dA, Bartlett window
                         wc = w * wxc * wyc * wzc
                         if wc > 0.0:
                             wsum[q] += wc
@@ -119,8 +128,8 @@ def _splat(pts, weight, ptri, tri_col, tri_n, slice_start, slice_end, half, half
         i0_, i1_ = next_item(ctl, nz)
 
 
-def splat_kernel(pts, weight, ptri, tri_col, tri_n, slice_start, slice_end, half, half_wide, spacing,
-                 index_map, sigma, csum, tensor, wsum):
+def splat_kernel(pts, weight, ptri, tri_col, tri_n, slice_start, slice_end, half, half_wide, spacing, linear,
+                 skewed, index_map, sigma, csum, tensor, wsum):
     """Accumulate optical density, colors and normal tensors of the points per voxel.
 
     Parameters
@@ -139,7 +148,13 @@ def splat_kernel(pts, weight, ptri, tri_col, tri_n, slice_start, slice_end, half
         Half width (index units per axis) of the wider window used for colors and
         normals, so that every voxel a ray can read next to the sheet has them.
     spacing : (3,) float64
-        Voxel spacing x, y, z (world units).
+        Voxel spacing x, y, z (world units): on an orthogonal grid the window runs
+        along the grid's axes, the index offset along each times its spacing.
+    linear : (3, 3) float64
+        The grid's index → world linear part, used when ``skewed``: the window is then
+        evaluated at each voxel's world offset from the point (along the world axes).
+    skewed : bool
+        The grid's axes are not at right angles.
     index_map : (nz, ny, nx) int64
         Compact index of each voxel (-1 outside the reached set).
     sigma : (m,) float64
@@ -158,8 +173,10 @@ def splat_kernel(pts, weight, ptri, tri_col, tri_n, slice_start, slice_end, half
     check.array("csum", csum, np.float64, (m, 3), contiguous=False)
     check.array("tensor", tensor, np.float64, (m, 6), contiguous=False)
     check.array("wsum", wsum, np.float64, (m,), contiguous=False)
-    threads.run(_splat, (pts, weight, ptri, tri_col, tri_n, slice_start, slice_end, half, half_wide, spacing,
-                       index_map, sigma, csum, tensor, wsum), block=1)
+    check.array("spacing", spacing, np.float64, (3,), contiguous=False)
+    check.array("linear", linear, np.float64, (3, 3), contiguous=False)
+    threads.run(_splat, (pts, weight, ptri, tri_col, tri_n, slice_start, slice_end, half, half_wide, spacing, linear,
+                         bool(skewed), index_map, sigma, csum, tensor, wsum), block=1)
 
 
 @nb.njit(cache=True, nogil=True)

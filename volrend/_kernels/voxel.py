@@ -29,18 +29,28 @@ FLOAT32_MAX = float(np.finfo(np.float32).max)
 def _index_difference(data, k, j, i, axis, n):
     """df/d(index) along one array axis (0: k, 1: j, 2: i) at voxel (k, j, i), float64:
     central differences, one-sided at the border, 0 on an axis of length 1 (§2.2.1).
-    Computed in float64, so two values near ±FLT_MAX do not overflow."""
+
+    The difference of the two float32 samples is taken in float32 (the arithmetic every
+    volrend version has used, so images stay bit for bit) and again in float64 where
+    float32 overflows: two values near ±FLT_MAX give their finite float64 difference,
+    never inf."""
     c = (k, j, i)[axis]
     if n == 1:
         return 0.0
     lo = c - 1 if c > 0 else c
     hi = c + 1 if c < n - 1 else c
     if axis == 0:
-        d = np.float64(data[hi, j, i]) - np.float64(data[lo, j, i])
+        a = data[hi, j, i]
+        b = data[lo, j, i]
     elif axis == 1:
-        d = np.float64(data[k, hi, i]) - np.float64(data[k, lo, i])
+        a = data[k, hi, i]
+        b = data[k, lo, i]
     else:
-        d = np.float64(data[k, j, hi]) - np.float64(data[k, j, lo])
+        a = data[k, j, hi]
+        b = data[k, j, lo]
+    d = np.float64(a - b)
+    if abs(d) == np.inf:
+        d = np.float64(a) - np.float64(b)
     return 0.5 * d if hi - lo == 2 else d
 
 
@@ -100,8 +110,9 @@ def gradient_kernel(data, sx, sy, sz, out):
         World length of one index step along i, j, k (signed: an axis that runs
         against its world axis has a negative one); the grid's axes are the world axes.
     out : (nz, ny, nx, 3) float32
-        (gx, gy, gz) per world unit.  Differences are taken in float64; a gradient
-        beyond float32 is stored scaled down to the largest float32 (direction kept).
+        (gx, gy, gz) per world unit.  The arithmetic is float64 (a difference that
+        overflows float32 is taken in float64); a gradient beyond float32 is stored
+        scaled down to the largest float32 (direction kept).
         An axis of length 1 has zero derivative.
     """
     check.array("data", data, np.float32, 3, contiguous=False)
