@@ -302,3 +302,23 @@ def test_scan_converted_sheet_keeps_its_optical_depth_on_a_skewed_grid(phantoms)
         sigma = -np.log1p(-grid.alpha.astype(np.float64)) / SPACING  # alpha = 1 - exp(-sigma ref)
         voxel_volume = abs(np.linalg.det(volume.index_to_world_matrix()[:3, :3]))
         assert sigma.sum() * voxel_volume == pytest.approx(-np.log(0.5) * 36.0, rel=1e-3)
+
+
+@pytest.mark.parametrize("case", ["mip", "shadows", "supersample", "perspective"])
+def test_projections_shadows_supersampling_and_perspective_on_a_skewed_grid(phantoms, case):
+    from volrend.scene import Light, Shading
+
+    skewed, orthogonal = phantoms
+    camera = orbit_camera(orthogonal, azimuth=35, elevation=25, zoom=1.3, perspective=case == "perspective")
+    scene = Scene(IsovalueContours((Isosurface(0.0, 0.5 if case == "shadows" else 1.0, 1.5),)), camera,
+                  image_size=(48, 48))
+    if case == "mip":
+        scene = scene.replace(blend="mip")
+    elif case == "shadows":
+        scene = scene.replace(shading=Shading(lights=(Light(direction=(-0.6, 0.5, 0.4), shadows=True),)))
+    elif case == "supersample":
+        scene = scene.replace(sampling=Sampling(supersample_z=2))
+    image = Renderer(skewed).render(scene).rgba[..., :3]  # a projection's alpha is the box's footprint
+    reference = Renderer(orthogonal).render(scene).rgba[..., :3]
+    assert reference.max() > 0.5
+    assert np.sqrt(np.mean((image - reference) ** 2)) < RMSE_BOUND
