@@ -322,3 +322,22 @@ def test_projections_shadows_supersampling_and_perspective_on_a_skewed_grid(phan
     reference = Renderer(orthogonal).render(scene).rgba[..., :3]
     assert reference.max() > 0.5
     assert np.sqrt(np.mean((image - reference) ** 2)) < RMSE_BOUND
+
+
+def test_table_scales_stay_finite_in_float32_for_tiny_ranges_and_gradients():
+    # the lookup kernels hold the scales in float32: a value span or gradient below about
+    # 1e-35 would make them inf there, and 0 * inf = NaN would reach an integer index
+    from volrend.classify import build_opacity_lut, lookup_opacity
+
+    for cls in (IsovalueContours((Isosurface(1e-38, 1.0, 1.0),)),):
+        lut, v0, v_scale, g_scale = build_opacity_lut(cls, (0.0, 2e-38), 1e-39, 1e-39, bins=(64, 16))
+        assert np.isfinite(np.float32(v_scale)) and np.isfinite(np.float32(g_scale))
+        f = np.array([[[0.0, 1e-38, 2e-38]]], np.float32)
+        alpha = lookup_opacity(f, np.zeros_like(f), lut, v0, v_scale, g_scale)
+        assert np.all(np.isfinite(alpha)) and np.all((alpha >= 0) & (alpha <= 1))
+    # rendered: no NaN anywhere, whatever the tables make of such data
+    x = np.linspace(-1.0, 1.0, 10, dtype=np.float32)
+    vol = Volume(np.ascontiguousarray(np.broadcast_to(1e-38 * x, (10, 10, 10))))
+    img = Renderer(vol).render(Scene(IsovalueContours((Isosurface(0.0, 1.0, 1.0),)),
+                                     orbit_camera(vol, view_direction=(1, 0, 0)), image_size=(12, 12)))
+    assert np.all(np.isfinite(img.rgba))

@@ -13,6 +13,9 @@ import numpy as np
 from ._kernels.voxel import lut2d_lookup_kernel
 from .scene import IsovalueContours, RegionBoundaries
 
+# The lookup kernels hold the table scales in float32: a scale above this is inf there
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+
 
 def isovalue_opacity(f, g, value, opacity, thickness):
     """Opacity of one isovalue contour surface (eq. 2.2).
@@ -118,6 +121,7 @@ def build_opacity_lut(classification, value_range, g_max, gradient_scale_auto, b
     nv, ng = bins
     v0, v1, nv = table_axis(value_range, nv)
     g_top = float(g_max) if g_max > 0 and np.isfinite(g_max) else 1.0
+    g_top = max(g_top, (ng - 1) / FLOAT32_MAX)  # gradients below ~1e-36: a float32-finite column scale
     fv = np.linspace(v0, v1, nv)
     gv = np.linspace(0.0, g_top, ng)
     if isinstance(classification, RegionBoundaries):
@@ -153,7 +157,7 @@ def table_axis(value_range, bins: int) -> tuple:
         raise ValueError(f"value range must be finite, got {value_range!r}")
     with np.errstate(over="ignore", divide="ignore"):
         scale = (bins - 1) / (v1 - v0) if v1 > v0 else np.inf
-    if v1 <= v0 or not np.isfinite(scale):  # constant data: two rows, one unit (or 1e-6 of |v0|) apart
+    if v1 <= v0 or not scale <= FLOAT32_MAX:  # constant data: two rows, one unit (or 1e-6 of |v0|) apart
         return v0, v0 + max(1.0, abs(v0) * 1e-6), 2
     return v0, v1, int(bins)
 
