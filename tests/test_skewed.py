@@ -197,6 +197,22 @@ def test_flipped_axes_shade_as_the_same_data_on_unflipped_axes():
     assert np.abs(a - b).max() < 2e-3
 
 
+def test_vtk_image_data_carries_the_skewed_direction_both_ways():
+    from volrend.vtk_adapter import volume_from_vtk_image, volume_to_vtk_image
+
+    affine = _monoclinic(0.7, (3, 4, 5))
+    affine[:3, 3] += (4.0, 5.0, 6.0)
+    volume = Volume(np.random.default_rng(1).random((3, 4, 5)), affine=affine)
+    image = volume_to_vtk_image(volume)
+    point = [0.0, 0.0, 0.0]
+    image.TransformContinuousIndexToPhysicalPoint(4, 3, 2, point)  # VTK's own index -> physical map
+    np.testing.assert_allclose(point, (affine @ (4, 3, 2, 1))[:3], atol=1e-12)
+    back = volume_from_vtk_image(image)
+    assert back.skewed
+    np.testing.assert_allclose(back.index_to_world_matrix(), affine, atol=1e-12)
+    np.testing.assert_array_equal(back.data, volume.data)
+
+
 # ------------------------------------------------------------------------ readers
 def _cell_matrix(lengths, angles_deg):
     """Fractional -> Cartesian matrix from the cell volume (the PDB's form, written
@@ -304,7 +320,7 @@ def test_scan_converted_sheet_keeps_its_optical_depth_on_a_skewed_grid(phantoms)
         assert sigma.sum() * voxel_volume == pytest.approx(-np.log(0.5) * 36.0, rel=1e-3)
 
 
-@pytest.mark.parametrize("case", ["mip", "shadows", "supersample", "perspective"])
+@pytest.mark.parametrize("case", ["mip", "shadows", "supersample", "perspective", "slab"])
 def test_projections_shadows_supersampling_and_perspective_on_a_skewed_grid(phantoms, case):
     from volrend.scene import Light, Shading
 
@@ -318,6 +334,8 @@ def test_projections_shadows_supersampling_and_perspective_on_a_skewed_grid(phan
         scene = scene.replace(shading=Shading(lights=(Light(direction=(-0.6, 0.5, 0.4), shadows=True),)))
     elif case == "supersample":
         scene = scene.replace(sampling=Sampling(supersample_z=2))
+    elif case == "slab":  # a 4 mm slab through the focal point: the cut ellipsoid
+        scene = scene.replace(slab=4.0)
     image = Renderer(skewed).render(scene).rgba[..., :3]  # a projection's alpha is the box's footprint
     reference = Renderer(orthogonal).render(scene).rgba[..., :3]
     assert reference.max() > 0.5
