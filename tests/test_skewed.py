@@ -359,3 +359,17 @@ def test_table_scales_stay_finite_in_float32_for_tiny_ranges_and_gradients():
     img = Renderer(vol).render(Scene(IsovalueContours((Isosurface(0.0, 1.0, 1.0),)),
                                      orbit_camera(vol, view_direction=(1, 0, 0)), image_size=(12, 12)))
     assert np.all(np.isfinite(img.rgba))
+
+
+def test_overflow_guards_do_not_change_ordinary_gradients():
+    # the guarded kernels (chosen only for data near float32's limit) give the same bits
+    from volrend._kernels import threads, voxel
+
+    data = (np.random.default_rng(7).normal(size=(6, 7, 8)) * 1e3).astype(np.float32)
+    for kernels, matrix in (((voxel._axis_gradient, voxel._axis_gradient_guarded), np.array([0.7, -1.3, 2.1])),
+                            ((voxel._sheared_gradient, voxel._sheared_gradient_guarded),
+                             np.linalg.inv(_monoclinic(0.6, data.shape)[:3, :3]).T.copy())):
+        plain, guarded = (np.empty(data.shape + (3,), np.float32) for _ in range(2))
+        threads.run(kernels[0], (data, matrix, plain), block=1)
+        threads.run(kernels[1], (data, matrix, guarded), block=1)
+        np.testing.assert_array_equal(plain, guarded)

@@ -26,46 +26,56 @@ FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 
 @nb.njit(cache=True, inline="always")
-def _index_difference(data, k, j, i, axis, n):
-    """df/d(index) along one array axis (0: k, 1: j, 2: i) at voxel (k, j, i), float64:
-    central differences, one-sided at the border, 0 on an axis of length 1 (§2.2.1).
-
-    The difference of the two float32 samples is taken in float32 (the arithmetic every
-    volrend version has used, so images stay bit for bit) and again in float64 where
-    float32 overflows: two values near ±FLT_MAX give their finite float64 difference,
-    never inf."""
-    c = (k, j, i)[axis]
-    if n == 1:
-        return 0.0
-    lo = c - 1 if c > 0 else c
-    hi = c + 1 if c < n - 1 else c
-    if axis == 0:
-        a = data[hi, j, i]
-        b = data[lo, j, i]
-    elif axis == 1:
-        a = data[k, hi, i]
-        b = data[k, lo, i]
-    else:
-        a = data[k, j, hi]
-        b = data[k, j, lo]
+def _difference(a, b, guarded):
+    """``a - b`` of two float32 samples as float64.  Taken in float32 (the arithmetic
+    every volrend version has used, so images stay bit for bit); ``guarded`` (a
+    compile-time constant of each kernel) takes it again in float64 where float32
+    overflows, so two values near ±FLT_MAX give their finite difference, never inf."""
     d = np.float64(a - b)
-    if abs(d) == np.inf:
+    if guarded and abs(d) == np.inf:
         d = np.float64(a) - np.float64(b)
-    return 0.5 * d if hi - lo == 2 else d
+    return d
 
 
 @nb.njit(cache=True, inline="always")
-def store_clamped(out, k, j, i, gx, gy, gz):
-    """Store a float64 gradient as float32, scaled down as a whole (its direction kept)
-    when a component would overflow float32; a non-finite one (impossible from finite
-    data) is stored as zero."""
-    big = max(abs(gx), max(abs(gy), abs(gz)))
-    if not big <= FLOAT32_MAX:
-        if big == np.inf or big != big:
-            gx = 0.0
-            gy = 0.0
-            gz = 0.0
-        else:
+def _index_differences(data, k, j, i, guarded):
+    """(df/di, df/dj, df/dk) at voxel (k, j, i), float64: central differences, one-sided
+    at the border, 0 along an axis of length 1 (§2.2.1)."""
+    nz, ny, nx = data.shape
+    if nx == 1:
+        di = 0.0
+    elif i == 0:
+        di = _difference(data[k, j, 1], data[k, j, 0], guarded)
+    elif i == nx - 1:
+        di = _difference(data[k, j, nx - 1], data[k, j, nx - 2], guarded)
+    else:
+        di = 0.5 * _difference(data[k, j, i + 1], data[k, j, i - 1], guarded)
+    if ny == 1:
+        dj = 0.0
+    elif j == 0:
+        dj = _difference(data[k, 1, i], data[k, 0, i], guarded)
+    elif j == ny - 1:
+        dj = _difference(data[k, ny - 1, i], data[k, ny - 2, i], guarded)
+    else:
+        dj = 0.5 * _difference(data[k, j + 1, i], data[k, j - 1, i], guarded)
+    if nz == 1:
+        dk = 0.0
+    elif k == 0:
+        dk = _difference(data[1, j, i], data[0, j, i], guarded)
+    elif k == nz - 1:
+        dk = _difference(data[nz - 1, j, i], data[nz - 2, j, i], guarded)
+    else:
+        dk = 0.5 * _difference(data[k + 1, j, i], data[k - 1, j, i], guarded)
+    return di, dj, dk
+
+
+@nb.njit(cache=True, inline="always")
+def _store(out, k, j, i, gx, gy, gz, guarded):
+    """Store a float64 gradient as float32; ``guarded``: scaled down as a whole (its
+    direction kept) where a component would overflow float32."""
+    if guarded:
+        big = max(abs(gx), max(abs(gy), abs(gz)))
+        if big > FLOAT32_MAX:
             f = FLOAT32_MAX / big
             gx = min(max(gx * f, -FLOAT32_MAX), FLOAT32_MAX)
             gy = min(max(gy * f, -FLOAT32_MAX), FLOAT32_MAX)
@@ -75,29 +85,67 @@ def store_clamped(out, k, j, i, gx, gy, gz):
     out[k, j, i, 2] = gz
 
 
-@nb.njit(cache=True, nogil=True, fastmath=False)
-def _gradient(data, divisors, normal, axis_aligned, out, ctl):
-    """Work items of :func:`gradient_kernel` and :func:`sheared_gradient_kernel` (see
-    :mod:`.work`)."""
-    nz, ny, nx = data.shape
+@nb.njit(cache=True, inline="always")
+def _axis_gradient_items(data, divisors, out, ctl, guarded):
+    nz = data.shape[0]
     i0_, i1_ = first_item(ctl, nz)
     while i0_ < i1_:
         for k in range(i0_, i1_):
-            for j in range(ny):
-                for i in range(nx):
-                    di = _index_difference(data, k, j, i, 2, nx)
-                    dj = _index_difference(data, k, j, i, 1, ny)
-                    dk = _index_difference(data, k, j, i, 0, nz)
-                    if axis_aligned:
-                        gx = di / divisors[0]
-                        gy = dj / divisors[1]
-                        gz = dk / divisors[2]
-                    else:  # ∇f = A^-T ∇_index f: normals through the inverse transpose
-                        gx = normal[0, 0] * di + normal[0, 1] * dj + normal[0, 2] * dk
-                        gy = normal[1, 0] * di + normal[1, 1] * dj + normal[1, 2] * dk
-                        gz = normal[2, 0] * di + normal[2, 1] * dj + normal[2, 2] * dk
-                    store_clamped(out, k, j, i, gx, gy, gz)
+            for j in range(data.shape[1]):
+                for i in range(data.shape[2]):
+                    di, dj, dk = _index_differences(data, k, j, i, guarded)
+                    _store(out, k, j, i, di / divisors[0], dj / divisors[1], dk / divisors[2], guarded)
         i0_, i1_ = next_item(ctl, nz)
+
+
+@nb.njit(cache=True, inline="always")
+def _sheared_gradient_items(data, normal, out, ctl, guarded):
+    nz = data.shape[0]
+    i0_, i1_ = first_item(ctl, nz)
+    while i0_ < i1_:
+        for k in range(i0_, i1_):
+            for j in range(data.shape[1]):
+                for i in range(data.shape[2]):
+                    di, dj, dk = _index_differences(data, k, j, i, guarded)
+                    # ∇f = A^-T ∇_index f: normals through the inverse transpose
+                    _store(out, k, j, i,
+                           normal[0, 0] * di + normal[0, 1] * dj + normal[0, 2] * dk,
+                           normal[1, 0] * di + normal[1, 1] * dj + normal[1, 2] * dk,
+                           normal[2, 0] * di + normal[2, 1] * dj + normal[2, 2] * dk, guarded)
+        i0_, i1_ = next_item(ctl, nz)
+
+
+# Work items of the gradient fronts (see .work): axis-aligned or sheared, and guarded
+# against float32 overflow only where the data's size makes it possible (the guards
+# cost about 1.8x on the CT head)
+@nb.njit(cache=True, nogil=True, fastmath=False)
+def _axis_gradient(data, divisors, out, ctl):
+    _axis_gradient_items(data, divisors, out, ctl, False)
+
+
+@nb.njit(cache=True, nogil=True, fastmath=False)
+def _axis_gradient_guarded(data, divisors, out, ctl):
+    _axis_gradient_items(data, divisors, out, ctl, True)
+
+
+@nb.njit(cache=True, nogil=True, fastmath=False)
+def _sheared_gradient(data, normal, out, ctl):
+    _sheared_gradient_items(data, normal, out, ctl, False)
+
+
+@nb.njit(cache=True, nogil=True, fastmath=False)
+def _sheared_gradient_guarded(data, normal, out, ctl):
+    _sheared_gradient_items(data, normal, out, ctl, True)
+
+
+def _overflow_possible(data, row_bounds) -> bool:
+    """Whether a float32 difference or a gradient component can pass half the largest
+    float32: differences are at most 2 max|f|, and component r at most that times
+    ``row_bounds[r]`` (the sum of |M[r, :]| of the index → world map of differences)."""
+    if data.size == 0:
+        return False
+    biggest = 2.0 * max(abs(float(data.max())), abs(float(data.min())))
+    return not (biggest <= 0.5 * FLOAT32_MAX and biggest * float(np.max(row_bounds)) <= 0.5 * FLOAT32_MAX)
 
 
 def gradient_kernel(data, sx, sy, sz, out):
@@ -110,17 +158,19 @@ def gradient_kernel(data, sx, sy, sz, out):
         World length of one index step along i, j, k (signed: an axis that runs
         against its world axis has a negative one); the grid's axes are the world axes.
     out : (nz, ny, nx, 3) float32
-        (gx, gy, gz) per world unit.  The arithmetic is float64 (a difference that
-        overflows float32 is taken in float64); a gradient beyond float32 is stored
-        scaled down to the largest float32 (direction kept).
-        An axis of length 1 has zero derivative.
+        (gx, gy, gz) per world unit, float64 arithmetic.  Where the data's size makes
+        float32 overflow possible (values near ±FLT_MAX), a difference that overflows
+        is taken in float64 and a gradient beyond float32 is stored scaled down to the
+        largest float32 (direction kept): never inf.  An axis of length 1 has zero
+        derivative.
     """
     check.array("data", data, np.float32, 3, contiguous=False)
     check.array("out", out, np.float32, data.shape + (3,), contiguous=False)
     divisors = np.array([sx, sy, sz], dtype=np.float64)
     if not (np.all(np.isfinite(divisors)) and np.all(divisors != 0)):
         raise ValueError(f"sx, sy, sz: must be finite and non-zero, got {divisors.tolist()}")
-    threads.run(_gradient, (data, divisors, np.eye(3), True, out), block=1)
+    kernel = _axis_gradient_guarded if _overflow_possible(data, 1.0 / np.abs(divisors)) else _axis_gradient
+    threads.run(kernel, (data, divisors, out), block=1)
 
 
 def sheared_gradient_kernel(data, linear, out):
@@ -133,21 +183,24 @@ def sheared_gradient_kernel(data, linear, out):
     data : (nz, ny, nx) float32
     linear : (3, 3) float64
         ``A``, the index → world linear part (columns: world steps of i, j, k);
-        non-singular.  A diagonal ``A`` takes :func:`gradient_kernel`'s arithmetic
-        (divided by the diagonal), so an axis-aligned grid gets exactly its gradient.
+        non-singular.  A diagonal ``A`` takes :func:`gradient_kernel` (divided by the
+        diagonal), so an axis-aligned grid gets exactly its gradient.
     out : (nz, ny, nx, 3) float32
-        (gx, gy, gz) per world unit, float64 arithmetic stored as float32 (clamped as in
-        :func:`gradient_kernel`).
+        (gx, gy, gz) per world unit, float64 arithmetic, guarded against float32
+        overflow as in :func:`gradient_kernel`.
     """
     check.array("data", data, np.float32, 3, contiguous=False)
     check.array("linear", linear, np.float64, (3, 3), contiguous=False)
     check.array("out", out, np.float32, data.shape + (3,), contiguous=False)
     if not np.all(np.isfinite(linear)) or not abs(np.linalg.det(linear)) > 0:
         raise ValueError("linear: must be a finite, non-singular 3x3 matrix")
-    diagonal = np.ascontiguousarray(np.diag(linear))
-    axis_aligned = bool(np.count_nonzero(linear - np.diag(diagonal)) == 0)
+    diagonal = np.diag(linear)
+    if np.count_nonzero(linear - np.diag(diagonal)) == 0:
+        gradient_kernel(data, *(float(v) for v in diagonal), out)
+        return
     normal = np.ascontiguousarray(np.linalg.inv(linear).T)
-    threads.run(_gradient, (data, diagonal, normal, axis_aligned, out), block=1)
+    kernel = _sheared_gradient_guarded if _overflow_possible(data, np.abs(normal).sum(axis=1)) else _sheared_gradient
+    threads.run(kernel, (data, normal, out), block=1)
 
 
 @nb.njit(cache=True, nogil=True)
