@@ -295,7 +295,8 @@ class Volume:
         return float(np.linalg.norm(c[7] - c[0]))
 
     def __repr__(self) -> str:
+        skew = f", skewed (axis angles {tuple(round(a, 4) for a in self.axis_angles)})" if self.skewed else ""
         return (
-            f"Volume(dims={self.dims}, spacing={self.spacing}, range={self.value_range}, "
+            f"Volume(dims={self.dims}, spacing={self.spacing}{skew}, range={self.value_range}, "
             f"units={self.units!r}, modality={self.modality!r})"
         )
