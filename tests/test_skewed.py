@@ -373,3 +373,17 @@ def test_overflow_guards_do_not_change_ordinary_gradients():
         threads.run(kernels[0], (data, matrix, plain), block=1)
         threads.run(kernels[1], (data, matrix, guarded), block=1)
         np.testing.assert_array_equal(plain, guarded)
+
+
+def test_a_nrrd_with_skewed_space_directions_keeps_them(tmp_path):
+    import nrrd
+
+    vectors = np.array([[0.8, 0.0, 0.0], [0.0, 0.9, 0.0], [0.6, 0.0, 1.5]])  # rows: the i, j, k steps (LPS)
+    data = np.arange(4 * 5 * 6, dtype=np.int16).reshape(6, 5, 4)  # pynrrd's (i, j, k) order
+    nrrd.write(str(tmp_path / "s.nrrd"), data, {"space": "left-posterior-superior", "space directions": vectors,
+                                                "space origin": np.array([1.0, 2.0, 3.0])})
+    vol, _ = load_volume(tmp_path / "s.nrrd")
+    assert vol.skewed
+    np.testing.assert_allclose(vol.index_to_world_matrix()[:3, :3], vectors.T, atol=1e-12)
+    np.testing.assert_allclose(vol.origin, (1.0, 2.0, 3.0))
+    assert vol.data[3, 4, 5] == data[5, 4, 3]  # voxel (i, j, k) = (5, 4, 3)
