@@ -146,7 +146,7 @@ def phantoms():
     return skewed, _ellipsoid(orthogonal_affine, orthogonal_shape)
 
 
-RMSE_BOUND = 0.02  # measured 0.0094 (48 x 48, shaded); the skewed samples read as orthogonal: 0.17
+RMSE_BOUND = 0.02  # measured 0.0092 (48 x 48, shaded); the skewed samples read as orthogonal: 0.168
 
 
 @pytest.mark.parametrize("method", ["pyramid", "brute"])
