@@ -10,10 +10,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import Annotated
 
 import numpy as np
 
 from .errors import SceneError
+from .parameter_types import Angle, Direction, Numbers
+
+Zoom = Annotated[float, Numbers(low=1e-3, high=1e3)]
+"""A camera magnification (> 1 is closer)."""
+ViewAngle = Annotated[float, Numbers(positive=True, high=170.0)]
+"""A perspective camera's vertical view angle, degrees."""
 
 
 def _vec3(value, name):
@@ -164,9 +171,9 @@ class Camera:
         vtk_camera.SetViewAngle(self.view_angle)
 
 
-def orbit_camera(volume, azimuth: float = 0.0, elevation: float = 0.0, zoom: float = 1.0,
-                 perspective: bool = False, view_angle: float = 30.0,
-                 view_direction=(0.0, 1.0, 0.0), view_up=(0.0, 0.0, 1.0)) -> Camera:
+def orbit_camera(volume, azimuth: Angle = 0.0, elevation: Angle = 0.0, zoom: Zoom = 1.0,
+                 perspective: bool = False, view_angle: ViewAngle = 30.0,
+                 view_direction: Direction = (0.0, 1.0, 0.0), view_up: Direction = (0.0, 0.0, 1.0)) -> Camera:
     """A camera framing the whole volume, then orbited.
 
     Parameters

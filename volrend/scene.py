@@ -11,11 +11,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Annotated
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from .camera import Camera
+from .parameter_types import Color, Direction, Numbers, PixelSize, Position
 from .errors import SceneError
 from .window import window_tuple as _window
 
@@ -472,8 +474,8 @@ class Light:
         for the light even without ``shadows`` (then without attenuation).
     """
 
-    direction: tuple = (0.0, 0.0, 1.0)
-    color: tuple = (1.0, 1.0, 1.0)
+    direction: Direction = (0.0, 0.0, 1.0)
+    color: Color = (1.0, 1.0, 1.0)
     follow_camera: bool = True
     shadows: bool = False
     shadow_bias: float = 2.0
@@ -539,9 +541,9 @@ class Shading:
     diffuse: float = 0.75
     specular: float = 0.2
     specular_power: float = 20.0
-    ambient_color: tuple = (1.0, 1.0, 1.0)
+    ambient_color: Color = (1.0, 1.0, 1.0)
     lights: tuple = (Light(direction=(-0.3, 0.4, 1.0)),)
-    depth_cue: tuple = (1.0, 0.0)
+    depth_cue: Annotated[tuple, Numbers(2)] = (1.0, 0.0)
     quantized_normals: bool = True
 
     def __post_init__(self):
@@ -604,8 +606,8 @@ class RegionOfInterest:
         they enter the region with a surface along the cut (figure 2.14).
     """
 
-    box_min: tuple
-    box_max: tuple
+    box_min: Position
+    box_max: Position
     scale: float = 0.0
     inside: bool = True
     transition: float = 3.0
@@ -755,9 +757,9 @@ class Scene:
     classification: object
     camera: Camera
     shading: Shading = field(default_factory=Shading)
-    image_size: tuple = (512, 512)
+    image_size: PixelSize = (512, 512)
     sampling: Sampling = field(default_factory=Sampling)
-    background: tuple = (0.0, 0.0, 0.0)
+    background: Color = (0.0, 0.0, 0.0)
     roi: RegionOfInterest | None = None
     polygons: tuple = ()
     polygon_rendering: PolygonRendering = field(default_factory=PolygonRendering)
