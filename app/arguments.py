@@ -43,6 +43,8 @@ def size(text: str) -> tuple[int, int]:
         raise argparse.ArgumentTypeError(f"--size must be WIDTHxHEIGHT (e.g. 512x512), got {text!r}") from None
     if w < 1 or h < 1 or w > 16384 or h > 16384:
         raise argparse.ArgumentTypeError(f"--size must be between 1x1 and 16384x16384, got {text!r}")
+    if w * h > MAX_PIXELS:
+        raise argparse.ArgumentTypeError(f"--size {text} is {w * h:,} pixels; at most {MAX_PIXELS:,} are allowed")
     return (w, h)
 
 
@@ -71,8 +73,21 @@ def color(text: str) -> tuple[float, float, float]:
     return vals
 
 
-def positive(name: str, kind=float):
-    """An argparse type for option ``name``: a finite positive ``float``, or (``kind=int``) a whole number ≥ 1."""
+MAX_PIXELS = 64_000_000
+"""Most pixels in one image (the core's ``Scene.image_size`` limit)."""
+MAX_FRAMES = 100_000
+"""Most frames of a turntable (``--frames``)."""
+ANGLE_LIMIT = 1e6
+"""Largest magnitude of an angle in degrees (``--azimuth``, ``--elevation``)."""
+DATA_LIMIT = 1e30
+"""Largest magnitude of a data value (``--level``, ``--width``; float32 data stop near 3.4e38)."""
+LENGTH_LIMIT = 1e6
+"""Largest length in world units (``--slab``; mm: a kilometre)."""
+
+
+def positive(name: str, kind=float, most=None):
+    """An argparse type for option ``name``: a finite positive ``float``, or (``kind=int``) a whole number ≥ 1;
+    at most ``most`` when given."""
     def parse(text):
         try:
             v = kind(text)
@@ -83,19 +98,26 @@ def positive(name: str, kind=float):
             raise argparse.ArgumentTypeError(f"{name} must be positive, got {text!r}")
         if kind is int and v < 1:
             raise argparse.ArgumentTypeError(f"{name} must be at least 1, got {text!r}")
+        if most is not None and v > most:
+            raise argparse.ArgumentTypeError(f"{name} must be at most {most:g}, got {text!r}")
         return v
     return parse
 
 
-def finite(name: str):
-    """An argparse type for option ``name``: any finite ``float`` (no inf, no nan)."""
+def bounded(name: str, low, high, kind=float, high_open=False):
+    """An argparse type for option ``name``: a number (``kind=int``: a whole number) in ``[low, high]``
+    (``[low, high)`` with ``high_open``); no inf, no nan."""
     def parse(text):
         try:
-            v = float(text)
+            v = kind(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
-        if not math.isfinite(v):
-            raise argparse.ArgumentTypeError(f"{name} must be a finite number, got {text!r}")
+            what = "a number" if kind is float else "a whole number"
+            raise argparse.ArgumentTypeError(f"{name} must be {what}, got {text!r}") from None
+        above = v >= high if high_open else v > high
+        if (kind is float and not math.isfinite(v)) or v < low or above:
+            span = f"[{low:g}, {high:g}{')' if high_open else ']'}" if kind is float else f"from {low} to {high}"
+            what = "a number in" if kind is float else "a whole number"
+            raise argparse.ArgumentTypeError(f"{name} must be {what} {span}, got {text!r}")
         return v
     return parse
 
@@ -184,24 +206,24 @@ def add_render_parser(sub) -> argparse.ArgumentParser:
     r.add_argument("--blend", choices=BLEND_MODES, default=None,
                    help="composite (shaded surfaces, the thesis), or an intensity projection of the data value: "
                         "mip (maximum), minip (minimum), average; default: the preset's (ct-mip and mr-mip: mip)")
-    r.add_argument("--slab", type=positive("--slab"), default=None, metavar="MM",
+    r.add_argument("--slab", type=positive("--slab", most=LENGTH_LIMIT), default=None, metavar="MM",
                    help="only the samples in a slab this thick (world units, mm), centred on the focal point and "
                         "perpendicular to the view: a thin-slab MIP, or a slab of the composite")
     r.add_argument("--frames-over", choices=("angle", "time"), default="angle",
                    help="what a multi-frame output steps through: the turntable angle (default) or the frames "
                         "of a 4-D input (time points, echoes, b-values, phases) at a fixed view")
-    r.add_argument("--level", type=finite("--level"), help="window level (data units, e.g. HU): moves the tissue ramps")
-    r.add_argument("--width", type=positive("--width"), help="window width (data units): widens the ramps")
-    r.add_argument("--azimuth", type=finite("--azimuth"), default=0.0, help="degrees about the up axis")
-    r.add_argument("--elevation", type=finite("--elevation"), default=0.0, help="degrees up")
-    r.add_argument("--zoom", type=positive("--zoom"), default=1.0, help="magnification")
+    r.add_argument("--level", type=bounded("--level", -DATA_LIMIT, DATA_LIMIT), help="window level (data units, e.g. HU): moves the tissue ramps")
+    r.add_argument("--width", type=positive("--width", most=DATA_LIMIT), help="window width (data units): widens the ramps")
+    r.add_argument("--azimuth", type=bounded("--azimuth", -ANGLE_LIMIT, ANGLE_LIMIT), default=0.0, help="degrees about the up axis")
+    r.add_argument("--elevation", type=bounded("--elevation", -ANGLE_LIMIT, ANGLE_LIMIT), default=0.0, help="degrees up")
+    r.add_argument("--zoom", type=bounded("--zoom", 1e-3, 1e3), default=1.0, help="magnification")
     r.add_argument("--size", type=size, default=(512, 512), help="image WIDTHxHEIGHT (default 512x512)")
     r.add_argument("--perspective", action="store_true", help="perspective instead of orthographic projection")
-    r.add_argument("--view-angle", type=positive("--view-angle"), default=30.0,
+    r.add_argument("--view-angle", type=positive("--view-angle", most=170.0), default=30.0,
                    help="perspective vertical view angle, degrees")
-    r.add_argument("--step", type=positive("--step"), default=1.0,
+    r.add_argument("--step", type=positive("--step", most=1000.0), default=1.0,
                    help="sample spacing along rays, in voxels of the finest spacing (default 1)")
-    r.add_argument("--epsilon", type=float, default=0.05,
+    r.add_argument("--epsilon", type=bounded("--epsilon", 0.0, 1.0, high_open=True), default=0.05,
                    help="adaptive ray termination: stop at opacity 1 - epsilon (default 0.05; 0 disables)")
     r.add_argument("--method", choices=("pyramid", "brute"), default="pyramid",
                    help="hierarchical enumeration (default) or brute force")
@@ -209,13 +231,13 @@ def add_render_parser(sub) -> argparse.ArgumentParser:
                    help="resampling at each ray sample (default trilinear)")
     r.add_argument("--precision", choices=("float32", "float64"), default="float32",
                    help="arithmetic of interpolation and compositing (default float32)")
-    r.add_argument("--supersample-z", type=int, default=1, metavar="N",
+    r.add_argument("--supersample-z", type=bounded("--supersample-z", 1, 8, int), default=1, metavar="N",
                    help="resample the data to N times as many slices before classification (default 1: off)")
-    r.add_argument("--opacity-blur", type=float, default=0.0, metavar="SIGMA",
+    r.add_argument("--opacity-blur", type=bounded("--opacity-blur", 0.0, 4.0), default=0.0, metavar="SIGMA",
                    help="Gaussian blur of the opacities, standard deviation in voxels (default 0: off)")
     r.add_argument("--background", type=color, default=(0.0, 0.0, 0.0), help="background color (default black)")
-    r.add_argument("--frames", type=int, default=1, help="render a turntable of N views about the up axis")
-    r.add_argument("--fps", type=positive("--fps"), default=12.0, help="frame rate of .gif/.mp4 output")
+    r.add_argument("--frames", type=bounded("--frames", 1, MAX_FRAMES, int), default=1, help="render a turntable of N views about the up axis")
+    r.add_argument("--fps", type=bounded("--fps", 0.1, 240.0), default=12.0, help="frame rate of .gif/.mp4 output")
     r.add_argument("--stats-json", help="write per-frame timings and counters as JSON (with a 'startup' record: "
                                         "numba compile time and when the first frame was done)")
     r.add_argument("--cost-image", help="write per-ray cost images (samples, samples with α>0, pyramid cells) "
@@ -247,14 +269,14 @@ def add_bench_parser(sub) -> argparse.ArgumentParser:
                         "fresh process)")
     b.add_argument("--input", default=None, help="volume (default: the bundled CT head)")
     b.add_argument("--size", type=size, default=(512, 512))
-    b.add_argument("--views", type=positive("--views", int), default=None,
+    b.add_argument("--views", type=positive("--views", int, most=3600), default=None,
                    help="views per case (default: vtk 12, accuracy 3)")
     b.add_argument("--output", default=None, help="write the results as JSON")
-    b.add_argument("--repeats", type=positive("--repeats", int), default=5,
+    b.add_argument("--repeats", type=positive("--repeats", int, most=1000), default=5,
                    help="accuracy: timed passes over the views (default 5)")
-    b.add_argument("--passes", type=positive("--passes", int), default=3,
+    b.add_argument("--passes", type=positive("--passes", int, most=1000), default=3,
                    help="vtk: passes over each turntable, the methods taking turns (default 3)")
-    b.add_argument("--threads", type=positive("--threads", int), default=1,
+    b.add_argument("--threads", type=positive("--threads", int, most=1024), default=1,
                    help="accuracy: threads for the timed frames (default 1)")
     b.add_argument("--plot", default="bench/accuracy.png", help="accuracy: where to write the plot")
     b.add_argument("--results", default=None,
@@ -262,9 +284,9 @@ def add_bench_parser(sub) -> argparse.ArgumentParser:
     b.add_argument("--blend", default=None, metavar="MODE[,MODE]",
                    help="vtk: intensity projections (mip, minip, or all) against VTK's blend modes instead of "
                         "the compositing cases")
-    b.add_argument("--cold", type=positive("--cold", int), default=3,
+    b.add_argument("--cold", type=positive("--cold", int, most=1000), default=3,
                    help="startup: runs of the main job with an empty numba cache (default 3)")
-    b.add_argument("--warm", type=positive("--warm", int), default=5,
+    b.add_argument("--warm", type=positive("--warm", int, most=1000), default=5,
                    help="startup: runs of the main job with a warm numba cache, and of --help (default 5)")
     return b
 
@@ -283,8 +305,8 @@ def add_view_parser(sub) -> argparse.ArgumentParser:
     add_input_options(p)
     p.add_argument("--preset", default=None, help="preset (default: by modality, else from the histogram)")
     p.add_argument("--preset-file", metavar="FILE", help="a transfer function of one's own (see render --help)")
-    p.add_argument("--level", type=finite("--level"), help="initial window level (data units)")
-    p.add_argument("--width", type=positive("--width"), help="initial window width (data units)")
+    p.add_argument("--level", type=bounded("--level", -DATA_LIMIT, DATA_LIMIT), help="initial window level (data units)")
+    p.add_argument("--width", type=positive("--width", most=DATA_LIMIT), help="initial window width (data units)")
     p.add_argument("--size", type=size, default=(512, 512), help="window WIDTHxHEIGHT (default 512x512)")
     p.add_argument("--screenshot", help="save a screenshot once the picture is fully refined, then exit")
     p.add_argument("--offscreen", action="store_true", help="render without a window (with --screenshot)")
@@ -305,7 +327,7 @@ def add_pacs_parser(sub) -> argparse.ArgumentParser:
     f.add_argument("--patient-id", help="Patient ID")
     f.add_argument("--patient-name", help="Patient's Name (QIDO wildcards * and ?)")
     f.add_argument("--study", metavar="UID", help="one Study Instance UID")
-    f.add_argument("--limit", type=positive("--limit", int), help="at most this many studies")
+    f.add_argument("--limit", type=positive("--limit", int, most=100_000), help="at most this many studies")
     f.add_argument("--json", action="store_true", help="one JSON list of series records")
     return p
 
@@ -326,14 +348,14 @@ def add_batch_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--check", action="store_true", help="validate the jobs, list them and exit")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="submit to this Dask scheduler (tcp://host:port) instead of starting a local cluster")
-    p.add_argument("--workers", type=positive("--workers", int), metavar="N",
+    p.add_argument("--workers", type=positive("--workers", int, most=1024), metavar="N",
                    help="local cluster: worker processes (default: the cores, at most one per --memory-per-worker)")
-    p.add_argument("--memory-per-worker", type=positive("--memory-per-worker"), default=4.0, metavar="GIB",
+    p.add_argument("--memory-per-worker", type=positive("--memory-per-worker", most=65536.0), default=4.0, metavar="GIB",
                    help="local cluster: memory one worker may need, which caps the workers (default 4 GiB, about "
                         "60 million voxels at 65 bytes each; a 512x512x600 CT angiogram needs about 11)")
-    p.add_argument("--threads-per-worker", type=positive("--threads-per-worker", int), metavar="N",
+    p.add_argument("--threads-per-worker", type=positive("--threads-per-worker", int, most=1024), metavar="N",
                    help="numba threads in each worker (default: the cores of its machine / its workers)")
-    p.add_argument("--frames-per-task", type=positive("--frames-per-task", int), metavar="N",
+    p.add_argument("--frames-per-task", type=positive("--frames-per-task", int, most=MAX_FRAMES), metavar="N",
                    help="split a job's frames into tasks of N frames (default: whole jobs, split only when there "
                         "are fewer jobs than twice the workers); animations are never split")
     p.add_argument("--dashboard-address", default="127.0.0.1:8787", metavar="HOST:PORT",
@@ -346,18 +368,18 @@ def add_batch_parser(sub) -> argparse.ArgumentParser:
                                                 "[defaults] and jobs' own keys take precedence)")
     d.add_argument("--preset", help="preset name (default ct-skin-bone)")
     d.add_argument("--preset-file", help="preset file (TOML/JSON) instead of --preset")
-    d.add_argument("--level", type=float, help="window level (data units)")
-    d.add_argument("--width", type=positive("--width"), help="window width (data units)")
-    d.add_argument("--frames", type=positive("--frames", int), help="turntable of N views (default 1)")
-    d.add_argument("--elevation", type=float, help="degrees up")
+    d.add_argument("--level", type=bounded("--level", -DATA_LIMIT, DATA_LIMIT), help="window level (data units)")
+    d.add_argument("--width", type=positive("--width", most=DATA_LIMIT), help="window width (data units)")
+    d.add_argument("--frames", type=bounded("--frames", 1, MAX_FRAMES, int), help="turntable of N views (default 1)")
+    d.add_argument("--elevation", type=bounded("--elevation", -ANGLE_LIMIT, ANGLE_LIMIT), help="degrees up")
     d.add_argument("--size", type=size, help="WIDTHxHEIGHT (default 512x512)")
     d.add_argument("--output", help="output path pattern (default {name}/frame_{frame:03d}.png)")
-    d.add_argument("--step", type=positive("--step"), help="sample spacing in voxels (default 1)")
-    d.add_argument("--epsilon", type=float, help="adaptive ray termination (default 0.05)")
+    d.add_argument("--step", type=positive("--step", most=1000.0), help="sample spacing in voxels (default 1)")
+    d.add_argument("--epsilon", type=bounded("--epsilon", 0.0, 1.0, high_open=True), help="adaptive ray termination (default 0.05)")
     d.add_argument("--method", choices=("pyramid", "brute"), help="ray enumeration (default pyramid)")
     d.add_argument("--blend", choices=BLEND_MODES, help="composite or an intensity projection (default: the preset's)")
-    d.add_argument("--slab", type=positive("--slab"), metavar="MM", help="thin slab thickness, mm (default: none)")
-    d.add_argument("--fps", type=positive("--fps"), help="animation frame rate (default 12)")
+    d.add_argument("--slab", type=positive("--slab", most=LENGTH_LIMIT), metavar="MM", help="thin slab thickness, mm (default: none)")
+    d.add_argument("--fps", type=bounded("--fps", 0.1, 240.0), help="animation frame rate (default 12)")
     return p
 
 

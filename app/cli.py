@@ -29,8 +29,11 @@ class Terminated(BaseException):
     """Raised in the main thread on SIGTERM, so that outputs in progress are cleaned up as after Ctrl-C."""
 
 
-def check_output(out: Path, animated: bool) -> None:
+def check_output(out: Path, animated: bool, frames=1) -> None:
     """Refuse, before any rendering, an output that cannot be written.
+
+    ``frames`` numbered stills (more than one, not ``animated``) are checked one by one
+    (:func:`check_numbered_outputs`); None: numbered, but how many is not known yet.
 
     Raises
     ------
@@ -52,7 +55,10 @@ def check_output(out: Path, animated: bool) -> None:
 
         if importlib.util.find_spec("imageio") is None or importlib.util.find_spec("imageio_ffmpeg") is None:
             raise CLIError(f"{out}: MP4 output needs the video extra: pip install 'volrend[video]'")
-    check_side_output(out, "-o/--output")
+    if animated or frames == 1:
+        check_side_output(out, "-o/--output")
+    elif frames is not None:
+        check_numbered_outputs(out, frames, "-o/--output")
 
 
 def check_side_output(path, option: str) -> None:
@@ -65,8 +71,66 @@ def check_side_output(path, option: str) -> None:
         raise CLIError(f"output folder {folder} does not exist")
     if not folder.is_dir():
         raise CLIError(f"{option} {path}: {folder} is not a folder")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise CLIError(f"{option} {path}: the folder {folder} is not writable")
     if path.is_dir():
         raise CLIError(f"{option} {path} is a folder; give a file name")
+
+
+def check_numbered_outputs(pattern, count: int, option: str) -> None:
+    """Refuse, before rendering, ``count`` numbered outputs (a turntable's frames, refinement
+    frames) that cannot all be written.
+
+    Raises
+    ------
+    CLIError
+        A ``{}`` or ``%`` field in ``pattern`` that does not number the files (``{x}``,
+        ``%s%s``, ``100%``), a pattern that names fewer than ``count`` distinct files
+        (``%%``), or a missing, unwritable or clashing folder or file for any of them.
+    """
+    from volrend.output import frame_paths
+    from volrend_app.inputs import CLIError
+
+    try:
+        paths = frame_paths(pattern, count)
+    except (KeyError, IndexError, ValueError, TypeError, AttributeError) as exc:
+        raise CLIError(f"{option} {pattern}: a numbered output takes one field, {{}} (e.g. turn_{{:03d}}.png) or "
+                       f"a printf field (turn_%03d.png); this name's field is not one ({type(exc).__name__}: "
+                       f"{one_line(exc)})") from None
+    distinct = len(set(paths))
+    if distinct < count:
+        raise CLIError(f"{option} {pattern}: names {distinct} distinct file{'s' if distinct > 1 else ''} for "
+                       f"{count} frames; its field must hold the frame number")
+    checked = set()
+    for path in paths:
+        if path.parent not in checked:
+            checked.add(path.parent)
+            check_side_output(path, option)
+        elif path.is_dir():
+            raise CLIError(f"{option} {path} is a folder; give a file name")
+
+
+GIF_MOST_FPS = 100.0
+"""A GIF's frame delay is in hundredths of a second: at most 100 frames a second."""
+FRAME_MEMORY_FRACTION = 0.5
+"""A turntable holds its frames in memory: they may take at most this share of the machine's memory."""
+
+
+def check_frames(out: Path, frames: int, size, fps: float) -> None:
+    """Refuse, before rendering, a frame rate a GIF cannot hold or frames that would not fit in memory."""
+    from volrend_app.inputs import CLIError
+
+    if out.suffix.lower() == ".gif" and fps > GIF_MOST_FPS:
+        raise CLIError(f"--fps {fps:g}: a GIF's frame delay is in hundredths of a second, so at most "
+                       f"{GIF_MOST_FPS:g} frames a second (or write .mp4)")
+    need = frames * size[0] * size[1] * 4
+    try:
+        memory = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError):
+        return
+    if need > FRAME_MEMORY_FRACTION * memory:
+        raise CLIError(f"--frames {frames} at --size {size[0]}x{size[1]} would hold {need / 2**30:.1f} GiB of frames "
+                       f"in memory; this machine has {memory / 2**30:.1f} GiB: fewer frames or a smaller size")
 
 
 def startup_record(watch, first_frame_unix_s: float) -> dict:
@@ -113,15 +177,11 @@ def render_volume_cli(args, watch) -> int:
     from volrend.output import frame_paths, write_animation, write_image, write_json
     from volrend.scene import Sampling
     from volrend_app import dicom_output
-    from volrend_app.inputs import CLIError, load_input
+    from volrend_app.inputs import CLIError, check_samples_per_ray, load_input
     from volrend_app.progress import frame_progress
 
     if args.input is None and not (args.dicomweb or args.study):
         raise CLIError("render needs an INPUT volume (a file, a DICOM folder or a DICOMweb series URL) or --scene FILE")
-    if args.frames < 1:
-        raise CLIError(f"--frames must be at least 1, got {args.frames}")
-    if not 0.0 <= args.epsilon < 1.0:
-        raise CLIError(f"--epsilon must be in [0, 1), got {args.epsilon}")
     out = Path(args.output)
     animated = out.suffix.lower() in (".gif", ".mp4")
     adaptive = args.progressive or args.adaptive or args.ray_mask
@@ -129,12 +189,16 @@ def render_volume_cli(args, watch) -> int:
         raise CLIError("--progressive/--adaptive render one view to still images (no --frames, .gif or .mp4)")
     if animated and args.frames < 2:
         raise CLIError(f"{out}: .gif/.mp4 output needs --frames N with N >= 2")
-    check_output(out, animated)
+    check_output(out, animated, None if args.progressive else args.frames)
+    check_frames(out, args.frames, args.size, args.fps)
     for option in ("stats_json", "cost_image", "ray_mask"):
         if getattr(args, option):
             check_side_output(getattr(args, option), "--" + option.replace("_", "-"))
+    if adaptive:
+        check_adaptive_args(args, out)
     preset = resolve_cli_preset(args)  # a named preset or file fails before a long read
     volume, _ = load_input(args)
+    check_samples_per_ray(volume, args.step)
     preset = preset or resolve_cli_preset(args, volume)
     classification = preset.classification_for(args.level, args.width)
     renderer = Renderer(volume)
@@ -245,11 +309,11 @@ def render_time_cli(args, watch) -> int:
     from volrend.camera import orbit_camera
     from volrend.output import frame_paths, write_animation, write_image, write_json
     from volrend.scene import Sampling
-    from volrend_app.inputs import CLIError, load_input_series
+    from volrend_app.inputs import CLIError, check_samples_per_ray, load_input_series
 
     out = Path(args.output)
     animated = out.suffix.lower() in (".gif", ".mp4")
-    check_output(out, animated)
+    check_output(out, animated, frames=None)
     if args.frames != 1:
         raise CLIError("--frames-over time renders every frame of the input; leave out --frames")
     if args.frame is not None:
@@ -260,6 +324,10 @@ def render_time_cli(args, watch) -> int:
     series, _ = load_input_series(args)
     if len(series) < 2:
         raise CLIError(f"{args.input}: --frames-over time needs a 4-D input; this one has one frame")
+    check_frames(out, len(series), args.size, args.fps)
+    if not animated:
+        check_numbered_outputs(out, len(series), "-o/--output")
+    check_samples_per_ray(series.geometry, args.step)
     preset = preset or resolve_cli_preset(args, series.geometry)
     classification = preset.classification_for(args.level, args.width)
     sampling = Sampling(step=args.step, epsilon=args.epsilon, method=args.method, interpolation=args.interpolation,
@@ -295,7 +363,7 @@ def render_scene_cli(args, watch) -> int:
     from volrend.output import write_image, write_json
     from volrend import Renderer
     from volrend.scenefile import load_scene_file
-    from volrend_app.inputs import CLIError
+    from volrend_app.inputs import CLIError, check_samples_per_ray
     from volrend_app.progress import frame_progress
 
     if args.input is not None:
@@ -307,6 +375,7 @@ def render_scene_cli(args, watch) -> int:
     if args.stats_json:
         check_side_output(args.stats_json, "--stats-json")
     sf = load_scene_file(args.scene)
+    check_samples_per_ray(sf.volume, sf.scene.sampling.step, f"{args.scene}: sampling.step")
     t = time.perf_counter()
     with frame_progress(enabled=not args.quiet) as bar:
         img = Renderer(sf.volume).render(sf.scene, progress=bar)
@@ -329,12 +398,16 @@ def render_scene_cli(args, watch) -> int:
     return 0
 
 
-def render_adaptive_cli(args, out, volume, renderer, classification, preset, sampling, watch) -> int:
-    """``render --progressive`` / ``--adaptive`` / ``--ray-mask``: adaptive image sampling (ch. 4)."""
-    from volrend.adaptive import AdaptiveSampler, RefinementStep, default_schedule, ray_mask_image
-    from volrend.camera import orbit_camera
+def check_adaptive_args(args, out: Path):
+    """Check ``--progressive`` / ``--adaptive`` / ``--ray-mask`` before anything is read.
+
+    Returns
+    -------
+    volrend.adaptive.RefinementStep or None
+        The ``--adaptive`` step (None with ``--progressive``).
+    """
+    from volrend.adaptive import RefinementStep, default_schedule
     from volrend.errors import SceneError
-    from volrend.output import frame_paths, write_image, write_json
     from volrend_app.inputs import CLIError
 
     if args.progressive and args.adaptive:
@@ -343,13 +416,26 @@ def render_adaptive_cli(args, out, volume, renderer, classification, preset, sam
         raise CLIError("--ray-mask needs --adaptive WMAX,WMIN,EPS or --progressive")
     if args.frames != 1 or out.suffix.lower() in (".gif", ".mp4"):
         raise CLIError("--progressive/--adaptive render one view to still images (no --frames, .gif or .mp4)")
-    step = None
     if args.adaptive:
         try:
-            step = RefinementStep(*args.adaptive)
+            return RefinementStep(*args.adaptive)
         except SceneError as exc:
             text = ",".join(str(v) for v in args.adaptive)
             raise CLIError(f"--adaptive must be WMAX,WMIN,EPS (e.g. 16,4,0.03), got {text!r}: {exc}") from None
+    count = len(default_schedule(*args.size))
+    check_numbered_outputs(out, count, "-o/--output")
+    if args.ray_mask:
+        check_numbered_outputs(args.ray_mask, count, "--ray-mask")
+    return None
+
+
+def render_adaptive_cli(args, out, volume, renderer, classification, preset, sampling, watch) -> int:
+    """``render --progressive`` / ``--adaptive`` / ``--ray-mask``: adaptive image sampling (ch. 4)."""
+    from volrend.adaptive import AdaptiveSampler, default_schedule, ray_mask_image
+    from volrend.camera import orbit_camera
+    from volrend.output import frame_paths, write_image, write_json
+
+    step = check_adaptive_args(args, out)
     camera = orbit_camera(volume, azimuth=args.azimuth, elevation=args.elevation, zoom=args.zoom,
                           perspective=args.perspective, view_angle=args.view_angle)
     scene = make_scene(args, classification, camera, preset, sampling)

@@ -8,6 +8,7 @@ and ``view`` all load through it.
 
 from __future__ import annotations
 
+import math
 import sys
 
 from volrend.errors import VolrendError
@@ -29,9 +30,43 @@ def triple(text: str, name: str, kind=float) -> tuple:
         vals = tuple(kind(v) for v in text.replace("x", ",").split(","))
     except ValueError:
         raise CLIError(f"{name} must be three numbers X,Y,Z, got {text!r}") from None
-    if len(vals) != 3 or any(v <= 0 for v in vals):
+    if len(vals) != 3 or not all(v > 0 and math.isfinite(v) for v in vals):
         raise CLIError(f"{name} must be three positive numbers X,Y,Z, got {text!r}")
     return vals
+
+
+MAX_SAMPLES_PER_RAY = 20_000
+"""Most samples one ray may take across the volume (``--step``, a scene file's ``sampling.step``)."""
+
+
+def check_samples_per_ray(volume, step: float, option: str = "--step") -> None:
+    """Refuse, before rendering, a sample step so small that a ray would take more than
+    :data:`MAX_SAMPLES_PER_RAY` samples across ``volume`` (``--step 1e-9`` would run for days).
+
+    Parameters
+    ----------
+    volume : volrend.Volume
+        Its diagonal over its finest spacing is the longest ray, in reference voxels.
+    step : float
+        Sample spacing in reference voxels (the finest spacing).
+    option : str
+        How the user gave the step, for the message.
+
+    Raises
+    ------
+    CLIError
+        Naming the step, the samples per ray it would take, the limit and the smallest
+        step that keeps to it.
+    """
+    across = float(volume.diagonal) / min(volume.spacing)
+    samples = across / step
+    if samples > MAX_SAMPLES_PER_RAY:
+        smallest = across / MAX_SAMPLES_PER_RAY
+        unit = 10.0 ** (math.floor(math.log10(smallest)) - 2)
+        smallest = math.ceil(smallest / unit) * unit  # rounded up to 3 digits, so it keeps to the limit
+        raise CLIError(f"{option} {step:g} would take {samples:,.0f} samples per ray across this volume "
+                       f"({across:,.0f} voxels corner to corner); the limit is {MAX_SAMPLES_PER_RAY:,} samples per "
+                       f"ray, which a step of {smallest:.3g} reaches")
 
 
 def reader_options(args) -> dict:

@@ -77,8 +77,6 @@ def test_cost_images(tmp_path, npz):
     (["render", "{npz}", "-o", "{tmp}/x.png", "--preset", "nope"], "unknown preset 'nope'; valid:"),
     (["render", "{npz}", "-o", "{tmp}/nodir/x.png"], "does not exist"),
     (["render", "{npz}", "-o", "{tmp}/x.gif"], "needs --frames"),
-    (["render", "{npz}", "-o", "{tmp}/x.png", "--epsilon", "1.5"], "--epsilon must be in"),
-    (["render", "{npz}", "-o", "{tmp}/x.png", "--frames", "0"], "--frames must be at least 1"),
     (["render", "{npz}", "-o", "{tmp}/x.xyz"], "unsupported image type"),
     (["render", "{tmp}/bad.npy", "-o", "{tmp}/x.png"], "not a readable NumPy file"),
 ])
@@ -91,13 +89,26 @@ def test_user_errors_exit_2_with_one_line(tmp_path, npz, capsys, args, message):
     assert not list(tmp_path.glob("x.*")) and not list(tmp_path.glob(".x.*"))
 
 
-@pytest.mark.parametrize("flag", [["--size", "12"], ["--size", "0x5"], ["--zoom", "-1"], ["--background", "zz"],
-                                  ["--azimuth", "inf"], ["--level", "nan"], ["--adaptive", "16,4"]])
-def test_bad_option_values_exit_2(npz, tmp_path, capsys, flag):
+@pytest.mark.parametrize("flag, message", [
+    (["--size", "12"], "--size must be WIDTHxHEIGHT"), (["--size", "0x5"], "between 1x1 and 16384x16384"),
+    (["--size", "16000x16000"], "at most 64,000,000"), (["--zoom", "-1"], "--zoom must be a number in [0.001, 1000]"),
+    (["--background", "zz"], "--background must be"), (["--azimuth", "inf"], "--azimuth must be a number in"),
+    (["--elevation", "1e300"], "[-1e+06, 1e+06]"), (["--level", "nan"], "--level must be"),
+    (["--width", "1e300"], "--width must be at most 1e+30"), (["--adaptive", "16,4"], "--adaptive must be"),
+    (["--epsilon", "1.5"], "--epsilon must be a number in [0, 1)"), (["--epsilon", "nan"], "--epsilon"),
+    (["--frames", "0"], "--frames must be a whole number from 1 to 100000"),
+    (["--frames", "9" * 40], "from 1 to 100000"), (["--fps", "1e9"], "--fps must be a number in [0.1, 240]"),
+    (["--fps", "0"], "[0.1, 240]"), (["--supersample-z", "9"], "from 1 to 8"),
+    (["--opacity-blur", "nan"], "--opacity-blur must be a number in [0, 4]"), (["--step", "inf"], "--step must be"),
+    (["--step", "5000"], "--step must be at most 1000"), (["--view-angle", "180"], "at most 170"),
+    (["--slab", "-1"], "--slab must be positive"), (["--frame", "-1"], "--frame must be 0 or more"),
+])
+def test_absurd_option_values_are_refused_by_the_parser_with_one_line(npz, tmp_path, capsys, flag, message):
     with pytest.raises(SystemExit) as exc:
         main(["render", str(npz), "-o", str(tmp_path / "x.png")] + flag)
     assert exc.value.code == 2
-    assert "volrend: error:" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert err.startswith("volrend: error: ") and message in err and err.count("\n") == 1, err
 
 
 def test_failed_write_leaves_nothing_behind(tmp_path, npz, monkeypatch, capsys):

@@ -173,3 +173,83 @@ def test_sigterm_exits_143_with_one_line_and_leaves_nothing(tmp_path, npz):
     assert proc.wait(timeout=60) == 143
     assert err.rstrip().endswith("volrend: terminated") and "Traceback" not in err
     assert leftovers(tmp_path, {"ball.npz"}) == []
+
+
+def test_a_step_that_would_take_too_many_samples_per_ray_is_refused_before_rendering(npz, tmp_path, capsys):
+    from volrend_app.inputs import MAX_SAMPLES_PER_RAY
+
+    assert main(["render", str(npz), "-o", str(tmp_path / "x.png"), "--step", "1e-9", "--quiet"]) == 2
+    line = one_error_line(capsys.readouterr().err)
+    # the 16³ ball is 16·√3 ≈ 27.7 voxels corner to corner: 2.8e10 samples at 1e-9; 27.7 / 20,000 = 0.00139
+    assert "--step 1e-09 would take 27,712,812,921 samples per ray" in line
+    assert f"the limit is {MAX_SAMPLES_PER_RAY:,} samples per ray, which a step of 0.00139 reaches" in line
+    assert leftovers(tmp_path, {"ball.npz"}) == []
+    # the step it names keeps to the limit, a hair less does not
+    from volrend_app.inputs import check_samples_per_ray
+    from volrend.registry import load_volume
+
+    volume, _ = load_volume(npz)
+    check_samples_per_ray(volume, 0.00139)
+    with pytest.raises(Exception, match="would take"):
+        check_samples_per_ray(volume, 0.00138)
+
+
+def test_a_scene_files_step_is_bounded_too(npz, tmp_path, capsys):
+    scene = tmp_path / "s.toml"
+    scene.write_text('volume = "ball.npz"\nsize = [8, 8]\n[sampling]\nstep = 1e-7\n')
+    assert main(["render", "--scene", str(scene), "-o", str(tmp_path / "x.png"), "--quiet"]) == 2
+    assert one_error_line(capsys.readouterr().err).startswith(f"volrend: error: {scene}: sampling.step 1e-07 would take")
+
+
+@pytest.mark.parametrize("pattern, frames, message", [
+    ("turn{x}.png", 3, "a numbered output takes one field"),
+    ("turn{}{}.png", 3, "IndexError"),
+    ("turn%s%s.png", 3, "TypeError"),
+    ("100%.png", 3, "ValueError"),
+    ("turn%%.png", 3, "TypeError"),
+    ("turn{0:.0}.png", 3, "ValueError"),
+    ("turn{:01d}.png", 12, None),  # fine: 0 ... 11
+    ("turn{}/x.png", 2, "output folder "),
+])
+def test_frame_patterns_that_do_not_number_the_frames_are_refused(npz, tmp_path, capsys, pattern, frames, message):
+    argv = ["render", str(npz), "-o", str(tmp_path / pattern), "--frames", str(frames), "--size", "8x8", "--quiet"]
+    if message is None:
+        assert main(argv) == 0
+        assert len(leftovers(tmp_path, {"ball.npz"})) == frames
+        return
+    assert main(argv) == 2
+    assert message in one_error_line(capsys.readouterr().err)
+    assert leftovers(tmp_path, {"ball.npz"}) == []
+
+
+def test_a_pattern_naming_one_file_for_every_frame_is_refused(npz, tmp_path, capsys):
+    # {0!s:.0} formats every frame number as "": three frames, one file name
+    assert main(["render", str(npz), "-o", str(tmp_path / "turn{0!s:.0}.png"), "--frames", "3", "--quiet"]) == 2
+    assert "names 1 distinct file for 3 frames" in one_error_line(capsys.readouterr().err)
+    assert leftovers(tmp_path, {"ball.npz"}) == []
+
+
+def test_progressive_frames_and_ray_masks_are_checked_before_rendering(npz, tmp_path, capsys):
+    assert main(["render", str(npz), "-o", str(tmp_path / "p.png"), "--progressive", "--ray-mask",
+                 str(tmp_path / "m{x}.png"), "--size", "8x8", "--quiet"]) == 2
+    assert "--ray-mask" in one_error_line(capsys.readouterr().err)
+    assert leftovers(tmp_path, {"ball.npz"}) == []
+
+
+def test_a_gif_frame_rate_beyond_its_hundredths_of_a_second_is_refused(npz, tmp_path, capsys):
+    assert main(["render", str(npz), "-o", str(tmp_path / "t.gif"), "--frames", "2", "--fps", "150", "--quiet"]) == 2
+    assert "at most 100 frames a second" in one_error_line(capsys.readouterr().err)
+    assert leftovers(tmp_path, {"ball.npz"}) == []
+
+
+def test_a_turntable_that_cannot_fit_in_memory_is_refused_before_loading(tmp_path, capsys):
+    # the input does not even exist: the frames' memory is checked first
+    assert main(["render", str(tmp_path / "none.npz"), "-o", str(tmp_path / "t.gif"), "--frames", "100000",
+                 "--size", "8000x8000", "--quiet"]) == 2
+    assert "GiB of frames in memory" in one_error_line(capsys.readouterr().err)
+
+
+def test_an_output_that_is_a_folder_is_refused(npz, tmp_path, capsys):
+    (tmp_path / "x.png").mkdir()
+    assert main(["render", str(npz), "-o", str(tmp_path / "x.png"), "--quiet"]) == 2
+    assert one_error_line(capsys.readouterr().err).endswith("x.png is a folder; give a file name")

@@ -231,8 +231,9 @@ def test_cli_render_with_knobs(tmp_path):
 def test_cli_rejects_bad_knob_values(tmp_path, capsys):
     path = tmp_path / "ball.npy"
     np.save(path, sphere_phantom(8).data)
-    assert main(["render", str(path), "-o", str(tmp_path / "x.png"), "--supersample-z", "0", "--quiet"]) == 2
-    assert "supersample_z must be an integer from 1 to 8" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main(["render", str(path), "-o", str(tmp_path / "x.png"), "--supersample-z", "0", "--quiet"])
+    assert exc.value.code == 2 and "--supersample-z must be a whole number from 1 to 8" in capsys.readouterr().err
     with pytest.raises(SystemExit) as exc:
         main(["render", str(path), "-o", str(tmp_path / "x.png"), "--interpolation", "cubic"])
     assert exc.value.code == 2
