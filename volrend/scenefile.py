@@ -437,7 +437,7 @@ class _Checker:
         if not isinstance(spec, dict):
             self.fail(where, f"expected a table, got {_shown(spec)}")
         shape = spec.get("shape")
-        if shape not in MESH_SHAPES:
+        if not isinstance(shape, str) or shape not in MESH_SHAPES:
             self.fail(f"{where}.shape", f"expected one of {', '.join(MESH_SHAPES)}, got {_shown(shape)}"
                                         f"{_close(shape, MESH_SHAPES)}")
         k = MESH_SHAPES[shape](**self.table(spec, dataclass_keys(MESH_SHAPES[shape]), where))
