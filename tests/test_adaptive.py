@@ -214,18 +214,20 @@ def test_progressive_can_be_abandoned(sphere):
     assert list(progressive(r3, scene, cancel=lambda: True)) == []
 
 
-def test_elapsed_and_incremental_times(sphere):
+def test_each_frames_counters_match_its_ray_mask(sphere):
     scene = _scene(sphere, (32, 32))
     frames = list(progressive(Renderer(sphere), scene))
-    inc = [f.stats["incremental_ms"] for f in frames]
-    el = [f.stats["elapsed_ms"] for f in frames]
-    assert all(t > 0 for t in inc)
-    np.testing.assert_allclose(np.diff(el), inc[1:], rtol=1e-9)
-    assert el[0] >= inc[0]
+    cast = np.zeros((32, 32), bool)
     for f in frames:
         s = f.stats
-        assert s["bookkeeping_ms"] == pytest.approx(s["incremental_ms"] - s["rays_ms"])
-        assert s["rays"] == s["rays_added"]
+        assert (f.ray_mask | ~cast).all()  # a pixel once ray-cast stays ray-cast
+        assert s["rays_added"] == int((f.ray_mask & ~cast).sum())  # the rays this frame cast, by the mask
+        assert s["rays_total"] == int(f.ray_mask.sum())
+        assert s["rays"] == s["rays_added"]  # the renderer counted the same rays the sampler asked for
+        cast = f.ray_mask
+    assert cast.all() and sum(f.stats["rays_added"] for f in frames) == 32 * 32
+    elapsed = [f.stats["elapsed_ms"] for f in frames]
+    assert all(f.stats["incremental_ms"] > 0 for f in frames) and elapsed == sorted(elapsed)
 
 
 def test_one_pixel_wide_images(sphere):

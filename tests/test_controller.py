@@ -95,10 +95,13 @@ def test_light_and_roi_toggles(ctl):
     assert not roi.inside and roi.scale == 0.5
     ctl.enable_roi(False)
     assert ctl.scene().roi is None
-    proj = ctl.camera.parallel_projection
-    ctl.toggle_projection()
-    assert ctl.camera.parallel_projection != proj
-    assert "ortho" in ctl.status_line() or "persp" in ctl.status_line()
+    shown = {True: "| ortho", False: "| persp"}  # what the status line says for parallel and perspective
+    for _ in range(2):  # there and back: the line follows the camera each time
+        proj = ctl.camera.parallel_projection
+        assert shown[proj] in ctl.status_line() and shown[not proj] not in ctl.status_line()
+        ctl.toggle_projection()
+        assert ctl.camera.parallel_projection != proj
+        assert shown[not proj] in ctl.status_line() and shown[proj] not in ctl.status_line()
 
 
 def test_defaults_from_dicom_window_and_modality():

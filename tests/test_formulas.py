@@ -79,7 +79,10 @@ def test_region_boundary_is_clamped():
 def test_lut_lookup_matches_formula():
     rng = np.random.default_rng(3)
     data = rng.uniform(-1000, 2000, (8, 8, 8)).astype(np.float32)
+    bin_width = 3000 / 4095
+    data.flat[:16] = 800.0 + bin_width * np.linspace(-0.95, 0.95, 16)  # samples within a bin of the jump at 800
     gmag = rng.uniform(0, 500, (8, 8, 8)).astype(np.float32)
+    gmag.flat[:16] = np.linspace(20.0, 280.0, 16)  # below the clamp, where opacity is linear in g
     cls = RegionBoundaries((Tissue(-500, 0.0), Tissue(200, 0.3), Tissue(800, 1.0)), gradient_scale=300.0)
     lut, v0, vs, gs = classify.build_opacity_lut(cls, (-1000, 2000), 500.0, 1.0)
     got = classify.lookup_opacity(data, gmag, lut, v0, vs, gs)
@@ -87,10 +90,19 @@ def test_lut_lookup_matches_formula():
     # 4096 value bins over 3000 HU.  Eq. 2.4 is piecewise linear in f and linear in g
     # below the clamp, so bilinear lookup is near exact, except within one bin of the
     # jump to 0 above the last tissue (f = 800), where a table necessarily blends.
-    bin_width = 3000 / 4095
     away = np.abs(data - 800.0) > bin_width
     assert np.max(np.abs(got - exact)[away]) < 2e-3
-    assert np.max(np.abs(got - exact)) <= 1.0
+    # within a bin of the jump the table blends the bins on either side: what it gives lies between
+    # eq. 2.4 a bin below (on the ramp, g / scale) and a bin above (0), never outside them
+    near = ~away
+    assert near.sum() >= 16
+    below = classify.region_boundary_opacity(data[near] - bin_width, gmag[near], [-500, 200, 800], [0, 0.3, 1], 300.0)
+    above = classify.region_boundary_opacity(data[near] + bin_width, gmag[near], [-500, 200, 800], [0, 0.3, 1], 300.0)
+    np.testing.assert_allclose(above, 0.0)
+    assert np.all(got[near] >= -1e-6) and np.all(got[near] <= below + 2e-3)
+    # per unit of g / scale, opacity falls (never rises) as f crosses the jump
+    per_gradient = got.flat[:16] * 300.0 / gmag.flat[:16]
+    assert np.all(np.diff(per_gradient) <= 1e-3) and per_gradient[0] > 0.5 > per_gradient[-1]
 
 
 def test_window_knobs_move_and_widen_tissue_ramps():

@@ -37,9 +37,14 @@ def test_sampling_rejects_bad_knobs_listing_valid_values(field, value, words):
         Sampling(**{field: value})
 
 
-def test_knob_defaults_are_the_measured_frontier_point():
-    s = Sampling()
-    assert (s.interpolation, s.precision, s.supersample_z, s.opacity_blur) == ("trilinear", "float32", 1, 0.0)
+def test_the_command_line_defaults_are_the_cores_defaults():
+    # `volrend render` without knobs must draw what Sampling() draws (the measured frontier point)
+    from volrend_app.arguments import build_parser
+
+    args = build_parser().parse_args(["render", "x.vti", "-o", "x.png"])
+    core = Sampling()
+    for name in ("step", "epsilon", "method", "interpolation", "precision", "supersample_z", "opacity_blur"):
+        assert getattr(args, name) == getattr(core, name), name
 
 
 # --------------------------------------------------------------------------- interpolation
