@@ -29,7 +29,8 @@ HERE = Path(__file__).resolve().parent
 
 
 def main(shared: Path) -> None:
-    from volrend_plugins.readers.dicom_writer import write_series
+    sys.path.insert(0, str(HERE.parent / "tests"))  # the DICOM writer is a test helper, not an installed module
+    from dicom_writer import write_series
 
     raw = np.frombuffer(gzip.open(shared / "cranium_ct_256x256x108_int16le.raw.gz").read(), "<i2")
     hu = raw.reshape(108, 256, 256)

@@ -17,7 +17,7 @@ from pydicom.data import get_testdata_file  # noqa: E402
 from volrend.errors import ReaderError  # noqa: E402
 from volrend.registry import find_reader, load_volume  # noqa: E402
 from volrend_plugins.readers.dicom import DicomWarning, load_dicom  # noqa: E402
-from volrend_plugins.readers.dicom_writer import write_enhanced, write_series  # noqa: E402
+from dicom_writer import write_enhanced, write_series  # noqa: E402
 
 TESTDATA = Path(get_testdata_file("CT_small.dcm")).parent
 DICOMDIRTESTS = TESTDATA / "dicomdirtests"

@@ -19,7 +19,7 @@ from volrend.registry import load_series, load_volume  # noqa: E402
 from volrend.series import VolumeSeries  # noqa: E402
 from volrend_plugins.readers.dicom import load_dicom, series_summary, _read_instances  # noqa: E402
 from volrend_plugins.readers.dicom_series import unmosaic  # noqa: E402
-from volrend_plugins.readers.dicom_writer import write_series  # noqa: E402
+from dicom_writer import write_series  # noqa: E402
 
 NICOM_DATA = Path(nibabel.__file__).parent / "nicom" / "tests" / "data"
 # siemens_dwi_{0,1000}.dcm.gz: one CBU DTI acquisition, b = 0 and b = 1000, 896 x 896 mosaics of

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from volrend_app.cli import main
-from volrend_plugins.readers.dicom_writer import write_series
+from dicom_writer import write_series
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO / "sample_data"

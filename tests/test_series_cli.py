@@ -14,7 +14,7 @@ from volrend.errors import VolumeError  # noqa: E402
 from volrend.series import VolumeSeries, as_series  # noqa: E402
 from volrend.volume import Volume  # noqa: E402
 from volrend_app.cli import main  # noqa: E402
-from volrend_plugins.readers.dicom_writer import write_series  # noqa: E402
+from dicom_writer import write_series  # noqa: E402
 
 
 def _ball(n, value):

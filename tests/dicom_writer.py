@@ -1,5 +1,8 @@
 """Write DICOM series from arrays: the bundled sample series and the reader's tests.
 
+A test helper (``tests/``), not part of the installed readers: ``sample_data/make_samples.py``
+and the DICOM tests import it.
+
 Two writers:
 
 :func:`write_series`
