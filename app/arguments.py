@@ -81,6 +81,8 @@ ANGLE_LIMIT = 1e6
 """Largest magnitude of an angle in degrees (``--azimuth``, ``--elevation``)."""
 DATA_LIMIT = 1e30
 """Largest magnitude of a data value (``--level``, ``--width``; float32 data stop near 3.4e38)."""
+WIDTH_LEAST = 1e-20
+"""Narrowest window width (data units): narrower ones overflow the gray ramp ``(value - floor) / width``."""
 LENGTH_LIMIT = 1e6
 """Largest length in world units (``--slab``; mm: a kilometre)."""
 
@@ -213,7 +215,7 @@ def add_render_parser(sub) -> argparse.ArgumentParser:
                    help="what a multi-frame output steps through: the turntable angle (default) or the frames "
                         "of a 4-D input (time points, echoes, b-values, phases) at a fixed view")
     r.add_argument("--level", type=bounded("--level", -DATA_LIMIT, DATA_LIMIT), help="window level (data units, e.g. HU): moves the tissue ramps")
-    r.add_argument("--width", type=positive("--width", most=DATA_LIMIT), help="window width (data units): widens the ramps")
+    r.add_argument("--width", type=bounded("--width", WIDTH_LEAST, DATA_LIMIT), help="window width (data units): widens the ramps")
     r.add_argument("--azimuth", type=bounded("--azimuth", -ANGLE_LIMIT, ANGLE_LIMIT), default=0.0, help="degrees about the up axis")
     r.add_argument("--elevation", type=bounded("--elevation", -ANGLE_LIMIT, ANGLE_LIMIT), default=0.0, help="degrees up")
     r.add_argument("--zoom", type=bounded("--zoom", 1e-3, 1e3), default=1.0, help="magnification")
@@ -306,7 +308,7 @@ def add_view_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--preset", default=None, help="preset (default: by modality, else from the histogram)")
     p.add_argument("--preset-file", metavar="FILE", help="a transfer function of one's own (see render --help)")
     p.add_argument("--level", type=bounded("--level", -DATA_LIMIT, DATA_LIMIT), help="initial window level (data units)")
-    p.add_argument("--width", type=positive("--width", most=DATA_LIMIT), help="initial window width (data units)")
+    p.add_argument("--width", type=bounded("--width", WIDTH_LEAST, DATA_LIMIT), help="initial window width (data units)")
     p.add_argument("--size", type=size, default=(512, 512), help="window WIDTHxHEIGHT (default 512x512)")
     p.add_argument("--screenshot", help="save a screenshot once the picture is fully refined, then exit")
     p.add_argument("--offscreen", action="store_true", help="render without a window (with --screenshot)")
@@ -369,7 +371,7 @@ def add_batch_parser(sub) -> argparse.ArgumentParser:
     d.add_argument("--preset", help="preset name (default ct-skin-bone)")
     d.add_argument("--preset-file", help="preset file (TOML/JSON) instead of --preset")
     d.add_argument("--level", type=bounded("--level", -DATA_LIMIT, DATA_LIMIT), help="window level (data units)")
-    d.add_argument("--width", type=positive("--width", most=DATA_LIMIT), help="window width (data units)")
+    d.add_argument("--width", type=bounded("--width", WIDTH_LEAST, DATA_LIMIT), help="window width (data units)")
     d.add_argument("--frames", type=bounded("--frames", 1, MAX_FRAMES, int), help="turntable of N views (default 1)")
     d.add_argument("--elevation", type=bounded("--elevation", -ANGLE_LIMIT, ANGLE_LIMIT), help="degrees up")
     d.add_argument("--size", type=size, help="WIDTHxHEIGHT (default 512x512)")

@@ -200,7 +200,7 @@ def render_volume_cli(args, watch) -> int:
     volume, _ = load_input(args)
     check_samples_per_ray(volume, args.step)
     preset = preset or resolve_cli_preset(args, volume)
-    classification = preset.classification_for(args.level, args.width)
+    classification = window_classification(args, preset)
     renderer = Renderer(volume)
     sampling = Sampling(step=args.step, epsilon=args.epsilon, method=args.method, interpolation=args.interpolation,
                         precision=args.precision, supersample_z=args.supersample_z, opacity_blur=args.opacity_blur)
@@ -279,6 +279,19 @@ def make_scene(args, classification, camera, preset, sampling):
                  background=args.background, blend=args.blend or preset.blend, slab=args.slab)
 
 
+def window_classification(args, preset):
+    """The preset's classification moved to ``--level``/``--width``; a window it cannot take names the options."""
+    from volrend.errors import SceneError
+    from volrend_app.inputs import CLIError
+
+    try:
+        return preset.classification_for(args.level, args.width)
+    except SceneError as exc:
+        given = " ".join(f"--{name} {getattr(args, name):g}" for name in ("level", "width")
+                         if getattr(args, name) is not None)
+        raise CLIError(f"{given}: preset {preset.name}'s classification cannot take this window: {exc}") from None
+
+
 def resolve_cli_preset(args, volume=None):
     """The preset ``--preset``/``--preset-file`` name; without either, the volume's modality default.
 
@@ -329,7 +342,7 @@ def render_time_cli(args, watch) -> int:
         check_numbered_outputs(out, len(series), "-o/--output")
     check_samples_per_ray(series.geometry, args.step)
     preset = preset or resolve_cli_preset(args, series.geometry)
-    classification = preset.classification_for(args.level, args.width)
+    classification = window_classification(args, preset)
     sampling = Sampling(step=args.step, epsilon=args.epsilon, method=args.method, interpolation=args.interpolation,
                         precision=args.precision, supersample_z=args.supersample_z, opacity_blur=args.opacity_blur)
     camera = orbit_camera(series.geometry, azimuth=args.azimuth, elevation=args.elevation, zoom=args.zoom,

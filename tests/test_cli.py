@@ -94,7 +94,7 @@ def test_user_errors_exit_2_with_one_line(tmp_path, npz, capsys, args, message):
     (["--size", "16000x16000"], "at most 64,000,000"), (["--zoom", "-1"], "--zoom must be a number in [0.001, 1000]"),
     (["--background", "zz"], "--background must be"), (["--azimuth", "inf"], "--azimuth must be a number in"),
     (["--elevation", "1e300"], "[-1e+06, 1e+06]"), (["--level", "nan"], "--level must be"),
-    (["--width", "1e300"], "--width must be at most 1e+30"), (["--adaptive", "16,4"], "--adaptive must be"),
+    (["--width", "1e300"], "--width must be a number in [1e-20, 1e+30]"), (["--adaptive", "16,4"], "--adaptive must be"),
     (["--epsilon", "1.5"], "--epsilon must be a number in [0, 1)"), (["--epsilon", "nan"], "--epsilon"),
     (["--frames", "0"], "--frames must be a whole number from 1 to 100000"),
     (["--frames", "9" * 40], "from 1 to 100000"), (["--fps", "1e9"], "--fps must be a number in [0.1, 240]"),

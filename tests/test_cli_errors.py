@@ -253,3 +253,12 @@ def test_an_output_that_is_a_folder_is_refused(npz, tmp_path, capsys):
     (tmp_path / "x.png").mkdir()
     assert main(["render", str(npz), "-o", str(tmp_path / "x.png"), "--quiet"]) == 2
     assert one_error_line(capsys.readouterr().err).endswith("x.png is a folder; give a file name")
+
+
+def test_a_window_the_classification_cannot_take_names_the_options(npz, tmp_path, capsys):
+    # at level 1e30 a width of 1 is below float64's resolution: the tissues would coincide
+    assert main(["render", str(npz), "-o", str(tmp_path / "x.png"), "--level", "1e30", "--width", "1",
+                 "--quiet"]) == 2
+    line = one_error_line(capsys.readouterr().err)
+    assert line.startswith("volrend: error: --level 1e+30 --width 1: preset ct-skin-bone's classification cannot")
+    assert leftovers(tmp_path, {"ball.npz"}) == []

@@ -17,6 +17,10 @@ from typing import Annotated
 
 COORDINATE_LIMIT = 1e6
 """Largest magnitude of a world coordinate or length in a scene file (world units, mm: a kilometre)."""
+DATA_LIMIT = 1e30
+"""Largest magnitude of a window level or width in a scene file (data units; float32 data stop near 3.4e38)."""
+WIDTH_LEAST = 1e-20
+"""Narrowest window width in a scene file (data units): narrower ones overflow the gray ramp."""
 
 
 @dataclass(frozen=True)

@@ -57,7 +57,7 @@ import numpy as np
 
 from .camera import orbit_camera
 from .errors import SceneError, VolrendError
-from .parameter_types import (COORDINATE_LIMIT, Color, ColorValue, Direction, FileName, Fraction, Length, Numbers,
+from .parameter_types import (COORDINATE_LIMIT, DATA_LIMIT, WIDTH_LEAST, Color, ColorValue, Direction, FileName, Fraction, Length, Numbers,
                               Position)
 from .scene import Light, PolygonRendering, ProjectedTexture, RegionOfInterest, Sampling, Scene, Shading
 
@@ -105,8 +105,8 @@ class SceneFileKeys:
     volume: Annotated[str, FileName()]
     preset: str | None = None
     relative_to_center: bool = False
-    level: float | None = None
-    width: Annotated[float, Numbers(positive=True)] | None = None
+    level: Annotated[float, Numbers(low=-DATA_LIMIT, high=DATA_LIMIT)] | None = None
+    width: Annotated[float, Numbers(low=WIDTH_LEAST, high=DATA_LIMIT)] | None = None
     camera: dict | None = None
     lights: list | None = None
     meshes: list | None = None
