@@ -214,10 +214,14 @@ def add_render_parser(sub) -> argparse.ArgumentParser:
     r.add_argument("--frames-over", choices=("angle", "time"), default="angle",
                    help="what a multi-frame output steps through: the turntable angle (default) or the frames "
                         "of a 4-D input (time points, echoes, b-values, phases) at a fixed view")
-    r.add_argument("--level", type=bounded("--level", -DATA_LIMIT, DATA_LIMIT), help="window level (data units, e.g. HU): moves the tissue ramps")
-    r.add_argument("--width", type=bounded("--width", WIDTH_LEAST, DATA_LIMIT), help="window width (data units): widens the ramps")
-    r.add_argument("--azimuth", type=bounded("--azimuth", -ANGLE_LIMIT, ANGLE_LIMIT), default=0.0, help="degrees about the up axis")
-    r.add_argument("--elevation", type=bounded("--elevation", -ANGLE_LIMIT, ANGLE_LIMIT), default=0.0, help="degrees up")
+    r.add_argument("--level", type=bounded("--level", -DATA_LIMIT, DATA_LIMIT),
+                   help="window level (data units, e.g. HU): moves the tissue ramps")
+    r.add_argument("--width", type=bounded("--width", WIDTH_LEAST, DATA_LIMIT),
+                   help="window width (data units): widens the ramps")
+    r.add_argument("--azimuth", type=bounded("--azimuth", -ANGLE_LIMIT, ANGLE_LIMIT), default=0.0,
+                   help="degrees about the up axis")
+    r.add_argument("--elevation", type=bounded("--elevation", -ANGLE_LIMIT, ANGLE_LIMIT), default=0.0,
+                   help="degrees up")
     r.add_argument("--zoom", type=bounded("--zoom", 1e-3, 1e3), default=1.0, help="magnification")
     r.add_argument("--size", type=size, default=(512, 512), help="image WIDTHxHEIGHT (default 512x512)")
     r.add_argument("--perspective", action="store_true", help="perspective instead of orthographic projection")
@@ -238,7 +242,8 @@ def add_render_parser(sub) -> argparse.ArgumentParser:
     r.add_argument("--opacity-blur", type=bounded("--opacity-blur", 0.0, 4.0), default=0.0, metavar="SIGMA",
                    help="Gaussian blur of the opacities, standard deviation in voxels (default 0: off)")
     r.add_argument("--background", type=color, default=(0.0, 0.0, 0.0), help="background color (default black)")
-    r.add_argument("--frames", type=bounded("--frames", 1, MAX_FRAMES, int), default=1, help="render a turntable of N views about the up axis")
+    r.add_argument("--frames", type=bounded("--frames", 1, MAX_FRAMES, int), default=1,
+                   help="render a turntable of N views about the up axis")
     r.add_argument("--fps", type=bounded("--fps", 0.1, 240.0), default=12.0, help="frame rate of .gif/.mp4 output")
     r.add_argument("--stats-json", help="write per-frame timings and counters as JSON (with a 'startup' record: "
                                         "numba compile time and when the first frame was done)")
@@ -307,8 +312,10 @@ def add_view_parser(sub) -> argparse.ArgumentParser:
     add_input_options(p)
     p.add_argument("--preset", default=None, help="preset (default: by modality, else from the histogram)")
     p.add_argument("--preset-file", metavar="FILE", help="a transfer function of one's own (see render --help)")
-    p.add_argument("--level", type=bounded("--level", -DATA_LIMIT, DATA_LIMIT), help="initial window level (data units)")
-    p.add_argument("--width", type=bounded("--width", WIDTH_LEAST, DATA_LIMIT), help="initial window width (data units)")
+    p.add_argument("--level", type=bounded("--level", -DATA_LIMIT, DATA_LIMIT),
+                   help="initial window level (data units)")
+    p.add_argument("--width", type=bounded("--width", WIDTH_LEAST, DATA_LIMIT),
+                   help="initial window width (data units)")
     p.add_argument("--size", type=size, default=(512, 512), help="window WIDTHxHEIGHT (default 512x512)")
     p.add_argument("--screenshot", help="save a screenshot once the picture is fully refined, then exit")
     p.add_argument("--offscreen", action="store_true", help="render without a window (with --screenshot)")
@@ -352,7 +359,8 @@ def add_batch_parser(sub) -> argparse.ArgumentParser:
                    help="submit to this Dask scheduler (tcp://host:port) instead of starting a local cluster")
     p.add_argument("--workers", type=positive("--workers", int, most=1024), metavar="N",
                    help="local cluster: worker processes (default: the cores, at most one per --memory-per-worker)")
-    p.add_argument("--memory-per-worker", type=positive("--memory-per-worker", most=65536.0), default=4.0, metavar="GIB",
+    p.add_argument("--memory-per-worker", type=positive("--memory-per-worker", most=65536.0),
+                   default=4.0, metavar="GIB",
                    help="local cluster: memory one worker may need, which caps the workers (default 4 GiB, about "
                         "60 million voxels at 65 bytes each; a 512x512x600 CT angiogram needs about 11)")
     p.add_argument("--threads-per-worker", type=positive("--threads-per-worker", int, most=1024), metavar="N",
@@ -377,10 +385,12 @@ def add_batch_parser(sub) -> argparse.ArgumentParser:
     d.add_argument("--size", type=size, help="WIDTHxHEIGHT (default 512x512)")
     d.add_argument("--output", help="output path pattern (default {name}/frame_{frame:03d}.png)")
     d.add_argument("--step", type=positive("--step", most=1000.0), help="sample spacing in voxels (default 1)")
-    d.add_argument("--epsilon", type=bounded("--epsilon", 0.0, 1.0, high_open=True), help="adaptive ray termination (default 0.05)")
+    d.add_argument("--epsilon", type=bounded("--epsilon", 0.0, 1.0, high_open=True),
+                   help="adaptive ray termination (default 0.05)")
     d.add_argument("--method", choices=("pyramid", "brute"), help="ray enumeration (default pyramid)")
     d.add_argument("--blend", choices=BLEND_MODES, help="composite or an intensity projection (default: the preset's)")
-    d.add_argument("--slab", type=positive("--slab", most=LENGTH_LIMIT), metavar="MM", help="thin slab thickness, mm (default: none)")
+    d.add_argument("--slab", type=positive("--slab", most=LENGTH_LIMIT), metavar="MM",
+                   help="thin slab thickness, mm (default: none)")
     d.add_argument("--fps", type=bounded("--fps", 0.1, 240.0), help="animation frame rate (default 12)")
     return p
 

@@ -198,7 +198,8 @@ def test_a_scene_files_step_is_bounded_too(npz, tmp_path, capsys):
     scene = tmp_path / "s.toml"
     scene.write_text('volume = "ball.npz"\nsize = [8, 8]\n[sampling]\nstep = 1e-7\n')
     assert main(["render", "--scene", str(scene), "-o", str(tmp_path / "x.png"), "--quiet"]) == 2
-    assert one_error_line(capsys.readouterr().err).startswith(f"volrend: error: {scene}: sampling.step 1e-07 would take")
+    line = one_error_line(capsys.readouterr().err)
+    assert line.startswith(f"volrend: error: {scene}: sampling.step 1e-07 would take")
 
 
 @pytest.mark.parametrize("pattern, frames, message", [

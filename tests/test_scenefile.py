@@ -83,7 +83,8 @@ BAD = [  # (scene file text after `volume = ...`, the key path, what the message
     ('[camera]\nzom = 2.0\n', "camera.zom", 'unknown key (did you mean "zoom"?)'),
     ('backgrund = "white"\n', "backgrund", 'unknown key (did you mean "background"?)'),
     (SPHERE + 'wobble = 2\n', "meshes[0].wobble", "unknown key"),
-    ('[[meshes]]\nshape = "torus"\n', "meshes[0].shape", 'expected one of sphere, cylinder, plane, box, file, got "torus"'),
+    ('[[meshes]]\nshape = "torus"\n', "meshes[0].shape",
+     'expected one of sphere, cylinder, plane, box, file, got "torus"'),
     ('[[meshes]]\nshape = "sphere"\ncenter = [0, 0, 0]\n', "meshes[0]", "needs the key 'radius'"),
     (SPHERE * 2 + SPHERE.replace("radius", 'color = "blu"\nradius'), "meshes[2].color",
      'expected a color name, "#rrggbb", a gray level or 3 numbers in [0, 1], got "blu" (did you mean "blue"?)'),
@@ -166,8 +167,8 @@ def test_the_volume_key_must_be_a_path_to_a_volume(ball):
 
 def test_color_names_and_hex_colors_are_read_through_pillow(ball):
     path = ball / "c.toml"
-    path.write_text('volume = "ball.npz"\nbackground = "orange"\n' + SPHERE.replace("radius", 'color = "#336699"\nradius')
-                    + LIGHT + "color = 0.5\n")
+    mesh = SPHERE.replace("radius", 'color = "#336699"\nradius')
+    path.write_text('volume = "ball.npz"\nbackground = "orange"\n' + mesh + LIGHT + "color = 0.5\n")
     scene = load_scene_file(path).scene
     assert scene.background == pytest.approx((1.0, 165 / 255, 0.0))
     assert scene.polygons[0].color == pytest.approx((0x33 / 255, 0x66 / 255, 0x99 / 255))

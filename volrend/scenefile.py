@@ -57,8 +57,8 @@ import numpy as np
 
 from .camera import orbit_camera
 from .errors import SceneError, VolrendError
-from .parameter_types import (COORDINATE_LIMIT, DATA_LIMIT, WIDTH_LEAST, Color, ColorValue, Direction, FileName, Fraction, Length, Numbers,
-                              Position)
+from .parameter_types import (COORDINATE_LIMIT, DATA_LIMIT, WIDTH_LEAST, Color, ColorValue, Direction, FileName,
+                              Fraction, Length, Numbers, Position)
 from .scene import Light, PolygonRendering, ProjectedTexture, RegionOfInterest, Sampling, Scene, Shading
 
 MAX_FILE_BYTES = 1 << 20
@@ -279,7 +279,8 @@ class _Checker:
         for key, (_, required) in keys.items():
             if required and key not in spec:
                 self.fail(where or "the top level", f"needs the key {key!r}")
-        return {key: spec[key] if key in later else self.value(spec[key], keys[key][0], f"{where}.{key}" if where else key)
+        return {key: spec[key] if key in later else self.value(spec[key], keys[key][0],
+                                                                f"{where}.{key}" if where else key)
                 for key in spec}
 
     def value(self, value, hint, where: str):
@@ -426,7 +427,8 @@ class _Checker:
                 self.fail(where, "kind 'image' needs image = PATH")
             image = self.image(t.image, f"{where}.image")
         else:
-            self.fail(f"{where}.kind", f"expected \"grid\" or \"image\", got {_shown(t.kind)}{_close(t.kind, ('grid', 'image'))}")
+            self.fail(f"{where}.kind",
+                      f"expected \"grid\" or \"image\", got {_shown(t.kind)}{_close(t.kind, ('grid', 'image'))}")
         return self.build(ProjectedTexture, {"image": image, "size": t.size}, where)
 
     def mesh(self, spec, index: int, offset: np.ndarray):
