@@ -226,3 +226,17 @@ def test_cli_render_scene(tmp_path):
                           "-o", str(tmp_path / "x.png")], capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and bad.stderr.startswith("volrend: error:") and "not found" in bad.stderr
     assert not (tmp_path / "x.png").exists()
+
+
+@pytest.mark.parametrize("suffix", [".vtk", ".vtp", ".ply", ".stl"])
+def test_a_corrupt_mesh_file_is_one_error_line_without_vtks_complaints(ball, capfd, suffix):
+    from volrend_app.cli import main
+
+    junk = ball / f"junk{suffix}"
+    junk.write_bytes(bytes(range(256)) * 12)
+    scene = ball / "m.toml"
+    scene.write_text(f'volume = "ball.npz"\nsize = [8, 8]\n[[meshes]]\nshape = "file"\npath = "{junk.name}"\n')
+    assert main(["render", "--scene", str(scene), "-o", str(ball / "m.png"), "--quiet"]) == 2
+    err = capfd.readouterr().err  # file-descriptor level: VTK writes to fd 2 from C++
+    assert err.count("\n") == 1 and err.startswith(f"volrend: error: {scene}: meshes[0]: mesh file "), err
+    assert not (ball / "m.png").exists()

@@ -42,6 +42,7 @@ numbers in [0, 1], got "blu" (did you mean "blue"?)``.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import difflib
 import inspect
@@ -467,7 +468,8 @@ class _Checker:
                 file = self.file(k.path, f"{where}.path", "mesh file")
                 if file.suffix.lower() not in MESH_FILE_SUFFIXES:
                     self.fail(f"{where}.path", f"mesh file {file}: expected one of {', '.join(MESH_FILE_SUFFIXES)}")
-                mesh = polygons.read_mesh(file, color=k.color, opacity=k.opacity, name=common["name"])
+                with _quiet_vtk():
+                    mesh = polygons.read_mesh(file, color=k.color, opacity=k.opacity, name=common["name"])
                 if mesh.n_triangles > MAX_TRIANGLES:
                     self.fail(f"{where}.path", f"mesh file {file} has {mesh.n_triangles:,} triangles; at most "
                                                f"{MAX_TRIANGLES:,} are allowed")
@@ -480,6 +482,34 @@ class _Checker:
         if _area(mesh) <= 0.0:
             self.fail(where, f"degenerate {shape}: its triangles have no area")
         return mesh
+
+
+@contextlib.contextmanager
+def _quiet_vtk():
+    """While reading a mesh file, VTK's and PyVista's complaints about a foreign or corrupt file
+    (VTK's output window, PyVista's log records and warnings) stay off stderr: what failed is
+    reported as one error line by the caller."""
+    import logging
+    import warnings
+
+    from vtkmodules.vtkCommonCore import vtkLogger, vtkObject, vtkOutputWindow, vtkStringOutputWindow
+
+    previous = vtkOutputWindow.GetInstance()
+    display = vtkObject.GetGlobalWarningDisplay()
+    verbosity = vtkLogger.GetCurrentVerbosityCutoff()  # the stderr sink's, when it is the only one
+    vtkLogger.SetStderrVerbosity(vtkLogger.VERBOSITY_OFF)
+    vtkOutputWindow.SetInstance(vtkStringOutputWindow())
+    vtkObject.GlobalWarningDisplayOff()
+    logging.disable(logging.ERROR)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            yield
+    finally:
+        logging.disable(logging.NOTSET)
+        vtkLogger.SetStderrVerbosity(verbosity)
+        vtkObject.SetGlobalWarningDisplay(display)
+        vtkOutputWindow.SetInstance(previous)
 
 
 def _area(mesh) -> float:
