@@ -375,8 +375,7 @@ def render_scene_cli(args, watch) -> int:
     """``render --scene FILE``: a scene file with meshes, lights and camera (thesis ch. 5)."""
     from volrend.output import write_image, write_json
     from volrend import Renderer
-    from volrend.scenefile import load_scene_file
-    from volrend_app.inputs import CLIError, check_samples_per_ray
+    from volrend_app.inputs import CLIError, check_samples_per_ray, load_scene_input
     from volrend_app.progress import frame_progress
 
     if args.input is not None:
@@ -387,7 +386,7 @@ def render_scene_cli(args, watch) -> int:
     check_output(out, animated=False)
     if args.stats_json:
         check_side_output(args.stats_json, "--stats-json")
-    sf = load_scene_file(args.scene)
+    sf = load_scene_input(args.scene)
     check_samples_per_ray(sf.volume, sf.scene.sampling.step, f"{args.scene}: sampling.step")
     t = time.perf_counter()
     with frame_progress(enabled=not args.quiet) as bar:

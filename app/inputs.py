@@ -154,3 +154,23 @@ def load_input_series(args):
     except VolumeError as exc:
         raise ReaderError(f"{args.input}: {exc}") from None
     return series, spec
+
+
+def load_scene_input(path):
+    """Read a scene file (:func:`volrend.scenefile.load_scene_file`) for ``render --scene``, printing
+    the reader's warnings about its volume as ``volrend: warning: ...`` lines, as :func:`load_input` does.
+
+    Returns
+    -------
+    volrend.scenefile.SceneFile
+    """
+    import warnings
+
+    from volrend.scenefile import load_scene_file
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        loaded = load_scene_file(path)
+    for w in caught:
+        print(f"volrend: warning: {w.message}", file=sys.stderr)
+    return loaded
