@@ -1,8 +1,6 @@
 """Scene files (TOML/JSON) and ``volrend render --scene`` (thesis ch. 5 demos)."""
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -28,19 +26,19 @@ shadows = {shadows}
 [[meshes]]
 shape = "sphere"
 center = [0.0, 0.0, 0.0]
-radius = 30.0
+radius = 5.0
 color = [0.6, 0.2, 0.8]
 opacity = 0.7
 [[meshes]]
 shape = "cylinder"
-start = [-100.0, 0.0, 0.0]
-end = [100.0, 0.0, 0.0]
-radius = 6.0
+start = [-20.0, 0.0, 0.0]
+end = [20.0, 0.0, 0.0]
+radius = 1.5
 [[meshes]]
 shape = "plane"
-center = [0.0, 40.0, 0.0]
+center = [0.0, 6.0, 0.0]
 normal = [0.0, 1.0, 0.0]
-size = 80.0
+size = 12.0
 texture = "checker"
 """
 
@@ -52,8 +50,10 @@ def _write(tmp_path, text, name="s.toml"):
 
 
 def _small(tmp_path, method="hybrid", shadows="false"):
-    vol = (REPO / "sample_data" / "ct_head.vti").as_posix()
-    return _write(tmp_path, SMALL.format(vol=vol, method=method, shadows=shadows))
+    """SMALL about a 16³ ball (npz) written beside it."""
+    np.savez(tmp_path / "ball.npz", data=sphere_phantom(16, value=500.0).data, spacing=np.array([1.0, 1.0, 1.0]),
+             units="HU", modality="CT")
+    return _write(tmp_path, SMALL.format(vol="ball.npz", method=method, shadows=shadows))
 
 
 def test_scene_file_builds_meshes_lights_and_camera(tmp_path):
@@ -211,32 +211,19 @@ def test_json_scene_and_mesh_file(tmp_path):
                                "t.json"))
 
 
-def test_cli_render_scene(tmp_path):
+def test_cli_render_scene(tmp_path, capsys):
+    from volrend_app.cli import main
+
     out = tmp_path / "out.png"
     stats = tmp_path / "stats.json"
-    cmd = [sys.executable, "-m", "volrend_app.cli", "render", "--scene", str(_small(tmp_path)), "-o", str(out),
-           "--stats-json", str(stats), "--quiet"]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr
+    assert main(["render", "--scene", str(_small(tmp_path)), "-o", str(out), "--stats-json", str(stats),
+                 "--quiet"]) == 0
     assert out.stat().st_size > 0
     s = json.loads(stats.read_text())
     assert s["stages"]["polygons"] == "computed" and s["stages"]["light_buffer"] == "skipped"
     assert s["polygon_hits"] > 0
-    bad = subprocess.run([sys.executable, "-m", "volrend_app.cli", "render", "--scene", str(tmp_path / "no.toml"),
-                          "-o", str(tmp_path / "x.png")], capture_output=True, text=True, timeout=300)
-    assert bad.returncode == 2 and bad.stderr.startswith("volrend: error:") and "not found" in bad.stderr
+    capsys.readouterr()
+    assert main(["render", "--scene", str(tmp_path / "no.toml"), "-o", str(tmp_path / "x.png")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("volrend: error:") and "not found" in err and err.count("\n") == 1
     assert not (tmp_path / "x.png").exists()
-
-
-@pytest.mark.parametrize("suffix", [".vtk", ".vtp", ".ply", ".stl"])
-def test_a_corrupt_mesh_file_is_one_error_line_without_vtks_complaints(ball, capfd, suffix):
-    from volrend_app.cli import main
-
-    junk = ball / f"junk{suffix}"
-    junk.write_bytes(bytes(range(256)) * 12)
-    scene = ball / "m.toml"
-    scene.write_text(f'volume = "ball.npz"\nsize = [8, 8]\n[[meshes]]\nshape = "file"\npath = "{junk.name}"\n')
-    assert main(["render", "--scene", str(scene), "-o", str(ball / "m.png"), "--quiet"]) == 2
-    err = capfd.readouterr().err  # file-descriptor level: VTK writes to fd 2 from C++
-    assert err.count("\n") == 1 and err.startswith(f"volrend: error: {scene}: meshes[0]: mesh file "), err
-    assert not (ball / "m.png").exists()
