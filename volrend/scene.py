@@ -11,14 +11,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Annotated
 from dataclasses import dataclass, field, replace
+from typing import Annotated
 
 import numpy as np
 
 from .camera import Camera
-from .parameter_types import Color, Direction, Numbers, PixelSize, Position
 from .errors import SceneError
+from .parameter_types import Color, Direction, Numbers, PixelSize, Position
 from .window import window_tuple as _window
 
 
