@@ -12,6 +12,8 @@ Bounds used throughout (documented where used):
 """
 
 
+import functools
+
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
@@ -100,13 +102,19 @@ def test_constant_volume_isovalue_first_branch():
 
 
 # --------------------------------------------------------------------------- single voxels, thin slabs
+@functools.lru_cache(maxsize=None)
+def _bright_voxel_renderer() -> Renderer:
+    """A renderer of one voxel of 100 at the centre of a 9³ block of zeros."""
+    data = np.zeros((9, 9, 9), np.float32)
+    data[4, 4, 4] = 100.0
+    return Renderer(Volume(data))
+
+
 @settings(max_examples=15)
 @given(az=st.floats(-180, 180), el=st.floats(-85, 85), persp=st.booleans(), step=st.sampled_from([0.25, 1.0, 1.5]))
 def test_single_bright_voxel(az, el, persp, step):
-    data = np.zeros((9, 9, 9), np.float32)
-    data[4, 4, 4] = 100.0
-    vol = Volume(data)
-    r = Renderer(vol)
+    r = _bright_voxel_renderer()  # shared by the examples: only the camera and step change
+    vol = r.source
     # eq. 2.4 would hide it (zero gradient at the voxel, zero opacity at f = 0 around it);
     # eq. 2.2 with r = 2 gives its 6 face neighbours (f = 0, |∇f| = 50) α = αv / 2
     cls = IsovalueContours((Isosurface(50.0, 1.0, 2.0),))
@@ -269,14 +277,20 @@ def test_rays_grazing_faces_and_edges(axis, sign, offset, step):
     # rays exactly on (and a hair either side of) the cell box's edges and faces:
     # rounding just outside a face lands in the one-voxel padding, never outside memory
     n = 8
-    vol = Volume(np.random.default_rng(axis).random((n, n, n)).astype(np.float32) * 100)
+    renderer = _random_cube_renderer(axis)  # one per volume: its opacity table (a quarter second) is reused
     cls = IsovalueContours((Isosurface(50.0, 0.5, 3.0, color=(1, 0.5, 0.2)),))
     d = np.zeros(3)
     d[axis] = sign
     scene = Scene(cls, _edge_camera(n, d, offset), image_size=(2, 2), sampling=Sampling(step=step))
-    agree_with_reference(Renderer(vol), scene)
+    agree_with_reference(renderer, scene)
     # and one pixel-row along a face: 1 x 2 image (centre column on the face planes)
-    agree_with_reference(Renderer(vol), scene.replace(image_size=(3, 2)))
+    agree_with_reference(renderer, scene.replace(image_size=(3, 2)))
+
+
+@functools.lru_cache(maxsize=None)
+def _random_cube_renderer(seed: int) -> Renderer:
+    """A renderer of an 8³ cube of random values in [0, 100) (seeded), shared by a test's examples."""
+    return Renderer(Volume(np.random.default_rng(seed).random((8, 8, 8)).astype(np.float32) * 100))
 
 
 @pytest.mark.parametrize("corner", [(-0.5, -0.5, -0.5), (7.5, -0.5, 7.5), (7.5, 7.5, 7.5)])
