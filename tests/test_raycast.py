@@ -231,16 +231,21 @@ def _assert_level0_test_is_exact(r, scene):
     return with_test
 
 
+@pytest.fixture(scope="module")
+def ct_renderer(ct_volume):
+    """One renderer of the bundled CT for this module: its gradients and pyramid are computed once."""
+    return Renderer(ct_volume)
+
+
 @pytest.mark.parametrize("interpolation", ["trilinear", "nearest"])
-def test_brute_force_level0_test_is_exact_on_the_ct(interpolation):
-    from volrend import data
+def test_brute_force_level0_test_is_exact_on_the_ct(ct_renderer, interpolation):
     from volrend.registry import get_preset
 
-    vol = data.load_ct_head()
+    vol = ct_renderer.source
     p = get_preset("ct-skin-bone")
     scene = Scene(p.classification, orbit_camera(vol, azimuth=40, elevation=15), shading=p.shading,
                   image_size=(48, 40), sampling=Sampling(method="brute", epsilon=0.0, interpolation=interpolation))
-    rgba, _, counts = _assert_level0_test_is_exact(Renderer(vol), scene)
+    rgba, _, counts = _assert_level0_test_is_exact(ct_renderer, scene)
     assert counts[:, 1].sum() > 0 and counts[:, 0].sum() > 2 * counts[:, 1].sum()  # many empty samples
     assert rgba[:, 3].max() > 0.9
 
@@ -248,19 +253,19 @@ def test_brute_force_level0_test_is_exact_on_the_ct(interpolation):
 @pytest.mark.parametrize("preset, eps, interpolation", [("ct-bone", 0.05, "trilinear"),
                                                         ("ct-skin-bone", 0.0, "trilinear"),
                                                         ("ct-skin-bone", 0.0, "nearest")])
-def test_enumeration_level0_walks_pass_over_only_transparent_samples_on_the_ct(preset, eps, interpolation):
+def test_enumeration_level0_walks_pass_over_only_transparent_samples_on_the_ct(ct_renderer, preset, eps,
+                                                                               interpolation):
     # hierarchical enumeration walks level 0 past samples of α = 0 (after such a sample,
     # and instead of exiting an empty 4x4x4 cell in an occupied parent): the image,
     # depths and samples with α > 0 are those of the walk-free traversal, with fewer
     # samples drawn
-    from volrend import data
     from volrend.registry import get_preset
 
-    vol = data.load_ct_head()
+    r = ct_renderer
+    vol = r.source
     p = get_preset(preset)
     scene = Scene(p.classification, orbit_camera(vol, azimuth=70, elevation=-20), shading=p.shading,
                   image_size=(64, 56), sampling=Sampling(method="pyramid", epsilon=eps, interpolation=interpolation))
-    r = Renderer(vol)
     walked, plain = _with_and_without_level0(r, scene)
     np.testing.assert_array_equal(walked[0], plain[0])
     np.testing.assert_array_equal(walked[1], plain[1])
