@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -59,11 +60,23 @@ def test_info_piped_into_head_prints_its_first_line_only():
     assert proc.stdout == "{\n" and proc.stderr == ""
 
 
-def test_an_unwritable_output_names_the_output_not_its_temporary(npz, capsys):
-    # /proc/self takes no new files, even for root: the temporary beside the output cannot be made
+def test_an_unwritable_output_folder_is_refused_before_rendering(npz, capsys):
+    # /proc/self takes no new files, even for root
     assert main(["render", str(npz), "-o", "/proc/self/volrend-test.png", "--size", "8x8", "--quiet"]) == 2
     line = one_error_line(capsys.readouterr().err)
-    assert line.startswith("volrend: error: /proc/self/volrend-test.png: ") and "/." not in line
+    assert line == "volrend: error: -o/--output /proc/self/volrend-test.png: the folder /proc/self is not writable"
+
+
+def test_a_write_error_names_the_output_not_its_temporary(npz, tmp_path, capsys, monkeypatch):
+    # the folder passes the checks, then the temporary beside the output cannot be made
+    import tempfile
+
+    def refuse(*args, **kwargs):
+        raise PermissionError(13, "Permission denied", str(tmp_path / ".x.k2j4.png"))
+
+    monkeypatch.setattr(tempfile, "mkstemp", refuse)
+    assert main(["render", str(npz), "-o", str(tmp_path / "x.png"), "--size", "8x8", "--quiet"]) == 2
+    assert one_error_line(capsys.readouterr().err) == f"volrend: error: {tmp_path / 'x.png'}: Permission denied"
 
 
 def test_a_side_output_that_is_a_folder_is_refused_before_rendering(npz, tmp_path, capsys):
@@ -94,10 +107,8 @@ def test_a_write_error_without_a_file_name_gets_the_outputs_name(tmp_path, npz):
 
     out = tmp_path / "x.png"
     env = {**os.environ, "PYTHONDONTWRITEBYTECODE": "1"}
-    # the same job once without the limit, so that numba's cache (bigger than the limit) is warm
-    warm = subprocess.run(CLI + ["render", str(npz), "-o", str(tmp_path / "warm.png"), "--size", "48x48", "--quiet"],
-                          capture_output=True, text=True, timeout=600)
-    assert warm.returncode == 0, warm.stderr[-2000:]
+    # the same job once without the limit (in this process), so that numba's cache (bigger than the limit) is warm
+    assert main(["render", str(npz), "-o", str(tmp_path / "warm.png"), "--size", "48x48", "--quiet"]) == 0
     (tmp_path / "warm.png").unlink()
     proc = subprocess.run(CLI + ["render", str(npz), "-o", str(out), "--size", "48x48", "--quiet"],
                           capture_output=True, text=True, timeout=600, preexec_fn=limit, env=env)
@@ -149,13 +160,31 @@ def test_an_inconsistent_adaptive_step_is_one_line(tmp_path, npz, capsys):
     assert leftovers(tmp_path, {"ball.npz"}) == []
 
 
-def test_a_turntable_that_fails_on_one_frame_leaves_none_of_its_frames(tmp_path, npz, capsys):
+def test_a_turntable_that_fails_on_one_frame_leaves_none_of_its_frames(tmp_path, npz, capsys, monkeypatch):
+    import volrend.output
+
+    write_image = volrend.output.write_image
+
+    def disk_full_at_the_third(path, pixels):  # the disk fills up while the third frame is written
+        if Path(path).name == "turn_002.png":
+            raise OSError(28, "No space left on device", str(path))
+        return write_image(path, pixels)
+
+    monkeypatch.setattr(volrend.output, "write_image", disk_full_at_the_third)
+    assert main(["render", str(npz), "-o", str(tmp_path / "turn.png"), "--frames", "4", "--size", "8x8",
+                 "--quiet"]) == 2
+    line = one_error_line(capsys.readouterr().err)
+    assert line == f"volrend: error: {tmp_path / 'turn_002.png'}: No space left on device"
+    assert leftovers(tmp_path, {"ball.npz"}) == []  # frames 0 and 1 were removed again
+
+
+def test_a_frame_name_taken_by_a_folder_is_refused_before_rendering(tmp_path, npz, capsys):
     (tmp_path / "turn_002.png").mkdir()  # the third frame's name is taken by a folder
     assert main(["render", str(npz), "-o", str(tmp_path / "turn.png"), "--frames", "4", "--size", "8x8",
                  "--quiet"]) == 2
     line = one_error_line(capsys.readouterr().err)
-    assert line == f"volrend: error: {tmp_path / 'turn_002.png'}: Is a directory"
-    assert leftovers(tmp_path, {"ball.npz", "turn_002.png"}) == []  # frames 0 and 1 were removed again
+    assert line == f"volrend: error: -o/--output {tmp_path / 'turn_002.png'} is a folder; give a file name"
+    assert leftovers(tmp_path, {"ball.npz", "turn_002.png"}) == []
 
 
 def test_sigterm_exits_143_with_one_line_and_leaves_nothing(tmp_path, npz):

@@ -1,14 +1,11 @@
 """Polygons inside volumes (thesis ch. 5): hybrid ray tracer and 3-D scan conversion."""
 
-import json
-import os
-import subprocess
-import sys
 import textwrap
 
 import numpy as np
 import pytest
 
+from conftest import run_vtk_script
 from phantoms import sphere_phantom
 from volrend import polygons as P
 from volrend.camera import Camera, orbit_camera
@@ -356,11 +353,9 @@ VTK_SCRIPT = textwrap.dedent("""
 """)
 
 
+@pytest.mark.gl
 def test_transparent_volume_reproduces_vtk_polygon_rendering():
-    env = dict(os.environ, VTK_DEFAULT_OPENGL_WINDOW="vtkEGLRenderWindow")
-    proc = subprocess.run([sys.executable, "-c", VTK_SCRIPT], capture_output=True, text=True, env=env, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    res = json.loads(proc.stdout.strip().splitlines()[-1])
+    res = run_vtk_script(VTK_SCRIPT)
     assert res["covered"] > 1000, res
     assert res["iou"] >= 0.98, res
     assert res["max_diff_255"] <= 2.0, res
