@@ -177,7 +177,7 @@ def render_volume_cli(args, watch) -> int:
     from volrend.output import frame_paths, write_animation, write_image, write_json
     from volrend.scene import Sampling
     from volrend_app import dicom_output
-    from volrend_app.inputs import CLIError, check_samples_per_ray, load_input
+    from volrend_app.inputs import CLIError, check_render_memory, check_samples_per_ray, load_input
     from volrend_app.progress import frame_progress
 
     if args.input is None and not (args.dicomweb or args.study):
@@ -199,6 +199,7 @@ def render_volume_cli(args, watch) -> int:
     preset = resolve_cli_preset(args)  # a named preset or file fails before a long read
     volume, _ = load_input(args)
     check_samples_per_ray(volume, args.step)
+    check_render_memory(volume, args.supersample_z)
     preset = preset or resolve_cli_preset(args, volume)
     classification = window_classification(args, preset)
     renderer = Renderer(volume)
@@ -322,7 +323,7 @@ def render_time_cli(args, watch) -> int:
     from volrend.camera import orbit_camera
     from volrend.output import frame_paths, write_animation, write_image, write_json
     from volrend.scene import Sampling
-    from volrend_app.inputs import CLIError, check_samples_per_ray, load_input_series
+    from volrend_app.inputs import CLIError, check_render_memory, check_samples_per_ray, load_input_series
 
     out = Path(args.output)
     animated = out.suffix.lower() in (".gif", ".mp4")
@@ -341,6 +342,7 @@ def render_time_cli(args, watch) -> int:
     if not animated:
         check_numbered_outputs(out, len(series), "-o/--output")
     check_samples_per_ray(series.geometry, args.step)
+    check_render_memory(series.geometry, args.supersample_z)
     preset = preset or resolve_cli_preset(args, series.geometry)
     classification = window_classification(args, preset)
     sampling = Sampling(step=args.step, epsilon=args.epsilon, method=args.method, interpolation=args.interpolation,
@@ -375,7 +377,7 @@ def render_scene_cli(args, watch) -> int:
     """``render --scene FILE``: a scene file with meshes, lights and camera (thesis ch. 5)."""
     from volrend.output import write_image, write_json
     from volrend import Renderer
-    from volrend_app.inputs import CLIError, check_samples_per_ray, load_scene_input
+    from volrend_app.inputs import CLIError, check_render_memory, check_samples_per_ray, load_scene_input
     from volrend_app.progress import frame_progress
 
     if args.input is not None:
@@ -388,6 +390,7 @@ def render_scene_cli(args, watch) -> int:
         check_side_output(args.stats_json, "--stats-json")
     sf = load_scene_input(args.scene)
     check_samples_per_ray(sf.volume, sf.scene.sampling.step, f"{args.scene}: sampling.step")
+    check_render_memory(sf.volume, sf.scene.sampling.supersample_z, f"{args.scene}: sampling.supersample_z")
     t = time.perf_counter()
     with frame_progress(enabled=not args.quiet) as bar:
         img = Renderer(sf.volume).render(sf.scene, progress=bar)

@@ -156,6 +156,43 @@ def load_input_series(args):
     return series, spec
 
 
+RENDER_BYTES_PER_VOXEL = 65
+"""What rendering needs per voxel of the (supersampled) volume: data, gradients, opacities, colours, pyramid
+(the estimate ``volrend batch --memory-per-worker`` states)."""
+
+
+def physical_memory() -> int | None:
+    """This machine's memory in bytes, or None where the system does not say."""
+    import os
+
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def check_render_memory(volume, supersample_z: int, option: str = "--supersample-z") -> None:
+    """Refuse, before rendering, a volume that supersampled ``supersample_z`` times along its slices
+    would need more memory than this machine has (about :data:`RENDER_BYTES_PER_VOXEL` bytes a voxel).
+
+    Raises
+    ------
+    CLIError
+        Naming the voxels, the memory they would need and the machine's.
+    """
+    memory = physical_memory()
+    voxels = math.prod(int(n) for n in volume.dims) * int(supersample_z)
+    need = voxels * RENDER_BYTES_PER_VOXEL
+    if memory is not None and need > memory:
+        raise CLIError(f"{option} {supersample_z}: {voxels:,} voxels to render need about {_size(need)}; "
+                       f"this machine has {_size(memory)} (a smaller factor, or a cropped volume)")
+
+
+def _size(count: int) -> str:
+    """A byte count in GiB or MiB, 3 significant digits."""
+    return f"{count / 2**30:.3g} GiB" if count >= 2**30 else f"{count / 2**20:.3g} MiB"
+
+
 def load_scene_input(path):
     """Read a scene file (:func:`volrend.scenefile.load_scene_file`) for ``render --scene``, printing
     the reader's warnings about its volume as ``volrend: warning: ...`` lines, as :func:`load_input` does.

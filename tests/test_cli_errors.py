@@ -292,3 +292,19 @@ def test_a_window_the_classification_cannot_take_names_the_options(npz, tmp_path
     line = one_error_line(capsys.readouterr().err)
     assert line.startswith("volrend: error: --level 1e+30 --width 1: preset ct-skin-bone's classification cannot")
     assert leftovers(tmp_path, {"ball.npz"}) == []
+
+
+def test_a_supersampled_volume_beyond_the_machines_memory_is_refused_before_rendering(npz, tmp_path, capsys,
+                                                                                       monkeypatch):
+    from volrend_app import inputs
+
+    # a machine of 2 MiB: the 16³ ball (4,096 voxels) needs 266 KB as it is, 2.1 MB supersampled 8 times
+    monkeypatch.setattr(inputs, "physical_memory", lambda: 2 * 2**20)
+    assert main(["render", str(npz), "-o", str(tmp_path / "x.png"), "--supersample-z", "8", "--size", "8x8",
+                 "--quiet"]) == 2
+    line = one_error_line(capsys.readouterr().err)
+    assert line == ("volrend: error: --supersample-z 8: 32,768 voxels to render need about 2.03 MiB; this machine has "
+                    "2 MiB (a smaller factor, or a cropped volume)")
+    assert leftovers(tmp_path, {"ball.npz"}) == []
+    assert main(["render", str(npz), "-o", str(tmp_path / "x.png"), "--supersample-z", "7", "--size", "8x8",
+                 "--quiet"]) == 0
