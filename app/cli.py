@@ -118,17 +118,14 @@ FRAME_MEMORY_FRACTION = 0.5
 
 def check_frames(out: Path, frames: int, size, fps: float) -> None:
     """Refuse, before rendering, a frame rate a GIF cannot hold or frames that would not fit in memory."""
-    from volrend_app.inputs import CLIError
+    from volrend_app.inputs import CLIError, physical_memory
 
     if out.suffix.lower() == ".gif" and fps > GIF_MOST_FPS:
         raise CLIError(f"--fps {fps:g}: a GIF's frame delay is in hundredths of a second, so at most "
                        f"{GIF_MOST_FPS:g} frames a second (or write .mp4)")
     need = frames * size[0] * size[1] * 4
-    try:
-        memory = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError):
-        return
-    if need > FRAME_MEMORY_FRACTION * memory:
+    memory = physical_memory()
+    if memory is not None and need > FRAME_MEMORY_FRACTION * memory:
         raise CLIError(f"--frames {frames} at --size {size[0]}x{size[1]} would hold {need / 2**30:.1f} GiB of frames "
                        f"in memory; this machine has {memory / 2**30:.1f} GiB: fewer frames or a smaller size")
 
