@@ -79,7 +79,8 @@ def _paths(doc, prefix=()):
 
 
 def _mutate(doc, data):
-    """One to three mutations of ``doc``: replace a value, drop a key, add a key, or swap in a number list."""
+    """One to three mutations of ``doc``: replace a value, drop a key, add a key, swap in a number list,
+    or scale a number."""
     doc = copy.deepcopy(doc)
     for _ in range(data.draw(st.integers(1, 3))):
         paths = _paths(doc)
@@ -89,8 +90,12 @@ def _mutate(doc, data):
         parent = doc
         for key in path[:-1]:
             parent = parent[key]
-        op = data.draw(st.sampled_from(["replace", "replace", "replace", "drop", "add", "vector"]))
-        if op == "replace":
+        op = data.draw(st.sampled_from(["replace", "replace", "drop", "add", "vector", "scale", "scale"]))
+        value = parent[path[-1]]
+        if op == "scale" and isinstance(value, (int, float)) and not isinstance(value, bool):
+            # extreme but often valid: the same key, its number scaled (a radius of 3000, a zoom of 0.0012)
+            parent[path[-1]] = type(value)(value * data.draw(st.sampled_from([0, -1, 0.001, 0.5, 10, 1000])))
+        elif op == "replace":
             parent[path[-1]] = data.draw(VALUES)
         elif op == "drop":
             del parent[path[-1]]
