@@ -37,9 +37,14 @@ def test_sampling_rejects_bad_knobs_listing_valid_values(field, value, words):
         Sampling(**{field: value})
 
 
-def test_knob_defaults_are_the_measured_frontier_point():
-    s = Sampling()
-    assert (s.interpolation, s.precision, s.supersample_z, s.opacity_blur) == ("trilinear", "float32", 1, 0.0)
+def test_the_command_line_defaults_are_the_cores_defaults():
+    # `volrend render` without knobs must draw what Sampling() draws (the measured frontier point)
+    from volrend_app.arguments import build_parser
+
+    args = build_parser().parse_args(["render", "x.vti", "-o", "x.png"])
+    core = Sampling()
+    for name in ("step", "epsilon", "method", "interpolation", "precision", "supersample_z", "opacity_blur"):
+        assert getattr(args, name) == getattr(core, name), name
 
 
 # --------------------------------------------------------------------------- interpolation
@@ -231,8 +236,9 @@ def test_cli_render_with_knobs(tmp_path):
 def test_cli_rejects_bad_knob_values(tmp_path, capsys):
     path = tmp_path / "ball.npy"
     np.save(path, sphere_phantom(8).data)
-    assert main(["render", str(path), "-o", str(tmp_path / "x.png"), "--supersample-z", "0", "--quiet"]) == 2
-    assert "supersample_z must be an integer from 1 to 8" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main(["render", str(path), "-o", str(tmp_path / "x.png"), "--supersample-z", "0", "--quiet"])
+    assert exc.value.code == 2 and "--supersample-z must be a whole number from 1 to 8" in capsys.readouterr().err
     with pytest.raises(SystemExit) as exc:
         main(["render", str(path), "-o", str(tmp_path / "x.png"), "--interpolation", "cubic"])
     assert exc.value.code == 2
