@@ -637,6 +637,62 @@ class RegionOfInterest:
         return replace(self, box_min=tuple(np.add(self.box_min, off)), box_max=tuple(np.add(self.box_max, off)))
 
 
+# --------------------------------------------------------------------------- clip plane
+@dataclass(frozen=True)
+class ClipPlane:
+    """An oblique clip plane: the half of the volume behind it is removed.
+
+    The opacity of a voxel at world point ``x`` is multiplied by ``1 - w`` where ``w``
+    is the smoothstep weight (as for :class:`RegionOfInterest`) of the signed distance
+    ``(x - point) · normal``: 1 well on the removed side (distance below
+    ``-transition / 2``), 0 well on the kept side.  Rays start (or stop) at the plane.
+
+    Parameters
+    ----------
+    point : 3 floats
+        A point on the plane, world coordinates (mm).
+    normal : 3 floats
+        The plane's normal, world coordinates; it points toward the half that is kept
+        (VTK's convention for a mapper's clipping planes).  Normalized on construction.
+    transition : float
+        Width of the transition zone in reference voxels (>= 0).
+    cap : bool
+        Shade the transition zone as if the removed half held air, so structures cut
+        by the plane are capped with a surface along it (as :class:`RegionOfInterest`'s
+        ``cap``, figure 2.14).
+    """
+
+    point: tuple
+    normal: tuple
+    transition: float = 3.0
+    cap: bool = True
+
+    def __post_init__(self):
+        try:
+            p = np.asarray(self.point, dtype=np.float64)
+            n = np.asarray(self.normal, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise SceneError(f"clip plane point and normal must be 3 numbers each, got {self.point!r}, "
+                             f"{self.normal!r}") from None
+        if p.shape != (3,) or n.shape != (3,) or not (np.all(np.isfinite(p)) and np.all(np.isfinite(n))):
+            raise SceneError(f"clip plane point and normal must be 3 finite numbers each, got {self.point!r}, "
+                             f"{self.normal!r}")
+        length = float(np.linalg.norm(n))
+        if not length > 0:
+            raise SceneError(f"clip plane normal must not be zero, got {self.normal!r}")
+        object.__setattr__(self, "point", tuple(float(v) for v in p))
+        object.__setattr__(self, "normal", tuple(float(v) for v in n / length))
+        tr = float(self.transition)
+        if not (tr >= 0 and math.isfinite(tr)):
+            raise SceneError(f"clip plane transition must be >= 0 voxels, got {self.transition!r}")
+        object.__setattr__(self, "transition", tr)
+        object.__setattr__(self, "cap", bool(self.cap))
+
+    def signed_distance(self, points) -> np.ndarray:
+        """``(x - point) · normal`` for world points (..., 3): negative on the removed side."""
+        return (np.asarray(points, dtype=np.float64) - np.asarray(self.point)) @ np.asarray(self.normal)
+
+
 # --------------------------------------------------------------------------- sampling, scene
 METHODS = ("pyramid", "brute")
 INTERPOLATIONS = ("trilinear", "nearest")
@@ -750,6 +806,9 @@ class Scene:
         Thickness in world units (mm) of a slab centred on the camera's focal point and
         perpendicular to the view: only samples inside it count (a reading station's
         thin slab).  None: the whole volume.
+    clip : ClipPlane or None
+        An oblique clip plane (composite blending): the half behind it is removed and
+        the cut optionally capped.
     """
 
     classification: object
@@ -763,8 +822,14 @@ class Scene:
     polygon_rendering: PolygonRendering = field(default_factory=PolygonRendering)
     blend: str = "composite"
     slab: float | None = None
+    clip: ClipPlane | None = None
 
     def __post_init__(self):
+        if self.clip is not None:
+            if not isinstance(self.clip, ClipPlane):
+                raise SceneError(f"clip must be a ClipPlane or None, got {type(self.clip).__name__}")
+            if self.blend != "composite":
+                raise SceneError(f"a clip plane works with blend mode 'composite' only, not {self.blend!r}")
         if self.blend not in BLEND_MODES:
             raise SceneError(f"unknown blend mode {self.blend!r}; valid: {', '.join(BLEND_MODES)}")
         if self.slab is not None:

@@ -6,6 +6,7 @@ Dependency order (each stage reads only stages above it)::
     opacity_lut · opacity · opacity_blur · visible_voxels
         · channels · color_table                                 (classification.py)
     roi · roi_cap                                                (roi.py)
+    clip · clip_cap                                              (clip.py)
     polygons · matte                                             (polygons.py)
     pyramid · bound_cells · slab · ray_bounds                    (pyramid.py)
     lighting · shadow_lights · light_buffer · normal_codes
@@ -20,9 +21,9 @@ To add a stage, declare a :class:`volrend.planner.Stage` in the module of its fa
 from __future__ import annotations
 
 from ..planner import StageGraph
-from . import classification, polygons, projection, pyramid, roi, shading, volume
+from . import classification, clip, polygons, projection, pyramid, roi, shading, volume
 
-STAGE_MODULES = (volume, classification, roi, polygons, pyramid, shading, projection)
+STAGE_MODULES = (volume, classification, roi, clip, polygons, pyramid, shading, projection)
 
 
 def default_graph() -> StageGraph:

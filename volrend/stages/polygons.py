@@ -15,7 +15,10 @@ from .volume import working_volume
 
 
 def region_opacity(context):
-    """The padded opacities after classification, blur and the region of interest."""
+    """The padded opacities after classification, blur, the region of interest and the clip plane."""
+    clip = context.inputs.get("clip")
+    if clip is not None:
+        return clip.alpha
     roi = context.inputs.get("roi")
     return classified_opacity(context) if roi is None else roi.alpha
 
@@ -65,7 +68,7 @@ STAGES = (
     Stage("polygons", _polygons, fields=("polygons", "polygon_rendering.method", "polygon_rendering.filter_width"),
           inputs=("supersample",), when=lambda scene: bool(scene.polygons),
           description="meshes as a BVH (hybrid, §5.2.1) or scan-converted (§5.2.2)"),
-    Stage("matte", _matte, inputs=("opacity", "opacity_blur", "roi", "polygons"),
+    Stage("matte", _matte, inputs=("opacity", "opacity_blur", "roi", "clip", "polygons"),
           when=lambda scene: bool(scene.polygons) and scene.polygon_rendering.method == "scan",
           description="volume and polygon opacities matted (§5.2.2)"),
 )

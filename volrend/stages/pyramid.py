@@ -225,6 +225,13 @@ def _ray_bounds(context):
         np.maximum(dmin, np.float32(slab.near), out=dmin)
         np.minimum(dmax, np.float32(slab.far), out=dmax)
         dmin[dmin > dmax] = np.inf  # no sample of this pixel lies in the slab
+    if scene.clip is not None:  # a clip plane: rays start (or stop) where they meet it
+        from .clip import plane_depths
+
+        near, far = plane_depths(scene.clip, camera, width, height)
+        np.maximum(dmin, (near - slack).astype(np.float32), out=dmin)
+        np.minimum(dmax, (far + slack).astype(np.float32), out=dmax)
+        dmin[dmin > dmax] = np.inf  # the whole ray lies behind the plane
     return RayBounds(dmin, dmax)
 
 
@@ -233,13 +240,13 @@ def _uses_pyramid(scene) -> bool:
 
 
 STAGES = (
-    Stage("pyramid", _pyramid, inputs=("opacity", "opacity_blur", "roi", "matte"),
+    Stage("pyramid", _pyramid, inputs=("opacity", "opacity_blur", "roi", "clip", "matte"),
           description="the pyramid of binary volumes (eqs. 3.1a–b)"),
     Stage("bound_cells", _bound_cells, inputs=("pyramid",), when=_uses_pyramid,
           description="occupied coarse cells on the occupied region's boundary"),
     Stage("slab", _slab, fields=("slab", "camera"), when=lambda scene: scene.slab is not None,
           description="the thin slab's depth range, centred on the focal point"),
-    Stage("ray_bounds", _ray_bounds, fields=("camera", "image_size"),
+    Stage("ray_bounds", _ray_bounds, fields=("camera", "image_size", "clip"),
           inputs=("supersample", "bound_cells", "pyramid", "slab"),
           when=_uses_pyramid, description="per-pixel depth range of the occupied cells (§3.2.1), within the slab"),
 )

@@ -300,6 +300,7 @@ def _color(context):
     lighting = context["lighting"]
     strengths = context.inputs.get("light_buffer")
     cap = context.inputs.get("roi_cap")
+    clip_cap = context.inputs.get("clip_cap")
     light_dirs, halfways = lighting.directions, lighting.halfways
     light_colors = np.array(sh.light_colors, dtype=np.float64).reshape(-1, 3)
     tables = lighting_tables(sh, light_dirs, light_colors, halfways, nc, strengths) if sh.quantized_normals else None
@@ -309,6 +310,11 @@ def _color(context):
     if cap is not None:
         shade_voxels(sh, light_dirs, light_colors, halfways, cap.normals, cap.base, cap.codes, cap.padded,
                      strengths.cap if strengths is not None else None, tables, color)
+    if clip_cap is not None:  # the clip plane's cap (unshadowed: light strength 1)
+        beta = None if strengths is None else np.ones((clip_cap.flat.size, strengths.visible.shape[1]), np.float32)
+        shade_voxels(sh, light_dirs, light_colors, halfways, clip_cap.normals, clip_cap.base, clip_cap.codes,
+                     clip_cap.padded, beta, tables, color)
+    if cap is not None or clip_cap is not None:
         pad_edges(color)
     else:
         copy_rows_kernel(color.reshape(-1, nc), surface.border[0], surface.border[1])  # the padding, where read
@@ -366,8 +372,8 @@ STAGES = (
           when=lambda scene: any(l.light_buffer for l in scene.shading.lights),
           description="the lights with light-strength buffers"),
     Stage("light_buffer", _light_buffer,
-          inputs=("supersample", "shadow_lights", "opacity", "opacity_blur", "roi", "matte", "visible_voxels",
-                  "roi_cap"),
+          inputs=("supersample", "shadow_lights", "opacity", "opacity_blur", "roi", "clip", "matte",
+                  "visible_voxels", "roi_cap"),
           when=lambda scene: any(l.light_buffer for l in scene.shading.lights),
           description="light-strength buffers (§5.3.1, eq. 5.4)"),
     Stage("normal_codes", _normal_codes, inputs=("gradient",), when=lambda scene: scene.shading.quantized_normals,
@@ -380,7 +386,7 @@ STAGES = (
                   "shading.ambient_color", "shading.light_colors", "shading.quantized_normals",
                   "polygon_rendering.matte"),
           inputs=("supersample", "channels", "surface", "visible_voxels", "lighting", "light_buffer", "roi_cap",
-                  "matte"),
+                  "clip_cap", "matte"),
           description="shaded colors, padded (eq. 2.1)"),
     Stage("specular", _specular, fields=("shading.specular",), inputs=("color", "lighting"), when=_has_specular,
           description="highlights: part of color, listed to show when they follow the camera"),
