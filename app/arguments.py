@@ -113,6 +113,26 @@ def nonnegative_int(name: str):
     return parse
 
 
+def clip_plane(text: str) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """Parse ``--clip PX,PY,PZ,NX,NY,NZ``: a point on the plane and its normal (toward the
+    kept half), world coordinates (mm).
+
+    Returns
+    -------
+    point, normal : tuple of 3 float each
+    """
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 6 or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(
+            f"--clip must be six numbers PX,PY,PZ,NX,NY,NZ (a point and a normal, mm), got {text!r}")
+    if not any(values[3:]):
+        raise argparse.ArgumentTypeError(f"--clip normal must not be zero, got {text!r}")
+    return values[:3], values[3:]
+
+
 def adaptive_step(text: str) -> tuple[int, int, float]:
     """Parse ``WMAX,WMIN,EPS`` (e.g. ``16,4,0.03``) into ``(wmax, wmin, eps)``.
 
@@ -187,6 +207,9 @@ def add_render_parser(sub) -> argparse.ArgumentParser:
     r.add_argument("--slab", type=positive("--slab"), default=None, metavar="MM",
                    help="only the samples in a slab this thick (world units, mm), centred on the focal point and "
                         "perpendicular to the view: a thin-slab MIP, or a slab of the composite")
+    r.add_argument("--clip", type=clip_plane, default=None, metavar="PX,PY,PZ,NX,NY,NZ",
+                   help="an oblique clip plane through point P (world mm) with normal N toward the half kept; "
+                        "the cut is capped (compositing only)")
     r.add_argument("--frames-over", choices=("angle", "time"), default="angle",
                    help="what a multi-frame output steps through: the turntable angle (default) or the frames "
                         "of a 4-D input (time points, echoes, b-values, phases) at a fixed view")
@@ -286,6 +309,9 @@ def add_view_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--level", type=finite("--level"), help="initial window level (data units)")
     p.add_argument("--width", type=positive("--width"), help="initial window width (data units)")
     p.add_argument("--size", type=size, default=(512, 512), help="window WIDTHxHEIGHT (default 512x512)")
+    p.add_argument("--clip", type=clip_plane, default=None, metavar="PX,PY,PZ,NX,NY,NZ",
+                   help="open with the clip plane on, through P (world mm) with normal N toward the half kept "
+                        "(p toggles it)")
     p.add_argument("--screenshot", help="save a screenshot once the picture is fully refined, then exit")
     p.add_argument("--offscreen", action="store_true", help="render without a window (with --screenshot)")
     return p

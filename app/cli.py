@@ -207,12 +207,20 @@ def render_volume_cli(args, watch) -> int:
 
 
 def make_scene(args, classification, camera, preset, sampling):
-    """The Scene of one view from the command line: ``--blend`` (default the preset's)
-    and ``--slab`` beside the classification, camera and sampling."""
-    from volrend.scene import Scene
+    """The Scene of one view from the command line: ``--blend`` (default the preset's),
+    ``--slab`` and ``--clip`` beside the classification, camera and sampling."""
+    from volrend.scene import ClipPlane, Scene
 
+    blend = args.blend or preset.blend
+    clip = None
+    if getattr(args, "clip", None) is not None:
+        if blend != "composite":
+            from volrend_app.inputs import CLIError
+
+            raise CLIError(f"--clip works with compositing only, not --blend {blend}")
+        clip = ClipPlane(*args.clip)
     return Scene(classification, camera, shading=preset.shading, image_size=args.size, sampling=sampling,
-                 background=args.background, blend=args.blend or preset.blend, slab=args.slab)
+                 background=args.background, blend=blend, slab=args.slab, clip=clip)
 
 
 def resolve_cli_preset(args, volume=None):

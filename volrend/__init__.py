@@ -25,7 +25,7 @@ _EXPORTS = {
     "Volume": "volrend.volume",
     "Scene": "volrend.scene", "Sampling": "volrend.scene", "Shading": "volrend.scene", "Light": "volrend.scene",
     "RegionBoundaries": "volrend.scene", "Tissue": "volrend.scene", "IsovalueContours": "volrend.scene",
-    "Isosurface": "volrend.scene", "RegionOfInterest": "volrend.scene", "Mesh": "volrend.scene",
+    "Isosurface": "volrend.scene", "RegionOfInterest": "volrend.scene", "ClipPlane": "volrend.scene", "Mesh": "volrend.scene",
     "PolygonRendering": "volrend.scene", "ProjectedTexture": "volrend.scene",
     "Camera": "volrend.camera", "orbit_camera": "volrend.camera",
     "AdaptiveSampler": "volrend.adaptive", "RefinementStep": "volrend.adaptive", "progressive": "volrend.adaptive",

@@ -14,6 +14,10 @@ Example (``sample_data/scenes/ct_treatment.toml``)::
     [polygons]
     method = "hybrid"               # or "scan"
 
+    [clip]                          # an oblique clip plane (optional)
+    point = [0.0, 0.0, 10.0]        # world mm (an offset from the centre with relative_to_center)
+    normal = [0.0, 0.3, 1.0]        # toward the half kept
+
     [[lights]]
     direction = [-0.35, 0.45, 1.0]
     follow_camera = true
@@ -27,7 +31,7 @@ Example (``sample_data/scenes/ct_treatment.toml``)::
 
 Every table accepts only its documented keys — the fields of the dataclass it builds
 (``[sampling]``: :class:`~volrend.scene.Sampling`, ``[shading]``, ``[[lights]]``,
-``[roi]``, ``[polygons]``) or the parameters of :func:`~volrend.camera.orbit_camera` for
+``[roi]``, ``[clip]``: :class:`~volrend.scene.ClipPlane`, ``[polygons]``) or the parameters of :func:`~volrend.camera.orbit_camera` for
 ``[camera]`` — and an unknown key is a :class:`~volrend.errors.SceneError` naming the
 key, the table and the file.
 """
@@ -44,7 +48,7 @@ import numpy as np
 
 from .camera import orbit_camera
 from .errors import SceneError
-from .scene import Light, PolygonRendering, RegionOfInterest, Sampling, Scene, Shading
+from .scene import ClipPlane, Light, PolygonRendering, RegionOfInterest, Sampling, Scene, Shading
 
 def _field_names(cls, exclude=()) -> frozenset:
     """The keys a table for dataclass ``cls`` accepts: its fields (less ``exclude`` and
@@ -58,7 +62,8 @@ def _parameter_names(function, exclude=()) -> frozenset:
 
 
 TOP = {"volume", "preset", "size", "background", "relative_to_center", "level", "width", "camera", "sampling",
-       "polygons", "lights", "shading", "roi", "meshes", "blend", "slab"}
+       "polygons", "lights", "shading", "roi", "meshes", "blend", "slab",
+       "clip"}
 CAMERA = _parameter_names(orbit_camera, exclude=("volume",))
 SAMPLING = _field_names(Sampling)
 POLYGONS = _field_names(PolygonRendering)
@@ -66,6 +71,7 @@ LIGHT = _field_names(Light)
 TEXTURE = {"kind", "cells", "size", "line_width", "background", "line", "image"}
 SHADING = _field_names(Shading, exclude=("lights",))  # lights have tables of their own ([[lights]])
 ROI = _field_names(RegionOfInterest)
+CLIP = _field_names(ClipPlane)
 MESH_COMMON = {"shape", "color", "opacity", "name"}
 MESH = {"sphere": {"center", "radius", "resolution"},
         "cylinder": {"start", "end", "radius", "resolution", "capped"},
@@ -257,6 +263,17 @@ def load_scene_file(path, size=None) -> SceneFile:
             r[k] = tuple(_vec(r[k], k, "[roi]", path) + offset)
         roi = RegionOfInterest(**r)
 
+    clip = None
+    if "clip" in doc:
+        _check(doc["clip"], CLIP, "[clip]", path)
+        c = dict(doc["clip"])
+        for k in ("point", "normal"):
+            if k not in c:
+                raise SceneError(f"{path}: [clip] needs {k}")
+            c[k] = tuple(_vec(c[k], k, "[clip]", path))
+        c["point"] = tuple(np.asarray(c["point"]) + offset)
+        clip = ClipPlane(**c)
+
     meshes_spec = doc.get("meshes", [])
     if not isinstance(meshes_spec, list):
         raise SceneError(f"{path}: meshes must be an array of tables ([[meshes]])")
@@ -264,7 +281,7 @@ def load_scene_file(path, size=None) -> SceneFile:
     image_size = tuple(size) if size is not None else tuple(doc.get("size", (512, 512)))
     scene = Scene(classification, camera, shading=shading, image_size=image_size, sampling=sampling,
                   background=doc.get("background", (0.0, 0.0, 0.0)), roi=roi, polygons=meshes,
-                  polygon_rendering=prend, blend=doc.get("blend", preset.blend), slab=doc.get("slab"))
+                  polygon_rendering=prend, blend=doc.get("blend", preset.blend), slab=doc.get("slab"), clip=clip)
     return SceneFile(path, volume, scene, preset)
 
 
