@@ -20,7 +20,7 @@ from volrend.camera import Camera, orbit_camera
 from volrend.errors import SceneError
 from volrend.registry import Preset, available_presets, get_preset
 from volrend import Renderer
-from volrend.scene import Light, RegionBoundaries, RegionOfInterest, Scene, Tissue
+from volrend.scene import ClipPlane, Light, RegionBoundaries, RegionOfInterest, Scene, Tissue
 
 def default_preset(volume) -> Preset:
     """The preset for a volume's modality, else one built from its histogram.
@@ -72,10 +72,15 @@ class ViewerController:
         The most recent frame.
     last_stats : dict
         Its stats, plus ``stage`` ("interactive", "refine i/n" or "done").
+    clip_point, clip_normal : (3,) tuple
+        The clip plane (world mm; the normal points toward the half kept), used while
+        ``clip_enabled``.
     """
 
-    #: data-units of window change per pixel of mouse drag, as a fraction of the data span
-    DRAG_GAIN = 1.0 / 500.0
+    #: a window drag across the whole image changes a knob by the current width ...
+    DRAG_SPAN_WIDTHS = 1.0
+    #: ... but by at least this fraction of the data range (so a narrow window still moves)
+    DRAG_FLOOR = 1.0 / 100.0
 
     def __init__(self, volume, preset=None, size=(512, 512), camera=None, series=None):
         self.series = series
@@ -97,6 +102,10 @@ class ViewerController:
         self.roi_inside = True
         self.roi_scale = 0.0
         self.roi_cap = False
+        self.clip_enabled = False
+        self.clip_point = tuple(float(v) for v in volume.center)
+        self.clip_normal = (0.0, 1.0, 0.0)  # keeps the posterior half: the default view looks along +y
+        self._window_listeners = []
         self.blend = self.preset.blend  # composite, or a projection (m cycles them)
         self.generation = 0
         self._sampler = None
@@ -112,8 +121,10 @@ class ViewerController:
         if self.roi_enabled and self.roi_box is not None:
             roi = RegionOfInterest(self.roi_box[0], self.roi_box[1], scale=self.roi_scale,
                                    inside=self.roi_inside, cap=self.roi_cap)
+        composite = self.blend == "composite"
+        clip = ClipPlane(self.clip_point, self.clip_normal) if self.clip_enabled and composite else None
         return Scene(self.preset.classification_for(self.level, self.width), self.camera, shading=self.shading,
-                     image_size=self.size, roi=roi if self.blend == "composite" else None, blend=self.blend)
+                     image_size=self.size, roi=roi if composite else None, blend=self.blend, clip=clip)
 
     def _changed(self):
         """Any event: abandon the refinement in progress."""
@@ -121,6 +132,15 @@ class ViewerController:
         self._step = 0
 
     # ------------------------------------------------------------------ events
+    def add_window_listener(self, listener):
+        """Call ``listener(level, width)`` after every change of the window, whatever made
+        it (a knob, a drag, a preset): the viewer keeps its sliders in step this way."""
+        self._window_listeners.append(listener)
+
+    def _window_changed(self):
+        for listener in self._window_listeners:
+            listener(self.level, self.width)
+
     def set_window(self, level=None, width=None):
         """Set the two-knob window (data units); ``None`` keeps a knob."""
         if level is not None:
@@ -130,15 +150,37 @@ class ViewerController:
                 raise SceneError(f"window width must be positive, got {width}")
             self.width = float(width)
         self._changed()
+        self._window_changed()
+
+    def drag_gain(self) -> tuple:
+        """Window change per pixel of a window drag, (horizontal, vertical), data units.
+
+        A drag across the whole image (width, resp. height, in pixels) changes a knob by
+        :data:`DRAG_SPAN_WIDTHS` times the current window width, and by at least
+        :data:`DRAG_FLOOR` of the data range: fine control on a narrow window, fast on
+        a wide one, the same feel at any image size.
+        """
+        lo, hi = self.volume.value_range
+        span = self.DRAG_SPAN_WIDTHS * max(self.width, self.DRAG_FLOOR * max(hi - lo, 1e-6))
+        return span / max(self.size[0], 1), span / max(self.size[1], 1)
 
     def drag_window(self, dx: float, dy: float):
-        """A mouse drag with the window modifier: horizontal moves the level, vertical
-        changes the width (pixels; right and up increase them), as radiology viewers."""
+        """A mouse drag with the window modifier, as ``vtkInteractorStyleImage`` and most
+        PACS viewers: horizontal changes the width (contrast; right widens), vertical
+        moves the level (brightness of the ramps; up raises it).
+
+        Parameters
+        ----------
+        dx, dy : float
+            The pointer's move in pixels, VTK display coordinates (x right, y up).
+        """
+        gain_x, gain_y = self.drag_gain()
         lo, hi = self.volume.value_range
-        gain = max(hi - lo, 1e-6) * self.DRAG_GAIN
-        self.level += dx * gain
-        self.width = max(self.width + dy * gain, gain)
+        smallest = 1e-3 * max(hi - lo, 1e-6)
+        self.width = max(self.width + dx * gain_x, smallest)
+        self.level += dy * gain_y
         self._changed()
+        self._window_changed()
 
     def set_camera(self, camera: Camera):
         self.camera = camera
@@ -160,7 +202,27 @@ class ViewerController:
         self._changed()
 
     def reset_view(self):
+        """The opening view (``r``): the volume centred and framed, from the patient's front,
+        keeping the projection."""
         self.camera = orbit_camera(self.volume, perspective=not self.camera.parallel_projection)
+        self._changed()
+
+    def set_clip(self, point, normal):
+        """Place the clip plane (world mm; ``normal`` toward the half kept) and turn it on.
+
+        Raises
+        ------
+        SceneError
+            A point or normal that is not 3 finite numbers, or a zero normal.
+        """
+        plane = ClipPlane(point, normal)  # validates and normalizes
+        self.clip_point, self.clip_normal = plane.point, plane.normal
+        self.clip_enabled = True
+        self._changed()
+
+    def enable_clip(self, on: bool = True):
+        """Turn the clip plane on or off (``p``), keeping where it is."""
+        self.clip_enabled = bool(on)
         self._changed()
 
     def set_roi_box(self, box_min, box_max):
@@ -226,6 +288,7 @@ class ViewerController:
         self.shading = self.preset.shading
         self.level, self.width = self.preset.classification.window
         self._changed()
+        self._window_changed()
 
     def set_frame(self, index: int):
         """Show frame ``index`` of the 4-D series (same camera, window and preset).
@@ -333,16 +396,28 @@ class ViewerController:
 
         return {"right": letters(right), "left": letters(-right), "top": letters(up), "bottom": letters(-up)}
 
-    def status_line(self) -> str:
-        """One line for the window: stage, frame time, window, ROI."""
+    def status_parts(self) -> tuple:
+        """What the window's status says, as two groups of items: (the frame: stage, time,
+        rays, window), (what is drawn: preset, blend mode, projection, ROI, clip plane,
+        4-D frame)."""
         s = self.last_stats
         units = f" {self.volume.units}" if self.volume.units else ""
-        roi = ""
+        frame = [s.get("stage", "-"), f"{s.get('frame_ms', 0):.0f} ms", f"{s.get('percent_rays', 0):.0f}% rays",
+                 f"L {self.level:.0f}{units} W {self.width:.0f}{units}"]
+        drawn = [self.preset.name]
+        if self.blend != "composite":
+            drawn.append(self.blend.upper() if self.blend != "average" else "AVG")
+        drawn.append("ortho" if self.camera.parallel_projection else "persp")
         if self.roi_enabled and self.roi_box is not None:
-            roi = f" | ROI {'inside' if self.roi_inside else 'outside'} x{self.roi_scale:g}{' cap' if self.roi_cap else ''}"
-        proj = "ortho" if self.camera.parallel_projection else "persp"
-        blend = "" if self.blend == "composite" else f" | {self.blend.upper() if self.blend != 'average' else 'AVG'}"
-        return (f"{s.get('stage', '-')} | {s.get('frame_ms', 0):.0f} ms | {s.get('percent_rays', 0):.0f}% rays | "
-                f"L {self.level:.0f}{units} W {self.width:.0f}{units} | {self.preset.name}{blend} | {proj}{roi}"
-                + (f" | frame {self.frame_index}: {self.series.label_text(self.frame_index)}"
-                   if self.series is not None and len(self.series) > 1 else ""))
+            drawn.append(f"ROI {'inside' if self.roi_inside else 'outside'} x{self.roi_scale:g}"
+                         f"{' cap' if self.roi_cap else ''}")
+        if self.clip_enabled:
+            drawn.append("clip" if self.blend == "composite" else "clip (composite only)")
+        if self.series is not None and len(self.series) > 1:
+            drawn.append(f"frame {self.frame_index}: {self.series.label_text(self.frame_index)}")
+        return tuple(frame), tuple(drawn)
+
+    def status_line(self) -> str:
+        """One line for logs and tests: :meth:`status_parts` joined by ``" | "``."""
+        frame, drawn = self.status_parts()
+        return " | ".join(frame + drawn)

@@ -1,22 +1,31 @@
 """``volrend view``: the interactive reading station of thesis ch. 6 (PyVista, no Qt).
 
-The window shows volrend's image (on a background layer) for the plotter's camera,
-which the mouse moves as in any VTK window.  Controls:
+The window ("volrend — FILE") shows volrend's image (on a background layer) for the
+plotter's camera, which the mouse moves as in any VTK window.  Controls:
 
-* left drag: rotate; shift/middle drag: pan; wheel/right drag: zoom; ``r``: reset view;
-* **Ctrl + left drag**: the two-knob window — horizontal moves the level, vertical
-  the width (as radiology viewers); the two sliders show and set them in data units;
-* the box widget: region of interest; ``i`` scales inside/outside it, ``[`` / ``]``
-  lower/raise its opacity scale, ``b`` turns it on/off, ``c`` caps the cut;
+* left drag: rotate; shift/middle drag: pan; wheel/right drag: zoom; ``r``: reset the
+  view (the volume centred and framed, from the patient's front);
+* **Ctrl + left drag**: the two-knob window, as ``vtkInteractorStyleImage`` and PACS
+  viewers: horizontal changes the width (right widens), vertical the level (up raises
+  it); a drag across the whole image changes a knob by about the current width.  The
+  two sliders show and set them in data units and follow every change (drags,
+  presets);
+* ``b``: the region of interest on/off (the cyan box, shown only while it is on);
+  ``i`` scales inside/outside it, ``[`` / ``]`` lower/raise its opacity scale, ``c``
+  caps the cut;
+* ``p``: the oblique clip plane on/off (a plane widget: drag the plane, tilt its
+  normal, which points toward the half kept); the cut is capped;
 * the yellow sphere: the light's direction (drag it around the volume);
-* ``o``: orthographic/perspective; ``n``: next preset; ``m``: next blend mode (composite, MIP, MinIP, average); ``k``: save a screenshot;
-  ``h``: show/hide this help.
+* ``o``: orthographic/perspective; ``n``: next preset (of the volume's modality);
+  ``m``: next blend mode (composite, MIP, MinIP, average); ``k``: save the volume
+  image (no widgets) as PNG and print its path; ``h``: show/hide the help.
 
 While the user drags, each event gets one cheap adaptively sampled frame (ch. 4);
 when they stop, a timer refines the picture one frame per tick, and a new event
 abandons the refinement at once (no tick blocks longer than one frame).  All state
 and every decision about what to recompute is in :class:`ViewerController`; this
-module only forwards events.
+module only forwards events and lays out the window (texts in normalized viewport
+coordinates; sliders and the axes re-laid-out as soon as the window is resized).
 """
 
 from __future__ import annotations
@@ -32,10 +41,20 @@ from volrend_app.controller import ViewerController
 os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow" if not os.environ.get("DISPLAY")
                       else "vtkXOpenGLRenderWindow")
 
-HELP = ("drag: rotate   Ctrl+drag: level (x) / width (y)\n"
-        "box: region   i: in/out   [ ]: scale   b: on/off   c: cap\n"
-        "sphere: light   o: ortho/persp   n: next preset   m: blend mode\n"
-        "r: reset view   k: screenshot   h: hide help")
+HELP = ("drag: rotate    Ctrl+drag: width (x) / level (y)    r: reset view\n"
+        "b: region on/off    i: in/out    [ ]: scale    c: cap\n"
+        "p: clip plane    sphere: light    o: ortho/persp\n"
+        "n: next preset    m: blend mode    k: save image    h: hide help")
+
+#: where things sit, normalized viewport coordinates (x, y) of a text's anchor
+STATUS_AT = (0.01, 0.985)       # top left, two lines downward
+STATUS_SEPARATOR = "  \u00b7  "
+LETTERS_AT = {"top": (0.5, 0.86), "bottom": (0.5, 0.015), "left": (0.012, 0.5), "right": (0.988, 0.5)}
+HELP_AT = (0.01, 0.07)          # bottom left, above the lower orientation letter
+LEVEL_SLIDER = ((0.64, 0.80), (0.97, 0.80))
+WIDTH_SLIDER = ((0.64, 0.67), (0.97, 0.67))
+FRAME_SLIDER = ((0.64, 0.54), (0.97, 0.54))
+AXES_VIEWPORT = (0.85, 0.0, 1.0, 0.15)
 
 
 class Viewer:
@@ -47,19 +66,25 @@ class Viewer:
     off_screen : bool
         Render without a window (tests, screenshots).
     widgets : bool
-        Show sliders, box and light widgets, text.
+        Show sliders, box, plane and light widgets, text.
+    title : str, optional
+        What the window title names after "volrend — " (default: the volume's name).
     """
 
-    def __init__(self, controller: ViewerController, off_screen: bool = False, widgets: bool = True):
+    def __init__(self, controller: ViewerController, off_screen: bool = False, widgets: bool = True,
+                 title: str | None = None):
         import pyvista as pv
         import vtk
         from vtkmodules.util.numpy_support import numpy_to_vtk
 
         self.c = controller
+        self._vtk = vtk
         self._numpy_to_vtk = numpy_to_vtk
         w, h = controller.size
-        self.plotter = pv.Plotter(off_screen=off_screen, window_size=(w, h))
+        self.title = f"volrend — {title or controller.volume.name or 'volume'}"
+        self.plotter = pv.Plotter(off_screen=off_screen, window_size=(w, h), title=self.title)
         p = self.plotter
+        p.ren_win.SetWindowName(self.title)
         p.set_background("black")
         vol = controller.volume
         corners = vol.bounds_corners()
@@ -86,22 +111,42 @@ class Viewer:
         self._dirty = True
         self._in_update = False
         self._window_drag = None
+        self._laid_out_size = None
         self.frames_shown = 0
         self.screenshot_dir = Path(".")
         self.widgets = widgets
         self._help_visible = True
         self.on_done = None
+        self.texts = {}
         p.ren_win.AddObserver("StartEvent", self._before_render)
         if widgets:
             self._add_widgets()
-            # PyVista calls the box callback once on creation: keep the region off until
-            # the user moves the box (or presses b)
-            controller.roi_enabled = False
+            controller.add_window_listener(self._sync_sliders)
+            # a resize re-lays the widgets out at once, not at the next event
+            p.ren_win.AddObserver("WindowResizeEvent", self._on_resize)
+            p.ren_win.AddObserver("ModifiedEvent", self._on_resize)
         self._add_keys()
         self._install_window_drag()
         self._show(controller.interactive_frame())
 
     # ------------------------------------------------------------------ widgets
+    def _text(self, name, text, at, size, color="white", justify="left", vertical="bottom"):
+        """A text actor anchored at normalized viewport coordinates ``at`` (it stays
+        there whatever the window size)."""
+        actor = self._vtk.vtkTextActor()
+        actor.SetInput(text)
+        actor.GetPositionCoordinate().SetCoordinateSystemToNormalizedViewport()
+        actor.GetPositionCoordinate().SetValue(*at)
+        prop = actor.GetTextProperty()
+        prop.SetFontSize(size)
+        prop.SetFontFamilyToArial()
+        prop.SetColor(*{"white": (1, 1, 1), "yellow": (1, 1, 0)}[color])
+        getattr(prop, f"SetJustificationTo{justify.capitalize()}")()
+        getattr(prop, f"SetVerticalJustificationTo{vertical.capitalize()}")()
+        self.plotter.renderer.AddViewProp(actor)
+        self.texts[name] = actor
+        return actor
+
     def _add_widgets(self):
         p, c, vol = self.plotter, self.c, self.c.volume
         lo, hi = vol.value_range
@@ -109,47 +154,97 @@ class Viewer:
         units = f" ({vol.units})" if vol.units else ""
         self.level_slider = p.add_slider_widget(
             lambda v: self.on_level(v), rng=[lo - 0.5 * span, hi + 0.5 * span], value=c.level,
-            title=f"level{units}", pointa=(0.62, 0.86), pointb=(0.97, 0.86), style="modern",
+            title=f"level{units}", pointa=LEVEL_SLIDER[0], pointb=LEVEL_SLIDER[1], style="modern",
             interaction_event="always", fmt="%.0f")
         self.width_slider = p.add_slider_widget(
-            lambda v: self.on_width(v), rng=[span / 500.0, 2 * span], value=c.width,
-            title=f"width{units}", pointa=(0.62, 0.72), pointb=(0.97, 0.72), style="modern",
+            lambda v: self.on_width(v), rng=[span / 1000.0, 2 * span], value=c.width,
+            title=f"width{units}", pointa=WIDTH_SLIDER[0], pointb=WIDTH_SLIDER[1], style="modern",
             interaction_event="always", fmt="%.0f")
         corners = vol.bounds_corners()
         lo_c, hi_c = corners.min(axis=0), corners.max(axis=0)
         quarter = 0.25 * (hi_c - lo_c)
         start = np.ravel(np.column_stack([self.center - quarter, self.center + quarter]))
+        roi_was = (c.roi_enabled, c.roi_box)
         self.box_widget = p.add_box_widget(lambda box: self.on_box(box.bounds), bounds=start,
                                            rotation_enabled=False, color="cyan", interaction_event="end")
+        # PyVista calls the box callback once on creation: the region stays as it was
+        # (off) until the user presses b, and the box is shown only while it is on
+        c.roi_enabled, c.roi_box = roi_was
+        if not c.roi_enabled:
+            self.box_widget.Off()
+        clip_was = (c.clip_enabled, c.clip_point, c.clip_normal)
+        self.plane_widget = p.add_plane_widget(
+            lambda normal, origin: self.on_plane(normal, origin), normal=c.clip_normal, origin=c.clip_point,
+            bounds=np.ravel(np.column_stack([lo_c, hi_c])), factor=1.05, color="magenta", outline_translation=False,
+            interaction_event="end", outline_opacity=0.0)
+        c.clip_enabled, c.clip_point, c.clip_normal = clip_was
+        if not c.clip_enabled:
+            self.plane_widget.Off()
         light = self.center + 1.2 * self.radius * self.c.light_direction()
         self.light_widget = p.add_sphere_widget(lambda center: self.on_light(center), center=light,
                                                 radius=0.06 * self.radius, color="yellow",
                                                 interaction_event="end")
         modality = vol.modality.upper()
         if modality in ("CT", "MR", "PT", "NM", "US"):  # patient LPS world: label the axes L, P, S
-            p.add_axes(xlabel="L", ylabel="P", zlabel="S", viewport=(0.85, 0.0, 1.0, 0.15))
+            p.add_axes(xlabel="L", ylabel="P", zlabel="S", viewport=AXES_VIEWPORT)
         else:
-            p.add_axes(viewport=(0.85, 0.0, 1.0, 0.15))
+            p.add_axes(viewport=AXES_VIEWPORT)
         self.frame_slider = None
         if c.series is not None and len(c.series) > 1:  # 4-D input: a time slider steps through the frames
             self.frame_slider = p.add_slider_widget(
                 lambda v: self.on_frame(v), rng=[0, len(c.series) - 1], value=c.frame_index,
-                title=f"frame ({c.series.axis})", pointa=(0.62, 0.58), pointb=(0.97, 0.58), style="modern",
+                title=f"frame ({c.series.axis})", pointa=FRAME_SLIDER[0], pointb=FRAME_SLIDER[1], style="modern",
                 interaction_event="end", fmt="%.0f")
-        self._help_actor = p.add_text(HELP, position=(6, 6), font_size=5, color="white", name="help")
+        self._text("status", "", STATUS_AT, 13, vertical="top")
+        for key, at in LETTERS_AT.items():
+            justify = {"left": "left", "right": "right"}.get(key, "centered")
+            vertical = {"top": "top", "bottom": "bottom"}.get(key, "centered")
+            self._text(f"orient_{key}", "", at, 18, color="yellow", justify=justify, vertical=vertical)
+        self._help_actor = self._text("help", HELP, HELP_AT, 12)
+        self._laid_out_size = tuple(p.ren_win.GetSize())
         self._update_status()
 
-    def _update_status(self):
-        if not self.widgets:
+    def _sync_sliders(self, level, width):
+        """The controller's window changed (a drag, a preset, a knob): move the sliders to it."""
+        for slider, value in ((self.level_slider, level), (self.width_slider, width)):
+            rep = slider.GetRepresentation()
+            if rep.GetValue() != value:
+                if value < rep.GetMinimumValue() or value > rep.GetMaximumValue():
+                    rep.SetMinimumValue(min(rep.GetMinimumValue(), value))
+                    rep.SetMaximumValue(max(rep.GetMaximumValue(), value))
+                rep.SetValue(value)
+
+    def _on_resize(self, *_):
+        """Re-lay out the sliders and the axes widget for a new window size (at once)."""
+        size = tuple(self.plotter.ren_win.GetSize())
+        if size == self._laid_out_size or min(size) <= 0:
             return
-        self.plotter.add_text(self.c.status_line(), position="upper_left", font_size=8, color="white",
-                              name="status")
-        labels = self.c.orientation_labels()
-        if labels is not None:
-            for edge, key in (("left_edge", "left"), ("right_edge", "right"), ("upper_edge", "top"),
-                              ("lower_edge", "bottom")):
-                self.plotter.add_text(labels[key], position=edge, font_size=10, color="yellow",
-                                      name=f"orient_{key}")
+        self._laid_out_size = size
+        placements = [(self.level_slider, LEVEL_SLIDER), (self.width_slider, WIDTH_SLIDER)]
+        if self.frame_slider is not None:
+            placements.append((self.frame_slider, FRAME_SLIDER))
+        for slider, (a, b) in placements:
+            rep = slider.GetRepresentation()
+            rep.GetPoint1Coordinate().SetCoordinateSystemToNormalizedDisplay()
+            rep.GetPoint1Coordinate().SetValue(a[0], a[1])
+            rep.GetPoint2Coordinate().SetCoordinateSystemToNormalizedDisplay()
+            rep.GetPoint2Coordinate().SetValue(b[0], b[1])
+            rep.Modified()
+            slider.Modified()
+        axes = getattr(self.plotter.renderer, "axes_widget", None)
+        if axes is not None:
+            axes.SetViewport(*AXES_VIEWPORT)
+            axes.Modified()
+        self._dirty = True
+
+    def _update_status(self):
+        if not self.widgets or "status" not in self.texts:
+            return
+        # two lines, items apart by a middle dot: VTK's font has no glyph for "|"
+        self.texts["status"].SetInput("\n".join(STATUS_SEPARATOR.join(part) for part in self.c.status_parts()))
+        labels = self.c.orientation_labels() or {}
+        for key in LETTERS_AT:
+            self.texts[f"orient_{key}"].SetInput(labels.get(key, ""))
 
     def _add_keys(self):
         p, c = self.plotter, self.c
@@ -157,20 +252,26 @@ class Viewer:
             "i": lambda: self._event(c.toggle_roi_inside),
             "bracketleft": lambda: self._event(lambda: c.set_roi_scale(max(0.0, round(c.roi_scale - 0.1, 3)))),
             "bracketright": lambda: self._event(lambda: c.set_roi_scale(round(c.roi_scale + 0.1, 3))),
-            "b": lambda: self._event(lambda: c.enable_roi(not c.roi_enabled)),
+            "b": self.toggle_roi,
             "c": lambda: self._event(c.toggle_roi_cap),
+            "p": self.toggle_clip,
             "o": self.toggle_projection,
             "n": self.next_preset,
             "m": lambda: self._event(self.c.cycle_blend),
-            "k": lambda: self.save_screenshot(),
+            "r": self.reset_view,
+            "k": lambda: print(f"volrend: saved {self.save_image()}", flush=True),
             "h": self.toggle_help,
         }
         for key, fn in bindings.items():
             p.clear_events_for_key(key, raise_on_missing=False)
             p.add_key_event(key, fn)
+        # VTK's interactor style acts on characters of its own (r: reset the camera to
+        # every prop's bounds, p: pick, w/s: wireframe ...): an observer of its
+        # CharEvent replaces that handling, so only the bindings above act
+        self.plotter.iren.style.AddObserver("CharEvent", lambda *_: None)
 
     def _install_window_drag(self):
-        """Ctrl + left drag moves the window level (x) and width (y)."""
+        """Ctrl + left drag changes the window width (x) and level (y)."""
         style = self.plotter.iren.style
         iren = self.plotter.iren.interactor
         style.RemoveObservers("LeftButtonPressEvent")
@@ -214,25 +315,58 @@ class Viewer:
             self._event(lambda: self.c.set_frame(k))
 
     def on_level(self, value):
-        self._event(lambda: self.c.set_window(level=value))
+        if value != self.c.level:
+            self._event(lambda: self.c.set_window(level=value))
 
     def on_width(self, value):
-        self._event(lambda: self.c.set_window(width=value))
+        if value != self.c.width:
+            self._event(lambda: self.c.set_window(width=value))
 
     def on_window_drag(self, dx, dy):
+        """A Ctrl + drag step of (dx, dy) pixels (display coordinates, y up)."""
         self._event(lambda: self.c.drag_window(dx, dy))
-        if self.widgets:
-            self.level_slider.GetRepresentation().SetValue(self.c.level)
-            self.width_slider.GetRepresentation().SetValue(self.c.width)
 
     def on_box(self, bounds):
         b = np.asarray(bounds, dtype=np.float64)
         self._event(lambda: self.c.set_roi_box(b[0::2], b[1::2]))
 
+    def on_plane(self, normal, origin):
+        """The plane widget moved: the clip plane follows (and is on)."""
+        self._event(lambda: self.c.set_clip(origin, normal))
+
+    def toggle_roi(self):
+        """``b``: the region of interest on/off; the box is shown only while it is on."""
+        c = self.c
+        if not c.roi_enabled and c.roi_box is None and self.widgets:
+            box = self._vtk.vtkPolyData()
+            self.box_widget.GetPolyData(box)
+            b = np.asarray(box.GetBounds(), dtype=np.float64)
+            c.roi_box = (tuple(b[0::2]), tuple(b[1::2]))
+        self._event(lambda: c.enable_roi(not c.roi_enabled))
+        if self.widgets:
+            self.box_widget.SetEnabled(c.roi_enabled)
+            self.render()
+
+    def toggle_clip(self):
+        """``p``: the clip plane on/off, with its widget."""
+        c = self.c
+        self._event(lambda: c.enable_clip(not c.clip_enabled))
+        if self.widgets:
+            self.plane_widget.SetEnabled(c.clip_enabled)
+            self.render()
+
     def on_light(self, center):
         d = np.asarray(center, dtype=np.float64) - self.center
         if np.linalg.norm(d) > 0:
             self._event(lambda: self.c.set_light_direction(d / np.linalg.norm(d)))
+
+    def reset_view(self):
+        """``r``: the controller's opening view, centred on the volume."""
+        self.c.reset_view()
+        self.c.camera.to_vtk(self.plotter.camera)
+        self.plotter.renderer.ResetCameraClippingRange()
+        self._dirty = True
+        self.render()
 
     def toggle_projection(self):
         self.c.toggle_projection()
@@ -324,7 +458,8 @@ class Viewer:
             pass
 
     def save_screenshot(self, path=None):
-        """Save the window as PNG (default ``volrend_<time>.png``), atomically; returns the path."""
+        """Save the window, widgets and all, as PNG (default ``volrend_<time>.png``),
+        atomically; returns the path."""
         from volrend.output import atomic_path
 
         path = Path(path) if path else self.screenshot_dir / time.strftime("volrend_%Y%m%d_%H%M%S.png")
@@ -332,10 +467,21 @@ class Viewer:
             self.plotter.screenshot(str(tmp), return_img=False)
         return path
 
+    def save_image(self, path=None):
+        """``k``: save the volume image alone (no widgets, no text), refined to the full
+        frame, as PNG (default ``volrend_<time>.png`` in :attr:`screenshot_dir`),
+        atomically; returns the path."""
+        from volrend.output import write_image
+
+        self.refine_all()
+        path = Path(path) if path else self.screenshot_dir / time.strftime("volrend_%Y%m%d_%H%M%S.png")
+        return write_image(path, self.c.last_image.to_uint8())
+
     def show(self, tick_ms: int = 30):
         """Open the window and run the event loop until it is closed."""
         iren = self.plotter.iren
-        self.plotter.show(interactive_update=True, auto_close=False)
+        self.plotter.show(title=self.title, interactive_update=True, auto_close=False)
+        self.plotter.ren_win.SetWindowName(self.title)
         iren.add_observer("TimerEvent", lambda *_: self.tick())
         iren.interactor.CreateRepeatingTimer(int(tick_ms))
         iren.interactor.Start()
@@ -365,7 +511,9 @@ def run(args) -> int:
     controller = ViewerController(volume, preset=preset, size=args.size, series=series)
     if args.level is not None or args.width is not None:
         controller.set_window(args.level, args.width)
-    viewer = Viewer(controller, off_screen=bool(args.offscreen))
+    if getattr(args, "clip", None) is not None:
+        controller.set_clip(*args.clip)
+    viewer = Viewer(controller, off_screen=bool(args.offscreen), title=Path(str(args.input)).name if args.input else None)
     if args.screenshot:
         out = Path(args.screenshot)
 
