@@ -173,3 +173,20 @@ def test_sigterm_exits_143_with_one_line_and_leaves_nothing(tmp_path, npz):
     assert proc.wait(timeout=60) == 143
     assert err.rstrip().endswith("volrend: terminated") and "Traceback" not in err
     assert leftovers(tmp_path, {"ball.npz"}) == []
+
+
+@pytest.mark.parametrize("clip, message", [
+    ("1,2,3", "six numbers"), ("0,0,0,0,0,0", "normal must not be zero"), ("0,0,0,0,0,nan", "six numbers")])
+def test_a_bad_clip_plane_is_one_line(npz, tmp_path, capsys, clip, message):
+    with pytest.raises(SystemExit) as exit_:  # argparse's own exit, status 2
+        main(["render", str(npz), "-o", str(tmp_path / "x.png"), f"--clip={clip}", "--quiet"])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("volrend: error: argument --clip: ") and message in err and "Traceback" not in err
+    assert not (tmp_path / "x.png").exists()
+
+
+def test_a_clip_plane_with_a_projection_is_one_line(npz, tmp_path, capsys):
+    assert main(["render", str(npz), "-o", str(tmp_path / "x.png"), "--clip=0,0,0,0,0,1", "--blend", "mip",
+                 "--quiet"]) == 2
+    assert "--clip works with compositing only" in capsys.readouterr().err

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from volrend.camera import orbit_camera
 from volrend.scene import Light, Shading
 from volrend.volume import Volume
 from volrend_app.controller import ViewerController, default_preset, histogram_preset
@@ -74,14 +75,77 @@ def test_refinement_ends_with_the_full_render(ctl):
     np.testing.assert_array_equal(final.rgba, full.rgba)
 
 
-def test_drag_moves_level_horizontally_and_width_vertically(ctl):
+def test_window_drag_follows_vtk_image_style(ctl):
+    # vtkInteractorStyleImage / PACS: horizontal = width (right widens), vertical = level
+    # (up, VTK display y, raises it)
     l0, w0 = ctl.level, ctl.width
     ctl.drag_window(10, 0)
-    assert ctl.level > l0 and ctl.width == w0
-    ctl.drag_window(0, -5)
-    assert ctl.width < w0
-    ctl.drag_window(0, -1e6)
+    assert ctl.width > w0 and ctl.level == l0
+    w1 = ctl.width
+    ctl.drag_window(0, 10)
+    assert ctl.level > l0 and ctl.width == w1
+    ctl.drag_window(-10, -10)
+    assert ctl.width < w1
+    ctl.drag_window(-1e6, 0)
     assert ctl.width > 0
+
+
+def test_window_drag_sensitivity_scales_with_the_window_and_the_image():
+    vol = Volume(sphere_phantom(16, value=1000.0).data, modality="CT", units="HU")
+    c = ViewerController(vol, preset="ct-bone", size=(200, 100))
+    c.set_window(level=300, width=400)
+    # a drag across the whole image changes a knob by about the current width
+    c.drag_window(200, 0)
+    assert c.width == pytest.approx(800.0)
+    c.set_window(width=400)
+    c.drag_window(0, 100)  # the full height moves the level by the width too
+    assert c.level == pytest.approx(700.0)
+    # a hundred pixels is no longer 800 HU: the gain is a fraction of the window per pixel
+    gain_x, gain_y = c.drag_gain()
+    assert gain_x == pytest.approx(2.0) and gain_y == pytest.approx(4.0)
+    # a very narrow window still moves: the floor is 1 % of the data range per image
+    lo, hi = vol.value_range
+    c.set_window(width=0.01)
+    assert c.drag_gain()[0] == pytest.approx(0.01 * (hi - lo) / 200)
+
+
+def test_sliders_follow_every_window_change(ctl):
+    seen = []
+    ctl.add_window_listener(lambda level, width: seen.append((level, width)))
+    ctl.set_window(level=123.0)
+    assert seen[-1] == (123.0, ctl.width)
+    ctl.drag_window(5, 5)
+    assert seen[-1] == (ctl.level, ctl.width)
+    ctl.next_preset()  # the preset's own window: the sliders must show it at once
+    assert seen[-1] == tuple(float(v) for v in ctl.preset.classification.window) == (ctl.level, ctl.width)
+    assert len(seen) == 3
+
+
+def test_reset_view_frames_the_volume_centred(ctl):
+    home = ctl.camera
+    ctl.set_camera(ctl.camera.azimuth(70).elevation(20).zoom(2.5))
+    ctl.toggle_projection()
+    ctl.reset_view()
+    np.testing.assert_allclose(ctl.camera.focal_point, ctl.volume.center)
+    assert ctl.camera == orbit_camera(ctl.volume, perspective=True)  # the projection is kept
+    ctl.toggle_projection()
+    ctl.reset_view()
+    assert ctl.camera == home
+
+
+def test_clip_plane_state_makes_the_scene(ctl):
+    assert ctl.scene().clip is None
+    ctl.set_clip((1.0, 2.0, 3.0), (0.0, 0.0, 2.0))
+    clip = ctl.scene().clip
+    assert clip.point == (1.0, 2.0, 3.0) and clip.normal == (0.0, 0.0, 1.0) and clip.cap
+    assert "clip" in ctl.status_line()
+    ctl.cycle_blend()  # MIP: the plane waits, the status says why
+    assert ctl.scene().clip is None and "clip (composite only)" in ctl.status_line()
+    ctl.cycle_blend(), ctl.cycle_blend(), ctl.cycle_blend()
+    ctl.enable_clip(False)
+    assert ctl.scene().clip is None
+    ctl.enable_clip(True)
+    assert ctl.scene().clip.point == (1.0, 2.0, 3.0)
 
 
 def test_light_and_roi_toggles(ctl):

@@ -110,3 +110,17 @@ def test_cli_render_scene(tmp_path):
                           "-o", str(tmp_path / "x.png")], capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and bad.stderr.startswith("volrend: error:") and "not found" in bad.stderr
     assert not (tmp_path / "x.png").exists()
+
+
+def test_scene_file_clip_table_is_the_clip_plane(tmp_path):
+    vol = (REPO / "sample_data" / "ct_head.vti").as_posix()
+    text = (f'volume = "{vol}"\nrelative_to_center = true\n'
+            '[clip]\npoint = [0.0, 10.0, 0.0]\nnormal = [0.0, 2.0, 0.0]\ncap = false\n')
+    sf = load_scene_file(_write(tmp_path, text))
+    clip = sf.scene.clip
+    np.testing.assert_allclose(clip.point, sf.volume.center + [0.0, 10.0, 0.0])  # an offset from the centre
+    assert clip.normal == (0.0, 1.0, 0.0) and not clip.cap
+    with pytest.raises(SceneError, match=r"unknown key .tilt. in \[clip\]; valid: cap, normal, point, transition"):
+        load_scene_file(_write(tmp_path, text + "tilt = 3\n"))
+    with pytest.raises(SceneError, match=r"\[clip\] needs normal"):
+        load_scene_file(_write(tmp_path, f'volume = "{vol}"\n[clip]\npoint = [0.0, 0.0, 0.0]\n'))
