@@ -63,6 +63,13 @@ class ViewerController:
     series : VolumeSeries, optional
         The 4-D input ``volume`` is a frame of; :meth:`set_frame` steps through it
         (the viewer's time slider).
+    preview : bool
+        Draw the interactive frame of a classification-side event (the window, the
+        region of interest, the clip plane) from the volume averaged over 2³ voxels
+        (:data:`PREVIEW_FACTOR`): every per-voxel stage then costs an eighth.  The
+        refinement that follows starts with the full-resolution frame, so the final
+        image is the full render's, pixel for pixel.  Rotations and light moves, which
+        reuse the full volume's stages, always use the full volume.
 
     Attributes
     ----------
@@ -77,12 +84,15 @@ class ViewerController:
         ``clip_enabled``.
     """
 
+    #: voxels per axis averaged into one of the preview volume (see ``preview``)
+    PREVIEW_FACTOR = 2
+
     #: a window drag across the whole image changes a knob by the current width ...
     DRAG_SPAN_WIDTHS = 1.0
     #: ... but by at least this fraction of the data range (so a narrow window still moves)
     DRAG_FLOOR = 1.0 / 100.0
 
-    def __init__(self, volume, preset=None, size=(512, 512), camera=None, series=None):
+    def __init__(self, volume, preset=None, size=(512, 512), camera=None, series=None, preview: bool = True):
         self.series = series
         self.frame_index = 0 if series is None else next((k for k, f in enumerate(series.frames) if f is volume), 0)
         self.volume = volume
@@ -109,6 +119,11 @@ class ViewerController:
         self.blend = self.preset.blend  # composite, or a projection (m cycles them)
         self.generation = 0
         self._sampler = None
+        self.preview = bool(preview)
+        self._preview_renderer = None
+        self._preview_sampler = None
+        self._preview_pending = False  # the last event asks for a preview frame
+        self._showing_preview = False  # the frame shown is a preview: refinement starts at full resolution
         self._schedule = default_schedule(*self.size)
         self._step = 0
         self.last_image = None
@@ -126,10 +141,12 @@ class ViewerController:
         return Scene(self.preset.classification_for(self.level, self.width), self.camera, shading=self.shading,
                      image_size=self.size, roi=roi if composite else None, blend=self.blend, clip=clip)
 
-    def _changed(self):
-        """Any event: abandon the refinement in progress."""
+    def _changed(self, preview: bool = False):
+        """Any event: abandon the refinement in progress.  ``preview``: the event changes
+        per-voxel stages (classification, region, clip), so its frame may be a preview."""
         self.generation += 1
         self._step = 0
+        self._preview_pending = preview and self.preview
 
     # ------------------------------------------------------------------ events
     def add_window_listener(self, listener):
@@ -149,7 +166,7 @@ class ViewerController:
             if not width > 0:
                 raise SceneError(f"window width must be positive, got {width}")
             self.width = float(width)
-        self._changed()
+        self._changed(preview=True)
         self._window_changed()
 
     def drag_gain(self) -> tuple:
@@ -179,7 +196,7 @@ class ViewerController:
         smallest = 1e-3 * max(hi - lo, 1e-6)
         self.width = max(self.width + dx * gain_x, smallest)
         self.level += dy * gain_y
-        self._changed()
+        self._changed(preview=True)
         self._window_changed()
 
     def set_camera(self, camera: Camera):
@@ -218,37 +235,37 @@ class ViewerController:
         plane = ClipPlane(point, normal)  # validates and normalizes
         self.clip_point, self.clip_normal = plane.point, plane.normal
         self.clip_enabled = True
-        self._changed()
+        self._changed(preview=True)
 
     def enable_clip(self, on: bool = True):
         """Turn the clip plane on or off (``p``), keeping where it is."""
         self.clip_enabled = bool(on)
-        self._changed()
+        self._changed(preview=True)
 
     def set_roi_box(self, box_min, box_max):
         """Place the region of interest (world coordinates) and turn it on."""
         self.roi_box = (tuple(float(v) for v in box_min), tuple(float(v) for v in box_max))
         self.roi_enabled = True
-        self._changed()
+        self._changed(preview=True)
 
     def enable_roi(self, on: bool = True):
         self.roi_enabled = bool(on)
-        self._changed()
+        self._changed(preview=True)
 
     def toggle_roi_inside(self):
         """Apply the scale inside the box, or outside it."""
         self.roi_inside = not self.roi_inside
-        self._changed()
+        self._changed(preview=True)
 
     def set_roi_scale(self, scale: float):
         if not scale >= 0:
             raise SceneError(f"region-of-interest scale must be >= 0, got {scale}")
         self.roi_scale = float(scale)
-        self._changed()
+        self._changed(preview=True)
 
     def toggle_roi_cap(self):
         self.roi_cap = not self.roi_cap
-        self._changed()
+        self._changed(preview=True)
 
     def set_light_direction(self, direction):
         """Point the (first) light along ``direction`` (world, toward the light)."""
@@ -308,17 +325,19 @@ class ViewerController:
             self.volume = volume
             self.renderer = Renderer(volume)
             self._sampler = None
+            self._preview_renderer = self._preview_sampler = None
         self._changed()
 
     def set_size(self, width: int, height: int):
         self.size = (int(width), int(height))
         self._schedule = default_schedule(*self.size)
-        self._sampler = None
+        self._sampler = self._preview_sampler = None
         self._changed()
 
     # ------------------------------------------------------------------ frames
     def interactive_frame(self):
-        """The cheap frame for the current state (first step of the schedule).
+        """The cheap frame for the current state (first step of the schedule), from the
+        preview volume after a classification-side event (see ``preview``).
 
         Returns
         -------
@@ -326,38 +345,73 @@ class ViewerController:
         """
         t = time.perf_counter()
         scene = self.scene()
-        if self._sampler is None:
-            self._sampler = AdaptiveSampler(self.renderer, scene)
-        else:
-            self._sampler.reset(scene)
-        self._sampler_generation = self.generation
         step = self._schedule[0]
-        img = self._sampler.frame(step, copy=True)
+        self._sampler_generation = self.generation
+        if self._preview_pending:
+            img = self._preview_sampler_for(scene).frame(step, copy=True)
+            self._showing_preview = True
+            self._step = 0
+            self._finish(img, "preview", t)
+            return img
+        self._showing_preview = False
+        img = self._full_sampler_for(scene).frame(step, copy=True)
         self._step = 1
         self._finish(img, "interactive", t)
         return img
 
+    def _full_sampler_for(self, scene):
+        if self._sampler is None:
+            self._sampler = AdaptiveSampler(self.renderer, scene)
+        else:
+            self._sampler.reset(scene)
+        return self._sampler
+
+    def _preview_sampler_for(self, scene):
+        from volrend.resample import downsampled
+
+        if self._preview_renderer is None:
+            # the full volume's reference spacing: opacities per unit of the same length
+            self._preview_renderer = Renderer(downsampled(self.volume, self.PREVIEW_FACTOR),
+                                              reference_spacing=self.renderer.reference_spacing)
+            self._preview_sampler = None
+        if self._preview_sampler is None:
+            self._preview_sampler = AdaptiveSampler(self._preview_renderer, scene)
+        else:
+            self._preview_sampler.reset(scene)
+        return self._preview_sampler
+
     @property
     def refining(self) -> bool:
         """True while refinement frames remain for the current state."""
-        return (self._sampler is not None and getattr(self, "_sampler_generation", -1) == self.generation
-                and 0 < self._step < len(self._schedule))
+        if getattr(self, "_sampler_generation", -1) != self.generation:
+            return False
+        if self._showing_preview:
+            return True
+        return self._sampler is not None and 0 < self._step < len(self._schedule)
 
     def refine_step(self, cancel=None):
         """The next refinement frame, or None when there is nothing left to refine.
 
-        ``cancel`` (callable → bool) is polled between subdivision levels.
+        After a preview frame the first refinement frame is the full volume's
+        interactive frame.  ``cancel`` (callable → bool) is polled between subdivision
+        levels.
         """
         if not self.refining:
             return None
         t = time.perf_counter()
-        step = self._schedule[self._step]
         gen = self.generation
-        img = self._sampler.frame(step, cancel=lambda: (cancel is not None and cancel()) or gen != self.generation,
-                                  copy=True)
-        if img is None:
-            return None
-        self._step += 1
+        stop = lambda: (cancel is not None and cancel()) or gen != self.generation  # noqa: E731
+        if self._showing_preview:
+            img = self._full_sampler_for(self.scene()).frame(self._schedule[0], cancel=stop, copy=True)
+            if img is None:
+                return None
+            self._showing_preview = False
+            self._step = 1
+        else:
+            img = self._sampler.frame(self._schedule[self._step], cancel=stop, copy=True)
+            if img is None:
+                return None
+            self._step += 1
         stage = "done" if self._step == len(self._schedule) else f"refine {self._step}/{len(self._schedule)}"
         self._finish(img, stage, t)
         return img

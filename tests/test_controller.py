@@ -16,7 +16,7 @@ def ctl():
     data = sphere_phantom(24, value=600.0).data.copy()
     data[3:8, 3:8, 14:20] = 1200.0
     vol = Volume(data, modality="CT", units="HU")
-    c = ViewerController(vol, preset="ct-bone", size=(48, 40))
+    c = ViewerController(vol, preset="ct-bone", size=(48, 40), preview=False)  # the exact path's stages
     # world-fixed light, no specular: colors do not depend on the camera
     c.shading = Shading(specular=0.0, lights=(Light(direction=(0, -1, 1), follow_camera=False),))
     c.interactive_frame()
@@ -66,6 +66,30 @@ def test_interaction_during_refinement_stops_it(ctl):
     ctl.interactive_frame()
     assert ctl.refining
     assert ctl.refine_step(cancel=lambda: True) is None  # cancelled inside a frame
+
+
+def test_a_window_drag_previews_coarse_then_refines_to_the_full_render():
+    data = sphere_phantom(24, value=600.0).data.copy()
+    data[3:8, 3:8, 14:20] = 1200.0
+    c = ViewerController(Volume(data, modality="CT", units="HU"), preset="ct-bone", size=(48, 40))
+    c.interactive_frame()
+    c.refine_all()
+    full_counts = dict(c.renderer.counters)
+    c.drag_window(3, 4)
+    preview = c.interactive_frame()
+    assert c.last_stats["stage"] == "preview" and c.refining
+    assert c.renderer.counters == full_counts  # the full volume's stages waited
+    assert c._preview_renderer.volume.shape == (12, 12, 12)
+    first = c.refine_step()  # the full volume's interactive frame comes first
+    assert c.renderer.counters["opacity"] == full_counts["opacity"] + 1
+    assert first is not None and not np.array_equal(first.rgba, preview.rgba)
+    final = c.refine_all()
+    assert c.last_stats["stage"] == "done" and not c.refining
+    np.testing.assert_array_equal(final.rgba, c.renderer.render(c.scene()).rgba)
+    # a rotation reuses the full volume's stages: no preview
+    c.set_camera(c.camera.azimuth(10))
+    c.interactive_frame()
+    assert c.last_stats["stage"] == "interactive"
 
 
 def test_refinement_ends_with_the_full_render(ctl):

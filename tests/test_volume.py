@@ -61,3 +61,19 @@ def test_bad_geometry_is_named(kwargs, message):
 
 def test_errors_are_value_errors():
     assert issubclass(VolumeError, ValueError)
+
+
+def test_downsampled_volume_averages_blocks_over_the_same_world_box():
+    from volrend.resample import downsampled
+
+    rng = np.random.default_rng(1)
+    direction = np.array([[-1.0, 0, 0], [0, -1.0, 0], [0, 0, 1.0]])
+    vol = Volume(rng.random((6, 8, 10)).astype(np.float32), spacing=(0.5, 0.7, 1.5), origin=(3.0, -2.0, 7.0),
+                 direction=direction, modality="CT")
+    coarse = downsampled(vol, 2)
+    assert coarse.shape == (3, 4, 5) and coarse.spacing == (1.0, 1.4, 3.0) and coarse.modality == "CT"
+    np.testing.assert_allclose(coarse.data[1, 2, 3], vol.data[2:4, 4:6, 6:8].mean(), rtol=1e-6)
+    np.testing.assert_allclose(coarse.bounds_corners(), vol.bounds_corners(), atol=1e-9)  # even sizes: same box
+    odd = downsampled(Volume(np.ones((5, 5, 5), np.float32)), 2)
+    assert odd.shape == (3, 3, 3) and np.all(odd.data == 1.0)  # the last block averages what it has
+    assert downsampled(vol, 1) is vol

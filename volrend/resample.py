@@ -193,3 +193,43 @@ def gaussian_blur(alpha: np.ndarray, sigma: float, out: np.ndarray | None = None
         return cur
     out[...] = cur
     return out
+
+
+def downsampled(volume: Volume, factor: int = 2) -> Volume:
+    """The volume averaged over blocks of ``factor``³ voxels: a coarse stand-in for
+    previews (a viewer's frames while a knob is dragged).
+
+    Parameters
+    ----------
+    volume : Volume
+        (nz, ny, nx), spacing ``(sx, sy, sz)``.
+    factor : int
+        >= 1; 1 returns ``volume`` itself.  Axes shorter than ``factor`` are kept.
+
+    Returns
+    -------
+    Volume
+        ``ceil(n / factor)`` voxels per axis (the last block averages the voxels it
+        has), spacing ``factor`` times the input's, and the origin moved to the first
+        block's centre, so the coarse voxels cover the same world box (the cell box of
+        the input, up to the incomplete last block), same direction.
+    """
+    factor = int(factor)
+    if factor < 1:
+        raise SceneError(f"downsample factor must be >= 1, got {factor}")
+    if factor == 1:
+        return volume
+    data = np.asarray(volume.data, dtype=np.float32)
+    steps = [factor if n >= factor else 1 for n in data.shape]  # (z, y, x)
+    padded_shape = [-(-n // f) * f for n, f in zip(data.shape, steps)]
+    if list(data.shape) != padded_shape:  # repeat the edge: the last block averages what it has
+        data = np.pad(data, [(0, p - n) for p, n in zip(padded_shape, data.shape)], mode="edge")
+    blocks = data.reshape(padded_shape[0] // steps[0], steps[0], padded_shape[1] // steps[1], steps[1],
+                          padded_shape[2] // steps[2], steps[2])
+    coarse = blocks.mean(axis=(1, 3, 5), dtype=np.float32)
+    fx, fy, fz = steps[2], steps[1], steps[0]
+    shift = np.asarray(volume.direction) @ (np.asarray(volume.spacing) * (0.5 * (np.array([fx, fy, fz]) - 1)))
+    sx, sy, sz = volume.spacing
+    return dataclasses.replace(volume, data=coarse, spacing=(sx * fx, sy * fy, sz * fz),
+                               origin=tuple(np.asarray(volume.origin) + shift),
+                               name=f"{volume.name} /{factor}".strip())
