@@ -137,3 +137,28 @@ def test_table_shading_rejects_mismatched_lists():
     with pytest.raises(ValueError, match="voxels_padded: shape"):
         vk.shade_table_kernel(codes, np.zeros((m, 3), np.float32), np.zeros(m - 1, np.int64), np.zeros(3),
                               np.zeros((5, 3), np.float32), np.zeros((5, 3), np.float32), out)
+
+
+def test_block_skipping_lookup_equals_the_plain_lookup_across_windows():
+    # the blocks a table leaves transparent are skipped (and zeroed once when they held
+    # opacities): every window gives the plain lookup's opacities bit for bit
+    from volrend._kernels.blocks import BLOCK, block_ranges_kernel, lut2d_lookup_blocks_kernel
+    from volrend._kernels.support import lut2d_lookup_padded_kernel
+
+    rng = np.random.default_rng(3)
+    data = rng.normal(0.0, 1.0, (6, 5, 21)).astype(np.float32)
+    data[:, :, :9] = -5.0  # whole blocks of "air"
+    gmag = rng.random(data.shape).astype(np.float32)
+    ranges = np.empty((6, 5, -(-21 // BLOCK), 2), np.float32)
+    block_ranges_kernel(data, ranges)
+    assert ranges[0, 0, 0, 0] == ranges[0, 0, 0, 1] == -5.0 and ranges[2, 3, 2, 1] == data[2, 3, 16:].max()
+    out = np.empty((8, 7, 23), np.float32)
+    written = np.ones(ranges.shape[:3], np.uint8)
+    for start in (-6.0, 0.5, 2.0, -6.0, 1.0):  # opacity from `start` up: air in, out, in
+        lut = np.zeros((64, 4), np.float32)
+        lut[int((start + 6.0) * 4):] = 0.7
+        lut2d_lookup_blocks_kernel(data, gmag, lut, -6.0, 4.0, 3.0, ranges, written, out)
+        ref = np.zeros_like(out)
+        lut2d_lookup_padded_kernel(data, gmag, lut, -6.0, 4.0, 3.0, ref)
+        np.testing.assert_array_equal(out[1:-1, 1:-1, 1:-1], ref[1:-1, 1:-1, 1:-1])
+    assert written[:, :, 0].max() == 0  # the last table leaves the air blocks transparent: skipped

@@ -75,7 +75,7 @@ CHANGES = [
     ("opacity blur on", {}, lambda s: s.replace(sampling=Sampling(opacity_blur=0.8)),
      {"opacity_blur", "visible_voxels", "surface", "color", "pyramid", "bound_cells", "ray_bounds"}),
     ("supersample z on", {}, lambda s: s.replace(sampling=Sampling(supersample_z=2)),
-     {"supersample", "gradient", "normal_codes", "opacity_lut", "opacity", "visible_voxels", "surface", "color",
+     {"supersample", "gradient", "normal_codes", "value_blocks", "opacity_lut", "opacity", "visible_voxels", "surface", "color",
       "pyramid", "bound_cells", "ray_bounds"}),
     ("epsilon", {}, lambda s: s.replace(sampling=Sampling(epsilon=0.0)), set()),
     ("interpolation, precision", {}, lambda s: s.replace(sampling=Sampling(interpolation="nearest",

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import classify
+from .._kernels.blocks import BLOCK, block_ranges_kernel, lut2d_lookup_blocks_kernel
 from .._kernels.support import compact_kernel, lut2d_lookup_padded_kernel, support_mask_separable_kernel
 from ..padding import pad_edges, padded_shape
 from ..planner import Stage
@@ -40,18 +41,38 @@ def _opacity_table(context):
     return OpacityTable(table, v0, vs, gs)
 
 
+def _value_blocks(context):
+    volume = working_volume(context)
+    nz, ny, nx = volume.shape
+    ranges = np.empty((nz, ny, -(-nx // BLOCK), 2), dtype=np.float32)
+    block_ranges_kernel(volume.data, ranges)
+    return ranges
+
+
 def _opacity(context):
     volume = working_volume(context)
     lut = context["opacity_lut"]
     gradient = context["gradient"]
     shape = padded_shape(volume.shape)
     old = context.previous
-    padded = old if isinstance(old, np.ndarray) and old.shape == shape else np.empty(shape, dtype=np.float32)
+    reuse = isinstance(old, np.ndarray) and old.shape == shape
+    padded = old if reuse else np.empty(shape, dtype=np.float32)
     table = lut.table
-    if table.shape[0] >= 2 and table.shape[1] >= 2:
+    if table.shape[0] >= 2 and table.shape[1] >= 2 and table.dtype == np.float32:
+        # per-block value ranges: the blocks the table leaves transparent are skipped
+        # (zeroed once when they held opacities), the result is the full lookup's
+        ranges = context["value_blocks"]
+        written = context.workspace.get("written")
+        if not reuse or written is None or written.shape != ranges.shape[:3]:
+            written = context.workspace["written"] = np.ones(ranges.shape[:3], dtype=np.uint8)
+        lut2d_lookup_blocks_kernel(volume.data, gradient.magnitude, table, lut.value_origin, lut.value_scale,
+                                   lut.gradient_scale, ranges, written, padded)
+    elif table.shape[0] >= 2 and table.shape[1] >= 2:
+        context.workspace.pop("written", None)
         lut2d_lookup_padded_kernel(volume.data, gradient.magnitude, table, lut.value_origin, lut.value_scale,
                                    lut.gradient_scale, padded)
     else:
+        context.workspace.pop("written", None)
         classify.lookup_opacity(volume.data, gradient.magnitude, table, lut.value_origin, lut.value_scale,
                                 lut.gradient_scale, out=padded[1:-1, 1:-1, 1:-1])
     pad_edges(padded)
@@ -185,7 +206,9 @@ def _color_table(context):
 STAGES = (
     Stage("opacity_lut", _opacity_table, fields=("classification.opacity_parameters",),
           inputs=("value_range", "gradient"), description="opacity over (value, |∇f|) (eqs. 2.2–2.4)"),
-    Stage("opacity", _opacity, inputs=("supersample", "gradient", "opacity_lut"),
+    Stage("value_blocks", _value_blocks, inputs=("supersample",),
+          description="value range of each 8-voxel run along x (data only)"),
+    Stage("opacity", _opacity, inputs=("supersample", "gradient", "opacity_lut", "value_blocks"),
           description="per-voxel opacity, padded"),
     Stage("opacity_blur", _opacity_blur, fields=("sampling.opacity_blur",), inputs=("opacity",),
           when=lambda scene: scene.sampling.opacity_blur > 0, description="Gaussian blur of the opacities (§2.5)"),
