@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import platform
+import os
 import statistics
 import sys
 import time
@@ -200,9 +201,11 @@ def main_interactive(args) -> int:
     """``volrend bench interactive``: the viewer's cheap frames (thesis ch. 6).
 
     Drives :class:`ViewerController` as a user would — a rotation drag (2° per
-    event), a window-knob drag, a region-of-interest box drag and a light drag — and
+    event), a window-knob drag (with the coarse preview volume, and without it: the
+    exact full-volume path), a region-of-interest box drag and a light drag — and
     reports the median and 90th-percentile wall time of the interactive frame each
-    event produces (the first step of the adaptive schedule, ch. 4), plus the time of
+    event produces (the first step of the adaptive schedule, ch. 4), plus the first
+    refinement frame after a window drag (the full volume's stages) and the time of
     the full refinement when the mouse stops.
     """
     from volrend import data
@@ -216,37 +219,58 @@ def main_interactive(args) -> int:
 
         vol, _ = load_volume(args.input)
     c = ViewerController(vol, size=size)
-    c.interactive_frame()  # compile and build the data-only stages first
+    exact = ViewerController(vol, size=size, preview=False)
+    for ctl in (c, exact):
+        ctl.interactive_frame()  # compile and build the data-only stages first
+        ctl.refine_all()
+    c.drag_window(1.0, 1.0)
+    c.interactive_frame()  # ... and the preview volume's
     c.refine_all()
     events = int(args.views) * 2
     centre = vol.center
     half = 0.2 * vol.diagonal
     results = {}
 
-    def timed(name, action):
-        ms = []
+    def timed(name, action, ctl=c):
+        ms, cpu = [], []
         for i in range(events):
-            action(i)
-            t = time.perf_counter()
-            c.interactive_frame()
+            action(ctl, i)
+            t, t_cpu = time.perf_counter(), time.process_time()
+            ctl.interactive_frame()
             ms.append(1e3 * (time.perf_counter() - t))
+            cpu.append(1e3 * (time.process_time() - t_cpu))
         ms.sort()
         results[name] = {"median_ms": statistics.median(ms), "p90_ms": ms[int(0.9 * (len(ms) - 1))],
-                         "events": len(ms)}
+                         "cpu_ms": statistics.median(cpu), "events": len(ms)}
 
-    timed("rotate (2°/event)", lambda i: c.set_camera(c.camera.azimuth(2.0)))
-    timed("window drag", lambda i: c.drag_window(4.0, -2.0 if i % 2 else 2.0))
-    timed("ROI box drag", lambda i: c.set_roi_box(centre - half + [2.0 * i, 0, 0], centre + half + [2.0 * i, 0, 0]))
-    timed("light drag", lambda i: c.set_light_direction((np.cos(0.05 * i), -1.0, np.sin(0.05 * i))))
-    t = time.perf_counter()
+    def window(ctl, i):
+        ctl.drag_window(4.0, -2.0 if i % 2 else 2.0)
+
+    timed("rotate (2°/event)", lambda ctl, i: ctl.set_camera(ctl.camera.azimuth(2.0)))
+    timed("window drag (preview)", window)
+    timed("window drag (full volume, exact)", window, exact)
+    timed("ROI box drag (preview)", lambda ctl, i: ctl.set_roi_box(centre - half + [2.0 * i, 0, 0],
+                                                                   centre + half + [2.0 * i, 0, 0]))
+    timed("light drag", lambda ctl, i: ctl.set_light_direction((np.cos(0.05 * i), -1.0, np.sin(0.05 * i))))
+    c.drag_window(4.0, 2.0)
+    c.interactive_frame()
+    t, t_cpu = time.perf_counter(), time.process_time()
+    c.refine_step()
+    results["first refinement after a window drag (full volume)"] = {
+        "median_ms": 1e3 * (time.perf_counter() - t), "p90_ms": float("nan"),
+        "cpu_ms": 1e3 * (time.process_time() - t_cpu), "events": 1}
+    t, t_cpu = time.perf_counter(), time.process_time()
     c.refine_all()
     results["refine to full (after the last event)"] = {"median_ms": 1e3 * (time.perf_counter() - t),
-                                                        "p90_ms": float("nan"), "events": 1}
+                                                        "p90_ms": float("nan"),
+                                                        "cpu_ms": 1e3 * (time.process_time() - t_cpu), "events": 1}
     lines = [f"### Interactive frames, {vol.name or 'volume'} {size[0]}x{size[1]}, preset {c.preset.name}", "",
-             "| event | frames | median ms | 90th pct ms |", "|---|---:|---:|---:|"]
+             "| event | frames | median ms | 90th pct ms | CPU ms (all threads) |", "|---|---:|---:|---:|---:|"]
     for name, r in results.items():
         p90 = "" if r["p90_ms"] != r["p90_ms"] else f"{r['p90_ms']:.0f}"
-        lines.append(f"| {name} | {r['events']} | {r['median_ms']:.0f} | {p90} |")
+        lines.append(f"| {name} | {r['events']} | {r['median_ms']:.0f} | {p90} | {r['cpu_ms']:.0f} |")
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    lines += ["", f"load average {load:.1f} on {os.cpu_count()} cores while measured"]
     text = "\n".join(lines)
     print(text)
     if args.output:

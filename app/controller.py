@@ -86,6 +86,8 @@ class ViewerController:
 
     #: voxels per axis averaged into one of the preview volume (see ``preview``)
     PREVIEW_FACTOR = 2
+    #: (value, gradient magnitude) bins of the preview's opacity table (the full volume's: 4096 x 512)
+    PREVIEW_TABLE_BINS = (1024, 128)
 
     #: a window drag across the whole image changes a knob by the current width ...
     DRAG_SPAN_WIDTHS = 1.0
@@ -371,7 +373,9 @@ class ViewerController:
 
         if self._preview_renderer is None:
             # the full volume's reference spacing: opacities per unit of the same length
+            # and coarser tables: a window move rebuilds them, at a cost independent of the volume
             self._preview_renderer = Renderer(downsampled(self.volume, self.PREVIEW_FACTOR),
+                                              lut_bins=self.PREVIEW_TABLE_BINS,
                                               reference_spacing=self.renderer.reference_spacing)
             self._preview_sampler = None
         if self._preview_sampler is None:
