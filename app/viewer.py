@@ -118,6 +118,7 @@ class Viewer:
         self._help_visible = True
         self.on_done = None
         self.texts = {}
+        self._font_points = {}
         p.ren_win.AddObserver("StartEvent", self._before_render)
         if widgets:
             self._add_widgets()
@@ -138,14 +139,20 @@ class Viewer:
         actor.GetPositionCoordinate().SetCoordinateSystemToNormalizedViewport()
         actor.GetPositionCoordinate().SetValue(*at)
         prop = actor.GetTextProperty()
-        prop.SetFontSize(size)
+        prop.SetFontSize(self._font_size(size))
         prop.SetFontFamilyToArial()
         prop.SetColor(*{"white": (1, 1, 1), "yellow": (1, 1, 0)}[color])
         getattr(prop, f"SetJustificationTo{justify.capitalize()}")()
         getattr(prop, f"SetVerticalJustificationTo{vertical.capitalize()}")()
         self.plotter.renderer.AddViewProp(actor)
         self.texts[name] = actor
+        self._font_points[name] = size
         return actor
+
+    def _font_size(self, points: int) -> int:
+        """``points`` at a 512-pixel window, scaled with the window (half to twice)."""
+        w, h = self.plotter.ren_win.GetSize() if min(self.plotter.ren_win.GetSize()) > 0 else self.c.size
+        return max(6, int(round(points * min(2.0, max(0.5, min(w, h) / 512.0)))))
 
     def _add_widgets(self):
         p, c, vol = self.plotter, self.c, self.c.volume
@@ -231,6 +238,8 @@ class Viewer:
             rep.GetPoint2Coordinate().SetValue(b[0], b[1])
             rep.Modified()
             slider.Modified()
+        for name, actor in self.texts.items():
+            actor.GetTextProperty().SetFontSize(self._font_size(self._font_points[name]))
         axes = getattr(self.plotter.renderer, "axes_widget", None)
         if axes is not None:
             axes.SetViewport(*AXES_VIEWPORT)

@@ -89,3 +89,95 @@ def test_real_window_under_xvfb(tmp_path):
     centre = img[64:192, 64:192]
     # the head (skin and bone, lit) covers most of the centre of the window
     assert (centre.max(axis=2) > 60).mean() > 0.5
+
+
+XVFB_CLIP = textwrap.dedent("""
+    import json, sys
+    import numpy as np
+    from volrend.registry import load_volume
+    from volrend_app.controller import ViewerController
+    from volrend_app.viewer import Viewer
+
+    vol, _ = load_volume(sys.argv[1])
+    c = ViewerController(vol, preset="ct-bone", size=(240, 200))
+    v = Viewer(c, title="ct_head.vti")
+    v.plotter.show(interactive_update=True, auto_close=False)
+    iren = v.plotter.iren.interactor
+
+    def key(sym):
+        iren.SetKeySym(sym)
+        iren.SetKeyCode(sym)
+        iren.InvokeEvent("KeyPressEvent")
+        iren.InvokeEvent("CharEvent")
+
+    def shot(name):
+        v.refine_all()
+        v.render()
+        v.save_screenshot(sys.argv[2] + f"/{name}.png")
+        return np.asarray(v.plotter.screenshot(return_img=True))[..., :3].astype(int)
+
+    out = {"title": v.plotter.ren_win.GetWindowName()}
+    # Ctrl + drag with real mouse events: right widens, up raises the level (before p:
+    # the plane widget, once on, takes the presses on the plane)
+    l0, w0 = c.level, c.width
+    iren.SetEventInformation(120, 100, 1, 0, chr(0), 0)
+    iren.InvokeEvent("LeftButtonPressEvent")
+    iren.SetEventInformation(170, 100, 1, 0, chr(0), 0)
+    iren.InvokeEvent("MouseMoveEvent")
+    out["drag_x"] = [c.width - w0, c.level - l0]
+    l1, w1 = c.level, c.width
+    iren.SetEventInformation(170, 140, 1, 0, chr(0), 0)
+    iren.InvokeEvent("MouseMoveEvent")
+    iren.InvokeEvent("LeftButtonReleaseEvent")
+    out["drag_y"] = [c.width - w1, c.level - l1]
+    rep = v.width_slider.GetRepresentation()
+    out["sliders"] = [v.level_slider.GetRepresentation().GetValue() - c.level, rep.GetValue() - c.width]
+    plain = shot("plain")
+    key("p")  # the clip plane and its widget
+    out["clip_on"] = c.scene().clip is not None
+    clipped = shot("clipped")
+    batch_plain = c.renderer.render(c.scene().replace(clip=None)).to_uint8().astype(int)
+    batch_clipped = c.renderer.render(c.scene()).to_uint8().astype(int)
+    centre = (slice(60, 140), slice(70, 170))
+    out["to_clipped"] = float(np.abs(clipped[centre] - batch_clipped[centre]).mean())
+    out["to_plain"] = float(np.abs(clipped[centre] - batch_plain[centre]).mean())
+    out["plain_to_plain"] = float(np.abs(plain[centre] - batch_plain[centre]).mean())
+    magenta = lambda img: int(((img[..., 0] > 150) & (img[..., 1] < 90) & (img[..., 2] > 150)).sum())
+    cyan = lambda img: int(((img[..., 0] < 90) & (img[..., 1] > 150) & (img[..., 2] > 150)).sum())
+    out["magenta"] = [magenta(plain), magenta(clipped)]
+    out["cyan"] = cyan(clipped)  # the ROI is off: no box
+    # r: the controller's reset, centred on the volume
+    v.plotter.camera.Azimuth(40)
+    v.plotter.camera.SetFocalPoint(*(np.asarray(vol.center) + 30.0))
+    key("r")
+    out["reset"] = float(np.abs(np.asarray(v.plotter.camera.GetFocalPoint()) - vol.center).max())
+    out["reset_controller"] = float(np.abs(np.asarray(c.camera.focal_point) - vol.center).max())
+    v.plotter.close()
+    print(json.dumps(out))
+""")
+
+
+@pytest.mark.skipif(shutil.which("xvfb-run") is None,
+                    reason="xvfb-run missing: `make test` installs Debian's xvfb; run the suite through it")
+@pytest.mark.gl
+def test_real_window_clip_plane_keys_and_window_drag_under_xvfb(tmp_path):
+    env = {"VTK_DEFAULT_OPENGL_WINDOW": "vtkXOpenGLRenderWindow"}
+    cmd = ["xvfb-run", "-a", "-s", "-screen 0 640x480x24", sys.executable, "-c", XVFB_CLIP, str(SAMPLE_CT),
+           str(tmp_path)]
+    proc = _run(cmd, env=env, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    res = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert res["title"] == "volrend — ct_head.vti"
+    assert res["clip_on"]
+    # the window shows the clipped volume: close to the batch render of the clipped scene,
+    # far from the unclipped one (which the window matched before p)
+    assert res["to_clipped"] < 3 and res["plain_to_plain"] < 3, res
+    assert res["to_plain"] > 4 * max(res["to_clipped"], 1.0), res
+    assert res["magenta"][0] == 0 and res["magenta"][1] > 8, res  # the plane widget's handle, only with p
+    assert res["cyan"] == 0, res
+    assert res["drag_x"][0] > 0 and res["drag_x"][1] == 0, res
+    assert res["drag_y"][1] > 0 and res["drag_y"][0] == 0, res
+    assert res["sliders"] == [0.0, 0.0], res
+    assert res["reset"] < 1e-6 and res["reset_controller"] < 1e-6, res
+    for name in ("plain", "clipped"):
+        assert Image.open(tmp_path / f"{name}.png").size == (240, 200)
