@@ -66,7 +66,7 @@ def test_offscreen_viewer_matches_batch_renderer_after_interactions():
     res = json.loads(proc.stdout.strip().splitlines()[-1])
     assert res["shape"][:2] == [128, 160]
     assert res["roi"] and res["light"][0] > 0.5
-    assert res["level"] > 0 and res["width"] < 1400  # the drag moved both knobs
+    assert res["width"] > 1400 and res["level"] < 0  # the drag moved both knobs: right widens, down lowers
     assert res["gradient_runs"] == 0  # interactions never recompute gradients
     assert res["lit_pixels"] > 2000
     # the window shows the batch renderer's image pixel for pixel
