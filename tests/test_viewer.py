@@ -146,6 +146,14 @@ XVFB_CLIP = textwrap.dedent("""
     cyan = lambda img: int(((img[..., 0] < 90) & (img[..., 1] > 150) & (img[..., 2] > 150)).sum())
     out["magenta"] = [magenta(plain), magenta(clipped)]
     out["cyan"] = cyan(clipped)  # the ROI is off: no box
+    # k: the volume image alone, refined, no widgets
+    import glob, pathlib
+    from PIL import Image
+    v.screenshot_dir = pathlib.Path(sys.argv[2])
+    key("k")
+    saved = glob.glob(sys.argv[2] + "/volrend_*.png")
+    out["saved"] = len(saved)
+    out["saved_diff"] = int(np.abs(np.asarray(Image.open(saved[0]))[..., :3].astype(int) - batch_clipped).max())
     # r: the controller's reset, centred on the volume
     v.plotter.camera.Azimuth(40)
     v.plotter.camera.SetFocalPoint(*(np.asarray(vol.center) + 30.0))
@@ -179,5 +187,7 @@ def test_real_window_clip_plane_keys_and_window_drag_under_xvfb(tmp_path):
     assert res["drag_y"][1] > 0 and res["drag_y"][0] == 0, res
     assert res["sliders"] == [0.0, 0.0], res
     assert res["reset"] < 1e-6 and res["reset_controller"] < 1e-6, res
+    assert res["saved"] == 1 and res["saved_diff"] == 0, res  # k: the clipped volume image, no widgets
+    assert "volrend: saved " in proc.stdout
     for name in ("plain", "clipped"):
         assert Image.open(tmp_path / f"{name}.png").size == (240, 200)
