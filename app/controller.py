@@ -5,7 +5,12 @@ asks the core for frames and keeps the refinement going.  It never touches VTK, 
 tests drive it directly.  Frames follow thesis ch. 6: during an interaction each
 event yields one cheap adaptively sampled frame (ch. 4, one-shot); once events stop,
 :meth:`refine_step` sharpens the picture one refinement frame at a time until every
-pixel is ray-cast, and any new event abandons the refinement at once.
+pixel is ray-cast, and any new event abandons the refinement at once.  The frame of an
+event that changes per-voxel stages (window, region of interest, clip plane) comes from
+a preview volume averaged over 2³ voxels; the refinement then starts from the full
+volume.  Conventions follow radiology stations: Ctrl + drag as
+``vtkInteractorStyleImage`` (horizontal width, vertical level), ``n`` cycles the presets
+of the volume's modality, listeners keep the window's sliders in step.
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ from volrend import Renderer
 from volrend.camera import Camera
 from volrend.errors import SceneError
 from volrend.scene import ClipPlane, RegionBoundaries, Sampling, Scene, Shading, Tissue
-from volrend.stages.clip import plane_depths
+from volrend.stages.pyramid import plane_depths
 from volrend.volume import Volume
 
 SQRT_HALF = np.sqrt(0.5)

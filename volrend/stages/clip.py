@@ -1,7 +1,7 @@
 """The oblique clip plane: opacities removed behind a plane (after the region of
-interest), the cut optionally capped like the region of interest's (thesis §2.4,
-fig. 2.14), and, per pixel, the depth at which each ray meets the plane (so rays start
-or stop there: see the ``ray_bounds`` stage)."""
+interest), and the cut optionally capped like the region of interest's (thesis §2.4,
+fig. 2.14).  Rays start or stop at the plane: see :func:`.pyramid.plane_depths` and the
+``ray_bounds`` stage."""
 
 from __future__ import annotations
 
@@ -74,48 +74,6 @@ def _clip(context):
 
 def _clip_cap(context):
     return context["clip"].cap
-
-
-def plane_depths(clip, camera, width: int, height: int) -> tuple:
-    """Per pixel, where the ray meets the clip plane, as perpendicular depths from the
-    camera plane (world units), and which side of that depth is kept.
-
-    Rays as the ray caster casts them (through pixel centres, ``camera.ray_parameters``).
-
-    Returns
-    -------
-    near, far : (height * width,) float64
-        The kept depth range of each ray: ``[plane, inf)`` for rays entering the kept
-        half, ``(-inf, plane]`` for rays leaving it, everything or nothing (``far =
-        -inf``) for rays parallel to the plane.
-    """
-    fwd, right, up = camera.basis()
-    hw, hh = camera.half_extents(width, height)
-    u = ((np.arange(width) + 0.5) / width) * 2.0 - 1.0
-    v = 1.0 - ((np.arange(height) + 0.5) / height) * 2.0
-    offsets = (v[:, None, None] * hh * up + u[None, :, None] * hw * right).reshape(-1, 3)
-    position = np.asarray(camera.position, dtype=np.float64)
-    if camera.parallel_projection:
-        origins = position + offsets
-        directions = np.broadcast_to(fwd, origins.shape)
-    else:
-        origins = np.broadcast_to(position, offsets.shape)
-        directions = fwd + offsets
-        directions = directions / np.linalg.norm(directions, axis=1, keepdims=True)
-    normal = np.asarray(clip.normal)
-    facing = directions @ normal  # > 0: the ray enters the kept half at the plane
-    ahead = clip.signed_distance(origins)  # the origin's side
-    cosines = directions @ fwd
-    with np.errstate(divide="ignore", invalid="ignore"):
-        depth = -ahead / facing * cosines
-    near = np.full(depth.shape, -np.inf)
-    far = np.full(depth.shape, np.inf)
-    entering, leaving = facing > 0, facing < 0
-    near[entering] = depth[entering]
-    far[leaving] = depth[leaving]
-    parallel_removed = (facing == 0) & (ahead < 0)
-    far[parallel_removed] = -np.inf
-    return near, far
 
 
 STAGES = (

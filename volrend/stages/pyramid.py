@@ -186,6 +186,48 @@ def _slab(context):
     return slab_range(context.scene.camera, context.scene.slab)
 
 
+def plane_depths(clip, camera, width: int, height: int) -> tuple:
+    """Per pixel, where the ray meets the clip plane, as perpendicular depths from the
+    camera plane (world units), and which side of that depth is kept.
+
+    Rays as the ray caster casts them (through pixel centres, ``camera.ray_parameters``).
+
+    Returns
+    -------
+    near, far : (height * width,) float64
+        The kept depth range of each ray: ``[plane, inf)`` for rays entering the kept
+        half, ``(-inf, plane]`` for rays leaving it, everything or nothing (``far =
+        -inf``) for rays parallel to the plane.
+    """
+    fwd, right, up = camera.basis()
+    hw, hh = camera.half_extents(width, height)
+    u = ((np.arange(width) + 0.5) / width) * 2.0 - 1.0
+    v = 1.0 - ((np.arange(height) + 0.5) / height) * 2.0
+    offsets = (v[:, None, None] * hh * up + u[None, :, None] * hw * right).reshape(-1, 3)
+    position = np.asarray(camera.position, dtype=np.float64)
+    if camera.parallel_projection:
+        origins = position + offsets
+        directions = np.broadcast_to(fwd, origins.shape)
+    else:
+        origins = np.broadcast_to(position, offsets.shape)
+        directions = fwd + offsets
+        directions = directions / np.linalg.norm(directions, axis=1, keepdims=True)
+    normal = np.asarray(clip.normal)
+    facing = directions @ normal  # > 0: the ray enters the kept half at the plane
+    ahead = clip.signed_distance(origins)  # the origin's side
+    cosines = directions @ fwd
+    with np.errstate(divide="ignore", invalid="ignore"):
+        depth = -ahead / facing * cosines
+    near = np.full(depth.shape, -np.inf)
+    far = np.full(depth.shape, np.inf)
+    entering, leaving = facing > 0, facing < 0
+    near[entering] = depth[entering]
+    far[leaving] = depth[leaving]
+    parallel_removed = (facing == 0) & (ahead < 0)
+    far[parallel_removed] = -np.inf
+    return near, far
+
+
 def _ray_bounds(context):
     scene = context.scene
     camera = scene.camera
@@ -226,8 +268,6 @@ def _ray_bounds(context):
         np.minimum(dmax, np.float32(slab.far), out=dmax)
         dmin[dmin > dmax] = np.inf  # no sample of this pixel lies in the slab
     if scene.clip is not None:  # a clip plane: rays start (or stop) where they meet it
-        from .clip import plane_depths
-
         near, far = plane_depths(scene.clip, camera, width, height)
         np.maximum(dmin, (near - slack).astype(np.float32), out=dmin)
         np.minimum(dmax, (far + slack).astype(np.float32), out=dmax)
