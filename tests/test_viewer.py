@@ -160,6 +160,17 @@ XVFB_CLIP = textwrap.dedent("""
     key("r")
     out["reset"] = float(np.abs(np.asarray(v.plotter.camera.GetFocalPoint()) - vol.center).max())
     out["reset_controller"] = float(np.abs(np.asarray(c.camera.focal_point) - vol.center).max())
+    # a resize: the texts scale with the window at once, the sliders stay at their
+    # normalized place (gray bars there)
+    font_before = v.texts["status"].GetTextProperty().GetFontSize()
+    v.plotter.ren_win.SetSize(360, 300)
+    v.render()
+    out["fonts"] = [font_before, v.texts["status"].GetTextProperty().GetFontSize()]
+    img = np.asarray(v.plotter.screenshot(return_img=True))[..., :3].astype(int)
+    h, w = img.shape[:2]
+    band = img[int((1 - 0.80) * h) - 2:int((1 - 0.80) * h) + 3, int(0.70 * w):int(0.93 * w)]
+    gray = (np.abs(band - band.mean(axis=2, keepdims=True)).max(axis=2) < 12) & (band.mean(axis=2) > 120)
+    out["resized"] = [w, h, float(gray.mean()), list(c.size)]
     v.plotter.close()
     print(json.dumps(out))
 """)
@@ -189,5 +200,8 @@ def test_real_window_clip_plane_keys_and_window_drag_under_xvfb(tmp_path):
     assert res["reset"] < 1e-6 and res["reset_controller"] < 1e-6, res
     assert res["saved"] == 1 and res["saved_diff"] == 0, res  # k: the clipped volume image, no widgets
     assert "volrend: saved " in proc.stdout
+    w, h, slider_gray, size = res["resized"]
+    assert (w, h) == (360, 300) and size == [360, 300] and slider_gray > 0.5, res
+    assert res["fonts"][1] > res["fonts"][0], res  # 200 -> 300 pixels high: larger text
     for name in ("plain", "clipped"):
         assert Image.open(tmp_path / f"{name}.png").size == (240, 200)
