@@ -93,6 +93,9 @@ class ViewerController:
     PREVIEW_FACTOR = 2
     #: (value, gradient magnitude) bins of the preview's opacity table (the full volume's: 4096 x 512)
     PREVIEW_TABLE_BINS = (1024, 128)
+    #: after a preview, the full volume's frame waits until no event came for this long
+    #: (seconds): a pause between two mouse moves of a drag does not start it
+    REFINE_DELAY_S = 0.2
 
     #: a window drag across the whole image changes a knob by the current width ...
     DRAG_SPAN_WIDTHS = 1.0
@@ -131,6 +134,7 @@ class ViewerController:
         self._preview_sampler = None
         self._preview_pending = False  # the last event asks for a preview frame
         self._showing_preview = False  # the frame shown is a preview: refinement starts at full resolution
+        self._last_event = 0.0  # perf_counter() of the last event
         self._schedule = default_schedule(*self.size)
         self._step = 0
         self.last_image = None
@@ -154,6 +158,7 @@ class ViewerController:
         self.generation += 1
         self._step = 0
         self._preview_pending = preview and self.preview
+        self._last_event = time.perf_counter()
 
     # ------------------------------------------------------------------ events
     def add_window_listener(self, listener):
@@ -398,14 +403,18 @@ class ViewerController:
             return True
         return self._sampler is not None and 0 < self._step < len(self._schedule)
 
-    def refine_step(self, cancel=None):
-        """The next refinement frame, or None when there is nothing left to refine.
+    def refine_step(self, cancel=None, wait: bool = True):
+        """The next refinement frame, or None when there is nothing left to refine (or,
+        after a preview, nothing yet: see ``wait``).
 
         After a preview frame the first refinement frame is the full volume's
-        interactive frame.  ``cancel`` (callable → bool) is polled between subdivision
-        levels.
+        interactive frame; with ``wait`` it comes only once no event came for
+        :data:`REFINE_DELAY_S` (before that this returns None and :attr:`refining`
+        stays True).  ``cancel`` (callable → bool) is polled between subdivision levels.
         """
         if not self.refining:
+            return None
+        if wait and self._showing_preview and time.perf_counter() - self._last_event < self.REFINE_DELAY_S:
             return None
         t = time.perf_counter()
         gen = self.generation
@@ -429,7 +438,7 @@ class ViewerController:
         """Run the refinement to the end; returns the final (full) frame."""
         img = self.last_image if self.last_image is not None and not self.refining else None
         while self.refining:
-            img = self.refine_step()
+            img = self.refine_step(wait=False)
         return img
 
     def _finish(self, img, stage, t):

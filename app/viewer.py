@@ -441,13 +441,15 @@ class Viewer:
         """Render the window now (PyVista's ``render`` waits for ``show``; this does not)."""
         self.plotter.ren_win.Render()
 
-    def tick(self):
-        """One timer tick: the next refinement frame, if any (at most one frame of work)."""
+    def tick(self, wait: bool = True):
+        """One timer tick: the next refinement frame, if any (at most one frame of work;
+        ``wait``: after a preview, only once the events paused, see
+        :meth:`ViewerController.refine_step`)."""
         if self._dirty or self._camera_changed():
             self._dirty = True
             self.render()
             return True
-        img = self.c.refine_step(cancel=lambda: self._dirty)
+        img = self.c.refine_step(cancel=lambda: self._dirty, wait=wait)
         if img is None:
             if self.on_done is not None and not self.c.refining:
                 done, self.on_done = self.on_done, None
@@ -463,7 +465,7 @@ class Viewer:
 
     def refine_all(self):
         """Refine to the full image now (tests, screenshots)."""
-        while self.tick():
+        while self.tick(wait=False):
             pass
 
     def save_screenshot(self, path=None):

@@ -80,7 +80,8 @@ def test_a_window_drag_previews_coarse_then_refines_to_the_full_render():
     assert c.last_stats["stage"] == "preview" and c.refining
     assert c.renderer.counters == full_counts  # the full volume's stages waited
     assert c._preview_renderer.volume.shape == (12, 12, 12)
-    first = c.refine_step()  # the full volume's interactive frame comes first
+    assert c.refine_step() is None and c.refining  # a pause shorter than REFINE_DELAY_S: not yet
+    first = c.refine_step(wait=False)  # the full volume's interactive frame comes first
     assert c.renderer.counters["opacity"] == full_counts["opacity"] + 1
     assert first is not None and not np.array_equal(first.rgba, preview.rgba)
     final = c.refine_all()
