@@ -311,6 +311,25 @@ class Viewer:
         style.AddObserver("MouseMoveEvent", move)
         style.AddObserver("LeftButtonReleaseEvent", release)
 
+        # the widgets see a press before the style: a Ctrl + press turns them off until
+        # the release, so a window drag that starts on the plane, box or sphere moves the
+        # window (and the picture is unobstructed while the window changes)
+        paused = []
+
+        def widgets_aside(obj, _event):
+            if iren.GetControlKey() and self.widgets:
+                for widget in (self.plane_widget, self.box_widget, self.light_widget):
+                    if widget.GetEnabled():
+                        widget.Off()
+                        paused.append(widget)
+
+        def widgets_back(obj, _event):
+            while paused:
+                paused.pop().On()
+
+        iren.AddObserver("LeftButtonPressEvent", widgets_aside, 10.0)
+        iren.AddObserver("LeftButtonReleaseEvent", widgets_back, -10.0)
+
     # ------------------------------------------------------------------ events
     def _event(self, action):
         action()

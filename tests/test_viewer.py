@@ -117,8 +117,23 @@ XVFB_CLIP = textwrap.dedent("""
         return np.asarray(v.plotter.screenshot(return_img=True))[..., :3].astype(int)
 
     out = {"title": v.plotter.ren_win.GetWindowName()}
-    # Ctrl + drag with real mouse events: right widens, up raises the level (before p:
-    # the plane widget, once on, takes the presses on the plane)
+    plain = shot("plain")
+    key("p")  # the clip plane and its widget
+    clip_before_drag = (c.clip_point, c.clip_normal)
+    out["clip_on"] = c.scene().clip is not None
+    clipped = shot("clipped")
+    batch_plain = c.renderer.render(c.scene().replace(clip=None)).to_uint8().astype(int)
+    batch_clipped = c.renderer.render(c.scene()).to_uint8().astype(int)
+    centre = (slice(60, 140), slice(70, 170))
+    out["to_clipped"] = float(np.abs(clipped[centre] - batch_clipped[centre]).mean())
+    out["to_plain"] = float(np.abs(clipped[centre] - batch_plain[centre]).mean())
+    out["plain_to_plain"] = float(np.abs(plain[centre] - batch_plain[centre]).mean())
+    magenta = lambda img: int(((img[..., 0] > 150) & (img[..., 1] < 90) & (img[..., 2] > 150)).sum())
+    cyan = lambda img: int(((img[..., 0] < 90) & (img[..., 1] > 150) & (img[..., 2] > 150)).sum())
+    out["magenta"] = [magenta(plain), magenta(clipped)]
+    out["cyan"] = cyan(clipped)  # the ROI is off: no box
+    # Ctrl + drag with real mouse events: right widens, up raises the level, also when
+    # the drag starts on the plane widget's handle (the widgets stand aside)
     l0, w0 = c.level, c.width
     iren.SetEventInformation(120, 100, 1, 0, chr(0), 0)
     iren.InvokeEvent("LeftButtonPressEvent")
@@ -132,20 +147,8 @@ XVFB_CLIP = textwrap.dedent("""
     out["drag_y"] = [c.width - w1, c.level - l1]
     rep = v.width_slider.GetRepresentation()
     out["sliders"] = [v.level_slider.GetRepresentation().GetValue() - c.level, rep.GetValue() - c.width]
-    plain = shot("plain")
-    key("p")  # the clip plane and its widget
-    out["clip_on"] = c.scene().clip is not None
-    clipped = shot("clipped")
-    batch_plain = c.renderer.render(c.scene().replace(clip=None)).to_uint8().astype(int)
-    batch_clipped = c.renderer.render(c.scene()).to_uint8().astype(int)
-    centre = (slice(60, 140), slice(70, 170))
-    out["to_clipped"] = float(np.abs(clipped[centre] - batch_clipped[centre]).mean())
-    out["to_plain"] = float(np.abs(clipped[centre] - batch_plain[centre]).mean())
-    out["plain_to_plain"] = float(np.abs(plain[centre] - batch_plain[centre]).mean())
-    magenta = lambda img: int(((img[..., 0] > 150) & (img[..., 1] < 90) & (img[..., 2] > 150)).sum())
-    cyan = lambda img: int(((img[..., 0] < 90) & (img[..., 1] > 150) & (img[..., 2] > 150)).sum())
-    out["magenta"] = [magenta(plain), magenta(clipped)]
-    out["cyan"] = cyan(clipped)  # the ROI is off: no box
+    clip_after_drag = (c.clip_point, c.clip_normal)
+    out["plane_kept"] = clip_after_drag == clip_before_drag
     # k: the volume image alone, refined, no widgets
     import glob, pathlib
     from PIL import Image
@@ -153,7 +156,8 @@ XVFB_CLIP = textwrap.dedent("""
     key("k")
     saved = glob.glob(sys.argv[2] + "/volrend_*.png")
     out["saved"] = len(saved)
-    out["saved_diff"] = int(np.abs(np.asarray(Image.open(saved[0]))[..., :3].astype(int) - batch_clipped).max())
+    now = c.renderer.render(c.scene()).to_uint8().astype(int)
+    out["saved_diff"] = int(np.abs(np.asarray(Image.open(saved[0]))[..., :3].astype(int) - now).max())
     # r: the controller's reset, centred on the volume
     v.plotter.camera.Azimuth(40)
     v.plotter.camera.SetFocalPoint(*(np.asarray(vol.center) + 30.0))
@@ -196,7 +200,7 @@ def test_real_window_clip_plane_keys_and_window_drag_under_xvfb(tmp_path):
     assert res["cyan"] == 0, res
     assert res["drag_x"][0] > 0 and res["drag_x"][1] == 0, res
     assert res["drag_y"][1] > 0 and res["drag_y"][0] == 0, res
-    assert res["sliders"] == [0.0, 0.0], res
+    assert res["sliders"] == [0.0, 0.0] and res["plane_kept"], res
     assert res["reset"] < 1e-6 and res["reset_controller"] < 1e-6, res
     assert res["saved"] == 1 and res["saved_diff"] == 0, res  # k: the clipped volume image, no widgets
     assert "volrend: saved " in proc.stdout
