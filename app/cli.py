@@ -194,6 +194,8 @@ def render_volume_cli(args, watch) -> int:
                 "input": str(args.input or volume.name), "preset": preset.name, "size": list(args.size),
                 "window": list(classification.window), "method": args.method, "step": args.step,
                 "epsilon": args.epsilon, "blend": scene.blend, "slab": scene.slab,
+                "clip": None if scene.clip is None else {"point": list(scene.clip.point),
+                                                         "normal": list(scene.clip.normal)},
                 "frames": stats,
                 "summary": {"frames": len(stats), "median_ms": float(np.median(ms)), "total_ms": float(np.sum(ms)),
                             "rays": int(sum(s["rays"] for s in stats)), "samples": int(sum(s["samples"] for s in stats)),

@@ -123,3 +123,22 @@ def test_outputs_get_the_usual_file_mode(tmp_path, npz):
     finally:
         os.umask(old)
     assert (out.stat().st_mode & 0o777) == 0o644
+
+
+def test_render_with_a_clip_plane(tmp_path, npz):
+    # the ball of the npz fixture, cut through its centre: the half toward the camera
+    # (the default view looks along +y) removed
+    full, cut = tmp_path / "full.png", tmp_path / "cut.png"
+    stats = tmp_path / "cut.json"
+    assert main(["render", str(npz), "-o", str(full), "--size", "48x48", "--quiet"]) == 0
+    from volrend.registry import load_volume
+
+    centre = load_volume(str(npz))[0].center
+    clip = ",".join(f"{v:g}" for v in (*centre, 0.0, 1.0, 0.0))
+    assert main(["render", str(npz), "-o", str(cut), "--size", "48x48", f"--clip={clip}", "--stats-json",
+                 str(stats), "--quiet"]) == 0
+    record = json.loads(stats.read_text())["clip"]
+    assert record["normal"] == [0.0, 1.0, 0.0] and record["point"] == pytest.approx(list(centre))
+    a, b = (np.asarray(Image.open(p), dtype=int) for p in (full, cut))
+    assert np.abs(a - b).mean() > 2  # the cut face is not the ball's front
+    assert (b[20:28, 20:28, :3].max(axis=2) > 30).mean() > 0.9  # ... and the ball is still there, lit (tests/test_clip.py checks the cap itself)
