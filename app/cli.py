@@ -256,6 +256,8 @@ def render_volume_cli(args, watch) -> int:
                 "input": str(args.input or volume.name), "preset": preset.name, "size": list(args.size),
                 "window": list(classification.window), "method": args.method, "step": args.step,
                 "epsilon": args.epsilon, "blend": scene.blend, "slab": scene.slab,
+                "clip": None if scene.clip is None else {"point": list(scene.clip.point),
+                                                         "normal": list(scene.clip.normal)},
                 "frames": stats,
                 "summary": {"frames": len(stats), "median_ms": float(np.median(ms)), "total_ms": float(np.sum(ms)),
                             "rays": int(sum(s["rays"] for s in stats)), "samples": int(sum(s["samples"] for s in stats)),
@@ -269,12 +271,20 @@ def render_volume_cli(args, watch) -> int:
 
 
 def make_scene(args, classification, camera, preset, sampling):
-    """The Scene of one view from the command line: ``--blend`` (default the preset's)
-    and ``--slab`` beside the classification, camera and sampling."""
-    from volrend.scene import Scene
+    """The Scene of one view from the command line: ``--blend`` (default the preset's),
+    ``--slab`` and ``--clip`` beside the classification, camera and sampling."""
+    from volrend.scene import ClipPlane, Scene
 
+    blend = args.blend or preset.blend
+    clip = None
+    if getattr(args, "clip", None) is not None:
+        if blend != "composite":
+            from volrend_app.inputs import CLIError
+
+            raise CLIError(f"--clip works with compositing only, not --blend {blend}")
+        clip = ClipPlane(*args.clip)
     return Scene(classification, camera, shading=preset.shading, image_size=args.size, sampling=sampling,
-                 background=args.background, blend=args.blend or preset.blend, slab=args.slab)
+                 background=args.background, blend=blend, slab=args.slab, clip=clip)
 
 
 def window_classification(args, preset):

@@ -14,6 +14,10 @@ Example (``sample_data/scenes/ct_treatment.toml``)::
     [polygons]
     method = "hybrid"               # or "scan"
 
+    [clip]                          # an oblique clip plane (optional)
+    point = [0.0, 0.0, 10.0]        # world mm (an offset from the centre with relative_to_center)
+    normal = [0.0, 0.3, 1.0]        # toward the half kept
+
     [[lights]]
     direction = [-0.35, 0.45, 1.0]
     follow_camera = true
@@ -29,6 +33,7 @@ Every table accepts only the fields of what it builds, with their annotated type
 (``typing.get_type_hints``): ``[sampling]`` the fields of :class:`~volrend.scene.Sampling`,
 ``[shading]`` of :class:`~volrend.scene.Shading` (less ``lights``), ``[[lights]]`` of
 :class:`~volrend.scene.Light`, ``[roi]`` of :class:`~volrend.scene.RegionOfInterest`,
+``[clip]`` of :class:`~volrend.scene.ClipPlane`,
 ``[polygons]`` of :class:`~volrend.scene.PolygonRendering`, ``[camera]`` the parameters
 of :func:`~volrend.camera.orbit_camera`; ``size``, ``background``, ``blend`` and ``slab``
 are :class:`~volrend.scene.Scene` fields; the keys a scene file adds (``volume``,
@@ -60,7 +65,7 @@ from .camera import orbit_camera
 from .errors import SceneError, VolrendError
 from .parameter_types import (COORDINATE_LIMIT, DATA_LIMIT, WIDTH_LEAST, Color, ColorValue, Direction, FileName,
                               Fraction, Length, Numbers, Position)
-from .scene import Light, PolygonRendering, ProjectedTexture, RegionOfInterest, Sampling, Scene, Shading
+from .scene import ClipPlane, Light, PolygonRendering, ProjectedTexture, RegionOfInterest, Sampling, Scene, Shading
 
 MAX_FILE_BYTES = 1 << 20
 """Largest scene file read (1 MiB; the examples are under 2 KB)."""
@@ -114,7 +119,8 @@ class SceneFileKeys:
 
 
 SCENE_KEYS = {"size": "image_size", "background": "background", "blend": "blend", "slab": "slab",
-              "sampling": "sampling", "polygons": "polygon_rendering", "shading": "shading", "roi": "roi"}
+              "sampling": "sampling", "polygons": "polygon_rendering", "shading": "shading", "roi": "roi",
+              "clip": "clip"}
 """Top-level keys that are :class:`~volrend.scene.Scene` fields (key → field name)."""
 
 
@@ -574,7 +580,7 @@ def load_scene_file(path, size=None) -> SceneFile:
     path = Path(path)
     check = _Checker(path)
     doc = _read(path)
-    top = check.table(doc, scene_file_keys(), "", later=("sampling", "polygons", "shading", "roi"))
+    top = check.table(doc, scene_file_keys(), "", later=("sampling", "polygons", "shading", "roi", "clip"))
     try:
         volume, _ = load_volume(path.parent / top["volume"])
     except VolrendError as exc:
@@ -613,13 +619,19 @@ def load_scene_file(path, size=None) -> SceneFile:
         keys["box_max"] = tuple(np.add(keys["box_max"], offset))
         roi = check.build(RegionOfInterest, keys, "roi")
 
+    clip = None
+    if doc.get("clip") is not None:
+        keys = check.table(doc["clip"], dataclass_keys(ClipPlane), "clip")
+        keys["point"] = tuple(np.add(keys["point"], offset))
+        clip = check.build(ClipPlane, keys, "clip")
+
     meshes = tuple(check.mesh(spec, i, offset) for i, spec in enumerate(top.get("meshes") or ()))
     image_size = top.get("size", (512, 512)) if size is None else tuple(size)
     scene = check.build(Scene, {"classification": classification, "camera": camera, "shading": shading,
                                 "image_size": image_size, "sampling": sampling,
                                 "background": top.get("background", (0.0, 0.0, 0.0)), "roi": roi,
                                 "polygons": meshes, "polygon_rendering": polygon_rendering,
-                                "blend": top.get("blend", preset.blend), "slab": top.get("slab")}, "")
+                                "blend": top.get("blend", preset.blend), "slab": top.get("slab"), "clip": clip}, "")
     return SceneFile(path, volume, scene, preset)
 
 
