@@ -36,6 +36,7 @@ HELP = ("drag: rotate   Ctrl+drag: level (x) / width (y)\n"
         "box: region   i: in/out   [ ]: scale   b: on/off   c: cap\n"
         "sphere: light   o: ortho/persp   n: next preset   m: blend mode\n"
         "r: reset view   k: screenshot   h: hide help")
+HELP += "\nl: slices   t: transfer-function panel   click: crosshair   wheel on a slice: next plane"
 
 
 class Viewer:
@@ -97,6 +98,9 @@ class Viewer:
             # PyVista calls the box callback once on creation: keep the region off until
             # the user moves the box (or presses b)
             controller.roi_enabled = False
+        from volrend_app.viewer_layout import ReadingLayout
+
+        self.layout = ReadingLayout(self)  # the slices and the transfer-function panel (l, t)
         self._add_keys()
         self._install_window_drag()
         self._show(controller.interactive_frame())
@@ -164,6 +168,8 @@ class Viewer:
             "m": lambda: self._event(self.c.cycle_blend),
             "k": lambda: self.save_screenshot(),
             "h": self.toggle_help,
+            "l": self.layout.toggle_slices,
+            "t": self.layout.toggle_panel,
         }
         for key, fn in bindings.items():
             p.clear_events_for_key(key, raise_on_missing=False)
@@ -265,7 +271,7 @@ class Viewer:
         """Before every window render: a new cheap frame if anything changed."""
         if self._in_update:
             return
-        size = tuple(int(v) for v in self.plotter.ren_win.GetSize())
+        size = tuple(int(v) for v in self.plotter.renderer.GetSize())  # the 3-D view's viewport
         if size != self.c.size and min(size) > 0:
             self.c.set_size(*size)
             self._dirty = True
