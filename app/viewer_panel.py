@@ -139,7 +139,7 @@ def histogram_layer(heights, rows: int) -> np.ndarray:
     heights = np.asarray(heights, dtype=np.float64)
     area = rows - STRIP_ROWS
     from_bottom = np.arange(area)[::-1]  # row r of the area is from_bottom[r] rows above the strip
-    bars = (from_bottom[:, None] < np.rint(heights[None, :] * (area - 1))).astype(np.float32)
+    bars = (from_bottom[:, None] < np.rint(heights[None, :] * area)).astype(np.float32)
     return np.concatenate([bars, np.zeros((STRIP_ROWS, heights.size), np.float32)])
 
 
