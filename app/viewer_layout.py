@@ -122,6 +122,10 @@ class ReadingLayout:
                                ("MouseWheelBackwardEvent", lambda i, e: self._wheel(i, e, -1))):
             tag = interactor.AddObserver(event, handler, self.PRIORITY)
             setattr(self, f"_tag_{event}", tag)
+        # the interactor style grabs the mouse focus on a press in 3-D (to rotate): a passive
+        # observer still hears the release that ends a click there
+        tag = interactor.AddObserver("LeftButtonReleaseEvent", self._release_click, self.PRIORITY)
+        interactor.GetCommand(tag).SetPassiveObserver(1)
 
     def _window_size(self) -> tuple:
         return tuple(int(v) for v in self.window.GetSize())
@@ -235,7 +239,8 @@ class ReadingLayout:
         if self._slice_drag is not None:
             self._slice_drag = None
             self._abort(event)
-            return
+
+    def _release_click(self, interactor, event):
         if self._click is None:
             return
         (x0, y0), (x, y) = self._click, interactor.GetEventPosition()

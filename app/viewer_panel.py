@@ -339,15 +339,16 @@ class TransferFunctionPanel:
         c, content = self.c, self.content
         units = c.volume.units
         low, high = content.value_range
+        above_strip = (STRIP_ROWS + 14.0) / content.rows  # the value axis' ends, just above the color strip
         self.labels["low"].SetInput(format_value(low, units))
-        self.labels["low"].SetPosition(0.005, 0.97)
+        self.labels["low"].SetPosition(0.005, above_strip)
         self.labels["high"].SetInput(format_value(high, units))
-        self.labels["high"].SetPosition(0.995, 0.97)
+        self.labels["high"].SetPosition(0.995, above_strip)
         projection = c.blend != "composite"
         title = (f"{c.blend.upper() if c.blend != 'average' else 'AVG'} window" if projection
                  else f"{c.preset.name}: opacity")
         self.labels["title"].SetInput(f"{title}   L {format_value(c.level, units)}   W {format_value(c.width, units)}")
-        self.labels["title"].SetPosition(0.2, 0.97)
+        self.labels["title"].SetPosition(0.005, 0.97)
         ends = content.window_columns(c.level, c.width)
         for name, value, column in (("window_low", c.level - 0.5 * c.width, ends[0]),
                                     ("window_high", c.level + 0.5 * c.width, ends[1])):
