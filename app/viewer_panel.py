@@ -152,10 +152,13 @@ def curve_rows(profile, rows: int) -> np.ndarray:
 def compose_panel(histogram, profile, colors, strip_colors) -> np.ndarray:
     """The panel image: histogram, fill under the profile, curve, bottom strip.
 
+    Each pixel is one of six kinds (background, histogram bar, fill, fill over a bar,
+    curve, strip) looked up in a per-column palette: one gather, no per-pixel blending.
+
     Parameters
     ----------
     histogram : (rows, columns) float32
-        :func:`histogram_layer`.
+        :func:`histogram_layer` (bar coverage, 0 or 1).
     profile : (columns,) float64 in [0, 1]
         Opacity (compositing) or gray (projections) per column.
     colors : (columns, 3) float64
@@ -168,19 +171,25 @@ def compose_panel(histogram, profile, colors, strip_colors) -> np.ndarray:
     (rows, columns, 3) uint8, row 0 at the top.
     """
     rows, columns = histogram.shape
-    image = np.repeat((histogram * HISTOGRAM_GRAY)[:, :, None], 3, axis=2)
-    tops = curve_rows(profile, rows)
     area = rows - STRIP_ROWS
-    below = (np.arange(area)[:, None] >= tops[None, :]) & (np.asarray(profile)[None, :] > 0)
-    fill = np.where(below[:, :, None], FILL_ALPHA * np.asarray(colors, np.float32)[None], 0.0)
-    image[:area] = image[:area] * np.where(below, 1.0 - FILL_ALPHA, 1.0)[:, :, None] + fill
-    # the curve: each column's top, joined to its neighbour's so steep ramps stay connected
+    profile = np.asarray(profile, dtype=np.float64)
+    tops = curve_rows(profile, rows)
+    row = np.arange(area)[:, None]
+    bars = histogram[:area] > 0
+    kind = bars.astype(np.uint8)  # 0 background, 1 bar
+    kind += np.uint8(2) * ((row >= tops[None, :]) & (profile[None, :] > 0)).astype(np.uint8)  # 2 fill, 3 fill over a bar
+    # the curve: each column's top, joined to its left neighbour's so steep ramps stay connected
     left = np.concatenate([tops[:1], tops[:-1]])
-    low, high = np.minimum(tops, left), np.maximum(tops, left)
-    line = (np.arange(area)[:, None] >= low[None, :]) & (np.arange(area)[:, None] <= high[None, :])
-    image[:area][line] = 1.0
-    image[area:] = np.asarray(strip_colors, np.float32)[None]
-    return np.clip(np.rint(image * 255.0), 0, 255).astype(np.uint8)
+    kind[(row >= np.minimum(tops, left)[None, :]) & (row <= np.maximum(tops, left)[None, :])] = 4
+    fill = FILL_ALPHA * np.asarray(colors, dtype=np.float64)
+    palette = np.stack([np.zeros((columns, 3)), np.full((columns, 3), HISTOGRAM_GRAY), fill,
+                        fill + (1.0 - FILL_ALPHA) * HISTOGRAM_GRAY, np.ones((columns, 3)),
+                        np.asarray(strip_colors, dtype=np.float64)])
+    palette = np.clip(np.rint(palette * 255.0), 0, 255).astype(np.uint8)
+    image = np.empty((rows, columns, 3), np.uint8)
+    image[:area] = palette[kind, np.arange(columns)[None, :]]
+    image[area:] = palette[5][None]
+    return image
 
 
 class PanelContent:
