@@ -77,6 +77,12 @@ def viewport_at(ports: dict, position, window_size):
     return None
 
 
+def window_renderers(render_window) -> list:
+    """The renderers of a ``vtkRenderWindow``, as a list."""
+    collection = render_window.GetRenderers()
+    return [collection.GetItemAsObject(i) for i in range(collection.GetNumberOfItems())]
+
+
 class ReadingLayout:
     """The viewer's layouts, the transfer-function panel and the slices, and their events.
 

@@ -26,6 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from volrend.scene import IsovalueContours, RegionBoundaries
+from volrend_app.viewer_layout import window_renderers
 
 #: most samples the histogram reads (an even stride through the data beyond that)
 HISTOGRAM_SAMPLES = 2_000_000
@@ -177,7 +178,8 @@ def compose_panel(histogram, profile, colors, strip_colors) -> np.ndarray:
     row = np.arange(area)[:, None]
     bars = histogram[:area] > 0
     kind = bars.astype(np.uint8)  # 0 background, 1 bar
-    kind += np.uint8(2) * ((row >= tops[None, :]) & (profile[None, :] > 0)).astype(np.uint8)  # 2 fill, 3 fill over a bar
+    filled = (row >= tops[None, :]) & (profile[None, :] > 0)
+    kind += np.uint8(2) * filled.astype(np.uint8)  # 2 fill, 3 fill over a bar
     # the curve: each column's top, joined to its left neighbour's so steep ramps stay connected
     left = np.concatenate([tops[:1], tops[:-1]])
     kind[(row >= np.minimum(tops, left)[None, :]) & (row <= np.maximum(tops, left)[None, :])] = 4
@@ -298,7 +300,7 @@ class TransferFunctionPanel:
         self.visible = viewport is not None
         if self.visible:
             self.renderer.SetViewport(*viewport)
-            if self.renderer not in _renderers(self.window):
+            if self.renderer not in window_renderers(self.window):
                 self.window.AddRenderer(self.renderer)
         self.renderer.SetDraw(self.visible)
         self._state = None
@@ -365,8 +367,3 @@ class TransferFunctionPanel:
             label.SetVisibility(projection and 0 <= column <= content.columns)
             label.SetInput(format_value(value, units))
             label.SetPosition(float(np.clip(column / content.columns, 0.04, 0.96)), 0.62)
-
-
-def _renderers(render_window) -> list:
-    collection = render_window.GetRenderers()
-    return [collection.GetItemAsObject(i) for i in range(collection.GetNumberOfItems())]

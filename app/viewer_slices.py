@@ -141,8 +141,9 @@ class SlicePlane:
     def to_screen(self, index) -> tuple:
         """Continuous voxel index (i, j, k) → (column, row, plane) of this view."""
         index = np.asarray(index, dtype=np.float64)
-        column = index[self.horizontal] if self.horizontal_sign > 0 else self.dims[self.horizontal] - 1 - index[self.horizontal]
-        row = index[self.vertical] if self.vertical_sign > 0 else self.dims[self.vertical] - 1 - index[self.vertical]
+        across, up = index[self.horizontal], index[self.vertical]
+        column = across if self.horizontal_sign > 0 else self.dims[self.horizontal] - 1 - across
+        row = up if self.vertical_sign > 0 else self.dims[self.vertical] - 1 - up
         return float(column), float(row), float(index[self.normal])
 
     def to_index(self, column: float, row: float, plane: float) -> np.ndarray:
@@ -326,10 +327,10 @@ class SliceViews:
     # ------------------------------------------------------------------ layout
     def show(self, viewports):
         """Show the slices in ``{name: viewport}``, or hide them (None)."""
-        from volrend_app.viewer_panel import _renderers
+        from volrend_app.viewer_layout import window_renderers
 
         self.visible = viewports is not None
-        present = _renderers(self.window)
+        present = window_renderers(self.window)
         for name, renderer in self.renderers.items():
             if self.visible:
                 renderer.SetViewport(*viewports[name])

@@ -28,9 +28,11 @@ READING = textwrap.dedent("""
     v.plotter.show(interactive_update=True, auto_close=False)  # the window, without the event loop
     iren = v.plotter.iren.interactor
 
-    def key(sym):
+    def key(sym):  # as X delivers a key: the press, then its character
         iren.SetKeySym(sym)
+        iren.SetKeyCode(sym)
         iren.InvokeEvent("KeyPressEvent")
+        iren.InvokeEvent("CharEvent")
 
     def click(x, y):
         for event in ("LeftButtonPressEvent", "LeftButtonReleaseEvent"):
