@@ -14,6 +14,9 @@ so that the 3-D view's image (volrend's frame) maps one pixel to one pixel.
 
 from __future__ import annotations
 
+from volrend_app.viewer_panel import TransferFunctionPanel
+from volrend_app.viewer_slices import SliceViews, pick_point
+
 #: the slice column's share of the window width
 SLICE_COLUMN = 1.0 / 3.0
 #: the panel strip's height: this share of the window height, at least ``PANEL_MIN_PIXELS``
@@ -77,12 +80,6 @@ def viewport_at(ports: dict, position, window_size):
     return None
 
 
-def window_renderers(render_window) -> list:
-    """The renderers of a ``vtkRenderWindow``, as a list."""
-    collection = render_window.GetRenderers()
-    return [collection.GetItemAsObject(i) for i in range(collection.GetNumberOfItems())]
-
-
 class ReadingLayout:
     """The viewer's layouts, the transfer-function panel and the slices, and their events.
 
@@ -104,9 +101,6 @@ class ReadingLayout:
     CLICK_PIXELS = 2
 
     def __init__(self, viewer):
-        from volrend_app.viewer_panel import TransferFunctionPanel
-        from volrend_app.viewer_slices import SliceViews
-
         self.viewer = viewer
         plotter = viewer.plotter
         self.window = plotter.ren_win
@@ -268,8 +262,6 @@ class ReadingLayout:
 
         Returns the world point, or None where the ray meets nothing (the crosshair stays).
         """
-        from volrend_app.viewer_slices import pick_point
-
         x0, y0, width, height = viewport_pixels(self.ports["3d"], self._window_size())
         c = self.viewer.c
         scene = c.scene()

@@ -26,7 +26,6 @@ from __future__ import annotations
 import numpy as np
 
 from volrend.scene import IsovalueContours, RegionBoundaries
-from volrend_app.viewer_layout import window_renderers
 
 #: most samples the histogram reads (an even stride through the data beyond that)
 HISTOGRAM_SAMPLES = 2_000_000
@@ -300,7 +299,7 @@ class TransferFunctionPanel:
         self.visible = viewport is not None
         if self.visible:
             self.renderer.SetViewport(*viewport)
-            if self.renderer not in window_renderers(self.window):
+            if not self.window.HasRenderer(self.renderer):
                 self.window.AddRenderer(self.renderer)
         self.renderer.SetDraw(self.visible)
         self._state = None

@@ -327,14 +327,11 @@ class SliceViews:
     # ------------------------------------------------------------------ layout
     def show(self, viewports):
         """Show the slices in ``{name: viewport}``, or hide them (None)."""
-        from volrend_app.viewer_layout import window_renderers
-
         self.visible = viewports is not None
-        present = window_renderers(self.window)
         for name, renderer in self.renderers.items():
             if self.visible:
                 renderer.SetViewport(*viewports[name])
-                if renderer not in present:
+                if not self.window.HasRenderer(renderer):
                     self.window.AddRenderer(renderer)
             renderer.SetDraw(self.visible)
         self.marker.SetVisibility(self.visible)
