@@ -14,7 +14,7 @@ so that the 3-D view's image (volrend's frame) maps one pixel to one pixel.
 
 from __future__ import annotations
 
-from volrend_app.viewer_panel import TransferFunctionPanel
+from volrend_app.viewer_panel import TransferFunctionPanel, column_to_value
 from volrend_app.viewer_slices import SliceViews, pick_point
 
 #: the slice column's share of the window width
@@ -87,8 +87,9 @@ class ReadingLayout:
     plotter's renderer and the background layer with volrend's image) to its viewport,
     redraws the panel and the slices before each window render when the state they show
     changed, and takes the mouse events that fall in the slices (click/drag: move the
-    crosshair, wheel: step through the planes; Ctrl + drag still sets the window there) and
-    a click without drag in the 3-D view (the crosshair to the first visible sample).
+    crosshair, wheel: step through the planes; Ctrl + drag still sets the window there), in
+    the panel (click/drag: the level to the value under the cursor) and a click without
+    drag in the 3-D view (the crosshair to the first visible sample).
 
     Parameters
     ----------
@@ -111,6 +112,7 @@ class ReadingLayout:
         self.ports = layout_viewports(self._window_size(), False, False)
         self._applied_size = None
         self._slice_drag = None
+        self._panel_drag = False
         self._click = None
         self._slider_positions = {}
         self._overlay = None
@@ -218,10 +220,14 @@ class ReadingLayout:
         return viewport_at(self.ports, interactor.GetEventPosition(), self._window_size())
 
     def _press(self, interactor, event):
-        if not self.show_slices:
-            return
         name = self._where(interactor)
-        if name in SLICE_ORDER and not interactor.GetControlKey():
+        if name == "panel" and not interactor.GetControlKey():
+            self._panel_drag = True
+            self._level_at(interactor.GetEventPosition()[0])
+            self._abort(event)
+        elif not self.show_slices:
+            return
+        elif name in SLICE_ORDER and not interactor.GetControlKey():
             self._slice_drag = name
             self.slices.view_at(name, *interactor.GetEventPosition())
             self._abort(event)
@@ -230,15 +236,30 @@ class ReadingLayout:
             self._click = interactor.GetEventPosition()
 
     def _move(self, interactor, event):
-        if self._slice_drag is not None:
+        if self._panel_drag:
+            self._level_at(interactor.GetEventPosition()[0])
+            self._abort(event)
+        elif self._slice_drag is not None:
             self.slices.view_at(self._slice_drag, *interactor.GetEventPosition())
             self._abort(event)
             self.viewer.render()
 
     def _release(self, interactor, event):
-        if self._slice_drag is not None:
-            self._slice_drag = None
+        if self._panel_drag or self._slice_drag is not None:
+            self._panel_drag, self._slice_drag = False, None
             self._abort(event)
+
+    def _level_at(self, x: int):
+        """A click or drag in the panel: the window's level to the value under the cursor."""
+        content = self.panel.content
+        if content is None:
+            return
+        x0, _, width, _ = viewport_pixels(self.ports["panel"], self._window_size())
+        level = column_to_value((x - x0 + 0.5) * content.columns / max(width, 1), content.value_range, content.columns)
+        self.viewer.on_level(level)
+        slider = getattr(self.viewer, "level_slider", None)
+        if slider is not None:  # the slider shows the new level
+            slider.GetRepresentation().SetValue(level)
 
     def _release_click(self, interactor, event):
         if self._click is None:

@@ -83,6 +83,12 @@ def value_to_column(value, value_range, columns: int) -> float:
     return (float(value) - low) * columns / (high - low)
 
 
+def column_to_value(column: float, value_range, columns: int) -> float:
+    """The data value at a continuous panel column (the inverse of :func:`value_to_column`)."""
+    low, high = float(value_range[0]), float(value_range[1])
+    return low + float(column) * (high - low) / columns
+
+
 def opacity_profile(classification, values) -> tuple:
     """Opacity and base color by data value alone, for drawing.
 

@@ -7,7 +7,7 @@ from volrend.registry import get_preset
 from volrend.scene import Isosurface, IsovalueContours
 from volrend.transfer_function import TransferFunction
 from volrend.volume import Volume
-from volrend_app.viewer_panel import (STRIP_ROWS, PanelContent, compose_panel, curve_rows, log_heights,
+from volrend_app.viewer_panel import (STRIP_ROWS, PanelContent, column_to_value, compose_panel, curve_rows, log_heights,
                                       opacity_profile, value_histogram, value_to_column, window_gray_profile)
 
 COLUMNS, ROWS = 200, 60
@@ -112,6 +112,8 @@ def test_projection_panel_is_the_gray_window(ct_like):
     low, high = content.window_columns(400.0, 800.0)
     assert low == pytest.approx(value_to_column(0.0, content.value_range, COLUMNS)) == pytest.approx(50.0)
     assert high == pytest.approx(90.0)
+    assert column_to_value(low, content.value_range, COLUMNS) == pytest.approx(0.0)  # the inverse
+    assert column_to_value(COLUMNS, content.value_range, COLUMNS) == pytest.approx(3000.0)
 
 
 def test_isovalue_surfaces_are_spikes_at_their_values_and_transfer_functions_their_scalar_opacity():

@@ -64,12 +64,16 @@ READING = textwrap.dedent("""
     v.refine_all()
     v.render()
     v.save_screenshot(out + "/window.png")
+    x, y, w, h = ports["panel"]
+    click(x + w // 4, y + h // 2)  # a click in the panel: the level to the value a quarter across
+    panel_level, slider_level = c.level, v.level_slider.GetRepresentation().GetValue()
     key("l")  # back to 3-D only (the panel stays)
     v.refine_all()
     v.render()
     v.save_screenshot(out + "/plain.png")
     print(json.dumps({"ports": ports, "size": list(size), "centre": centre.tolist(), "picked": picked.tolist(),
                       "picked_value": picked_value, "clicked": clicked.tolist(), "panel_ms": panel_ms,
+                      "panel_level": panel_level, "slider_level": slider_level,
                       "image_size": image_size, "layout_3d": list(v.layout.ports["3d"])}))
     v.plotter.close()
 """)
@@ -126,6 +130,9 @@ def test_reading_layout_in_a_real_window(tmp_path):
     for name in ("axial", "coronal", "sagittal"):
         assert _crop(after, ports[name]).mean() < 0.7 * slices[name].mean(), name
     assert np.abs(_crop(after, ports["panel"]) - panel).mean() > 3
+    # a click a quarter across the panel (-1024 .. 2986 HU) set the level to the value there
+    assert res["panel_level"] == pytest.approx(-1024 + 0.25 * 4010, abs=4010 / ports["panel"][2])
+    assert res["slider_level"] == pytest.approx(res["panel_level"])
     # l again: 3-D only beside the panel
     plain = np.asarray(Image.open(tmp_path / "plain.png"))[..., :3]
     assert res["layout_3d"][0] == 0.0
