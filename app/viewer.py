@@ -36,7 +36,7 @@ HELP = ("drag: rotate   Ctrl+drag: level (x) / width (y)\n"
         "box: region   i: in/out   [ ]: scale   b: on/off   c: cap\n"
         "sphere: light   o: ortho/persp   n: next preset   m: blend mode\n"
         "r: reset view   k: screenshot   h: hide help")
-HELP += "\nl: slices   t: histogram panel   click: crosshair   wheel: next slice"
+HELP += "\nl: slices   t: histogram panel (click: level)   click: crosshair   wheel: next slice"
 
 
 class Viewer:

@@ -16,7 +16,9 @@ permutation) these are exact reformats.  For an oblique volume they are still ar
 planes, not resampled to the patient axes: the orientation letters at the four edges
 then name the true patient directions of the screen axes (e.g. ``"LP"``: mostly left, a
 little posterior), computed from ``volume.direction`` as the controller does for the 3-D
-view.  Voxel spacing is kept, so the aspect ratio is right.
+view.  A volume not in a patient frame (modality EM or none) gets world axis names
+instead (``+x``, ``-y``; views titled "z plane", "y plane", "x plane").  Voxel spacing is
+kept, so the aspect ratio is right.
 
 Values map to gray through the same window as the projections
 (``(f - (L - W/2)) / W`` clipped to [0, 1]); the slices follow the knobs live.  A
@@ -42,19 +44,26 @@ PLANES = {
 }
 #: crosshair colours, one per plane (the line of a plane drawn in the other slices has its colour)
 PLANE_COLORS = {"axial": (1.0, 0.35, 0.35), "coronal": (0.4, 0.9, 0.4), "sagittal": (1.0, 0.85, 0.3)}
-_LETTERS = (("L", "R"), ("P", "A"), ("S", "I"))
+PATIENT_LETTERS = (("L", "R"), ("P", "A"), ("S", "I"))
+#: for volumes not in a patient frame (an electron-density map): the world axes' names
+AXIS_LETTERS = (("+x", "-x"), ("+y", "-y"), ("+z", "-z"))
+#: the views' titles for such volumes, by the world axis they are perpendicular to
+AXIS_TITLES = {"axial": "z plane", "coronal": "y plane", "sagittal": "x plane"}
+#: modalities whose world is patient LPS (as the controller's orientation labels)
+PATIENT_MODALITIES = ("CT", "MR", "PT", "NM", "US", "CR", "DX", "XA")
 
 
-def patient_letters(vector) -> str:
+def patient_letters(vector, names=PATIENT_LETTERS) -> str:
     """Patient direction letters of a world (LPS) vector, e.g. ``(1, 0, 0)`` → ``"L"``.
 
     The components above 30 % of the largest, largest first, at most two (as the
-    controller labels the 3-D view's edges).
+    controller labels the 3-D view's edges).  ``names``: the (positive, negative) name
+    of each world axis (:data:`AXIS_LETTERS` gives ``"+x"``, ``"-y"`` ...).
     """
     v = np.asarray(vector, dtype=np.float64)
     order = np.argsort(-np.abs(v), kind="stable")
     top = np.abs(v).max()
-    out = [_LETTERS[a][0 if v[a] > 0 else 1] for a in order if abs(v[a]) > 0.3 * top]
+    out = [names[a][0 if v[a] > 0 else 1] for a in order if abs(v[a]) > 0.3 * top]
     return "".join(out[:2])
 
 
@@ -132,11 +141,14 @@ class SlicePlane:
             plane = plane[:, ::-1]
         return np.ascontiguousarray(plane, dtype=np.float32)
 
-    def letters(self) -> dict:
-        """Orientation letters at the view's edges: ``{"left", "right", "top", "bottom"}``."""
+    def letters(self, names=PATIENT_LETTERS) -> dict:
+        """Orientation letters at the view's edges: ``{"left", "right", "top", "bottom"}``.
+
+        ``names``: as :func:`patient_letters` (:data:`AXIS_LETTERS` outside a patient frame).
+        """
         right, up = np.asarray(self.right), np.asarray(self.up)
-        return {"right": patient_letters(right), "left": patient_letters(-right),
-                "top": patient_letters(up), "bottom": patient_letters(-up)}
+        return {"right": patient_letters(right, names), "left": patient_letters(-right, names),
+                "top": patient_letters(up, names), "bottom": patient_letters(-up, names)}
 
     def to_screen(self, index) -> tuple:
         """Continuous voxel index (i, j, k) → (column, row, plane) of this view."""
@@ -397,10 +409,12 @@ class SliceViews:
             self._upload(name, self._images[name])
             self._fit_camera(name, size)
             self._draw_crosshair(name, index)
-            letters = plane.letters()
+            patient = volume.modality.upper() in PATIENT_MODALITIES
+            letters = plane.letters(PATIENT_LETTERS if patient else AXIS_LETTERS)
             for edge in ("left", "right", "top", "bottom"):
                 self.labels[name][edge].SetInput(letters[edge])
-            self.labels[name]["title"].SetInput(f"{name} {plane_number + 1}/{plane.count}")
+            title = name if patient else AXIS_TITLES[name]
+            self.labels[name]["title"].SetInput(f"{title} {plane_number + 1}/{plane.count}")
         self._place_marker()
         return changed
 

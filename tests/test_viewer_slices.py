@@ -10,8 +10,8 @@ from volrend.camera import Camera
 from volrend.scene import RegionBoundaries, Tissue
 from volrend.volume import Volume
 from volrend_app.viewer_layout import SLICE_ORDER, layout_viewports, viewport_at, viewport_pixels
-from volrend_app.viewer_slices import (index_to_world, patient_axis_of_index_axes, patient_letters, pick_point,
-                                       slice_planes, world_to_index)
+from volrend_app.viewer_slices import (AXIS_LETTERS, index_to_world, patient_axis_of_index_axes, patient_letters,
+                                       pick_point, slice_planes, world_to_index)
 
 from phantoms import sphere_phantom
 
@@ -77,6 +77,10 @@ def test_patient_letters_largest_component_first_small_ones_dropped():
     assert patient_letters((0.0, 0.0, -2.0)) == "I"
     assert patient_letters((0.2, -0.9, 0.1)) == "A"
     assert patient_letters((-0.5, 0.8, 0.3)) == "PR"
+    # outside a patient frame: the world axes
+    assert patient_letters((-0.5, 0.8, 0.3), AXIS_LETTERS) == "+y-x"
+    axial = slice_planes(Volume(DATA, modality="EM"))["axial"]
+    assert axial.letters(AXIS_LETTERS) == {"left": "-x", "right": "+x", "top": "-y", "bottom": "+y"}
 
 
 @pytest.mark.parametrize("degrees", [0.0, 30.0, 125.0])
