@@ -45,6 +45,7 @@ HELP = ("drag: rotate    Ctrl+drag: width (x) / level (y)    r: reset view\n"
         "b: region on/off    i: in/out    [ ]: scale    c: cap\n"
         "p: clip plane    sphere: light    o: ortho/persp\n"
         "n: next preset    m: blend mode    k: save image    h: hide help")
+HELP += "\nl: slices   t: histogram panel (click: level)   click: crosshair   wheel: next slice"
 
 #: where things sit, normalized viewport coordinates (x, y) of a text's anchor
 STATUS_AT = (0.01, 0.985)       # top left, two lines downward
@@ -126,6 +127,9 @@ class Viewer:
             # a resize re-lays the widgets out at once, not at the next event
             p.ren_win.AddObserver("WindowResizeEvent", self._on_resize)
             p.ren_win.AddObserver("ModifiedEvent", self._on_resize)
+        from volrend_app.viewer_layout import ReadingLayout
+
+        self.layout = ReadingLayout(self)  # the slices and the transfer-function panel (l, t)
         self._add_keys()
         self._install_window_drag()
         self._show(controller.interactive_frame())
@@ -270,6 +274,8 @@ class Viewer:
             "r": self.reset_view,
             "k": lambda: print(f"volrend: saved {self.save_image()}", flush=True),
             "h": self.toggle_help,
+            "l": self.layout.toggle_slices,
+            "t": self.layout.toggle_panel,
         }
         for key, fn in bindings.items():
             p.clear_events_for_key(key, raise_on_missing=False)
@@ -427,7 +433,7 @@ class Viewer:
         """Before every window render: a new cheap frame if anything changed."""
         if self._in_update:
             return
-        size = tuple(int(v) for v in self.plotter.ren_win.GetSize())
+        size = tuple(int(v) for v in self.plotter.renderer.GetSize())  # the 3-D view's viewport
         if size != self.c.size and min(size) > 0:
             self.c.set_size(*size)
             self._dirty = True
