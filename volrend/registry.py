@@ -16,6 +16,7 @@ from __future__ import annotations
 import fnmatch
 import os
 import re
+import stat
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
@@ -47,6 +48,9 @@ class ReaderSpec:
     options : tuple of str
         Names of the keyword options ``load`` accepts (``series``, ``dims`` ...).
     description : str
+    folders : bool
+        The reader reads folders (DICOM); for the others a folder is refused before
+        ``load`` is called.
     """
 
     name: str
@@ -55,6 +59,7 @@ class ReaderSpec:
     sniff: Callable | None = None
     options: tuple = ()
     description: str = ""
+    folders: bool = False
 
     def matches(self, path: Path) -> bool:
         """True when the file name matches one of ``patterns``."""
@@ -182,6 +187,33 @@ def get_preset(name: str) -> Preset:
     return presets[name]
 
 
+_NON_REGULAR = ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
+                (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"))
+
+
+def non_regular_kind(path) -> str | None:
+    """What ``path`` is when it is not a regular file (links followed), or None for a regular file.
+
+    Returns
+    -------
+    str or None
+        ``"a folder"``, ``"a FIFO (named pipe)"``, ``"a character device"`` (``/dev/zero``
+        or a link to it), ``"a block device"``, ``"a socket"``, ``"missing"`` (also a
+        dangling link), ``"not a regular file"``; None for a regular file.  Only the
+        file's status is read, never its content, so a FIFO cannot block.
+    """
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return "missing"
+    if stat.S_ISREG(mode):
+        return None
+    for test, kind in _NON_REGULAR:
+        if test(mode):
+            return kind
+    return "not a regular file"
+
+
 def find_reader(path, reader: str | None = None) -> ReaderSpec:
     """The reader for ``path``: by name, else by pattern, else by sniffing."""
     readers = available_readers()
@@ -272,7 +304,12 @@ def _load_raw(path, reader: str | None = None, **options):
         raise ReaderError(f"{path}: no such file or folder")
     if not os.access(path, os.R_OK):
         raise ReaderError(f"{path}: not readable")
+    kind = non_regular_kind(path)
+    if kind is not None and kind != "a folder":  # before sniffing: reading a FIFO or /dev/zero never ends
+        raise ReaderError(f"{path}: is {kind}, not a regular file or a folder; volrend reads regular files only")
     spec = find_reader(path, reader)
+    if kind == "a folder" and not spec.folders:
+        raise ReaderError(f"{path}: is a folder, but the {spec.name!r} reader reads a single file")
     options = {k: v for k, v in options.items() if v is not None}
     bad = sorted(set(options) - set(spec.options))
     if bad:

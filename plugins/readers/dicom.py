@@ -41,8 +41,10 @@ from pathlib import Path
 import numpy as np
 
 from volrend.errors import ReaderError, VolumeError
-from volrend.registry import ReaderSpec
+from volrend.registry import ReaderSpec, non_regular_kind
 from volrend.volume import Volume
+
+from .limits import file_size, human_bytes, require_memory, require_regular_file
 
 DICOMDIR_SOP_CLASS = "1.2.840.10008.1.3.10"
 JPEG_EXTRA_HINT = "install the optional decoders with: pip install 'volrend[jpeg]' (pylibjpeg, pylibjpeg-libjpeg, pylibjpeg-openjpeg)"
@@ -56,6 +58,8 @@ class DicomWarning(UserWarning):
 # --------------------------------------------------------------------------- sniffing
 def is_dicom_file(path) -> bool:
     """True when ``path`` is a regular file with the ``DICM`` marker at byte 128."""
+    if non_regular_kind(path) is not None:  # a FIFO would block, /dev/zero never ends
+        return False
     try:
         with open(path, "rb") as fh:
             head = fh.read(132)
@@ -81,11 +85,18 @@ def sniff(path) -> bool:
 
 
 def _walk(folder: Path):
+    """The regular files under ``folder`` (hidden names skipped); a FIFO, device, socket or dangling
+    link is skipped with a :class:`DicomWarning` (reading one would block or never end)."""
     for root, dirs, files in os.walk(folder):
         dirs[:] = sorted(d for d in dirs if not d.startswith("."))
         for name in sorted(files):
             if not name.startswith("."):
-                yield Path(root) / name
+                path = Path(root) / name
+                kind = non_regular_kind(path)
+                if kind is None:
+                    yield path
+                elif kind != "a folder":  # a link to a folder: os.walk does not descend links
+                    warnings.warn(f"{path}: is {kind}, not a regular file; skipped", DicomWarning, stacklevel=3)
 
 
 # --------------------------------------------------------------------------- headers
@@ -183,9 +194,38 @@ def _window_of(center, width):
     return (c, w)
 
 
+_RESCALE_TAGS = {"RescaleSlope": "(0028,1053)", "RescaleIntercept": "(0028,1052)", "DoseGridScaling": "(3004,000E)"}
+
+
+def _rescale_number(ds, frame: int | None, keyword: str, label) -> float | None:
+    """Rescale Slope/Intercept (or Dose Grid Scaling) of ``frame`` as a finite number; None when absent.
+
+    Raises
+    ------
+    ReaderError
+        A value that is present but not a finite number (never silently 1 or 0), naming the tag.
+    """
+    try:
+        if keyword == "DoseGridScaling":
+            value = ds.get(keyword)
+        else:
+            value = _group_value(ds, frame, "PixelValueTransformationSequence", keyword)
+    except (TypeError, ValueError, OverflowError) as exc:
+        value = exc
+    if value is None or (isinstance(value, (str, bytes)) and not value.strip()):
+        return None
+    number = value if isinstance(value, Exception) else _first_number(value)
+    if number is None or isinstance(number, Exception) or not np.isfinite(number):
+        shown = str(value).splitlines()[0][:80] if not isinstance(value, Exception) else "(unparseable)"
+        where = "" if frame is None or "PerFrameFunctionalGroupsSequence" not in ds else f" (frame {frame + 1})"
+        raise ReaderError(f"{label}{where}: {keyword} {_RESCALE_TAGS[keyword]} {shown} is not a number; the "
+                          "stored values cannot be converted to the modality's units")
+    return number
+
+
 def _frames_of(inst: _Instance) -> list:
     ds = inst.ds
-    nframes = int(_first_number(ds.get("NumberOfFrames")) or 1)
+    nframes = number_of_frames(ds, inst.path)
     enhanced = "PerFrameFunctionalGroupsSequence" in ds or "SharedFunctionalGroupsSequence" in ds
     frames = []
     if enhanced:
@@ -193,8 +233,8 @@ def _frames_of(inst: _Instance) -> list:
             pos = _float_list(_group_value(ds, f, "PlanePositionSequence", "ImagePositionPatient"), 3)
             iop = _float_list(_group_value(ds, f, "PlaneOrientationSequence", "ImageOrientationPatient"), 6)
             ps = _float_list(_group_value(ds, f, "PixelMeasuresSequence", "PixelSpacing"), 2)
-            slope = _first_number(_group_value(ds, f, "PixelValueTransformationSequence", "RescaleSlope"))
-            intercept = _first_number(_group_value(ds, f, "PixelValueTransformationSequence", "RescaleIntercept"))
+            slope = _rescale_number(ds, f, "RescaleSlope", inst.path)
+            intercept = _rescale_number(ds, f, "RescaleIntercept", inst.path)
             window = _window_of(_group_value(ds, f, "FrameVOILUTSequence", "WindowCenter"),
                                 _group_value(ds, f, "FrameVOILUTSequence", "WindowWidth"))
             frames.append(_Frame(inst, f, None if pos is None else np.array(pos),
@@ -204,10 +244,10 @@ def _frames_of(inst: _Instance) -> list:
     pos = _float_list(ds.get("ImagePositionPatient"), 3)
     iop = _float_list(ds.get("ImageOrientationPatient"), 6)
     ps = _float_list(ds.get("PixelSpacing"), 2) or _float_list(ds.get("ImagerPixelSpacing"), 2)
-    slope = _first_number(ds.get("RescaleSlope"))
+    slope = _rescale_number(ds, None, "RescaleSlope", inst.path)
     if slope is None and "DoseGridScaling" in ds:
-        slope = _first_number(ds.get("DoseGridScaling"))
-    intercept = _first_number(ds.get("RescaleIntercept"))
+        slope = _rescale_number(ds, None, "DoseGridScaling", inst.path)
+    intercept = _rescale_number(ds, None, "RescaleIntercept", inst.path)
     window = _window_of(ds.get("WindowCenter"), ds.get("WindowWidth"))
     common = dict(pixel_spacing=None if ps is None else tuple(ps), slope=1.0 if slope is None else slope,
                   intercept=0.0 if intercept is None else intercept, window=window)
@@ -254,11 +294,14 @@ def _collect(source) -> tuple[list, str]:
             p = Path(item)
             if not p.exists():
                 raise ReaderError(f"{p}: no such file or folder")
+            if not p.is_dir():
+                require_regular_file(p, "DICOM file")
             files.extend(_walk(p) if p.is_dir() else [p])
         return files, f"{len(source)} given paths"
     path = Path(source)
     if path.is_dir():
         return list(_walk(path)), str(path)
+    require_regular_file(path, "DICOM file")
     if path.name.upper() == "DICOMDIR" or _is_dicomdir(path):
         return _dicomdir_files(path), str(path)
     return [path], str(path)
@@ -287,6 +330,7 @@ def _read_instances(files: list, where: str) -> list:
             if not sop:
                 raise ReaderError(f"{f}: DICOM file is truncated or corrupt: no SOP Class UID and no pixel data")
             raise ReaderError(f"{f}: DICOM file has no pixel data ({getattr(sop, 'name', str(sop))})")
+        _check_pixel_data_size(f, ds)
         uid = str(ds.get("SeriesInstanceUID", "") or _NO_SERIES)
         inst = _Instance(f, ds, uid, str(ds.get("SeriesDescription", "") or ""), str(ds.get("Modality", "") or ""))
         instances.append(inst)
@@ -295,13 +339,71 @@ def _read_instances(files: list, where: str) -> list:
     return instances
 
 
+def number_of_frames(ds, label) -> int:
+    """Number of Frames (0028,0008) as a whole number of at least 1 (1 when absent).
+
+    Raises
+    ------
+    ReaderError
+        A value that is not a whole number of at least 1, naming the tag and ``label``.
+    """
+    elem = ds.get_item("NumberOfFrames") if "NumberOfFrames" in ds else None
+    if elem is None or elem.value in (None, "", b""):
+        return 1
+    raw = elem.value
+    text = raw.decode("latin-1") if isinstance(raw, bytes) else str(raw)
+    try:
+        n = int(text.strip().strip("\0"))
+    except ValueError:
+        raise ReaderError(f"{label}: Number of Frames (0028,0008) {text.strip()!r} is not a whole number") from None
+    if n < 1:
+        raise ReaderError(f"{label}: Number of Frames (0028,0008) is {n}; it must be at least 1")
+    return n
+
+
+def _image_shape(ds, label) -> tuple:
+    """(frames, rows, columns, samples per pixel, bits allocated), each checked to be a positive number."""
+    values = []
+    for keyword, tag, default in (("Rows", "(0028,0010)", None), ("Columns", "(0028,0011)", None),
+                                  ("SamplesPerPixel", "(0028,0002)", 1), ("BitsAllocated", "(0028,0100)", 16)):
+        try:
+            v = ds.get(keyword, default)
+            v = default if v is None or v == "" else int(v)
+        except (TypeError, ValueError):
+            raise ReaderError(f"{label}: {keyword} {tag} is not a whole number") from None
+        if v is None or v < 1:
+            raise ReaderError(f"{label}: {keyword} {tag} is {v}; it must be at least 1")
+        values.append(v)
+    return (number_of_frames(ds, label), *values)
+
+
+def _check_pixel_data_size(path: Path, ds):
+    """Refuse Rows x Columns x Number of Frames that the Pixel Data, the file or the memory budget cannot hold."""
+    frames, rows, cols, spp, bits = _image_shape(ds, path)
+    need = (frames * rows * cols * spp * bits + 7) // 8
+    what = f"Rows {rows} x Columns {cols} x Number of Frames {frames} x {spp} sample(s) of {bits} bits"
+    keyword = next((k for k in ("PixelData", "FloatPixelData", "DoubleFloatPixelData") if k in ds), None)
+    elem = ds.get_item(keyword, keep_deferred=True) if keyword else None
+    length = getattr(elem, "length", None)
+    if length is None and isinstance(getattr(elem, "value", None), bytes) and not elem.is_undefined_length:
+        length = len(elem.value)  # an element pydicom has already converted
+    encapsulated = length in (None, 0xFFFFFFFF) or bool(getattr(elem, "is_undefined_length", False))
+    if not encapsulated and length < need:
+        raise ReaderError(f"{path}: {what} need {need} bytes, but the Pixel Data holds only {length} "
+                          "(truncated, or the header is wrong)")
+    if encapsulated and frames > file_size(path) // 8:  # every compressed frame needs at least one 8-byte item
+        raise ReaderError(f"{path}: Number of Frames (0028,0008) is {frames}, more than a {human_bytes(file_size(path))} "
+                          "file of compressed frames can hold")
+    require_memory(path, what, need)
+
+
 def series_summary(instances) -> list:
     """``[(uid, description, number of slices), ...]`` in first-seen order."""
     out = {}
     from .dicom_series import mosaic_slice_count
 
     for inst in instances:
-        n = mosaic_slice_count(inst.ds) or int(_first_number(inst.ds.get("NumberOfFrames")) or 1)
+        n = mosaic_slice_count(inst.ds) or number_of_frames(inst.ds, inst.path)
         uid, desc, count = out.get(inst.series_uid, (inst.series_uid, inst.description, 0))
         out[inst.series_uid] = (uid, desc or inst.description, count + n)
     return list(out.values())
@@ -568,6 +670,11 @@ def load_dicom(path, series: str | None = None, strict: bool = False) -> Volume:
 def _volume_from_instances(chosen: list, where: str, strict: bool, name: str | None) -> Volume:
     """Place, decode and stack the instances of one series (``name`` None: the first file's folder);
     a Siemens mosaic or a 4-D series goes through :func:`dicom_series.load_multi`."""
+    total = 0
+    for inst in chosen:
+        n, rows, cols, spp, _ = _image_shape(inst.ds, inst.path)
+        total += n * rows * cols * spp * 8  # the float64 planes the stack is built from
+    require_memory(where, f"{len(chosen)} DICOM instance(s) of the series, in 64-bit values,", total)
     frames = []
     for inst in chosen:
         inst.frames = _frames_of(inst)
@@ -720,5 +827,6 @@ READER = ReaderSpec(
     patterns=("*.dcm", "*.dicom", "DICOMDIR"),
     sniff=sniff,
     options=("series", "strict"),
+    folders=True,
     description="DICOM series (folder, DICOMDIR or file; pydicom), sorted by slice position",
 )

@@ -24,6 +24,7 @@ World coordinates are patient LPS (mm), as for DICOM.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -56,6 +57,46 @@ def image_data_to_volume(image, name: str = "") -> Volume:
         if arr is not None and arr.GetNumberOfValues() > 0:
             meta[key] = str(arr.GetValue(0))
     return Volume(data.copy(), spacing=tuple(spacing), origin=tuple(origin), direction=direction, name=name, **meta)
+
+
+def _update_checked(reader, path: Path):
+    """Run ``reader.Update()`` and return its output, or raise the first error VTK reported.
+
+    Errors are caught three ways, since VTK reports them in three places: an
+    ``ErrorEvent`` observer on the reader (its own errors, which the observer also keeps
+    off the terminal), the output window (errors of the objects it uses: compressors,
+    parsers; replaced by a string window during the read), and the reader's error code.
+    """
+    from vtkmodules.util.misc import calldata_type
+    from vtkmodules.vtkCommonCore import VTK_STRING, vtkCommand, vtkOutputWindow, vtkStringOutputWindow
+
+    messages = []
+
+    @calldata_type(VTK_STRING)
+    def on_error(caller, event, text=None):
+        messages.append(str(text or "").strip())
+
+    reader.AddObserver(vtkCommand.ErrorEvent, on_error)
+    window = vtkStringOutputWindow()
+    previous = vtkOutputWindow.GetInstance()
+    vtkOutputWindow.SetInstance(window)
+    try:
+        reader.Update()
+    finally:
+        vtkOutputWindow.SetInstance(previous)
+    shown = [line.strip() for line in window.GetOutput().splitlines() if line.strip()]
+    errors = [m for m in messages if m] + [line for line in shown if "ERROR" in line.upper()[:40]]
+    code = reader.GetErrorCode() if hasattr(reader, "GetErrorCode") else 0
+    image = reader.GetOutput()
+    if errors or code:
+        from vtkmodules.vtkCommonMisc import vtkErrorCode
+
+        detail = errors[0] if errors else vtkErrorCode.GetStringFromErrorCode(code)
+        detail = re.sub(r"^.*?\(0x[0-9a-f]+\):\s*", "", " ".join(detail.split()))
+        raise ReaderError(f"{path}: {reader.GetClassName()} failed: {detail[:300]}")
+    if image is None or image.GetNumberOfPoints() == 0:
+        raise ReaderError(f"{path}: could not be read as an image (no points)")
+    return image
 
 
 def _matrix4(mat) -> np.ndarray:
@@ -239,42 +280,54 @@ def load_nrrd(path: Path, allow_outside_data: bool = False):
 def load_vtk(path: Path, allow_outside_data: bool = False) -> Volume:
     """Read ``.vti``, ``.mha``/``.mhd``, ``.nrrd``/``.nhdr`` or ``.nii``/``.nii.gz``.
 
-    ``allow_outside_data`` applies to NRRD only (see :func:`load_nrrd`).
+    The header is checked in Python first (:mod:`.vetting`: keys, values, sizes against
+    the file and the memory budget, compressed data by a bounded decompression), and
+    any error VTK reports while reading is an error, even when an image comes back.
+
+    Parameters
+    ----------
+    path : Path
+    allow_outside_data : bool
+        Let a detached NRRD ``data file`` or a MetaImage ``ElementDataFile`` lie
+        outside the header's folder (see :func:`load_nrrd`).
+
+    Returns
+    -------
+    Volume or VolumeSeries
+
+    Raises
+    ------
+    ReaderError
+        Naming the file and the header key, or quoting VTK's error.
     """
-    # the three IO modules, not ``import vtk`` (which loads all of VTK: 0.9 s of a warm render)
-    from vtkmodules.vtkCommonCore import vtkOutputWindow, vtkStringOutputWindow
+    from .limits import require_regular_file
+    from .vetting import vet_metaimage, vet_nifti, vet_vti
 
     name = path.name.lower()
+    require_regular_file(path)
     if name.endswith((".nrrd", ".nhdr")):
         return load_nrrd(path, allow_outside_data=bool(allow_outside_data))
     if name.endswith(".vti"):
         from vtkmodules.vtkIOXML import vtkXMLImageDataReader
 
+        vet_vti(path)
         reader = vtkXMLImageDataReader()
     elif name.endswith((".mha", ".mhd")):
         from vtkmodules.vtkIOImage import vtkMetaImageReader
 
+        vet_metaimage(path, allow_outside_data=bool(allow_outside_data))
         reader = vtkMetaImageReader()
     elif name.endswith((".nii", ".nii.gz")):
         from vtkmodules.vtkIOImage import vtkNIFTIImageReader
 
+        vet_nifti(path)
         reader = vtkNIFTIImageReader()
     else:
         raise ReaderError(f"{path}: not a VTK-readable image extension")
     if hasattr(reader, "CanReadFile") and not name.endswith(".vti") and not reader.CanReadFile(str(path)):
         raise ReaderError(f"{path}: {reader.GetClassName()} cannot read this file")
     reader.SetFileName(str(path))
-    errors = vtkStringOutputWindow()
-    previous = vtkOutputWindow.GetInstance()
-    vtkOutputWindow.SetInstance(errors)
-    try:
-        reader.Update()
-    finally:
-        vtkOutputWindow.SetInstance(previous)
-    image = reader.GetOutput()
-    if image is None or image.GetNumberOfPoints() == 0:
-        detail = errors.GetOutput().strip().splitlines()[-1:]
-        raise ReaderError(f"{path}: could not be read as an image{(' (' + detail[0] + ')') if detail else ''}")
+    image = _update_checked(reader, path)
     try:
         vol = image_data_to_volume(image, name=path.name)
     except VolumeError as exc:
@@ -283,6 +336,10 @@ def load_vtk(path: Path, allow_outside_data: bool = False) -> Volume:
         geom = _nifti_geometry(reader, vol)
         data = vol.data
         slope, inter = reader.GetRescaleSlope(), reader.GetRescaleIntercept()
+        if not np.isfinite(slope):  # NaN: unset (nibabel writes it); infinities were refused by vet_nifti
+            slope = 1.0
+        if not np.isfinite(inter):
+            inter = 0.0
         if slope not in (0.0, 1.0) or inter != 0.0:
             data = vol.data.astype(np.float64) * (slope if slope != 0.0 else 1.0) + inter
         spacing, origin, direction = geom if geom is not None else (vol.spacing, vol.origin, vol.direction)
