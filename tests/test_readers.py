@@ -137,7 +137,7 @@ def test_nrrd_detached_header_and_errors(tmp_path):
     assert vol.spacing == (1.0, 2.0, 3.0)
     (tmp_path / "b.nrrd").write_bytes(b"NRRD0004\ntype: short\ndimension: 3\nsizes: 6 5 4\nendian: little\n"
                                       b"encoding: raw\n\n" + b"\0" * 10)
-    with pytest.raises(ReaderError, match=r"b\.nrrd: NRRD data does not hold the 120 values sizes \[6, 5, 4\]"):
+    with pytest.raises(ReaderError, match=r"b\.nrrd: NRRD sizes \[6, 5, 4\] of type 'short' need 240 bytes of data, but the file holds only 10"):
         load_volume(tmp_path / "b.nrrd")
 
 
@@ -226,8 +226,8 @@ def test_raw_and_raw_gz(tmp_path):
     np.testing.assert_array_equal(vol2.data, CUBE)
     with pytest.raises(ReaderError, match=r"v\.raw\.gz: a raw file has no header; give --dims X,Y,Z and --dtype"):
         load_volume(tmp_path / "v.raw.gz")
-    with pytest.raises(ReaderError, match=r"holds 240 bytes \(uncompressed\), but dims 6x5x5 of int16 \(2 bytes\) "
-                                          r"need 300"):
+    with pytest.raises(ReaderError, match=r"dims 6x5x5 of int16 \(2 bytes\): the gzip data holds only 240 of the "
+                                          r"300 bytes they need"):
         load_volume(tmp_path / "v.raw.gz", dims=(6, 5, 5), dtype="<i2")
     with pytest.raises(ReaderError, match="unknown dtype 'int17'"):
         load_volume(tmp_path / "v.raw", dims=(6, 5, 4), dtype="int17")

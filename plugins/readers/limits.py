@@ -262,12 +262,12 @@ def inflate(fh, codec: str, expected: int, path, what: str, keep: bool = True, c
     except (zlib.error, OSError, EOFError, ValueError) as exc:
         raise ReaderError(f"{path}: {what}: the {codec} data is corrupt ({exc})") from None
     if total > expected:
-        raise ReaderError(f"{path}: {what}: the {codec} data expands to more than the {expected} bytes the header "
-                          "promises (stopped there: a compression bomb, or a wrong header)")
+        raise ReaderError(f"{path}: {what}: the {codec} data expands to more than the {expected} bytes they need "
+                          "(stopped there: a compression bomb, or wrong sizes)")
     if total < expected:
         ended = "" if d.eof else " and the compressed stream is cut short"
-        raise ReaderError(f"{path}: {what}: the {codec} data holds only {total} of the {expected} bytes the header "
-                          f"promises{ended} (truncated, or the header is wrong)")
+        raise ReaderError(f"{path}: {what}: the {codec} data holds only {total} of the {expected} bytes they "
+                          f"need{ended} (truncated, or wrong sizes)")
     return bytes(out) if keep else None
 
 

@@ -25,16 +25,42 @@ from pathlib import Path
 import numpy as np
 
 from volrend.errors import ReaderError, VolumeError
-from volrend.registry import ReaderSpec
+from volrend.registry import ReaderSpec, non_regular_kind
 from volrend.volume import Volume
 
+from .limits import file_size, read_prefix, require_file_holds, require_memory, require_regular_file, voxel_count
+
 UNITS = "e/Å^3"
+MODE_BYTES = {0: 1, 1: 2, 2: 4, 3: 4, 4: 8, 6: 2, 12: 2}
+"""Bytes per voxel of the MRC2014 modes (3 and 4 complex; 101, 4-bit, is left to mrcfile)."""
+
+
+def _check_header_sizes(path: Path):
+    """Refuse NX x NY x NZ of MODE that the file cannot hold or memory cannot take, before mrcfile reads it."""
+    import struct
+
+    name = path.name.lower()
+    codec = "gzip" if name.endswith(".gz") else "bzip2" if name.endswith(".bz2") else ""
+    head = read_prefix(path, 1024, codec)
+    if len(head) < 1024:
+        raise ReaderError(f"{path}: {len(head)} bytes, shorter than a CCP4/MRC header (1024 bytes)")
+    order = ">" if head[212:214] == b"\x11\x11" else "<"  # MACHST: 0x11 0x11 big-endian, else little
+    nx, ny, nz, mode = struct.unpack_from(order + "4i", head, 0)
+    nsymbt = struct.unpack_from(order + "i", head, 92)[0]
+    if mode not in MODE_BYTES:
+        return  # mrcfile names an unknown mode; mode 101 packs two voxels per byte
+    if nsymbt < 0:
+        raise ReaderError(f"{path}: NSYMBT is {nsymbt}; it must be at least 0")
+    what = f"NX NY NZ {nx} {ny} {nz} of MODE {mode} ({MODE_BYTES[mode]} bytes)"
+    need = voxel_count(path, "NX NY NZ", (nx, ny, nz)) * MODE_BYTES[mode]
+    require_file_holds(path, what, need + 1024 + nsymbt, file_size(path), codec=codec)
+    require_memory(path, what, need)
 
 
 def sniff(path) -> bool:
     """True when bytes 208-211 hold the ``MAP `` marker of an uncompressed CCP4/MRC file."""
     path = Path(path)
-    if not path.is_file():
+    if not path.is_file() or non_regular_kind(path) is not None:
         return False
     with open(path, "rb") as fh:
         head = fh.read(212)
@@ -65,6 +91,8 @@ def load_mrc(path: Path) -> Volume:
     import mrcfile
 
     path = Path(path)
+    require_regular_file(path)
+    _check_header_sizes(path)
     try:
         with mrcfile.open(path, mode="r", permissive=True) as mrc:
             if mrc.data is None:

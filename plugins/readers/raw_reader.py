@@ -12,14 +12,13 @@ array indexed ``[z, y, x]``), with no header.  The options say how to read it:
 ``spacing``
     ``(x, y, z)`` voxel size (CLI ``--spacing``); default ``(1, 1, 1)``.
 
-A ``.gz`` file is decompressed on the fly.  The file size must match the dims and
-dtype exactly; a mismatch is an error that says both sizes.
+A ``.gz`` file is decompressed on the fly, bounded: decompression stops one byte past
+what the dims and dtype need.  The (uncompressed) size must match the dims and dtype
+exactly, and fit in the memory budget; a mismatch is an error that says both sizes.
 """
 
 from __future__ import annotations
 
-import gzip
-import zlib
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +26,8 @@ import numpy as np
 from volrend.errors import ReaderError, VolumeError
 from volrend.registry import ReaderSpec
 from volrend.volume import Volume
+
+from .limits import file_size, inflate, require_file_holds, require_memory, require_regular_file
 
 
 def load_raw(path: Path, dims=None, dtype=None, spacing=None) -> Volume:
@@ -72,19 +73,23 @@ def load_raw(path: Path, dims=None, dtype=None, spacing=None) -> Volume:
         raise ReaderError(f"{path}: dtype {dtype!r} is not an integer or float type")
     if spacing is None:
         spacing = (1.0, 1.0, 1.0)
-    try:
-        if path.name.lower().endswith(".gz"):
-            with gzip.open(path, "rb") as fh:
-                buf = fh.read()
-        else:
-            buf = path.read_bytes()
-    except (OSError, EOFError, zlib.error) as exc:
-        raise ReaderError(f"{path}: cannot read ({exc})") from exc
     nx, ny, nz = dims
     expected = nx * ny * nz * dt.itemsize
-    if len(buf) != expected:
-        raise ReaderError(f"{path}: holds {len(buf)} bytes{' (uncompressed)' if path.name.lower().endswith('.gz') else ''}, "
-                          f"but dims {nx}x{ny}x{nz} of {dt.name} ({dt.itemsize} bytes) need {expected}")
+    what = f"dims {nx}x{ny}x{nz} of {dt.name} ({dt.itemsize} bytes)"
+    require_regular_file(path)
+    gz = path.name.lower().endswith(".gz")
+    size = file_size(path)
+    if not gz and size != expected:
+        raise ReaderError(f"{path}: holds {size} bytes, but {what} need {expected}")
+    require_file_holds(path, what, expected, size, codec="gzip" if gz else "")
+    require_memory(path, what, expected)
+    try:
+        with open(path, "rb") as fh:
+            buf = inflate(fh, "gzip", expected, path, what) if gz else fh.read()
+    except OSError as exc:
+        raise ReaderError(f"{path}: cannot read ({exc.strerror or exc})") from exc
+    if len(buf) != expected:  # the file changed while it was read
+        raise ReaderError(f"{path}: holds {len(buf)} bytes, but {what} need {expected}")
     data = np.frombuffer(buf, dtype=dt).reshape(nz, ny, nx)
     try:
         return Volume(data, spacing=tuple(spacing), name=path.name)

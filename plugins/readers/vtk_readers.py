@@ -177,6 +177,65 @@ def _nrrd_data_file_check(path: Path, header: dict, allow_outside_data: bool):
         raise ReaderError(f"{path}: detached data file {data_path} not found")
 
 
+_NRRD_TYPE_BYTES = ((r"float", 4), (r"double", 8), (r"(long\s*long|int64)", 8), (r"(char|int8)", 1),
+                    (r"(short|int16)", 2), (r"int", 4))
+_NRRD_ENCODINGS = {"raw": "", "gzip": "gzip", "gz": "gzip", "bzip2": "bzip2", "bz2": "bzip2", "ascii": "text",
+                   "text": "text", "txt": "text", "hex": "hex"}
+
+
+def _nrrd_data_bounds(path: Path, header: dict, sizes: list, data_start: int):
+    """Refuse NRRD data that memory or the data file cannot hold; check compressed data by a bounded
+    decompression (pynrrd would decompress all of it before comparing the size)."""
+    from .limits import file_size, inflate, require_file_holds, require_memory, require_regular_file, voxel_count
+    from .vetting import MAX_LINE
+
+    kind = str(header.get("type", "")).strip().lower()
+    itemsize = next((n for pattern, n in _NRRD_TYPE_BYTES if re.search(pattern, kind)), None)
+    if itemsize is None:
+        raise ReaderError(f"{path}: NRRD type {kind[:40]!r} is not a number type")
+    encoding = str(header.get("encoding", "")).strip().lower()
+    if encoding not in _NRRD_ENCODINGS:
+        raise ReaderError(f"{path}: NRRD encoding {encoding[:40]!r} is not one of {', '.join(_NRRD_ENCODINGS)}")
+    codec = _NRRD_ENCODINGS[encoding]
+    need = voxel_count(path, "NRRD sizes", sizes) * itemsize
+    what = f"NRRD sizes {sizes} of type {kind!r}"
+    require_memory(path, what, need)
+    name = header.get("data file", header.get("datafile"))
+    data_path, start = (path, data_start) if name is None else (
+        Path(str(name).strip()) if Path(str(name).strip()).is_absolute() else path.parent / str(name).strip(), 0)
+    require_regular_file(data_path, "NRRD data file")
+    try:
+        line_skip = int(header.get("line skip", header.get("lineskip", 0)))
+        byte_skip = int(header.get("byte skip", header.get("byteskip", 0)))
+    except (TypeError, ValueError):
+        raise ReaderError(f"{path}: NRRD line skip / byte skip are not whole numbers") from None
+    if line_skip < 0 or byte_skip < -1:
+        raise ReaderError(f"{path}: NRRD line skip {line_skip} must be at least 0, byte skip {byte_skip} at least -1")
+    size = file_size(data_path)
+    if codec == "text":
+        require_file_holds(data_path, f"{what} as text", need // itemsize, size - start)
+        return
+    if codec == "hex":
+        require_file_holds(data_path, f"{what} as hex", 2 * need, size - start)
+        return
+    if byte_skip == -1:
+        if codec:
+            raise ReaderError(f"{path}: NRRD byte skip -1 (data at the end) with {encoding} encoding is not supported")
+        require_file_holds(data_path, what, need, size)
+        return
+    with open(data_path, "rb") as fh:
+        fh.seek(start)
+        for _ in range(line_skip):
+            if not fh.readline(MAX_LINE).endswith(b"\n"):
+                raise ReaderError(f"{path}: NRRD line skip {line_skip} passes the end of the data or a line longer "
+                                  f"than {MAX_LINE} characters")
+        if not codec:
+            require_file_holds(data_path, what, need + byte_skip, size - fh.tell())
+            return
+        require_file_holds(data_path, what, need + byte_skip, size - fh.tell(), codec=codec)
+        inflate(fh, codec, need + byte_skip, data_path, what, keep=False)
+
+
 def load_nrrd(path: Path, allow_outside_data: bool = False):
     """Read a NRRD (``.nrrd`` attached or ``.nhdr`` detached) with pynrrd: every encoding.
 
@@ -203,20 +262,37 @@ def load_nrrd(path: Path, allow_outside_data: bool = False):
     """
     import nrrd
 
+    from .limits import file_size
+    from .vetting import HEADER_BYTES, MAX_LINE
+
     try:
         with open(path, "rb") as fh:
-            head = fh.read(65536).split(b"\n\n", 1)[0].decode("latin-1")
+            prefix = fh.read(HEADER_BYTES)
     except OSError as exc:
         raise ReaderError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    if not prefix.startswith(b"NRRD000"):
+        raise ReaderError(f"{path}: does not start with the NRRD magic 'NRRD000X' (not a NRRD file)")
+    if b"\n\n" not in prefix and b"\r\n\r\n" not in prefix and file_size(path) > len(prefix):
+        raise ReaderError(f"{path}: no end of the NRRD header (a blank line) in the first {HEADER_BYTES} bytes")
+    head_bytes = prefix.split(b"\n\n", 1)[0]
+    longest = max((len(line) for line in head_bytes.split(b"\n")), default=0)
+    if longest > MAX_LINE:
+        raise ReaderError(f"{path}: a NRRD header line is {longest} characters long, more than {MAX_LINE}")
+    head = head_bytes.decode("latin-1")
     for key, value in _header_fields(head, ":").items():
         if key in ("data file", "datafile") and (value.upper().startswith("LIST") or "%" in value):
             raise ReaderError(f"{path}: NRRD data file {value!r} names several files (LIST or a %d pattern); join "
                               "the slices into one data file")
     try:
-        header = nrrd.read_header(str(path))
-    except (nrrd.NRRDError, OSError, ValueError, UnicodeDecodeError) as exc:
+        with open(path, "rb") as fh:
+            header = nrrd.read_header(fh)
+            data_start = fh.tell()
+    except (nrrd.NRRDError, OSError, ValueError, UnicodeDecodeError, TypeError, KeyError, IndexError) as exc:
         raise ReaderError(f"{path}: not a readable NRRD header ({exc})") from None
-    sizes = [int(v) for v in np.atleast_1d(header.get("sizes", []))]
+    try:
+        sizes = [int(v) for v in np.atleast_1d(header.get("sizes", []))]
+    except (TypeError, ValueError, OverflowError):
+        raise ReaderError(f"{path}: NRRD sizes {header.get('sizes')!r} are not whole numbers") from None
     dim = int(header.get("dimension", len(sizes)))
     if len(sizes) != dim:
         raise ReaderError(f"{path}: NRRD header says dimension {dim} but gives {len(sizes)} sizes {sizes}")
@@ -231,9 +307,10 @@ def load_nrrd(path: Path, allow_outside_data: bool = False):
         raise ReaderError(f"{path}: NRRD is {dim}-D with sizes {sizes}; a 3-D scalar volume (or 4-D with a first "
                           "list/time axis) is required")
     _nrrd_data_file_check(path, header, allow_outside_data)
+    _nrrd_data_bounds(path, header, sizes, data_start)
     try:
         data, header = nrrd.read(str(path), index_order="C")
-    except (nrrd.NRRDError, OSError, ValueError, EOFError) as exc:
+    except (nrrd.NRRDError, OSError, ValueError, EOFError, TypeError, KeyError) as exc:
         if "Size of the data does not equal" in str(exc):
             need = int(np.prod(sizes))
             raise ReaderError(f"{path}: NRRD data does not hold the {need} values sizes {sizes} of type "
