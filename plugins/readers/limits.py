@@ -64,7 +64,7 @@ def memory_budget() -> int | None:
     """
     text = os.environ.get(MEMORY_ENV, "").strip()
     if text:
-        match = re.fullmatch(r"(\d+(?:\.\d*)?(?:[eE]\d+)?)\s*([KMGT]?)i?B?", text.upper())
+        match = re.fullmatch(r"(\d+(?:\.\d*)?(?:[eE]\d+)?)\s*([KMGT]?)I?B?", text.upper())
         if not match:
             raise ReaderError(f"{MEMORY_ENV}={text!r} is not a size in bytes (e.g. 2G, 512M, 1000000)")
         return int(float(match.group(1)) * _SUFFIXES[match.group(2)])
@@ -282,6 +282,8 @@ def read_prefix(path, nbytes: int, codec: str = "") -> bytes:
         with opener(path, "rb") as fh:
             return fh.read(nbytes)
     except (zlib.error, OSError, EOFError, ValueError) as exc:
+        if codec and not getattr(exc, "errno", None):
+            raise ReaderError(f"{path}: the {codec} data is corrupt ({exc})") from None
         raise ReaderError(f"{path}: cannot be read ({getattr(exc, 'strerror', None) or exc})") from None
 
 

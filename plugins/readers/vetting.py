@@ -193,12 +193,12 @@ def vet_metaimage(path: Path, allow_outside_data: bool = False) -> Vetted:
             raise ReaderError(f"{path}: ElementDataFile {data_name[:80]!r} names several files (LIST or a %d "
                               "pattern); join the slices into one data file")
         data_path = Path(data_name) if Path(data_name).is_absolute() else path.parent / data_name
-        if not allow_outside_data and not inside_folder(data_path, path):
-            raise ReaderError(f"{path}: ElementDataFile {data_name[:80]!r} lies outside the header's folder; move it "
-                              "beside the header, or allow it with --allow-outside-data (option allow_outside_data)")
         if not data_path.exists():
             raise ReaderError(f"{path}: ElementDataFile {data_path} not found")
         require_regular_file(data_path, "ElementDataFile")
+        if not allow_outside_data and not inside_folder(data_path, path):
+            raise ReaderError(f"{path}: ElementDataFile {data_name[:80]!r} lies outside the header's folder; move it "
+                              "beside the header, or allow it with --allow-outside-data (option allow_outside_data)")
         offset = 0
     size = file_size(data_path)
     if "headersize" in fields:
@@ -215,6 +215,9 @@ def vet_metaimage(path: Path, allow_outside_data: bool = False) -> Vetted:
         require_file_holds(data_path, what, vetted.nbytes, holds)
         return vetted
     limit = None
+    if "compresseddatasize" not in fields and data_path == path:
+        raise ReaderError(f"{path}: CompressedData = True with the data in the header's file (ElementDataFile = LOCAL) "
+                          "needs CompressedDataSize; without it VTK's MetaImage reader fails and returns zeros")
     if "compresseddatasize" in fields:
         limit = _whole(path, "CompressedDataSize", fields["compresseddatasize"][1], 1)
         if limit > holds:
@@ -313,11 +316,21 @@ def vet_vti(path: Path) -> Vetted:
         total += vetted.nbytes
         if vetted.nbytes >= largest.nbytes:
             largest = vetted
+    size = file_size(path)
+    for tag, attributes in re.findall(rb"<(DataArray|Array)\b([^<>]*)>", head):
+        array = {k.decode("latin-1"): v.decode("latin-1") for k, v in _ATTRIBUTE.findall(attributes)}
+        label = f"{tag.decode()} {array.get('Name', '')!r}"
+        if array.get("format", "ascii") not in ("ascii", "binary", "appended"):
+            raise ReaderError(f"{path}: {label} format {array.get('format')!r} is not ascii, binary or appended")
+        if "offset" in array and not 0 <= _whole(path, f"{label} offset", array["offset"], 0) < size:
+            raise ReaderError(f"{path}: {label} offset {array['offset']} lies past the end of the file ({size} bytes)")
+        if "NumberOfTuples" in array:
+            _whole(path, f"{label} NumberOfTuples", array["NumberOfTuples"], 0)
     what = f"WholeExtent {image['WholeExtent']} ({' x '.join(map(str, dims))} points)"
     require_memory(path, what, total)
     codec = "" if compressor is None else _COMPRESSORS[compressor]
     if codec != "lzma":
-        require_file_holds(path, what, total, file_size(path), codec=codec)
+        require_file_holds(path, what, total, size, codec=codec)
     return largest
 
 

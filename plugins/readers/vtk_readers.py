@@ -65,10 +65,11 @@ def _update_checked(reader, path: Path):
     Errors are caught three ways, since VTK reports them in three places: an
     ``ErrorEvent`` observer on the reader (its own errors, which the observer also keeps
     off the terminal), the output window (errors of the objects it uses: compressors,
-    parsers; replaced by a string window during the read), and the reader's error code.
+    parsers; replaced by a string window during the read, with VTK's logger kept off
+    stderr), and the reader's error code.
     """
     from vtkmodules.util.misc import calldata_type
-    from vtkmodules.vtkCommonCore import VTK_STRING, vtkCommand, vtkOutputWindow, vtkStringOutputWindow
+    from vtkmodules.vtkCommonCore import VTK_STRING, vtkCommand, vtkLogger, vtkOutputWindow, vtkStringOutputWindow
 
     messages = []
 
@@ -80,9 +81,12 @@ def _update_checked(reader, path: Path):
     window = vtkStringOutputWindow()
     previous = vtkOutputWindow.GetInstance()
     vtkOutputWindow.SetInstance(window)
+    verbosity = vtkLogger.GetCurrentVerbosityCutoff()
+    vtkLogger.SetStderrVerbosity(vtkLogger.VERBOSITY_OFF)  # the parser's and executive's errors: reported below
     try:
         reader.Update()
     finally:
+        vtkLogger.SetStderrVerbosity(verbosity)
         vtkOutputWindow.SetInstance(previous)
     shown = [line.strip() for line in window.GetOutput().splitlines() if line.strip()]
     errors = [m for m in messages if m] + [line for line in shown if "ERROR" in line.upper()[:40]]
@@ -173,8 +177,11 @@ def _nrrd_data_file_check(path: Path, header: dict, allow_outside_data: bool):
     if not allow_outside_data and not resolved.is_relative_to(folder):
         raise ReaderError(f"{path}: detached data file {text!r} lies outside the header's folder {folder}; move it "
                           "beside the header, or allow it with --allow-outside-data (option allow_outside_data)")
-    if not resolved.is_file():
+    if not resolved.exists():
         raise ReaderError(f"{path}: detached data file {data_path} not found")
+    from .limits import require_regular_file
+
+    require_regular_file(data_path, "NRRD data file")
 
 
 _NRRD_TYPE_BYTES = ((r"float", 4), (r"double", 8), (r"(long\s*long|int64)", 8), (r"(char|int8)", 1),
