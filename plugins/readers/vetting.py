@@ -71,6 +71,9 @@ _NUMBER_KEYS = {"elementspacing": "positive", "elementsize": "positive", "offset
                 "rotation": "finite", "orientation": "finite"}
 
 
+_KEY = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+
 def _header_lines(path: Path, head: bytes, end_key: bytes):
     """``(key, value, end offset)`` of each line up to and including the one starting with ``end_key``."""
     out = []
@@ -88,15 +91,15 @@ def _header_lines(path: Path, head: bytes, end_key: bytes):
             raise ReaderError(f"{path}: header line {len(out) + 1} is longer than {MAX_LINE} characters "
                               "(not a MetaImage header)")
         start = newline + 1
-        text = line.decode("latin-1").strip()
+        text = line.decode("latin-1").strip(" \t\r")
         if not text:
             continue
-        if "=" not in text:
+        key, equals, value = text.partition("=")
+        if not equals or not _KEY.fullmatch(key.strip(" \t")):
             raise ReaderError(f"{path}: header line {len(out) + 1} {text[:60]!r} is not 'Key = Value' "
                               "(not a MetaImage header)")
-        key, _, value = text.partition("=")
-        out.append((key.strip(), value.strip(), start))
-        if key.strip().lower() == end_key.decode().lower():
+        out.append((key.strip(" \t"), value.strip(" \t"), start))
+        if key.strip(" \t").lower() == end_key.decode().lower():
             return out
 
 

@@ -24,6 +24,8 @@ World coordinates are patient LPS (mm), as for DICOM.
 
 from __future__ import annotations
 
+import contextlib
+import os
 import re
 from pathlib import Path
 
@@ -59,6 +61,31 @@ def image_data_to_volume(image, name: str = "") -> Volume:
     return Volume(data.copy(), spacing=tuple(spacing), origin=tuple(origin), direction=direction, name=name, **meta)
 
 
+@contextlib.contextmanager
+def _native_stderr():
+    """Collect what native code writes to file descriptor 2 (MetaIO's ``std::cerr`` messages) into a list of
+    lines, instead of the terminal."""
+    import sys
+    import tempfile
+
+    lines = []
+    try:
+        saved = os.dup(2)
+    except OSError:  # no stderr: nothing to collect
+        yield lines
+        return
+    with tempfile.TemporaryFile() as sink:
+        sys.stderr.flush()
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield lines
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            sink.seek(0)
+            lines.extend(line.strip() for line in sink.read(65536).decode("latin-1").splitlines() if line.strip())
+
+
 def _update_checked(reader, path: Path):
     """Run ``reader.Update()`` and return its output, or raise the first error VTK reported.
 
@@ -66,7 +93,9 @@ def _update_checked(reader, path: Path):
     ``ErrorEvent`` observer on the reader (its own errors, which the observer also keeps
     off the terminal), the output window (errors of the objects it uses: compressors,
     parsers; replaced by a string window during the read, with VTK's logger kept off
-    stderr), and the reader's error code.
+    stderr), and the reader's error code.  MetaIO writes its failures to ``std::cerr``
+    and carries on (a failed decompression leaves zeros): what it writes during the
+    read is collected and is an error too.
     """
     from vtkmodules.util.misc import calldata_type
     from vtkmodules.vtkCommonCore import VTK_STRING, vtkCommand, vtkLogger, vtkOutputWindow, vtkStringOutputWindow
@@ -84,12 +113,15 @@ def _update_checked(reader, path: Path):
     verbosity = vtkLogger.GetCurrentVerbosityCutoff()
     vtkLogger.SetStderrVerbosity(vtkLogger.VERBOSITY_OFF)  # the parser's and executive's errors: reported below
     try:
-        reader.Update()
+        with _native_stderr() as native:
+            reader.Update()
     finally:
         vtkLogger.SetStderrVerbosity(verbosity)
         vtkOutputWindow.SetInstance(previous)
     shown = [line.strip() for line in window.GetOutput().splitlines() if line.strip()]
     errors = [m for m in messages if m] + [line for line in shown if "ERROR" in line.upper()[:40]]
+    if reader.GetClassName() == "vtkMetaImageReader":  # MetaIO prints its failures to stderr and goes on
+        errors += native
     code = reader.GetErrorCode() if hasattr(reader, "GetErrorCode") else 0
     image = reader.GetOutput()
     if errors or code:
