@@ -163,16 +163,11 @@ ZEROS = bytes(1 << 20)  # 1 MiB of zeros deflates to about 1 KiB
 
 
 def _bomb_cases(tmp_path):
-    nii = hostile.nifti(tmp_path, "plain.nii")
-    nii_gz = tmp_path / "bomb.nii.gz"
-    nii_gz.write_bytes(gzip.compress(nii.read_bytes() + ZEROS))
     rawgz = tmp_path / "bomb.raw.gz"
     rawgz.write_bytes(gzip.compress(ZEROS))
     return [
         (hostile.metaimage(tmp_path, "bomb.mha", compressed=True, payload=zlib.compress(ZEROS)), {},
          r"bomb\.mha: DimSize 4 3 2 of MET_SHORT: the zlib data expands to more than the 48 bytes they need"),
-        (nii_gz, {}, r"bomb\.nii\.gz: NIfTI dim \[4, 3, 2\] of 16-bit datatype 4: the gzip data expands to more than "
-                     r"the 400 bytes"),
         (hostile.nrrd(tmp_path, "bomb.nrrd", encoding="gzip", payload=gzip.compress(ZEROS)), {},
          r"bomb\.nrrd: NRRD sizes \[4, 3, 2\] of type 'short': the gzip data expands to more than the 48 bytes"),
         (hostile.nrrd(tmp_path, "bomb2.nrrd", encoding="bzip2", payload=bz2.compress(ZEROS)), {},
@@ -186,6 +181,19 @@ def test_compressed_data_past_what_the_header_promises_is_refused(tmp_path):
     for path, options, message in _bomb_cases(tmp_path):
         with pytest.raises(ReaderError, match=message):
             load_volume(path, **options)
+
+
+def test_gzip_nifti_is_decompressed_no_further_than_its_header_promises(tmp_path):
+    # vtkNIFTIImageReader reads the promised 400 bytes and stops: 64 MiB of zeros behind them never expand
+    nii = hostile.nifti(tmp_path, "plain.nii")
+    bomb = tmp_path / "bomb.nii.gz"
+    bomb.write_bytes(gzip.compress(nii.read_bytes() + bytes(64 << 20), 1))
+    assert bomb.stat().st_size < 1 << 20
+    assert np.array_equal(load_volume(bomb)[0].data, CUBE)
+    cut = tmp_path / "cut.nii.gz"
+    cut.write_bytes(gzip.compress(nii.read_bytes()[:-10]))
+    with pytest.raises(ReaderError, match=r"cut\.nii\.gz: vtkNIFTIImageReader failed: NIFTI file is truncated"):
+        load_volume(cut)
 
 
 def test_npz_member_beyond_the_budget_is_refused_before_it_is_inflated(tmp_path, monkeypatch):
@@ -394,7 +402,7 @@ def test_corrupt_or_unparseable_data_is_an_error_not_a_wrong_image(tmp_path):
         (hostile.metaimage(tmp_path, "cut.mha", compressed=True, payload=zlib.compress(raw)[:-8]),
          r"cut\.mha: .*the zlib data holds only \d+ of the 48 bytes they need"),
         (vti, r"bad\.vti: vtkXMLImageDataReader failed: "),
-        (nii_gz, r"bad\.nii\.gz: .*the gzip data is corrupt"),
+        (nii_gz, r"bad\.nii\.gz: .*(the gzip data is corrupt|vtkNIFTIImageReader failed)"),
         (nrrd, r"bad\.nrrd: NRRD sizes \[4, 3, 2\] of type 'short': the gzip data"),
         (slope, r"IM0000\.dcm: RescaleSlope \(0028,1053\) abcdef is not a number"),
         (inter, r"IM0000\.dcm: RescaleIntercept \(0028,1052\) .* is not a number"),

@@ -364,8 +364,8 @@ def vet_nifti(path: Path) -> Vetted:
         ``sizeof_hdr`` not 348 or 540; a magic other than ``n+1``/``n+2``; ``dim[0]`` not
         in 1..7 or a ``dim`` below 1; an unknown ``datatype`` or a ``bitpix`` that does not
         match it; a ``vox_offset`` inside the header; an infinite ``scl_slope`` or
-        ``scl_inter``; data beyond the file (uncompressed), beyond the memory budget, or
-        (gzip) compressed data that is corrupt, short or longer than promised.
+        ``scl_inter``; data beyond the file (uncompressed), beyond what deflate can
+        expand the compressed bytes to (gzip), or beyond the memory budget.
     """
     codec = "gzip" if path.name.lower().endswith(".gz") else ""
     head = read_prefix(path, 548, codec)
@@ -418,8 +418,9 @@ def vet_nifti(path: Path) -> Vetted:
     if not codec:
         require_file_holds(path, what, expected, file_size(path))
         return vetted
+    # vtkNIFTIImageReader decompresses exactly the promised bytes (gzread) and reports a short or corrupt
+    # stream itself, so a second decompression here would only add time; what can be checked cheaply is
+    # whether the compressed bytes can hold the promise at all.
     require_file_holds(path, what, expected, file_size(path), codec="gzip")
-    with open(path, "rb") as fh:
-        inflate(fh, "gzip", expected, path, what, keep=False)
     return vetted
 

@@ -25,6 +25,7 @@ World coordinates are patient LPS (mm), as for DICOM.
 from __future__ import annotations
 
 import contextlib
+import io
 import os
 import re
 from pathlib import Path
@@ -222,9 +223,14 @@ _NRRD_ENCODINGS = {"raw": "", "gzip": "gzip", "gz": "gzip", "bzip2": "bzip2", "b
                    "text": "text", "txt": "text", "hex": "hex"}
 
 
-def _nrrd_data_bounds(path: Path, header: dict, sizes: list, data_start: int):
-    """Refuse NRRD data that memory or the data file cannot hold; check compressed data by a bounded
-    decompression (pynrrd would decompress all of it before comparing the size)."""
+def _nrrd_payload(path: Path, header: dict, sizes: list, data_start: int) -> bytes | None:
+    """The data bytes of a raw, gzip or bzip2 NRRD, exactly as many as ``sizes`` and ``type`` need (None for
+    ASCII and hex, which pynrrd parses from the file).
+
+    The bytes are checked against memory and what the data file holds before anything is
+    read, and compressed data is decompressed bounded (pynrrd would decompress all of it,
+    and read all of a raw file, before comparing the size).
+    """
     from .limits import file_size, inflate, require_file_holds, require_memory, require_regular_file, voxel_count
     from .vetting import MAX_LINE
 
@@ -253,15 +259,12 @@ def _nrrd_data_bounds(path: Path, header: dict, sizes: list, data_start: int):
     size = file_size(data_path)
     if codec == "text":
         require_file_holds(data_path, f"{what} as text", need // itemsize, size - start)
-        return
+        return None
     if codec == "hex":
         require_file_holds(data_path, f"{what} as hex", 2 * need, size - start)
-        return
-    if byte_skip == -1:
-        if codec:
-            raise ReaderError(f"{path}: NRRD byte skip -1 (data at the end) with {encoding} encoding is not supported")
-        require_file_holds(data_path, what, need, size)
-        return
+        return None
+    if byte_skip == -1 and codec:
+        raise ReaderError(f"{path}: NRRD byte skip -1 (data at the end) with {encoding} encoding is not supported")
     with open(data_path, "rb") as fh:
         fh.seek(start)
         for _ in range(line_skip):
@@ -269,10 +272,15 @@ def _nrrd_data_bounds(path: Path, header: dict, sizes: list, data_start: int):
                 raise ReaderError(f"{path}: NRRD line skip {line_skip} passes the end of the data or a line longer "
                                   f"than {MAX_LINE} characters")
         if not codec:
-            require_file_holds(data_path, what, need + byte_skip, size - fh.tell())
-            return
+            if byte_skip == -1:
+                require_file_holds(data_path, what, need, size - fh.tell())
+                fh.seek(size - need)
+            else:
+                require_file_holds(data_path, what, need + byte_skip, size - fh.tell())
+                fh.seek(byte_skip, os.SEEK_CUR)
+            return fh.read(need)
         require_file_holds(data_path, what, need + byte_skip, size - fh.tell(), codec=codec)
-        inflate(fh, codec, need + byte_skip, data_path, what, keep=False)
+        return inflate(fh, codec, need + byte_skip, data_path, what)[byte_skip:]
 
 
 def load_nrrd(path: Path, allow_outside_data: bool = False):
@@ -346,9 +354,15 @@ def load_nrrd(path: Path, allow_outside_data: bool = False):
         raise ReaderError(f"{path}: NRRD is {dim}-D with sizes {sizes}; a 3-D scalar volume (or 4-D with a first "
                           "list/time axis) is required")
     _nrrd_data_file_check(path, header, allow_outside_data)
-    _nrrd_data_bounds(path, header, sizes, data_start)
+    payload = _nrrd_payload(path, header, sizes, data_start)
     try:
-        data, header = nrrd.read(str(path), index_order="C")
+        if payload is None:
+            data, header = nrrd.read(str(path), index_order="C")
+        else:  # the bytes read above, parsed by pynrrd as raw data
+            skips = ("data file", "datafile", "line skip", "lineskip", "byte skip", "byteskip")
+            raw_header = {k: v for k, v in header.items() if k not in skips}
+            raw_header["encoding"] = "raw"
+            data = nrrd.read_data(raw_header, io.BytesIO(payload), index_order="C")
     except (nrrd.NRRDError, OSError, ValueError, EOFError, TypeError, KeyError) as exc:
         if "Size of the data does not equal" in str(exc):
             need = int(np.prod(sizes))
