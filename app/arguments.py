@@ -146,7 +146,7 @@ def add_input_options(p: argparse.ArgumentParser, optional: bool = False) -> Non
     p.add_argument("--dtype", help="raw input: numpy dtype (e.g. int16, <u2, float32)")
     p.add_argument("--spacing", help="raw input: voxel spacing X,Y,Z")
     p.add_argument("--allow-outside-data", action="store_true", default=None,
-                   help="NRRD: let a detached header's data file lie outside the header's folder")
+                   help="NRRD, MetaImage: let a detached header's data file lie outside the header's folder")
     p.add_argument("--frame", type=nonnegative_int("--frame"), default=None, metavar="N",
                    help="4-D input (echoes, b-values, time points, phases): which frame, from 0 (default 0)")
     if optional:

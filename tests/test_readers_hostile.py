@@ -102,7 +102,8 @@ def _huge_cases(tmp_path):
         (npy, {}, r"huge\.npy: shape \[100000, 100000, 100000\] of int16 need 2000000000000000 bytes of data, but the "
                   r"file holds only 64"),
         (npz, {}, r"huge\.npz \(array 'data'\): shape \[100000, 100000, 100000\] of int16 need"),
-        (mrc, {}, r"huge\.mrc: NX NY NZ 100000 100000 100000 of MODE 2 \(4 bytes\) need"),
+        (mrc, {}, r"huge\.mrc: NX NY NZ 100000 100000 100000 of MODE 2 \(4 bytes\) after the 1024-byte header need "
+                  r"4000000000000000 bytes of data, but the file holds only 96"),
         (raw, {"dims": (10**5,) * 3, "dtype": "int16"},
          r"huge\.raw: holds 48 bytes, but dims 100000x100000x100000 of int16 \(2 bytes\) need 2000000000000000"),
         (rawgz, {"dims": (10**5,) * 3, "dtype": "int16"},

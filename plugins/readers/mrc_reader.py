@@ -53,7 +53,8 @@ def _check_header_sizes(path: Path):
         raise ReaderError(f"{path}: NSYMBT is {nsymbt}; it must be at least 0")
     what = f"NX NY NZ {nx} {ny} {nz} of MODE {mode} ({MODE_BYTES[mode]} bytes)"
     need = voxel_count(path, "NX NY NZ", (nx, ny, nz)) * MODE_BYTES[mode]
-    require_file_holds(path, what, need + 1024 + nsymbt, file_size(path), codec=codec)
+    holds = file_size(path) if codec else file_size(path) - 1024 - nsymbt  # compressed: the header is inside
+    require_file_holds(path, f"{what} after the {1024 + nsymbt}-byte header", need, holds, codec=codec)
     require_memory(path, what, need)
 
 

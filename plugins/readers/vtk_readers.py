@@ -4,7 +4,9 @@ World coordinates are patient LPS (mm), as for DICOM.
 
 * **VTI** (``vtkXMLImageDataReader``): spacing, origin, extent and direction as stored;
   field-data arrays ``units`` and ``modality`` are kept.
-* **MetaImage** (``vtkMetaImageReader``): spacing and ``Offset``; the ``TransformMatrix``
+* **MetaImage** (``vtkMetaImageReader``): the header is vetted first (``vetting.py``); a
+  ``.mhd``'s ``ElementDataFile`` must lie in the header's folder unless
+  ``allow_outside_data`` is given; spacing and ``Offset``; the ``TransformMatrix``
   is taken in ITK's convention (its row *n* is the direction of index axis *n*; ITK
   writes most ``.mha`` files), read from the header here because VTK 9.7 takes the
   matrix transposed.
