@@ -306,8 +306,15 @@ def test_headers_that_crash_vtk_end_in_one_line_and_exit_2(tmp_path):
     (tmp_path / "cut.vti").write_bytes(vti.read_bytes()[: vti.stat().st_size * 2 // 3])
     offset = hostile.vti(tmp_path, "offset.vti")
     _replace_bytes(offset, b'offset="0"', b'offset="1e308"')  # VTK segfaults on it
+    blocks = hostile.vti(tmp_path, "blocks.vti")
+    raw = bytearray(blocks.read_bytes())
+    at = raw.index(b"_", raw.index(b"<AppendedData")) + 1
+    raw[at:at + 4] = b"\xf0\xff\xff\xff"  # 2^32 - 16 compressed blocks: VTK aborts in std::bad_alloc
+    blocks.write_bytes(bytes(raw))
     expected = {"nonl.mha": "nonl.mha: header line 1 is longer than 4096 characters (not a MetaImage header)",
                 "offset.vti": "offset.vti: DataArray 'v' offset '1e308' is not a whole number",
+                "blocks.vti": "blocks.vti: DataArray 'v': the compressed block header says 4294967280 blocks, more "
+                              "than the",
                 "alloc.mha": "alloc.mha: DimSize 100000 100000 100000 of MET_SHORT need",
                 "cut.vti": "cut.vti: vtkXMLImageDataReader failed:"}
     for name, text in expected.items():
@@ -350,6 +357,9 @@ def _vetting_cases(tmp_path):
          r"CompressedData = True with the data in the header's file \(ElementDataFile = LOCAL\) needs "
          r"CompressedDataSize"),
         (vti("past.vti", b'offset="0"', b'offset="4000"'), r"DataArray 'v' offset 4000 lies past the end of the file"),
+        (vti("count.vti", b"_0\x00\x00\x00", b"_\xe8\x03\x00\x00"),  # VTK reads it: 24 points of whatever
+         r"DataArray 'v': the appended block says 1000 bytes; the array needs 48 and the file has 78 left"),
+        (vti("underscore.vti", b"   _0\x00", b"   X0\x00"), r"the <AppendedData> section does not start with '_'"),
     ]
 
 

@@ -274,10 +274,9 @@ def vet_vti(path: Path) -> Vetted:
     ReaderError
         As listed, naming the attribute and its value.
     """
-    head = read_prefix(path, HEADER_BYTES)
-    cut = head.find(b"<AppendedData")
-    if cut >= 0:
-        head = head[:cut]
+    full = read_prefix(path, HEADER_BYTES)
+    cut = full.find(b"<AppendedData")
+    head = full[:cut] if cut >= 0 else full
     root = _tag(head, b"VTKFile")
     if root is None:
         raise ReaderError(f"{path}: no <VTKFile> element in the first {HEADER_BYTES} bytes (not a VTK XML file)")
@@ -320,6 +319,7 @@ def vet_vti(path: Path) -> Vetted:
         if vetted.nbytes >= largest.nbytes:
             largest = vetted
     size = file_size(path)
+    appended = []
     for tag, attributes in re.findall(rb"<(DataArray|Array)\b([^<>]*)>", head):
         array = {k.decode("latin-1"): v.decode("latin-1") for k, v in _ATTRIBUTE.findall(attributes)}
         label = f"{tag.decode()} {array.get('Name', '')!r}"
@@ -329,12 +329,93 @@ def vet_vti(path: Path) -> Vetted:
             raise ReaderError(f"{path}: {label} offset {array['offset']} lies past the end of the file ({size} bytes)")
         if "NumberOfTuples" in array:
             _whole(path, f"{label} NumberOfTuples", array["NumberOfTuples"], 0)
+        if array.get("format") == "appended" and "offset" in array:
+            expected = None
+            if tag == b"DataArray" and array in arrays:
+                expected = voxels * int(array.get("NumberOfComponents", "1")) * VTK_TYPES[array["type"]]
+            appended.append((label, int(array["offset"]), expected))
     what = f"WholeExtent {image['WholeExtent']} ({' x '.join(map(str, dims))} points)"
     require_memory(path, what, total)
     codec = "" if compressor is None else _COMPRESSORS[compressor]
     if codec != "lzma":
         require_file_holds(path, what, total, size, codec=codec)
+    if appended:
+        _vet_appended_blocks(path, full, cut, root, appended, size)
     return largest
+
+
+def _vet_appended_blocks(path: Path, full: bytes, cut: int, root: dict, arrays: list, size: int):
+    """Check the binary header VTK reads before each appended array: the byte count (uncompressed), or the
+    block count, block sizes and compressed sizes (compressed), against the file and the array's extent.
+
+    A flipped block count once made VTK allocate 2^32 block sizes and abort (``std::bad_alloc``).
+    """
+    import base64
+
+    if cut < 0:
+        raise ReaderError(f"{path}: arrays are stored appended, but there is no <AppendedData> section in the first "
+                          f"{HEADER_BYTES} bytes (truncated)")
+    section = _tag(full[cut:], b"AppendedData") or {}
+    encoding = section.get("encoding", "raw")
+    if encoding not in ("raw", "base64"):
+        raise ReaderError(f"{path}: AppendedData encoding {encoding!r} is not raw or base64")
+    close = full.find(b">", cut)
+    marker = full.find(b"_", close)
+    if close < 0 or marker < 0 or full[close + 1:marker].strip():
+        raise ReaderError(f"{path}: the <AppendedData> section does not start with '_' (truncated or corrupt)")
+    start = marker + 1
+    width = 8 if root.get("header_type") == "UInt64" else 4
+    order = ">" if root.get("byte_order") == "BigEndian" else "<"
+    unit = order + ("Q" if width == 8 else "I")
+    compressed = root.get("compressor") is not None
+
+    def numbers(fh, at: int, count: int, label: str):
+        """``count`` header integers of the array at ``at`` (file offset, or encoded offset for base64)."""
+        if encoding == "raw":
+            fh.seek(at)
+            raw = fh.read(count * width)
+        else:
+            fh.seek(at)
+            text = fh.read(4 * -(-count * width // 3))
+            try:
+                raw = base64.b64decode(text, validate=True)[: count * width]
+            except ValueError:
+                raise ReaderError(f"{path}: {label}: the base64 block header is corrupt") from None
+        if len(raw) < count * width:
+            raise ReaderError(f"{path}: {label}: the block header is cut short by the end of the file (truncated)")
+        return struct.unpack(f"{order}{count}{unit[1]}", raw)
+
+    scale = 1.0 if encoding == "raw" else 0.75  # base64: three bytes in four characters
+    with open(path, "rb") as fh:
+        for label, offset, expected in arrays:
+            at = start + offset
+            left = int((size - at) * scale)
+            if not compressed:
+                (nbytes,) = numbers(fh, at, 1, label)
+                if nbytes > left - width or (expected is not None and nbytes != expected):
+                    raise ReaderError(f"{path}: {label}: the appended block says {nbytes} bytes; the array needs "
+                                      f"{expected if expected is not None else 'at most'} and the file has "
+                                      f"{max(left - width, 0)} left (truncated or corrupt)")
+                continue
+            blocks, block_size, last_size = numbers(fh, at, 3, label)
+            if (3 + blocks) * width > left:
+                raise ReaderError(f"{path}: {label}: the compressed block header says {blocks} blocks, more than the "
+                                  f"{left} bytes left in the file can describe (truncated or corrupt)")
+            if blocks == 0:
+                total = 0
+            elif block_size == 0 or last_size > block_size:
+                raise ReaderError(f"{path}: {label}: compressed block size {block_size} (last {last_size}) is not "
+                                  "a block size (corrupt)")
+            else:
+                total = (blocks - 1) * block_size + (last_size or block_size)
+            if expected is not None and total != expected:
+                raise ReaderError(f"{path}: {label}: the compressed blocks hold {total} bytes, but the extent needs "
+                                  f"{expected} (corrupt, or the extent is wrong)")
+            if encoding == "raw":
+                sizes = numbers(fh, at, 3 + blocks, label)[3:]
+                if sum(sizes) > left - (3 + blocks) * width:
+                    raise ReaderError(f"{path}: {label}: the compressed blocks need {sum(sizes)} bytes, but the file "
+                                      f"has {left - (3 + blocks) * width} left (truncated)")
 
 
 # --------------------------------------------------------------------------- NIfTI
