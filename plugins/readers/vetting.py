@@ -155,6 +155,10 @@ def vet_metaimage(path: Path, allow_outside_data: bool = False) -> Vetted:
     head = read_prefix(path, HEADER_BYTES)
     lines = _header_lines(path, head, b"ElementDataFile")
     fields = {k.lower(): (k, v) for k, v, _ in lines}
+    if len(fields) != len(lines):
+        seen = [k.lower() for k, _, _ in lines]
+        twice = next(k for k, _, _ in lines if seen.count(k.lower()) > 1)
+        raise ReaderError(f"{path}: the MetaImage header gives {twice} twice")
     header_end = lines[-1][2]
     for key in ("ndims", "dimsize", "elementtype"):
         if key not in fields:
