@@ -462,10 +462,21 @@ def _seeds(folder):
             "nrrd": hostile.nrrd(folder, "seed.nrrd").read_bytes(),
             "gnrrd": hostile.nrrd(folder, "seedg.nrrd", encoding="gzip").read_bytes(),
             "nii": hostile.nifti(folder, "seed.nii").read_bytes(),
-            "vti": hostile.vti(folder, "seed.vti").read_bytes()}
+            "vti": hostile.vti(folder, "seed.vti").read_bytes(),
+            "npy": _saved(np.save, folder / "seed.npy", CUBE), "npz": _saved(np.savez_compressed, folder / "seed.npz",
+                                                                             data=CUBE),
+            "mrc": _mrc(folder, "seed.mrc").read_bytes(),
+            "dcm": _saved(write_enhanced, folder / "seed.dcm", CUBE.astype(np.uint16))}
 
 
-SUFFIX = {"mha": ".mha", "zmha": ".mha", "nrrd": ".nrrd", "gnrrd": ".nrrd", "nii": ".nii", "vti": ".vti"}
+def _saved(write, path, *args, **kwargs) -> bytes:
+    write(path, *args, **kwargs)
+    return path.read_bytes()
+
+
+SUFFIX = {"mha": ".mha", "zmha": ".mha", "nrrd": ".nrrd", "gnrrd": ".nrrd", "nii": ".nii", "vti": ".vti",
+          "npy": ".npy", "npz": ".npz", "mrc": ".mrc", "dcm": ".dcm"}
+BINARY = ("npy", "npz", "mrc", "dcm")  # mutated by cuts, flips and insertions only
 TOKENS = ["", "0", "-1", "1e308", "nan", "inf", "abc", "99999999999999999999", "4 3", "4 3 2 1", "\x00", "A" * 9000,
           "MET_FLOAT", "MET_NONE", "True", "2 2 2", "1 1", "-0", "0x10", "3.5", "gzip", "bzip2", "LIST", "/dev/zero",
           "../x.raw", "%d.raw", "65535 65535 65535"]
@@ -483,6 +494,9 @@ def mutate(seed: bytes, kind: str, op: str, where: int, token: str, noise: bytes
     header_end = {"vti": seed.find(b"<AppendedData"), "nii": 348}.get(kind, seed.find(b"\n\n") + 1 or None)
     if kind in ("mha", "zmha"):
         header_end = seed.find(b"ElementDataFile = LOCAL\n") + 24
+    if kind in BINARY:
+        header_end = min(len(seed), 1024)
+        op = op if op in ("truncate", "flip", "insert") else "flip"
     if op == "truncate":
         return seed[: where % len(seed)]
     if op == "flip":

@@ -34,6 +34,7 @@ World coordinates are DICOM patient coordinates (LPS, mm).
 from __future__ import annotations
 
 import os
+import struct
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -128,10 +129,28 @@ class _Instance:
     frames: list = field(default_factory=list)
 
 
+_PIXEL_KEYWORDS = ("PixelData", "FloatPixelData", "DoubleFloatPixelData")
+
+
+def _decode_elements(ds):
+    """Decode every element of ``ds`` (and of its sequences) but the pixel data, so that a corrupt element
+    (an unknown VR, a value cut short) is an error naming this file now rather than a traceback later."""
+    from pydicom.datadict import tag_for_keyword
+
+    pixel_tags = {tag_for_keyword(k) for k in _PIXEL_KEYWORDS}
+    for tag in list(ds.keys()):
+        if tag in pixel_tags:
+            continue
+        elem = ds[tag]
+        if elem.VR == "SQ":
+            for item in elem.value:
+                _decode_elements(item)
+
+
 def _read_header(path: Path):
     """The deferred-pixel dataset of ``path``; None for a non-DICOM or DICOMDIR file."""
     import pydicom
-    from pydicom.errors import InvalidDicomError
+    from pydicom.errors import BytesLengthException, InvalidDicomError
 
     if not is_dicom_file(path):
         # Old files without the preamble: accept only what reads as an image header.
@@ -145,8 +164,12 @@ def _read_header(path: Path):
             return None
     try:
         ds = pydicom.dcmread(path, defer_size="4 KB", force=not is_dicom_file(path))
-    except (InvalidDicomError, EOFError, OSError, ValueError, KeyError, TypeError, OverflowError) as exc:
-        raise ReaderError(f"{path}: corrupt or truncated DICOM file ({exc})") from exc
+        _decode_elements(ds)
+    except ReaderError:
+        raise
+    except (InvalidDicomError, BytesLengthException, EOFError, OSError, ValueError, KeyError, TypeError,
+            OverflowError, IndexError, struct.error, NotImplementedError, UnicodeError) as exc:
+        raise ReaderError(f"{path}: corrupt or truncated DICOM file ({type(exc).__name__}: {exc})") from None
     meta_class = str(getattr(getattr(ds, "file_meta", None), "MediaStorageSOPClassUID", "") or "")
     if meta_class == DICOMDIR_SOP_CLASS or "DirectoryRecordSequence" in ds:
         return None

@@ -12,7 +12,10 @@ deflate can expand its compressed bytes to, and ``zipfile`` stops at that size.
 
 from __future__ import annotations
 
+import struct
+import tokenize
 import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +28,9 @@ from .limits import file_size, require_file_holds, require_memory, require_regul
 
 _GEOMETRY_KEYS = ("spacing", "origin", "direction", "units", "modality", "default_window")
 _GEOMETRY_BYTES = 1 << 16  # a geometry array (spacing, direction, ...) is a few numbers
+_FILE_ERRORS = (OSError, ValueError, EOFError, SyntaxError, TypeError, KeyError, IndexError, zipfile.BadZipFile,
+                zlib.error, NotImplementedError, tokenize.TokenError, struct.error, UnicodeError)
+"""What NumPy's and zipfile's parsers raise on a corrupt file (a bad header, a bad zip member, bad deflate)."""
 
 
 def _array_header(fh, label):
@@ -37,7 +43,7 @@ def _array_header(fh, label):
             shape, _, dtype = npy_format.read_array_header_1_0(fh)
         else:
             shape, _, dtype = npy_format.read_array_header_2_0(fh)
-    except (ValueError, OSError, EOFError, SyntaxError, TypeError, zipfile.BadZipFile) as exc:
+    except _FILE_ERRORS as exc:
         raise ReaderError(f"{label}: not a readable NumPy file (its array header: {exc})") from None
     if dtype.hasobject:
         raise ReaderError(f"{label}: the array holds Python objects (dtype {dtype}); volrend reads numbers only")
@@ -59,7 +65,7 @@ def _check_npz(path: Path):
     allows (the members volrend reads: ``data`` or the single array, and the geometry keys)."""
     try:
         archive = zipfile.ZipFile(path)
-    except (OSError, zipfile.BadZipFile, ValueError, EOFError) as exc:
+    except _FILE_ERRORS as exc:
         raise ReaderError(f"{path}: not a readable NumPy file ({exc})") from None
     with archive:
         members = {info.filename[:-4]: info for info in archive.infolist() if info.filename.endswith(".npy")}
@@ -75,7 +81,9 @@ def _check_npz(path: Path):
             try:
                 with archive.open(info) as fh:
                     shape, dtype, header = _array_header(fh, label)
-            except (OSError, zipfile.BadZipFile, EOFError, ValueError) as exc:
+            except ReaderError:
+                raise
+            except _FILE_ERRORS as exc:
                 raise ReaderError(f"{label}: cannot be read ({exc})") from None
             need = voxel_count(label, "shape", shape or (1,)) * dtype.itemsize
             what = f"shape {list(shape)} of {dtype}"
@@ -114,7 +122,7 @@ def load_numpy(path: Path) -> Volume:
         _check_npy(path)
     try:
         loaded = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+    except _FILE_ERRORS as exc:
         raise ReaderError(f"{path}: not a readable NumPy file ({exc})") from exc
     kwargs = {"name": path.name}
     if isinstance(loaded, np.ndarray):
@@ -125,7 +133,7 @@ def load_numpy(path: Path) -> Volume:
             arrays = [k for k in keys if k not in _GEOMETRY_KEYS]
             try:
                 data = loaded["data"] if "data" in keys else loaded[arrays[0]] if len(arrays) == 1 else None
-            except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+            except _FILE_ERRORS as exc:
                 raise ReaderError(f"{path}: array {'data' if 'data' in keys else arrays[0]!r} cannot be read "
                                   f"({exc})") from None
             if data is None:
@@ -134,7 +142,7 @@ def load_numpy(path: Path) -> Volume:
                 if key in keys:
                     try:
                         value = loaded[key]
-                    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+                    except _FILE_ERRORS as exc:
                         raise ReaderError(f"{path}: array {key!r} cannot be read ({exc})") from None
                     kwargs[key] = str(value) if value.dtype.kind in "US" else value
     try:
