@@ -524,7 +524,7 @@ def mutate(seed: bytes, kind: str, op: str, where: int, token: str, noise: bytes
     return b"\n".join(lines) + body
 
 
-FUZZ_CASES = int(os.environ.get("VOLREND_FUZZ_CASES", "120"))
+FUZZ_CASES = int(os.environ.get("VOLREND_FUZZ_CASES", "200"))
 
 
 FUZZ_RUNS = int(os.environ.get("VOLREND_FUZZ_RUNS", "1"))
@@ -534,7 +534,7 @@ FUZZ_RUNS = int(os.environ.get("VOLREND_FUZZ_RUNS", "1"))
           phases=[Phase.explicit, Phase.generate])
 @given(seed=st.integers(0, 2**32 - 1))  # the first run is seed 0; VOLREND_FUZZ_RUNS=N explores N seeds
 def test_fuzzed_headers_end_as_a_load_or_one_error_line(tmp_path_factory, seed):
-    """FUZZ_CASES mutated headers (VOLREND_FUZZ_CASES, default 120) through ``volrend info``, one subprocess."""
+    """FUZZ_CASES mutated files (VOLREND_FUZZ_CASES, default 200) through ``volrend info``, one subprocess."""
     rnd = random.Random(seed)
     folder = tmp_path_factory.mktemp("fuzz")
     seeds = _seeds(folder)

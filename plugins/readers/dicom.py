@@ -164,7 +164,9 @@ def _read_header(path: Path):
             return None
     try:
         ds = pydicom.dcmread(path, defer_size="4 KB", force=not is_dicom_file(path))
-        _decode_elements(ds)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # pydicom's "invalid value for VR" notes; a value volrend uses is checked
+            _decode_elements(ds)
     except ReaderError:
         raise
     except (InvalidDicomError, BytesLengthException, EOFError, OSError, ValueError, KeyError, TypeError,
