@@ -4,7 +4,9 @@ World coordinates are patient LPS (mm), as for DICOM.
 
 * **VTI** (``vtkXMLImageDataReader``): spacing, origin, extent and direction as stored;
   field-data arrays ``units`` and ``modality`` are kept.
-* **MetaImage** (``vtkMetaImageReader``): spacing and ``Offset``; the ``TransformMatrix``
+* **MetaImage** (``vtkMetaImageReader``): the header is vetted first (``vetting.py``); a
+  ``.mhd``'s ``ElementDataFile`` must lie in the header's folder unless
+  ``allow_outside_data`` is given; spacing and ``Offset``; the ``TransformMatrix``
   is taken in ITK's convention (its row *n* is the direction of index axis *n*; ITK
   writes most ``.mha`` files), read from the header here because VTK 9.7 takes the
   matrix transposed.
@@ -24,6 +26,10 @@ World coordinates are patient LPS (mm), as for DICOM.
 
 from __future__ import annotations
 
+import contextlib
+import io
+import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -56,6 +62,80 @@ def image_data_to_volume(image, name: str = "") -> Volume:
         if arr is not None and arr.GetNumberOfValues() > 0:
             meta[key] = str(arr.GetValue(0))
     return Volume(data.copy(), spacing=tuple(spacing), origin=tuple(origin), direction=direction, name=name, **meta)
+
+
+@contextlib.contextmanager
+def _native_stderr():
+    """Collect what native code writes to file descriptor 2 (MetaIO's ``std::cerr`` messages) into a list of
+    lines, instead of the terminal."""
+    import sys
+    import tempfile
+
+    lines = []
+    try:
+        saved = os.dup(2)
+    except OSError:  # no stderr: nothing to collect
+        yield lines
+        return
+    with tempfile.TemporaryFile() as sink:
+        sys.stderr.flush()
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield lines
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            sink.seek(0)
+            lines.extend(line.strip() for line in sink.read(65536).decode("latin-1").splitlines() if line.strip())
+
+
+def _update_checked(reader, path: Path):
+    """Run ``reader.Update()`` and return its output, or raise the first error VTK reported.
+
+    Errors are caught three ways, since VTK reports them in three places: an
+    ``ErrorEvent`` observer on the reader (its own errors, which the observer also keeps
+    off the terminal), the output window (errors of the objects it uses: compressors,
+    parsers; replaced by a string window during the read, with VTK's logger kept off
+    stderr), and the reader's error code.  MetaIO writes its failures to ``std::cerr``
+    and carries on (a failed decompression leaves zeros): what it writes during the
+    read is collected and is an error too.
+    """
+    from vtkmodules.util.misc import calldata_type
+    from vtkmodules.vtkCommonCore import VTK_STRING, vtkCommand, vtkLogger, vtkOutputWindow, vtkStringOutputWindow
+
+    messages = []
+
+    @calldata_type(VTK_STRING)
+    def on_error(caller, event, text=None):
+        messages.append(str(text or "").strip())
+
+    reader.AddObserver(vtkCommand.ErrorEvent, on_error)
+    window = vtkStringOutputWindow()
+    previous = vtkOutputWindow.GetInstance()
+    vtkOutputWindow.SetInstance(window)
+    verbosity = vtkLogger.GetCurrentVerbosityCutoff()
+    vtkLogger.SetStderrVerbosity(vtkLogger.VERBOSITY_OFF)  # the parser's and executive's errors: reported below
+    try:
+        with _native_stderr() as native:
+            reader.Update()
+    finally:
+        vtkLogger.SetStderrVerbosity(verbosity)
+        vtkOutputWindow.SetInstance(previous)
+    shown = [line.strip() for line in window.GetOutput().splitlines() if line.strip()]
+    errors = [m for m in messages if m] + [line for line in shown if "ERROR" in line.upper()[:40]]
+    if reader.GetClassName() == "vtkMetaImageReader":  # MetaIO prints its failures to stderr and goes on
+        errors += native
+    code = reader.GetErrorCode() if hasattr(reader, "GetErrorCode") else 0
+    image = reader.GetOutput()
+    if errors or code:
+        from vtkmodules.vtkCommonMisc import vtkErrorCode
+
+        detail = errors[0] if errors else vtkErrorCode.GetStringFromErrorCode(code)
+        detail = re.sub(r"^.*?\(0x[0-9a-f]+\):\s*", "", " ".join(detail.split()))
+        raise ReaderError(f"{path}: {reader.GetClassName()} failed: {detail[:300]}")
+    if image is None or image.GetNumberOfPoints() == 0:
+        raise ReaderError(f"{path}: could not be read as an image (no points)")
+    return image
 
 
 def _matrix4(mat) -> np.ndarray:
@@ -132,8 +212,77 @@ def _nrrd_data_file_check(path: Path, header: dict, allow_outside_data: bool):
     if not allow_outside_data and not resolved.is_relative_to(folder):
         raise ReaderError(f"{path}: detached data file {text!r} lies outside the header's folder {folder}; move it "
                           "beside the header, or allow it with --allow-outside-data (option allow_outside_data)")
-    if not resolved.is_file():
+    if not resolved.exists():
         raise ReaderError(f"{path}: detached data file {data_path} not found")
+    from .limits import require_regular_file
+
+    require_regular_file(data_path, "NRRD data file")
+
+
+_NRRD_TYPE_BYTES = ((r"float", 4), (r"double", 8), (r"(long\s*long|int64)", 8), (r"(char|int8)", 1),
+                    (r"(short|int16)", 2), (r"int", 4))
+_NRRD_ENCODINGS = {"raw": "", "gzip": "gzip", "gz": "gzip", "bzip2": "bzip2", "bz2": "bzip2", "ascii": "text",
+                   "text": "text", "txt": "text", "hex": "hex"}
+
+
+def _nrrd_payload(path: Path, header: dict, sizes: list, data_start: int) -> bytes | None:
+    """The data bytes of a raw, gzip or bzip2 NRRD, exactly as many as ``sizes`` and ``type`` need (None for
+    ASCII and hex, which pynrrd parses from the file).
+
+    The bytes are checked against memory and what the data file holds before anything is
+    read, and compressed data is decompressed bounded (pynrrd would decompress all of it,
+    and read all of a raw file, before comparing the size).
+    """
+    from .limits import file_size, inflate, require_file_holds, require_memory, require_regular_file, voxel_count
+    from .vetting import MAX_LINE
+
+    kind = str(header.get("type", "")).strip().lower()
+    itemsize = next((n for pattern, n in _NRRD_TYPE_BYTES if re.search(pattern, kind)), None)
+    if itemsize is None:
+        raise ReaderError(f"{path}: NRRD type {kind[:40]!r} is not a number type")
+    encoding = str(header.get("encoding", "")).strip().lower()
+    if encoding not in _NRRD_ENCODINGS:
+        raise ReaderError(f"{path}: NRRD encoding {encoding[:40]!r} is not one of {', '.join(_NRRD_ENCODINGS)}")
+    codec = _NRRD_ENCODINGS[encoding]
+    need = voxel_count(path, "NRRD sizes", sizes) * itemsize
+    what = f"NRRD sizes {sizes} of type {kind!r}"
+    require_memory(path, what, need)
+    name = header.get("data file", header.get("datafile"))
+    data_path, start = (path, data_start) if name is None else (
+        Path(str(name).strip()) if Path(str(name).strip()).is_absolute() else path.parent / str(name).strip(), 0)
+    require_regular_file(data_path, "NRRD data file")
+    try:
+        line_skip = int(header.get("line skip", header.get("lineskip", 0)))
+        byte_skip = int(header.get("byte skip", header.get("byteskip", 0)))
+    except (TypeError, ValueError):
+        raise ReaderError(f"{path}: NRRD line skip / byte skip are not whole numbers") from None
+    if line_skip < 0 or byte_skip < -1:
+        raise ReaderError(f"{path}: NRRD line skip {line_skip} must be at least 0, byte skip {byte_skip} at least -1")
+    size = file_size(data_path)
+    if codec == "text":
+        require_file_holds(data_path, f"{what} as text", need // itemsize, size - start)
+        return None
+    if codec == "hex":
+        require_file_holds(data_path, f"{what} as hex", 2 * need, size - start)
+        return None
+    if byte_skip == -1 and codec:
+        raise ReaderError(f"{path}: NRRD byte skip -1 (data at the end) with {encoding} encoding is not supported")
+    with open(data_path, "rb") as fh:
+        fh.seek(start)
+        for _ in range(line_skip):
+            if not fh.readline(MAX_LINE).endswith(b"\n"):
+                raise ReaderError(f"{path}: NRRD line skip {line_skip} passes the end of the data or a line longer "
+                                  f"than {MAX_LINE} characters")
+        if not codec:
+            if byte_skip == -1:
+                require_file_holds(data_path, what, need, size - fh.tell())
+                fh.seek(size - need)
+            else:
+                require_file_holds(data_path, what, need + byte_skip, size - fh.tell())
+                fh.seek(byte_skip, os.SEEK_CUR)
+            return fh.read(need)
+        require_file_holds(data_path, what, need + byte_skip, size - fh.tell(), codec=codec)
+        return inflate(fh, codec, need + byte_skip, data_path, what)[byte_skip:]
 
 
 def load_nrrd(path: Path, allow_outside_data: bool = False):
@@ -162,20 +311,37 @@ def load_nrrd(path: Path, allow_outside_data: bool = False):
     """
     import nrrd
 
+    from .limits import file_size
+    from .vetting import HEADER_BYTES, MAX_LINE
+
     try:
         with open(path, "rb") as fh:
-            head = fh.read(65536).split(b"\n\n", 1)[0].decode("latin-1")
+            prefix = fh.read(HEADER_BYTES)
     except OSError as exc:
         raise ReaderError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    if not prefix.startswith(b"NRRD000"):
+        raise ReaderError(f"{path}: does not start with the NRRD magic 'NRRD000X' (not a NRRD file)")
+    if b"\n\n" not in prefix and b"\r\n\r\n" not in prefix and file_size(path) > len(prefix):
+        raise ReaderError(f"{path}: no end of the NRRD header (a blank line) in the first {HEADER_BYTES} bytes")
+    head_bytes = prefix.split(b"\n\n", 1)[0]
+    longest = max((len(line) for line in head_bytes.split(b"\n")), default=0)
+    if longest > MAX_LINE:
+        raise ReaderError(f"{path}: a NRRD header line is {longest} characters long, more than {MAX_LINE}")
+    head = head_bytes.decode("latin-1")
     for key, value in _header_fields(head, ":").items():
         if key in ("data file", "datafile") and (value.upper().startswith("LIST") or "%" in value):
             raise ReaderError(f"{path}: NRRD data file {value!r} names several files (LIST or a %d pattern); join "
                               "the slices into one data file")
     try:
-        header = nrrd.read_header(str(path))
-    except (nrrd.NRRDError, OSError, ValueError, UnicodeDecodeError) as exc:
+        with open(path, "rb") as fh:
+            header = nrrd.read_header(fh)
+            data_start = fh.tell()
+    except (nrrd.NRRDError, OSError, ValueError, UnicodeDecodeError, TypeError, KeyError, IndexError) as exc:
         raise ReaderError(f"{path}: not a readable NRRD header ({exc})") from None
-    sizes = [int(v) for v in np.atleast_1d(header.get("sizes", []))]
+    try:
+        sizes = [int(v) for v in np.atleast_1d(header.get("sizes", []))]
+    except (TypeError, ValueError, OverflowError):
+        raise ReaderError(f"{path}: NRRD sizes {header.get('sizes')!r} are not whole numbers") from None
     dim = int(header.get("dimension", len(sizes)))
     if len(sizes) != dim:
         raise ReaderError(f"{path}: NRRD header says dimension {dim} but gives {len(sizes)} sizes {sizes}")
@@ -190,9 +356,16 @@ def load_nrrd(path: Path, allow_outside_data: bool = False):
         raise ReaderError(f"{path}: NRRD is {dim}-D with sizes {sizes}; a 3-D scalar volume (or 4-D with a first "
                           "list/time axis) is required")
     _nrrd_data_file_check(path, header, allow_outside_data)
+    payload = _nrrd_payload(path, header, sizes, data_start)
     try:
-        data, header = nrrd.read(str(path), index_order="C")
-    except (nrrd.NRRDError, OSError, ValueError, EOFError) as exc:
+        if payload is None:
+            data, header = nrrd.read(str(path), index_order="C")
+        else:  # the bytes read above, parsed by pynrrd as raw data
+            skips = ("data file", "datafile", "line skip", "lineskip", "byte skip", "byteskip")
+            raw_header = {k: v for k, v in header.items() if k not in skips}
+            raw_header["encoding"] = "raw"
+            data = nrrd.read_data(raw_header, io.BytesIO(payload), index_order="C")
+    except (nrrd.NRRDError, OSError, ValueError, EOFError, TypeError, KeyError) as exc:
         if "Size of the data does not equal" in str(exc):
             need = int(np.prod(sizes))
             raise ReaderError(f"{path}: NRRD data does not hold the {need} values sizes {sizes} of type "
@@ -239,42 +412,54 @@ def load_nrrd(path: Path, allow_outside_data: bool = False):
 def load_vtk(path: Path, allow_outside_data: bool = False) -> Volume:
     """Read ``.vti``, ``.mha``/``.mhd``, ``.nrrd``/``.nhdr`` or ``.nii``/``.nii.gz``.
 
-    ``allow_outside_data`` applies to NRRD only (see :func:`load_nrrd`).
+    The header is checked in Python first (:mod:`.vetting`: keys, values, sizes against
+    the file and the memory budget, compressed data by a bounded decompression), and
+    any error VTK reports while reading is an error, even when an image comes back.
+
+    Parameters
+    ----------
+    path : Path
+    allow_outside_data : bool
+        Let a detached NRRD ``data file`` or a MetaImage ``ElementDataFile`` lie
+        outside the header's folder (see :func:`load_nrrd`).
+
+    Returns
+    -------
+    Volume or VolumeSeries
+
+    Raises
+    ------
+    ReaderError
+        Naming the file and the header key, or quoting VTK's error.
     """
-    # the three IO modules, not ``import vtk`` (which loads all of VTK: 0.9 s of a warm render)
-    from vtkmodules.vtkCommonCore import vtkOutputWindow, vtkStringOutputWindow
+    from .limits import require_regular_file
+    from .vetting import vet_metaimage, vet_nifti, vet_vti
 
     name = path.name.lower()
+    require_regular_file(path)
     if name.endswith((".nrrd", ".nhdr")):
         return load_nrrd(path, allow_outside_data=bool(allow_outside_data))
     if name.endswith(".vti"):
         from vtkmodules.vtkIOXML import vtkXMLImageDataReader
 
+        vet_vti(path)
         reader = vtkXMLImageDataReader()
     elif name.endswith((".mha", ".mhd")):
         from vtkmodules.vtkIOImage import vtkMetaImageReader
 
+        vet_metaimage(path, allow_outside_data=bool(allow_outside_data))
         reader = vtkMetaImageReader()
     elif name.endswith((".nii", ".nii.gz")):
         from vtkmodules.vtkIOImage import vtkNIFTIImageReader
 
+        vet_nifti(path)
         reader = vtkNIFTIImageReader()
     else:
         raise ReaderError(f"{path}: not a VTK-readable image extension")
     if hasattr(reader, "CanReadFile") and not name.endswith(".vti") and not reader.CanReadFile(str(path)):
         raise ReaderError(f"{path}: {reader.GetClassName()} cannot read this file")
     reader.SetFileName(str(path))
-    errors = vtkStringOutputWindow()
-    previous = vtkOutputWindow.GetInstance()
-    vtkOutputWindow.SetInstance(errors)
-    try:
-        reader.Update()
-    finally:
-        vtkOutputWindow.SetInstance(previous)
-    image = reader.GetOutput()
-    if image is None or image.GetNumberOfPoints() == 0:
-        detail = errors.GetOutput().strip().splitlines()[-1:]
-        raise ReaderError(f"{path}: could not be read as an image{(' (' + detail[0] + ')') if detail else ''}")
+    image = _update_checked(reader, path)
     try:
         vol = image_data_to_volume(image, name=path.name)
     except VolumeError as exc:
@@ -283,6 +468,10 @@ def load_vtk(path: Path, allow_outside_data: bool = False) -> Volume:
         geom = _nifti_geometry(reader, vol)
         data = vol.data
         slope, inter = reader.GetRescaleSlope(), reader.GetRescaleIntercept()
+        if not np.isfinite(slope):  # NaN: unset (nibabel writes it); infinities were refused by vet_nifti
+            slope = 1.0
+        if not np.isfinite(inter):
+            inter = 0.0
         if slope not in (0.0, 1.0) or inter != 0.0:
             data = vol.data.astype(np.float64) * (slope if slope != 0.0 else 1.0) + inter
         spacing, origin, direction = geom if geom is not None else (vol.spacing, vol.origin, vol.direction)
