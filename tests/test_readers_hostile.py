@@ -28,7 +28,7 @@ from volrend.errors import ReaderError
 from volrend.registry import load_volume
 from volrend_plugins.readers import limits
 from volrend_plugins.readers.dicom import DicomWarning
-from volrend_plugins.readers.dicom_writer import write_enhanced, write_series
+from dicom_writer import write_enhanced, write_series  # noqa: E402
 
 import hostile
 from hostile import CUBE, clean_error, run_cli_cases
