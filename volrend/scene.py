@@ -681,6 +681,21 @@ class Sampling:
         Standard deviation, in voxels, of a 3-D Gaussian blur of the opacity volume
         (thesis §2.5: softens over-sharp silhouettes); 0 (the default) disables it.
         At most 4.
+    classification : str
+        ``"pre"`` (the thesis, the default: voxels are classified and shaded, then
+        colour and opacity are interpolated along the ray) or ``"post"`` (the value
+        and the gradient are interpolated at each sample, then classified by the same
+        (value, |∇f|) table and shaded there; see :mod:`volrend.rays.post`).
+    preintegrated : bool
+        With ``classification="post"``: composite segments between samples through a
+        pre-integrated table over (front value, back value) for the step (Engel, Kraus
+        & Ertl 2001), so thin shells do not vanish at coarse steps.
+    jitter : bool
+        Shift each ray's samples by a fixed pseudo-random fraction of the step, per
+        pixel (``jitter_seed``): wood-grain turns into fine noise; images stay
+        reproducible.  ``classification="post"`` only.
+    jitter_seed : int
+        The seed of the per-pixel offsets (>= 0).
     """
 
     step: float = 1.0
@@ -691,6 +706,10 @@ class Sampling:
     supersample_z: int = 1
     supersample_method: str = "cubic"
     opacity_blur: float = 0.0
+    classification: str = "pre"
+    preintegrated: bool = False
+    jitter: bool = False
+    jitter_seed: int = 0
 
     def __post_init__(self):
         st = float(self.step)
@@ -718,6 +737,29 @@ class Sampling:
         if not (0.0 <= blur <= 4.0):
             raise SceneError(f"opacity_blur must be a standard deviation from 0 to 4 voxels, got {self.opacity_blur!r}")
         object.__setattr__(self, "opacity_blur", blur)
+        self._check_classification()
+
+    def _check_classification(self):
+        if self.classification not in CLASSIFICATION_ORDERS:
+            raise SceneError(f"unknown sampling classification {self.classification!r}; "
+                             f"valid: {', '.join(CLASSIFICATION_ORDERS)}")
+        for name in ("preintegrated", "jitter"):
+            value = getattr(self, name)
+            if not isinstance(value, (bool, np.bool_)):
+                raise SceneError(f"sampling {name} must be true or false, got {value!r}")
+            object.__setattr__(self, name, bool(value))
+        if isinstance(self.jitter_seed, bool) or not isinstance(self.jitter_seed, (int, np.integer)) \
+                or not 0 <= int(self.jitter_seed) < 2 ** 62:
+            raise SceneError(f"jitter_seed must be a non-negative integer, got {self.jitter_seed!r}")
+        object.__setattr__(self, "jitter_seed", int(self.jitter_seed))
+        if self.classification == "pre" and (self.preintegrated or self.jitter):
+            raise SceneError("sampling preintegrated and jitter need classification 'post'")
+        if self.classification == "post" and (self.interpolation != "trilinear" or self.opacity_blur > 0):
+            raise SceneError("sampling classification 'post' interpolates the data trilinearly and has no opacity "
+                             "volume to blur: use interpolation 'trilinear' and opacity_blur 0")
+
+
+CLASSIFICATION_ORDERS = ("pre", "post")
 
 
 @dataclass(frozen=True)
@@ -781,6 +823,10 @@ class Scene:
             if self.polygons and self.polygon_rendering.method == "hybrid":
                 raise SceneError("a slab does not work with ray-traced (hybrid) polygons yet; use polygon "
                                  "rendering method 'scan'")
+        if self.sampling.classification == "post" and (self.roi is not None or self.polygons or any(
+                light.light_buffer for light in self.shading.lights)):
+            raise SceneError("sampling classification 'post' does not draw regions of interest, polygons, shadows "
+                             "or projected textures yet: use classification 'pre'")
         if self.blend != "composite" and self.polygons:
             raise SceneError(f"blend mode {self.blend!r} projects the data values: it renders no polygons "
                              "(remove them or use 'composite')")

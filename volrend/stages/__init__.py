@@ -11,6 +11,7 @@ Dependency order (each stage reads only stages above it)::
     lighting · shadow_lights · light_buffer · normal_codes
         · surface · color · specular · depth_cue                 (shading.py)
     values · value_ranges                                        (projection.py)
+    index_gradient · occupied_rows · preintegration              (postclass.py)
 
 To add a stage, declare a :class:`volrend.planner.Stage` in the module of its family
 (or a new module) and list it in :data:`STAGE_MODULES` order; a ray family
@@ -20,9 +21,9 @@ To add a stage, declare a :class:`volrend.planner.Stage` in the module of its fa
 from __future__ import annotations
 
 from ..planner import StageGraph
-from . import classification, polygons, projection, pyramid, roi, shading, volume
+from . import classification, polygons, postclass, projection, pyramid, roi, shading, volume
 
-STAGE_MODULES = (volume, classification, roi, polygons, pyramid, shading, projection)
+STAGE_MODULES = (volume, classification, roi, polygons, pyramid, shading, projection, postclass)
 
 
 def default_graph() -> StageGraph:

@@ -1,0 +1,554 @@
+"""Post-classification ray casting: interpolate, then classify and shade at each sample.
+
+The thesis classifies and shades voxels, then interpolates colour and opacity along the
+ray (pre-classification, :mod:`.raycast`).  Here each sample interpolates the data value
+and the gradient trilinearly, looks its opacity up in the (value, gradient magnitude)
+table of eqs. 2.2-2.4, corrects it for the step (eq. 5.1), takes its base colour from the
+colour table by value and shades it by eq. 2.1 with the interpolated gradient's
+direction (two-sided, as the voxel shader), then composites front to back (eq. 2.11).
+
+With ``preintegrated`` the ray composites *segments* between consecutive samples instead
+(Engel, Kraus & Ertl 2001): the opacity and the opacity-weighted base colour of a segment
+whose value runs linearly from ``sf`` to ``sb`` come from a table over (gradient
+magnitude, sf, sb) built for the step (:func:`preintegration_table`), so a thin shell the
+samples step over still shows; the segment is shaded with the mean of its two ends'
+gradients (eq. 2.1 is affine in the base colour: ``K D + α S``).
+
+Empty space is skipped exactly with the per-cell value ranges of the projection stages
+(cells of 4 and 16 voxels): a cell whose value range covers only table rows of zero
+opacity (at any gradient magnitude) holds only samples of opacity 0.  The point-sample
+path tests each sample's cell; the segment path walks the cells from one sample to the
+next (each exit to the next cell), so a segment is skipped only when every cell it
+crosses is empty.  Without ranges (``use_ranges`` False) every sample is drawn: the
+brute-force path, with the same image.
+
+Jittered ray starts: with ``jitter_seed >= 0`` ray ``pix``'s lattice is shifted by a
+fraction ``h(pix, seed)`` in [0, 1) of the step (a fixed integer hash, so an image is
+reproducible and a pixel's offset does not depend on which other rays are cast).
+"""
+
+import math
+
+import numba as nb
+import numpy as np
+
+from . import check, threads
+from .raycast import _trilinear, camera_ray, ray_interval, ray_inverse
+from .voxel import table2d, table_cell
+from .work import first_item, next_item
+
+_FAST = {"contract", "arcp", "nsz", "reassoc"}  # no nnan/ninf: the kernel compares with inf
+
+
+@nb.njit(cache=True, inline="always")
+def jitter_fraction(pix, seed):
+    """A fixed pseudo-random number in [0, 1) for pixel ``pix`` and ``seed`` (splitmix64)."""
+    z = np.uint64(pix) * np.uint64(0x9E3779B97F4A7C15) + np.uint64(seed) * np.uint64(0xD1B54A32D192ED03)
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    z = z ^ (z >> np.uint64(31))
+    return np.float64(z >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+
+
+@nb.njit(cache=True, inline="always")
+def _cell_exit(ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, cx, cy, cz, size):
+    """Ray parameter where the ray leaves cell (cx, cy, cz) of ``size`` voxels."""
+    te = np.inf
+    if dx > 0.0:
+        te = min(te, ((cx + 1) * size - ox) * inv_dx)
+    elif dx < 0.0:
+        te = min(te, (cx * size - ox) * inv_dx)
+    if dy > 0.0:
+        te = min(te, ((cy + 1) * size - oy) * inv_dy)
+    elif dy < 0.0:
+        te = min(te, (cy * size - oy) * inv_dy)
+    if dz > 0.0:
+        te = min(te, ((cz + 1) * size - oz) * inv_dz)
+    elif dz < 0.0:
+        te = min(te, (cz * size - oz) * inv_dz)
+    return te
+
+
+@nb.njit(cache=True, inline="always")
+def _rows_empty(ranges, cx, cy, cz, occupied, origin, scale, nbins):
+    """True when every table row a value of the cell's range can read has opacity 0
+    (``occupied[i]`` counts the occupied rows below row i)."""
+    a = (np.float64(ranges[cz, cy, cx, 0]) - origin) * scale
+    b = (np.float64(ranges[cz, cy, cx, 1]) - origin) * scale
+    lo, _, _ = table_cell(a, nbins)
+    hi, _, _ = table_cell(b, nbins)
+    return occupied[min(hi + 2, nbins)] - occupied[lo] == 0
+
+
+@nb.njit(cache=True, inline="always")
+def _empty_until(ranges, coarse, shift, occupied, origin, scale, nbins, ox, oy, oz, dx, dy, dz,
+                 inv_dx, inv_dy, inv_dz, tc, t, nudge):
+    """Walk the cells from parameter ``tc``: returns ``(t_free, cells)`` with ``t_free``
+    the end of the run of empty cells starting at ``tc`` if it passes ``t`` (> t), else
+    ``tc``'s position inside the first occupied cell (<= t, draw)."""
+    cells = 0
+    size = 1 << shift
+    coarse_size = size << 2
+    while True:
+        px = ox + tc * dx
+        py = oy + tc * dy
+        pz = oz + tc * dz
+        ix = int(px)
+        iy = int(py)
+        iz = int(pz)
+        cx = ix >> (shift + 2)
+        cy = iy >> (shift + 2)
+        cz = iz >> (shift + 2)
+        cells += 1
+        if cx < 0 or cy < 0 or cz < 0 or cx >= coarse.shape[2] or cy >= coarse.shape[1] or cz >= coarse.shape[0]:
+            return tc, cells  # outside the ranges (cannot happen inside the box): draw
+        if _rows_empty(coarse, cx, cy, cz, occupied, origin, scale, nbins):
+            te = _cell_exit(ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, cx, cy, cz, coarse_size)
+        else:
+            cx = ix >> shift
+            cy = iy >> shift
+            cz = iz >> shift
+            cells += 1
+            if not _rows_empty(ranges, cx, cy, cz, occupied, origin, scale, nbins):
+                return tc, cells
+            te = _cell_exit(ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, cx, cy, cz, size)
+        if te < tc:
+            te = tc
+        tc = te + nudge
+        if tc > t:
+            return tc, cells
+
+
+@nb.njit(cache=True, inline="always")
+def _sample(vf, gf, ox, oy, oz, dx, dy, dz, t, sy_, sz_, w2i, reference):
+    """Value, world gradient (per world unit) and |∇f| per reference voxel at ``t``."""
+    one = np.uint64(1)
+    sx = ox + t * dx
+    sy = oy + t * dy
+    sz = oz + t * dz
+    ix = int(sx)
+    iy = int(sy)
+    iz = int(sz)
+    wx = np.float32(sx - ix)
+    wy = np.float32(sy - iy)
+    wz = np.float32(sz - iz)
+    zero = np.float32(0.0)
+    i000 = np.uint64(iz) * sz_ + np.uint64(iy) * sy_ + np.uint64(ix)
+    i010 = i000 + sy_
+    i001 = i000 + sz_
+    i011 = i001 + sy_
+    v = _trilinear(vf, i000, i010, i001, i011, one, wx, wy, wz, zero)
+    three = np.uint64(3)
+    j000 = i000 * three
+    j010 = i010 * three
+    j001 = i001 * three
+    j011 = i011 * three
+    gi = _trilinear(gf, j000, j010, j001, j011, three, wx, wy, wz, zero)
+    gj = _trilinear(gf, j000 + one, j010 + one, j001 + one, j011 + one, three, wx, wy, wz, zero)
+    gk = _trilinear(gf, j000 + one + one, j010 + one + one, j001 + one + one, j011 + one + one, three,
+                    wx, wy, wz, zero)
+    # the chain rule through the world -> index map: ∇_x f = W^T ∇_index f
+    gx = w2i[0, 0] * gi + w2i[1, 0] * gj + w2i[2, 0] * gk
+    gy = w2i[0, 1] * gi + w2i[1, 1] * gj + w2i[2, 1] * gk
+    gz = w2i[0, 2] * gi + w2i[1, 2] * gj + w2i[2, 2] * gk
+    gm = math.sqrt(gx * gx + gy * gy + gz * gz)
+    return v, gx, gy, gz, gm * reference
+
+
+@nb.njit(cache=True, inline="always")
+def _light_terms(gx, gy, gz, lights, c, ka, ambient, kd, ks, n_spec, n_int):
+    """Eq. 2.1's factor D of the base colour and specular term S for channel ``c`` and
+    the (unnormalised) gradient: ``C = b D + S``, ``D = ka Ca + Σ Cs kd |N·L|``, ``S =
+    Σ Cs ks |N·H|^n``.  lights: (S, 9) rows of direction, halfway, colour; a zero
+    gradient has no normal and gets the ambient term only (§2.2.1)."""
+    gm = math.sqrt(gx * gx + gy * gy + gz * gz)
+    d = ka * ambient
+    s = 0.0
+    if gm > 0.0:
+        nx_ = gx / gm
+        ny_ = gy / gm
+        nz_ = gz / gm
+        for q in range(lights.shape[0]):
+            ndl = abs(nx_ * lights[q, 0] + ny_ * lights[q, 1] + nz_ * lights[q, 2])
+            d += lights[q, 6 + c] * kd * ndl
+            if ks > 0.0:
+                ndh = abs(nx_ * lights[q, 3] + ny_ * lights[q, 4] + nz_ * lights[q, 5])
+                if n_int > 0:
+                    s += lights[q, 6 + c] * ks * ndh ** n_int
+                else:
+                    s += lights[q, 6 + c] * ks * ndh ** n_spec
+    return d, s
+
+
+@nb.njit(cache=True, inline="always")
+def _preint_at(preint, ig, ig1, fg, ia, ia1, fa, ib, ib1, fb, ch):
+    """Channel ``ch`` of the pre-integration table, trilinear in (column, front, back)."""
+    e = ((preint[ig, ia, ib, ch] * (1 - fb) + preint[ig, ia, ib1, ch] * fb) * (1 - fa)
+         + (preint[ig, ia1, ib, ch] * (1 - fb) + preint[ig, ia1, ib1, ch] * fb) * fa)
+    e1 = ((preint[ig1, ia, ib, ch] * (1 - fb) + preint[ig1, ia, ib1, ch] * fb) * (1 - fa)
+          + (preint[ig1, ia1, ib, ch] * (1 - fb) + preint[ig1, ia1, ib1, ch] * fb) * fa)
+    return e + fg * (e1 - e)
+
+
+@nb.njit(cache=True, fastmath=_FAST, error_model="numpy", nogil=True, _nrt=False)
+def post_rays_kernel(values, gradient, ranges, coarse, shift, use_ranges, occupied, occ_origin, occ_scale,
+                     opacity, v0, v_scale, g_scale, colors, c0, c_scale, lights, shading, preint, p0, p_scale,
+                     pg_scale, preintegrated, cam, w2i, reference, width, height, pixels, step, step_exp, eps, bg,
+                     cue, jitter_seed, out_rgba, out_depth, out_counts, scatter, vf, gf, ctl):
+    """Cast post-classified rays (see the module docstring); arguments as
+    :func:`post_rays` plus the flat views ``vf``, ``gf`` and the control array."""
+    nz = values.shape[0] - 2
+    ny = values.shape[1] - 2
+    nx = values.shape[2] - 2
+    sy_ = np.uint64(values.shape[2])
+    sz_ = np.uint64(values.shape[1] * values.shape[2])
+    nc = colors.shape[1]
+    nv = opacity.shape[0]
+    nbins = occupied.shape[0] - 1
+    ka = shading[0]
+    kd = shading[1]
+    ks = shading[2]
+    n_spec = shading[3]
+    n_int = int(shading[4])
+    k1c = cue[0]
+    k2c = cue[1]
+    dnear = cue[2]
+    drange = cue[3] - cue[2]
+    if drange <= 0.0:
+        drange = 1.0
+    use_cue = k2c != 0.0 or k1c != 1.0
+    term = 1.0 - eps
+    inv_step = 1.0 / step
+    nudge = 1e-6 * step
+    npix = pixels.shape[0]
+    i0, i1 = first_item(ctl, npix)
+    while i0 < i1:
+        for r in range(i0, i1):
+            pix = pixels[r]
+            o = pix if scatter else r
+            py = pix // width
+            px = pix - py * width
+            ox, oy, oz, dx, dy, dz, cosf = camera_ray(cam, w2i, ((px + 0.5) / width) * 2.0 - 1.0,
+                                                      1.0 - ((py + 0.5) / height) * 2.0)
+            inv_dx, inv_dy, inv_dz = ray_inverse(dx, dy, dz)
+            t0, t1 = ray_interval(ox, oy, oz, dx, dy, dz, cosf, nx, ny, nz, False, out_depth, out_depth, pix)
+            shift_t = 0.0
+            if jitter_seed >= 0:
+                shift_t = jitter_fraction(pix, jitter_seed) * step  # sample k at t = shift_t + k step
+            col0 = 0.0
+            col1 = 0.0
+            col2 = 0.0
+            acc = 0.0
+            depth = np.inf
+            drawn = 0
+            nonzero = 0
+            cells = 0
+            if t1 >= t0:
+                kfirst = int(math.ceil((t0 - shift_t) * inv_step))
+                klast = int(math.floor((t1 - shift_t) * inv_step))
+                k = kfirst
+                have_front = False
+                vf_ = 0.0
+                gxf = 0.0
+                gyf = 0.0
+                gzf = 0.0
+                gmf = 0.0
+                tc = shift_t + k * step
+                while k <= klast:
+                    t = shift_t + k * step
+                    if use_ranges:
+                        if not preintegrated:
+                            tc = t  # a point sample: its own cell
+                        tf, visited = _empty_until(ranges, coarse, shift, occupied, occ_origin, occ_scale, nbins, ox,
+                                                   oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, tc, t, nudge)
+                        cells += visited
+                        if tf > t:  # empty up to past this sample: jump to the first sample after tf
+                            kn = int(math.ceil((tf - shift_t) * inv_step))
+                            if kn <= k:
+                                kn = k + 1
+                            k = kn
+                            tc = tf
+                            have_front = False
+                            continue
+                        if preintegrated and not have_front and k > kfirst:
+                            # the segment into this sample starts in empty space: its front value
+                            vf_, gxf, gyf, gzf, gmf = _sample(vf, gf, ox, oy, oz, dx, dy, dz, shift_t + (k - 1) * step, sy_, sz_,
+                                                              w2i, reference)
+                            have_front = True
+                    v, gx, gy, gz, gm = _sample(vf, gf, ox, oy, oz, dx, dy, dz, t, sy_, sz_, w2i, reference)
+                    drawn += 1
+                    a = 0.0
+                    if preintegrated:
+                        if have_front:
+                            # eq. 2.11 over the segment (front, this sample], pre-integrated
+                            gmean = 0.5 * (gmf + gm)
+                            ig, ig1, fg = table_cell(gmean * pg_scale, preint.shape[0])
+                            ia, ia1, fa = table_cell((vf_ - p0) * p_scale, preint.shape[1])
+                            ib, ib1, fb = table_cell((v - p0) * p_scale, preint.shape[2])
+                            ex = 0.5 * (gxf + gx)
+                            ey = 0.5 * (gyf + gy)
+                            ez = 0.5 * (gzf + gz)
+                            a = min(max(_preint_at(preint, ig, ig1, fg, ia, ia1, fa, ib, ib1, fb, 0), 0.0), 1.0)
+                            if a > 0.0:
+                                wgt = 1.0 - acc
+                                if use_cue:
+                                    wgt = wgt / (k1c + k2c * ((t * cosf - dnear) / drange))  # eq. 2.1 depth cue
+                                for c in range(nc):
+                                    dterm, sterm = _light_terms(ex, ey, ez, lights, c, ka, shading[5 + c], kd, ks, n_spec, n_int)
+                                    shaded = min(_preint_at(preint, ig, ig1, fg, ia, ia1, fa, ib, ib1, fb, 1 + c) * dterm
+                                                 + a * sterm, a)
+                                    if c == 0:
+                                        col0 += shaded * wgt
+                                    elif c == 1:
+                                        col1 += shaded * wgt
+                                    else:
+                                        col2 += shaded * wgt
+                        vf_ = v
+                        gxf = gx
+                        gyf = gy
+                        gzf = gz
+                        gmf = gm
+                        have_front = True
+                        tc = t
+                    else:
+                        a = table2d(opacity, (v - v0) * v_scale, gm * g_scale)  # eqs. 2.2-2.4
+                        if a > 0.0:
+                            if a < 1.0 and step_exp != 1.0:
+                                a = -math.expm1(step_exp * math.log1p(-a))  # eq. 5.1
+                            wgt = a * (1.0 - acc)
+                            if use_cue:
+                                wgt = wgt / (k1c + k2c * ((t * cosf - dnear) / drange))  # eq. 2.1 depth cue
+                            ir, ir1, fr = table_cell((v - c0) * c_scale, colors.shape[0])
+                            for c in range(nc):
+                                base = colors[ir, c] * (1.0 - fr) + colors[ir1, c] * fr
+                                dterm, sterm = _light_terms(gx, gy, gz, lights, c, ka, shading[5 + c], kd, ks, n_spec, n_int)
+                                shaded = min(base * dterm + sterm, 1.0)  # eq. 2.1
+                                if c == 0:
+                                    col0 += shaded * wgt  # eq. 2.11
+                                elif c == 1:
+                                    col1 += shaded * wgt
+                                else:
+                                    col2 += shaded * wgt
+                    if a > 0.0:
+                        nonzero += 1
+                        if depth == np.inf:
+                            depth = t * cosf
+                        acc += a * (1.0 - acc)  # eq. 2.11
+                        if acc >= term:
+                            break
+                    k += 1
+            if nc == 1:
+                col1 = col0
+                col2 = col0
+            rem = 1.0 - acc
+            out_rgba[o, 0] = min(max(col0 + rem * bg[0], 0.0), 1.0)
+            out_rgba[o, 1] = min(max(col1 + rem * bg[1], 0.0), 1.0)
+            out_rgba[o, 2] = min(max(col2 + rem * bg[2], 0.0), 1.0)
+            out_rgba[o, 3] = acc
+            out_depth[o] = depth
+            out_counts[o, 0] = drawn
+            out_counts[o, 1] = nonzero
+            out_counts[o, 2] = cells
+        i0, i1 = next_item(ctl, npix)
+
+
+def post_rays(values, gradient, ranges, coarse, shift, use_ranges, occupied, occ_origin, occ_scale, opacity, v0,
+              v_scale, g_scale, colors, c0, c_scale, lights, shading, preint, p0, p_scale, pg_scale, preintegrated,
+              cam, w2i, reference, width, height, pixels, step, step_exp, eps, bg, cue, jitter_seed, out_rgba,
+              out_depth, out_counts, block, scatter):
+    """Validate the inputs of :func:`post_rays_kernel` and run it on the thread team.
+
+    Parameters
+    ----------
+    values : (nz + 2, ny + 2, nx + 2) float32
+        Data values padded by one voxel of edge copies.
+    gradient : (nz + 2, ny + 2, nx + 2, 3) float32
+        The data's gradient per index step (d/di, d/dj, d/dk), padded likewise.
+    ranges, coarse : (C., C., C., 2) float32
+        Per-cell value ranges (cells of ``2**shift`` and ``2**(shift + 2)`` voxels).
+    shift : int
+    use_ranges : bool
+        Skip empty cells (exact); False draws every sample (brute force).
+    occupied : (nbins + 1,) int64
+        Running count of occupied rows of the table whose rows the cell test reads
+        (the opacity table, or the pre-integration table's value bins), row
+        ``(f - occ_origin) * occ_scale``.
+    opacity : (nv, ng) float32
+        Opacity per unit reference step over (value, |∇f|), row ``(f - v0) * v_scale``,
+        column ``|∇f| * g_scale`` (eqs. 2.2-2.4).
+    colors : (nvc, nc) float32
+        Base colour by value, row ``(f - c0) * c_scale``; nc = 1 or 3.
+    lights : (S, 9) float64
+        Per light: world direction toward it (3), halfway vector (3), colour (3).
+    shading : (8,) float64
+        ka, kd, ks, specular exponent n, n as a whole number (0 if it is not), the
+        ambient colour (3).
+    preint : (G, B, B, 1 + nc) float32
+        Pre-integrated opacity and opacity-weighted base colour over (|∇f| column, front
+        value bin, back value bin) for this step (:func:`preintegration_table`).
+    p0, p_scale, pg_scale : float
+        Its axes: bin ``(f - p0) * p_scale``, column ``|∇f| * pg_scale``.
+    preintegrated : bool
+    cam : (15,) float64
+    w2i : (3, 4) float64
+        World to continuous index.
+    reference : float
+        World units per reference voxel (|∇f| per reference voxel for the table).
+    width, height : int
+    pixels : (n,) int64
+    step : float
+        Sample spacing along the ray, world units.
+    step_exp : float
+        The same in reference voxels (eq. 5.1).
+    eps : float
+        Termination at opacity ``1 - eps`` (§3.2.2).
+    bg : (3,) float64
+    cue : (4,) float64
+        Depth cue k1, k2, nearest and farthest depth.
+    jitter_seed : int
+        >= 0: jittered ray starts with this seed; -1: none.
+    out_rgba : (n, 4) float32, or (height * width, 4) with ``scatter``
+    out_depth : (n,) float32
+        Depth of the first sample (segment) with opacity > 0, inf where none.
+    out_counts : (n, 3) int32
+        Samples drawn, samples with opacity > 0, cells visited.
+    block : int
+        Rays per work item.
+    scatter : bool
+    """
+    nz, ny, nx = (s - 2 for s in values.shape)
+    check.array("values", values, np.float32, 3)
+    check.array("gradient", gradient, np.float32, values.shape + (3,))
+    for name, r, s in (("ranges", ranges, shift), ("coarse", coarse, shift + 2)):
+        check.array(name, r, np.float32, 4)
+        cells = tuple(-(-n // (1 << s)) for n in values.shape) + (2,)
+        if r.shape != cells:
+            raise ValueError(f"{name} must be {cells} for cells of {1 << s} voxels, got {r.shape}")
+    check.array("occupied", occupied, np.int64, 1)
+    check.array("opacity", opacity, np.float32, 2)
+    if min(opacity.shape) < 2:
+        raise ValueError(f"opacity: shape {opacity.shape}, expected at least 2 x 2")
+    check.array("colors", colors, np.float32, 2)
+    if colors.shape[1] not in (1, 3):
+        raise ValueError(f"colors: shape {colors.shape}, expected (n, 1 or 3)")
+    check.array("lights", lights, np.float64, 2)
+    if lights.shape[1] != 9:
+        raise ValueError(f"lights: shape {lights.shape}, expected (S, 9)")
+    check.array("shading", shading, np.float64, (8,))
+    check.array("preint", preint, np.float32, 4)
+    if preintegrated and preint.shape[3] != colors.shape[1] + 1:
+        raise ValueError(f"preint: shape {preint.shape}, expected (G, B, B, {colors.shape[1] + 1})")
+    check.array("cam", cam, np.float64, (15,))
+    check.array("w2i", w2i, np.float64, (3, 4))
+    npix = check.array("pixels", pixels, np.int64, 1)
+    rows = width * height if scatter else npix
+    check.array("out_rgba", out_rgba, np.float32, (rows, 4))
+    check.array("out_depth", out_depth, np.float32, (rows,))
+    check.array("out_counts", out_counts, np.int32, (rows, 3))
+    if not step > 0:
+        raise ValueError(f"step must be positive, got {step!r}")
+    if npix == 0:
+        return
+    args = (values, gradient, ranges, coarse, int(shift), bool(use_ranges), occupied, float(occ_origin),
+            float(occ_scale), opacity, float(v0), float(v_scale), float(g_scale), colors, float(c0), float(c_scale),
+            lights, shading, preint, float(p0), float(p_scale), float(pg_scale), bool(preintegrated),
+            np.ascontiguousarray(cam, dtype=np.float64), np.ascontiguousarray(w2i, dtype=np.float64), float(reference),
+            int(width), int(height), pixels, float(step), float(step_exp), float(eps),
+            np.ascontiguousarray(bg, dtype=np.float64), np.ascontiguousarray(cue, dtype=np.float64), int(jitter_seed),
+            out_rgba, out_depth, out_counts, bool(scatter), values.reshape(-1), gradient.reshape(-1))
+    threads.run(post_rays_kernel, args, block=max(int(block), 1))
+
+
+def occupied_rows(table_rows_nonzero: np.ndarray) -> np.ndarray:
+    """Running count (n + 1,) int64 of the rows flagged nonzero: entry i counts rows < i."""
+    flags = np.asarray(table_rows_nonzero, dtype=bool)
+    return np.concatenate([[0], np.cumsum(flags, dtype=np.int64)])
+
+
+def preintegration_table(opacity, v0, v_scale, g_scale, colors, c0, c_scale, step, bins=256, columns=32):
+    """The pre-integrated transfer function for one step (Engel, Kraus & Ertl 2001).
+
+    For a segment of ``step`` reference voxels whose value runs linearly from ``sf`` to
+    ``sb`` at gradient magnitude g, with extinction ``τ(f, g) = -ln(1 - α(f, g))`` per
+    reference voxel (α from the opacity table, eqs. 2.2-2.4, per unit step) linear between
+    value bins:
+
+        α(sf, sb) = 1 - exp(-step · (T(sb) - T(sf)) / (sb - sf))      T = ∫ τ df
+        K(sf, sb) = α · (B(sb) - B(sf)) / (T(sb) - T(sf))             B = ∫ τ b df
+
+    (the base colour b weighted by extinction along the segment; the segment's
+    self-attenuation is not resolved), and at ``sf = sb`` the point values
+    ``1 - exp(-step τ)`` and ``α b``.
+
+    Parameters
+    ----------
+    opacity : (nv, ng) float32
+    v0, v_scale, g_scale : float
+        The opacity table's axes (row ``(f - v0) v_scale``, column ``g g_scale``).
+    colors : (nvc, nc) float32
+    c0, c_scale : float
+        The colour table's axis.
+    step : float
+        Segment length in reference voxels.
+    bins, columns : int
+        Value bins over the opacity table's value range; gradient columns over its
+        gradient range.
+
+    Returns
+    -------
+    table : (columns, bins, bins, 1 + nc) float32
+        Opacity, then the opacity-weighted base colour channels.
+    p0, p_scale, pg_scale : float
+        Its axes: bin ``(f - p0) p_scale``, column ``g pg_scale``.
+    occupied : (bins + 1,) int64
+        Running count of the value bins with τ > 0 at some gradient (for the kernel's
+        empty-cell test).
+    """
+    nv, ng = opacity.shape
+    v_hi = v0 + (nv - 1) / v_scale
+    g_hi = (ng - 1) / g_scale if g_scale > 0 else 0.0
+    fv = np.linspace(v0, v_hi, bins)
+    gv = np.linspace(0.0, g_hi, columns)
+    # the opacity table sampled bilinearly at (bin value, column gradient)
+    a = np.clip((fv - v0) * v_scale, 0, nv - 1)
+    b = np.clip(gv * g_scale, 0, ng - 1)
+    ia = np.minimum(a.astype(np.int64), nv - 2)
+    ib = np.minimum(b.astype(np.int64), ng - 2)
+    fa = (a - ia)[None, :]
+    fb = (b - ib)[:, None]
+    op = opacity.astype(np.float64)
+    alpha = ((op[ia, :][:, ib].T * (1 - fb) + op[ia, :][:, ib + 1].T * fb) * (1 - fa)
+             + (op[ia + 1, :][:, ib].T * (1 - fb) + op[ia + 1, :][:, ib + 1].T * fb) * fa)  # (columns, bins)
+    tau = -np.log1p(-np.clip(alpha, 0.0, 1.0 - 1e-6))
+    ca = np.clip((fv - c0) * c_scale, 0, colors.shape[0] - 1)
+    ic = np.minimum(ca.astype(np.int64), max(colors.shape[0] - 2, 0))
+    fc = (ca - ic)[:, None]
+    col = colors[ic].astype(np.float64) * (1 - fc) + colors[np.minimum(ic + 1, colors.shape[0] - 1)] * fc  # (bins, nc)
+    nc = colors.shape[1]
+
+    def integral(x):  # trapezoid running integral over bins, along the last axis
+        out = np.zeros(x.shape)
+        out[..., 1:] = np.cumsum(0.5 * (x[..., 1:] + x[..., :-1]), axis=-1)
+        return out
+
+    T = integral(tau)  # (columns, bins)
+    i = np.arange(bins)
+    span = (i[None, :] - i[:, None]).astype(np.float64)  # (front, back)
+    same = span == 0
+    safe = np.where(same, 1.0, span)
+    dT = T[:, None, :] - T[:, :, None]  # (columns, front, back)
+    mean_tau = np.where(same[None], tau[:, :, None], dT / safe[None])
+    table = np.empty((columns, bins, bins, 1 + nc), dtype=np.float32)
+    seg_alpha = -np.expm1(-step * np.maximum(mean_tau, 0.0))
+    table[..., 0] = seg_alpha
+    for c in range(nc):
+        B = integral(tau * col[None, :, c])
+        dB = B[:, None, :] - B[:, :, None]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(np.abs(dT) > 1e-12, dB / np.where(np.abs(dT) > 1e-12, dT, 1.0),
+                             0.5 * (col[:, c][:, None] + col[:, c][None, :])[None])
+        ratio = np.where(same[None], col[:, c][None, :, None], ratio)
+        table[..., 1 + c] = seg_alpha * np.clip(ratio, 0.0, None)
+    p_scale = (bins - 1) / (v_hi - v0) if v_hi > v0 else 1.0
+    pg_scale = (columns - 1) / g_hi if g_hi > 0 else 0.0
+    return table, float(v0), float(p_scale), float(pg_scale), occupied_rows((tau > 0).any(axis=0))
