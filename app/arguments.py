@@ -213,6 +213,16 @@ def add_render_parser(sub) -> argparse.ArgumentParser:
                    help="resample the data to N times as many slices before classification (default 1: off)")
     r.add_argument("--opacity-blur", type=float, default=0.0, metavar="SIGMA",
                    help="Gaussian blur of the opacities, standard deviation in voxels (default 0: off)")
+    r.add_argument("--classification", choices=("pre", "post"), default="pre",
+                   help="pre: classify and shade voxels, then interpolate (the thesis, default); post: interpolate "
+                        "value and gradient at each sample, then classify and shade (no terraces on thick slices)")
+    r.add_argument("--preintegrate", action="store_true",
+                   help="with --classification post: pre-integrated transfer function over each step (thin "
+                        "surfaces stay at coarse steps)")
+    r.add_argument("--jitter", action="store_true",
+                   help="with --classification post: shift each ray's samples by a fixed per-pixel fraction of the "
+                        "step (wood-grain becomes fine noise; reproducible)")
+    r.add_argument("--jitter-seed", type=int, default=0, metavar="N", help="seed of --jitter's offsets (default 0)")
     r.add_argument("--background", type=color, default=(0.0, 0.0, 0.0), help="background color (default black)")
     r.add_argument("--frames", type=int, default=1, help="render a turntable of N views about the up axis")
     r.add_argument("--fps", type=positive("--fps"), default=12.0, help="frame rate of .gif/.mp4 output")

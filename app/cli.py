@@ -209,8 +209,14 @@ def render_volume_cli(args, watch) -> int:
 def make_scene(args, classification, camera, preset, sampling):
     """The Scene of one view from the command line: ``--blend`` (default the preset's)
     and ``--slab`` beside the classification, camera and sampling."""
+    from dataclasses import replace
+
     from volrend.scene import Scene
 
+    if getattr(args, "classification", "pre") != "pre" or getattr(args, "jitter", False) \
+            or getattr(args, "preintegrate", False):
+        sampling = replace(sampling, classification=args.classification, preintegrated=args.preintegrate,
+                           jitter=args.jitter, jitter_seed=args.jitter_seed)
     return Scene(classification, camera, shading=preset.shading, image_size=args.size, sampling=sampling,
                  background=args.background, blend=args.blend or preset.blend, slab=args.slab)
 

@@ -155,50 +155,71 @@ class Layer:
     thickness: float | None = None
     clip: object = None
 
-    def evaluate(self, p):
+    def evaluate(self, p, widths=None):
+        """Values (n,) at points (n, 3); ``widths`` (wx, wy, wz) mm override the edge
+        width per axis (a scanner's point-spread function: the effective width across
+        the surface is ``sqrt(Σ (w_a n_a)²)`` for its unit normal n)."""
         d, grad_d = self.shape.distance(p)
-        w = self.width
+        w = self._width(grad_d, widths)
         if self.thickness is None:
-            s, ds = _step(-d / w)
-            value, slope = s, -ds / w
+            value = _step(-d / w)[0]
         else:
             half = 0.5 * self.thickness
-            s1, ds1 = _step((d + half) / w)
-            s2, ds2 = _step((d - half) / w)
-            value, slope = s1 - s2, (ds1 - ds2) / w
-        grad = slope[:, None] * grad_d
+            value = _step((d + half) / w)[0] - _step((d - half) / w)[0]
         if self.clip is not None:
             c, grad_c = self.clip.distance(p)
-            e, de = _step(-c / w)
-            grad = grad * e[:, None] + value[:, None] * (-de / w)[:, None] * grad_c
-            value = value * e
-        return self.amplitude * value, self.amplitude * grad
+            value = value * _step(-c / self._width(grad_c, widths))[0]
+        return self.amplitude * value
+
+    def _width(self, grad, widths):
+        if widths is None:
+            return self.width
+        w = np.maximum(np.asarray(widths, dtype=np.float64), self.width)
+        n = np.sqrt(np.einsum("ij,ij->i", grad, grad))
+        unit = grad / np.where(n > 0, n, 1.0)[:, None]
+        return np.sqrt(np.einsum("ij,j->i", unit * unit, w * w))
 
 
 @dataclass(frozen=True)
 class Phantom:
     """A continuous scalar field: the sum of its layers, in a cube of half size
-    ``extent`` mm about the origin, with the isovalue its surface is drawn at."""
+    ``extent`` mm about the origin, with the isovalue its surface is drawn at
+    (``widths``: per-axis edge widths of a scan, see :meth:`scanned`)."""
 
     name: str
     layers: tuple
     isovalue: float
     extent: float = 32.0
-
-    def field(self, points):
-        """Values (n,) and gradients (n, 3) at world points (n, 3), float64, per mm."""
-        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-        value = np.zeros(p.shape[0])
-        grad = np.zeros_like(p)
-        for layer in self.layers:
-            v, g = layer.evaluate(p)
-            value += v
-            grad += g
-        return value, grad
+    widths: tuple | None = None
 
     def value(self, points):
-        """Values (n,) at world points (n, 3)."""
-        return self.field(points)[0]
+        """Values (n,) at world points (n, 3), float64."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        value = np.zeros(p.shape[0])
+        for layer in self.layers:
+            value += layer.evaluate(p, self.widths)
+        return value
+
+    def gradient(self, points, h=1e-4):
+        """Gradients (n, 3) per mm at world points (n, 3): central differences of the
+        float64 field with a 1e-4 mm step (relative error about 1e-8 on these smooth
+        fields, far below anything an image can show)."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        grad = np.empty_like(p)
+        for axis in range(3):
+            e = np.zeros(3)
+            e[axis] = h
+            grad[:, axis] = (self.value(p + e) - self.value(p - e)) / (2.0 * h)
+        return grad
+
+    def scanned(self, spacing):
+        """The phantom as a scanner with this voxel spacing sees it: each edge at least
+        half a voxel wide along each axis (a slice profile about as wide as the slice
+        spacing), so the samples do not alias it.  An edge's half-amplitude surface,
+        the isosurface of the edge phantoms, does not move."""
+        from dataclasses import replace
+
+        return replace(self, widths=tuple(0.5 * float(s) for s in spacing))
 
     def volume(self, spacing=(1.0, 1.0, 1.5)):
         """The field sampled at the voxel centres of a grid covering the cube.
@@ -249,14 +270,23 @@ def phantoms() -> dict:
 # ------------------------------------------------------------------------ the renderings
 
 
-def isosurface_scene(phantom, camera, size=(128, 128), sampling=None, shading=None):
-    """The volrend scene whose image converges to :func:`analytic_image`: one white,
-    opaque isosurface at the phantom's isovalue (eq. 2.2, opacity 1, transition one
-    reference voxel), the default lighting, no depth cue, a black background."""
-    from volrend.scene import Isosurface, IsovalueContours, Sampling, Scene, Shading
+RAMP = 0.01  # the opacity ramp below the isovalue, as a share of the phantom's largest value
 
-    classification = IsovalueContours((Isosurface(value=phantom.isovalue, opacity=1.0, thickness=1.0,
-                                                   color=(1.0, 1.0, 1.0)),))
+
+def isosurface_scene(phantom, camera, size=(128, 128), sampling=None, shading=None):
+    """The volrend scene whose image converges to :func:`analytic_image`: a white solid,
+    opaque (opacity 1 per unit step) at and above the phantom's isovalue, reached by a
+    ramp from 0 over the 1 % of the value range below it; the default lighting, no depth
+    cue, a black background.  (Eq. 2.2's isovalue contour with opacity 1 is not opaque:
+    its opacity is 1 only at the isovalue itself, so a ray keeps some of the background
+    and the surfaces behind it.)"""
+    from volrend.scene import Sampling, Scene, Shading
+    from volrend.transfer_function import TransferFunction
+
+    top = sum(layer.amplitude for layer in phantom.layers)
+    iso = phantom.isovalue
+    classification = TransferFunction(((iso - RAMP * top, 0.0), (iso, 1.0)),
+                                      ((iso - RAMP * top, (1.0, 1.0, 1.0)), (iso, (1.0, 1.0, 1.0))))
     return Scene(classification, camera, shading=shading or Shading(), image_size=tuple(size),
                  sampling=sampling or Sampling(), background=(0.0, 0.0, 0.0))
 
@@ -374,7 +404,7 @@ def analytic_image(phantom, volume, camera, size=(128, 128), shading=None, march
         above = phantom.value(o[rows] + mid[:, None] * d[rows]) >= iso
         hi = np.where(above, mid, hi)
         lo = np.where(above, lo, mid)
-    _, grad = phantom.field(o[rows] + hi[:, None] * d[rows])
+    grad = phantom.gradient(o[rows] + hi[:, None] * d[rows])
     gn = np.linalg.norm(grad, axis=1, keepdims=True)
     normals = np.where(gn > 0, grad / np.where(gn > 0, gn, 1.0), 0.0)
     image = np.zeros(n)

@@ -120,6 +120,21 @@ def _empty_until(ranges, coarse, shift, occupied, origin, scale, nbins, ox, oy, 
 
 
 @nb.njit(cache=True, inline="always")
+def _value_only(vf, ox, oy, oz, dx, dy, dz, t, sy_, sz_):
+    """The interpolated value at ``t`` (as :func:`_sample`, without the gradient)."""
+    one = np.uint64(1)
+    sx = ox + t * dx
+    sy = oy + t * dy
+    sz = oz + t * dz
+    ix = int(sx)
+    iy = int(sy)
+    iz = int(sz)
+    i000 = np.uint64(iz) * sz_ + np.uint64(iy) * sy_ + np.uint64(ix)
+    return _trilinear(vf, i000, i000 + sy_, i000 + sz_, i000 + sz_ + sy_, one, np.float32(sx - ix),
+                      np.float32(sy - iy), np.float32(sz - iz), np.float32(0.0))
+
+
+@nb.njit(cache=True, inline="always")
 def _sample(vf, gf, ox, oy, oz, dx, dy, dz, t, sy_, sz_, w2i, reference):
     """Value, world gradient (per world unit) and |∇f| per reference voxel at ``t``."""
     one = np.uint64(1)
@@ -275,6 +290,14 @@ def post_rays_kernel(values, gradient, ranges, coarse, shift, use_ranges, occupi
                             vf_, gxf, gyf, gzf, gmf = _sample(vf, gf, ox, oy, oz, dx, dy, dz, shift_t + (k - 1) * step, sy_, sz_,
                                                               w2i, reference)
                             have_front = True
+                    if not preintegrated:
+                        # a value whose table rows are all transparent needs no gradient
+                        vq = _value_only(vf, ox, oy, oz, dx, dy, dz, t, sy_, sz_)
+                        iq, _, _ = table_cell((vq - occ_origin) * occ_scale, nbins)
+                        if occupied[iq + 2] - occupied[iq] == 0:
+                            drawn += 1
+                            k += 1
+                            continue
                     v, gx, gy, gz, gm = _sample(vf, gf, ox, oy, oz, dx, dy, dz, t, sy_, sz_, w2i, reference)
                     drawn += 1
                     a = 0.0

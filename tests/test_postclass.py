@@ -1,0 +1,171 @@
+"""Post-classification, pre-integration and jittered ray starts (issue 20), and the
+analytic ground truth they are measured against."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from volrend import Renderer
+from volrend.camera import orbit_camera
+from volrend.errors import SceneError
+from volrend.scene import Sampling, Scene, Shading
+from volrend.transfer_function import TransferFunction
+from volrend.volume import Volume
+from volrend_app import ground_truth as gt
+
+
+def _blobs(seed, shape, spacing):
+    """A few smooth Gaussian blobs (values 0 ... about 1000)."""
+    rng = np.random.default_rng(seed)
+    zz, yy, xx = np.meshgrid(*[np.arange(n, dtype=np.float64) for n in shape], indexing="ij")
+    data = np.zeros(shape)
+    for _ in range(3):
+        c = rng.uniform(0.2, 0.8, 3) * np.array(shape)
+        r = rng.uniform(2.0, 0.3 * min(shape))
+        data += rng.uniform(400, 1000) * np.exp(-((zz - c[0]) ** 2 + (yy - c[1]) ** 2 + (xx - c[2]) ** 2) / r ** 2)
+    return Volume(data.astype(np.float32), spacing=spacing)
+
+
+def _ramp(low, high, color=(1.0, 0.8, 0.6)):
+    return TransferFunction(((low, 0.0), (high, 0.7)), ((low, color), (high, (1.0, 1.0, 1.0))))
+
+
+@settings(max_examples=6, deadline=None)
+@given(seed=st.integers(0, 10_000), azimuth=st.floats(0, 360), iso=st.floats(150, 700),
+       preintegrated=st.booleans(), jitter=st.booleans(), epsilon=st.sampled_from([0.0, 0.05]),
+       step=st.sampled_from([0.7, 1.0, 2.5]))
+def test_skipping_equals_brute_force(seed, azimuth, iso, preintegrated, jitter, epsilon, step):
+    vol = _blobs(seed, (14, 20, 18), (1.0, 1.0, 1.5))
+    scene = Scene(_ramp(iso, iso + 80.0), orbit_camera(vol, azimuth=azimuth, elevation=20.0),
+                  image_size=(32, 32), shading=Shading(quantized_normals=False))
+    images = []
+    for method in ("pyramid", "brute"):
+        sampling = Sampling(classification="post", preintegrated=preintegrated, jitter=jitter, method=method,
+                            epsilon=epsilon, step=step)
+        images.append(Renderer(vol).render(scene.replace(sampling=sampling)))
+    skip, brute = images
+    np.testing.assert_array_equal(skip.rgba, brute.rgba)
+    np.testing.assert_array_equal(skip.depth, brute.depth)
+    assert skip.stats.ray_family == "post"
+    # skipping drew no more samples than brute force, and it did skip some
+    assert skip.stats.samples <= brute.stats.samples
+    assert skip.rgba[..., 3].max() > 0
+
+
+def _thin_shell():
+    """A ball whose edge is classified by a narrow opacity peak: a thin shell in value,
+    which point samples three voxels apart mostly step over."""
+    phantom = gt.Phantom("ball", (gt.Layer(gt.Sphere((0.0, 0.0, 0.0), 10.0), 1000.0, width=1.5),), 500.0,
+                         extent=14.0)
+    vol = phantom.volume((1.0, 1.0, 1.0))
+    tf = TransferFunction(((440.0, 0.0), (500.0, 0.6), (560.0, 0.0)), ((0.0, (1.0, 1.0, 1.0)),
+                                                                       (1000.0, (1.0, 1.0, 1.0))))
+    scene = Scene(tf, gt.side_camera(phantom, azimuth=20.0, size=(48, 48)), image_size=(48, 48),
+                  shading=Shading(quantized_normals=False))
+    return vol, scene
+
+
+def test_preintegration_keeps_thin_shells_at_coarse_steps():
+    vol, scene = _thin_shell()
+    renderer = Renderer(vol)
+
+    def render(**kw):
+        return renderer.render(scene.replace(sampling=Sampling(classification="post", epsilon=0.0, **kw))).rgba
+
+    fine = render(step=0.125)
+    coarse = render(step=3.0)
+    integrated = render(step=3.0, preintegrated=True)
+    err_coarse = np.sqrt(np.mean((coarse - fine) ** 2))
+    err_integrated = np.sqrt(np.mean((integrated - fine) ** 2))
+    assert err_integrated < 0.06  # within 6 % of full scale of the fine-step image (step 3: 0.042)
+    assert err_integrated < 0.5 * err_coarse  # point samples at step 3 lose the shell
+    # the shell's coverage: pre-integration keeps its opacity where point samples drop it
+    assert abs(integrated[..., 3].mean() - fine[..., 3].mean()) < 0.5 * abs(coarse[..., 3].mean() - fine[..., 3].mean())
+
+
+def test_preintegration_table_is_rebuilt_only_when_the_step_changes():
+    vol, scene = _thin_shell()
+    renderer = Renderer(vol)
+    post = Sampling(classification="post", preintegrated=True, step=2.0)
+    renderer.render(scene.replace(sampling=post))
+    renderer.render(scene.replace(sampling=post, camera=scene.camera.azimuth(30.0)))
+    assert renderer.counters["preintegration"] == 1
+    renderer.render(scene.replace(sampling=Sampling(classification="post", preintegrated=True, step=1.0)))
+    assert renderer.counters["preintegration"] == 2
+    assert renderer.counters["index_gradient"] == 1
+
+
+def test_jitter_is_reproducible_and_follows_the_seed():
+    vol, scene = _thin_shell()
+
+    def render(step=1.5, **kw):
+        return Renderer(vol).render(scene.replace(sampling=Sampling(classification="post", step=step, **kw))).rgba
+
+    plain = render()
+    a = render(jitter=True, jitter_seed=3)
+    b = render(jitter=True, jitter_seed=3)
+    c = render(jitter=True, jitter_seed=4)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+    assert not np.array_equal(a, plain)
+    # jitter turns aliasing into noise: the mean of a few jittered frames is nearer the
+    # fine-step image than the unjittered frame is
+    fine = render(step=0.125)
+    mean = np.mean([render(jitter=True, jitter_seed=s) for s in range(4)], axis=0)
+    assert np.sqrt(np.mean((mean - fine) ** 2)) < 0.7 * np.sqrt(np.mean((plain - fine) ** 2))
+
+
+def test_scene_rejects_post_options_without_post():
+    with pytest.raises(SceneError, match="need classification 'post'"):
+        Sampling(jitter=True)
+    with pytest.raises(SceneError, match="unknown sampling classification"):
+        Sampling(classification="later")
+    with pytest.raises(SceneError, match="jitter_seed"):
+        Sampling(classification="post", jitter=True, jitter_seed=-1)
+
+
+def test_analytic_image_is_exact_on_a_sphere():
+    phantom = gt.phantoms()["sphere"]
+    vol = phantom.volume((2.0, 2.0, 2.0))
+    cam = gt.side_camera(phantom, azimuth=0.0)
+    image = gt.analytic_image(phantom, vol, cam, size=(64, 64))
+    # the silhouette: a disc of radius 22 mm on 1 mm pixels (64 px over 64 mm)
+    covered = (image > 0).sum()
+    assert abs(covered - np.pi * 22.0 ** 2) < 2 * np.pi * 22.0
+    # head-on pixel of a head light with no specular: |N·L| = L_z exactly
+    from volrend.scene import Light
+    sh = Shading(ambient=0.0, diffuse=1.0, specular=0.0, lights=(Light(direction=(0.0, 0.0, 1.0)),))
+    lit = gt.analytic_image(phantom, vol, cam, size=(64, 64), shading=sh)
+    assert lit[31:33, 31:33].min() > 0.999
+
+
+def test_post_error_against_ground_truth_falls_as_the_grid_refines():
+    phantom = gt.phantoms()["sphere"]
+    errors = []
+    for dz in (3.0, 1.5, 0.75):
+        spacing = (1.0, 1.0, dz)
+        scanned = phantom.scanned(spacing)
+        vol = scanned.volume(spacing)
+        cam = gt.side_camera(scanned, size=(64, 64))
+        truth = gt.analytic_image(scanned, vol, cam, size=(64, 64))
+        scene = gt.isosurface_scene(scanned, cam, size=(64, 64), sampling=Sampling(classification="post"))
+        image = Renderer(vol).render(scene).rgba[..., 0]
+        errors.append(gt.image_errors(image, truth, gt.terrace_frequency(vol, cam, 64)))
+    rmse = [e["rmse"] for e in errors]
+    assert rmse[0] > rmse[1] > rmse[2]
+    assert errors[0]["terrace"] > errors[2]["terrace"]
+
+
+def test_post_halves_the_error_of_pre_on_an_anisotropic_phantom():
+    phantom = gt.phantoms()["skull"]
+    spacing = (1.0, 1.0, 3.0)
+    scanned = phantom.scanned(spacing)
+    vol = scanned.volume(spacing)
+    cam = gt.side_camera(scanned, size=(64, 64))
+    truth = gt.analytic_image(scanned, vol, cam, size=(64, 64))
+    renderer = Renderer(vol)
+    rmse = {}
+    for order in ("pre", "post"):
+        scene = gt.isosurface_scene(scanned, cam, size=(64, 64), sampling=Sampling(classification=order))
+        rmse[order] = gt.image_errors(renderer.render(scene).rgba[..., 0], truth)["rmse"]
+    assert rmse["post"] < 0.5 * rmse["pre"]
