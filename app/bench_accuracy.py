@@ -270,15 +270,15 @@ def markdown(results, args_line, size, views, repeats, threads, plot_path) -> st
     return "\n".join(parts) + "\n"
 
 
-def replace_section(path: Path, text: str) -> None:
-    """Put ``text`` in place of the SECTION of ``path`` (appended when absent), leaving the rest alone."""
+def replace_section(path: Path, text: str, section: str = SECTION) -> None:
+    """Put ``text`` in place of the ``section`` of ``path`` (appended when absent), leaving the rest alone."""
     path = Path(path)
     old = path.read_text() if path.exists() else ""
-    start = old.find(SECTION)
+    start = old.find(section)
     if start < 0:
         new = old.rstrip("\n") + ("\n\n" if old else "") + text
     else:
-        nxt = old.find("\n## ", start + len(SECTION))
+        nxt = old.find("\n## ", start + len(section))
         tail = "" if nxt < 0 else old[nxt + 1:]
         new = old[:start] + text + ("\n" + tail if tail else "")
     tmp = path.with_suffix(path.suffix + ".tmp")
@@ -312,14 +312,115 @@ def main(args) -> int:
     line = (f"volrend bench accuracy --size {size[0]}x{size[1]} --views {views} --repeats {repeats} "
             f"--threads {threads}")
     text = markdown(results, line, size, views, repeats, threads, plot_path)
+    truth_rows = run_ground_truth((128, 128), repeats, threads)
+    truth_text = ground_truth_markdown(truth_rows, (128, 128), repeats, threads)
     print(text)
+    print(truth_text)
     if getattr(args, "results", None):
         replace_section(Path(args.results), text)
+        replace_section(Path(args.results), truth_text, GROUND_TRUTH_SECTION)
     if args.output:
         from volrend.output import write_json
 
         write_json(Path(args.output), {"size": list(size), "views": views, "repeats": repeats, "threads": threads,
-                                       "results": results, "markdown": text})
+                                       "results": results, "ground_truth": truth_rows,
+                                       "markdown": text + "\n" + truth_text})
     ok = all(next(r for r in res["rows"] if r["default"])["frontier"] for res in results)
     print("defaults on the frontier: " + ("yes" if ok else "NO"), file=sys.stderr)
     return 0
+
+
+# ------------------------------------------------------------------ ground truth (issue 20)
+
+GROUND_TRUTH_SECTION = "## Accuracy against ground truth (issue 20)"
+GROUND_TRUTH_SPACINGS = ((1.0, 1.0, 1.5), (1.0, 1.0, 3.0))
+
+
+def ground_truth_settings() -> list:
+    """The image-quality knobs measured against the analytic images: (label, Sampling kwargs)."""
+    return [("pre (default)", {}),
+            ("post", {"classification": "post"}),
+            ("post + pre-integration", {"classification": "post", "preintegrated": True}),
+            ("post + jitter", {"classification": "post", "jitter": True}),
+            ("post + z ×2 cubic", {"classification": "post", "supersample_z": 2}),
+            ("pre, z ×3 cubic", {"supersample_z": 3}),
+            ("pre, step 1/8, ε 0 (today's reference)", {"step": 0.125, "epsilon": 0.0})]
+
+
+def run_ground_truth(size=(128, 128), repeats=5, threads=1, names=None, log=sys.stderr) -> list:
+    """Each phantom on each anisotropic grid: every setting's error against the analytic
+    image (RMSE, maximum, terracing; full scale = 1) and its frame time (median of
+    ``repeats`` frames at a new view with the per-volume stages cached, one thread)."""
+    import numba
+
+    from volrend import Renderer
+    from volrend.scene import Sampling
+    from volrend_app import ground_truth as gt
+
+    numba.set_num_threads(threads)
+    rows = []
+    for name, phantom in gt.phantoms().items():
+        if names and name not in names:
+            continue
+        for spacing in GROUND_TRUTH_SPACINGS:
+            scanned = phantom.scanned(spacing)
+            volume = scanned.volume(spacing)
+            cams = [gt.side_camera(scanned, azimuth=a, size=size) for a in (30.0, 75.0)]
+            truths = [gt.analytic_image(scanned, volume, c, size=size) for c in cams]
+            frequency = gt.terrace_frequency(volume, cams[0], size[1])
+            base_ms = None
+            for label, kwargs in ground_truth_settings():
+                renderer = Renderer(volume)
+                scenes = [gt.isosurface_scene(scanned, c, size=size, sampling=Sampling(**kwargs)) for c in cams]
+                images = [renderer.render(s).rgba[..., 0] for s in scenes]  # compiles and caches the stages
+                times = []
+                for rep in range(repeats):
+                    for s in scenes:
+                        t = time.perf_counter()
+                        renderer.render(s)
+                        times.append(1e3 * (time.perf_counter() - t))
+                errs = [gt.image_errors(i, tr, frequency) for i, tr in zip(images, truths)]
+                ms = statistics.median(times)
+                base_ms = ms if base_ms is None else base_ms
+                row = {"phantom": name, "spacing": "×".join(f"{s:g}" for s in spacing), "label": label,
+                       "ms": ms, "time_ratio": ms / base_ms,
+                       "rmse": float(np.mean([e["rmse"] for e in errs])),
+                       "max": float(np.max([e["max"] for e in errs])),
+                       "terrace": float(np.mean([e["terrace"] for e in errs]))}
+                rows.append(row)
+                print(f"{name} {row['spacing']}: {label:42s} {ms:7.1f} ms ({row['time_ratio']:.2f}×)  rmse "
+                      f"{100 * row['rmse']:.2f}%  terrace {100 * row['terrace']:.2f}%  max {100 * row['max']:.0f}%",
+                      file=log)
+    return rows
+
+
+def ground_truth_markdown(rows, size, repeats, threads) -> str:
+    """The RESULTS.md section for :func:`run_ground_truth`."""
+    intro = (f"Analytic phantoms (`volrend_app.ground_truth`: sphere, torus, 3 mm shell, slanted 6 mm plate, a skull "
+             f"of nested ellipsoidal shells under soft tissue; values 0-1000, edges blurred by a scanner profile at "
+             f"least half a voxel wide per axis) sampled on 1×1×1.5 and 1×1×3 mm grids, rendered at {size[0]}×{size[1]} "
+             f"(0.5 mm pixels), two views (azimuth 30° and 75°, elevation 0: the slices project onto image rows), "
+             f"against the exact image of the continuous object (first isovalue crossing by bisection, exact normal, "
+             f"the same lighting). The scene is an opaque white solid above the isovalue (ramp over 1 % below it), "
+             f"so as step and grid refine volrend converges to the analytic image. Errors in % of full scale: RMSE, "
+             f"maximum, and the terracing measure (RMS of the error in a ±20 % band around the slice frequency and "
+             f"its harmonics, per image column). Times: median of {repeats} passes, {threads} thread(s), the "
+             f"per-volume stages cached; '× pre' is the time over the default's on the same phantom and grid.")
+    lines = [GROUND_TRUTH_SECTION, "", intro, "",
+             "| phantom | grid mm | setting | ms per frame | × pre | RMSE % | terracing % | max % |",
+             "|---|---|---|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        lines.append(f"| {r['phantom']} | {r['spacing']} | {r['label']} | {r['ms']:.1f} | {r['time_ratio']:.2f} | "
+                     f"{100 * r['rmse']:.2f} | {100 * r['terrace']:.2f} | {100 * r['max']:.0f} |")
+    by = {}
+    for r in rows:
+        by.setdefault(r["label"], []).append(r)
+    pre = by[ground_truth_settings()[0][0]]
+    lines += ["", "Over all phantoms and grids (geometric means against the default):", ""]
+    for label, rs in by.items():
+        ratio = float(np.exp(np.mean([np.log(max(r["rmse"], 1e-9) / max(p["rmse"], 1e-9)) for r, p in zip(rs, pre)])))
+        tratio = float(np.exp(np.mean([np.log(r["time_ratio"]) for r in rs])))
+        terr = float(np.exp(np.mean([np.log(max(r["terrace"], 1e-9) / max(p["terrace"], 1e-9))
+                                     for r, p in zip(rs, pre)])))
+        lines.append(f"* {label}: RMSE {ratio:.2f}×, terracing {terr:.2f}×, time {tratio:.2f}× the default's")
+    return "\n".join(lines) + "\n"

@@ -83,9 +83,10 @@ def _rows_empty(ranges, cx, cy, cz, occupied, origin, scale, nbins):
 @nb.njit(cache=True, inline="always")
 def _empty_until(ranges, coarse, shift, occupied, origin, scale, nbins, ox, oy, oz, dx, dy, dz,
                  inv_dx, inv_dy, inv_dz, tc, t, nudge):
-    """Walk the cells from parameter ``tc``: returns ``(t_free, cells)`` with ``t_free``
-    the end of the run of empty cells starting at ``tc`` if it passes ``t`` (> t), else
-    ``tc``'s position inside the first occupied cell (<= t, draw)."""
+    """Walk the cells from parameter ``tc``: returns ``(t_free, cells, t_exit)`` with
+    ``t_free`` the end of the run of empty cells starting at ``tc`` if it passes ``t``
+    (> t), else the position inside the first occupied cell (<= t: draw), whose exit is
+    then ``t_exit`` (until there, samples need no test)."""
     cells = 0
     size = 1 << shift
     coarse_size = size << 2
@@ -101,7 +102,7 @@ def _empty_until(ranges, coarse, shift, occupied, origin, scale, nbins, ox, oy, 
         cz = iz >> (shift + 2)
         cells += 1
         if cx < 0 or cy < 0 or cz < 0 or cx >= coarse.shape[2] or cy >= coarse.shape[1] or cz >= coarse.shape[0]:
-            return tc, cells  # outside the ranges (cannot happen inside the box): draw
+            return tc, cells, tc  # outside the ranges (cannot happen inside the box): draw
         if _rows_empty(coarse, cx, cy, cz, occupied, origin, scale, nbins):
             te = _cell_exit(ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, cx, cy, cz, coarse_size)
         else:
@@ -109,14 +110,15 @@ def _empty_until(ranges, coarse, shift, occupied, origin, scale, nbins, ox, oy, 
             cy = iy >> shift
             cz = iz >> shift
             cells += 1
+            te = _cell_exit(ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, cx, cy, cz, size)
             if not _rows_empty(ranges, cx, cy, cz, occupied, origin, scale, nbins):
-                return tc, cells
+                return tc, cells, te
             te = _cell_exit(ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, cx, cy, cz, size)
         if te < tc:
             te = tc
         tc = te + nudge
         if tc > t:
-            return tc, cells
+            return tc, cells, tc
 
 
 @nb.njit(cache=True, inline="always")
@@ -171,28 +173,42 @@ def _sample(vf, gf, ox, oy, oz, dx, dy, dz, t, sy_, sz_, w2i, reference):
 
 
 @nb.njit(cache=True, inline="always")
-def _light_terms(gx, gy, gz, lights, c, ka, ambient, kd, ks, n_spec, n_int):
-    """Eq. 2.1's factor D of the base colour and specular term S for channel ``c`` and
-    the (unnormalised) gradient: ``C = b D + S``, ``D = ka Ca + Σ Cs kd |N·L|``, ``S =
-    Σ Cs ks |N·H|^n``.  lights: (S, 9) rows of direction, halfway, colour; a zero
-    gradient has no normal and gets the ambient term only (§2.2.1)."""
+def _light_terms(gx, gy, gz, lights, shading, nc):
+    """Eq. 2.1 for the (unnormalised) gradient, per channel c < nc: the factor D_c of the
+    base colour and the specular term S_c, ``C_c = b_c D_c + S_c`` with ``D = ka Ca + Σ
+    Cs kd |N·L|`` and ``S = Σ Cs ks |N·H|^n`` (two-sided).  lights: (S, 9) rows of
+    direction, halfway, colour; shading as :func:`post_rays`.  A zero gradient has no
+    normal and gets the ambient term only (§2.2.1)."""
+    ka = shading[0]
+    kd = shading[1]
+    ks = shading[2]
+    n_int = int(shading[4])
+    d0 = ka * shading[5]
+    d1 = ka * shading[6]
+    d2 = ka * shading[7]
+    s0 = 0.0
+    s1 = 0.0
+    s2 = 0.0
     gm = math.sqrt(gx * gx + gy * gy + gz * gz)
-    d = ka * ambient
-    s = 0.0
     if gm > 0.0:
-        nx_ = gx / gm
-        ny_ = gy / gm
-        nz_ = gz / gm
+        inv = 1.0 / gm
+        nx_ = gx * inv
+        ny_ = gy * inv
+        nz_ = gz * inv
         for q in range(lights.shape[0]):
-            ndl = abs(nx_ * lights[q, 0] + ny_ * lights[q, 1] + nz_ * lights[q, 2])
-            d += lights[q, 6 + c] * kd * ndl
+            diffuse = kd * abs(nx_ * lights[q, 0] + ny_ * lights[q, 1] + nz_ * lights[q, 2])
+            specular = 0.0
             if ks > 0.0:
                 ndh = abs(nx_ * lights[q, 3] + ny_ * lights[q, 4] + nz_ * lights[q, 5])
-                if n_int > 0:
-                    s += lights[q, 6 + c] * ks * ndh ** n_int
-                else:
-                    s += lights[q, 6 + c] * ks * ndh ** n_spec
-    return d, s
+                specular = ks * (ndh ** n_int if n_int > 0 else ndh ** shading[3])
+            d0 += lights[q, 6] * diffuse
+            s0 += lights[q, 6] * specular
+            if nc > 1:
+                d1 += lights[q, 7] * diffuse
+                s1 += lights[q, 7] * specular
+                d2 += lights[q, 8] * diffuse
+                s2 += lights[q, 8] * specular
+    return d0, d1, d2, s0, s1, s2
 
 
 @nb.njit(cache=True, inline="always")
@@ -209,7 +225,7 @@ def _preint_at(preint, ig, ig1, fg, ia, ia1, fa, ib, ib1, fb, ch):
 def post_rays_kernel(values, gradient, ranges, coarse, shift, use_ranges, occupied, occ_origin, occ_scale,
                      opacity, v0, v_scale, g_scale, colors, c0, c_scale, lights, shading, preint, p0, p_scale,
                      pg_scale, preintegrated, cam, w2i, reference, width, height, pixels, step, step_exp, eps, bg,
-                     cue, jitter_seed, out_rgba, out_depth, out_counts, scatter, vf, gf, ctl):
+                     cue, jitter_seed, bounds_min, bounds_max, out_rgba, out_depth, out_counts, scatter, vf, gf, ctl):
     """Cast post-classified rays (see the module docstring); arguments as
     :func:`post_rays` plus the flat views ``vf``, ``gf`` and the control array."""
     nz = values.shape[0] - 2
@@ -220,11 +236,6 @@ def post_rays_kernel(values, gradient, ranges, coarse, shift, use_ranges, occupi
     nc = colors.shape[1]
     nv = opacity.shape[0]
     nbins = occupied.shape[0] - 1
-    ka = shading[0]
-    kd = shading[1]
-    ks = shading[2]
-    n_spec = shading[3]
-    n_int = int(shading[4])
     k1c = cue[0]
     k2c = cue[1]
     dnear = cue[2]
@@ -235,6 +246,7 @@ def post_rays_kernel(values, gradient, ranges, coarse, shift, use_ranges, occupi
     term = 1.0 - eps
     inv_step = 1.0 / step
     nudge = 1e-6 * step
+    use_bounds = use_ranges and bounds_min.shape[0] == width * height
     npix = pixels.shape[0]
     i0, i1 = first_item(ctl, npix)
     while i0 < i1:
@@ -250,6 +262,15 @@ def post_rays_kernel(values, gradient, ranges, coarse, shift, use_ranges, occupi
             shift_t = 0.0
             if jitter_seed >= 0:
                 shift_t = jitter_fraction(pix, jitter_seed) * step  # sample k at t = shift_t + k step
+            # the samples (segments) of the box; with bounds, those near the occupied cells
+            kbox0 = int(math.ceil((t0 - shift_t) * inv_step))
+            kbox1 = int(math.floor((t1 - shift_t) * inv_step))
+            if use_bounds:
+                if bounds_min[pix] == np.inf:
+                    t1 = -np.inf  # no occupied cell projects onto this pixel
+                else:
+                    t0 = max(t0, bounds_min[pix] / cosf)
+                    t1 = min(t1, bounds_max[pix] / cosf)
             col0 = 0.0
             col1 = 0.0
             col2 = 0.0
@@ -261,6 +282,10 @@ def post_rays_kernel(values, gradient, ranges, coarse, shift, use_ranges, occupi
             if t1 >= t0:
                 kfirst = int(math.ceil((t0 - shift_t) * inv_step))
                 klast = int(math.floor((t1 - shift_t) * inv_step))
+                if preintegrated and use_bounds:
+                    # the segments that cross into and out of the bounds: one sample more each side
+                    kfirst = max(kfirst - 1, kbox0)
+                    klast = min(klast + 1, kbox1)
                 k = kfirst
                 have_front = False
                 vf_ = 0.0
@@ -269,13 +294,15 @@ def post_rays_kernel(values, gradient, ranges, coarse, shift, use_ranges, occupi
                 gzf = 0.0
                 gmf = 0.0
                 tc = shift_t + k * step
+                occupied_until = -np.inf  # samples before it lie in an occupied cell already tested
                 while k <= klast:
                     t = shift_t + k * step
-                    if use_ranges:
+                    if use_ranges and t >= occupied_until:
                         if not preintegrated:
                             tc = t  # a point sample: its own cell
-                        tf, visited = _empty_until(ranges, coarse, shift, occupied, occ_origin, occ_scale, nbins, ox,
-                                                   oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, tc, t, nudge)
+                        tf, visited, occupied_until = _empty_until(ranges, coarse, shift, occupied, occ_origin,
+                                                                   occ_scale, nbins, ox, oy, oz, dx, dy, dz, inv_dx,
+                                                                   inv_dy, inv_dz, tc, t, nudge)
                         cells += visited
                         if tf > t:  # empty up to past this sample: jump to the first sample after tf
                             kn = int(math.ceil((tf - shift_t) * inv_step))
@@ -316,16 +343,15 @@ def post_rays_kernel(values, gradient, ranges, coarse, shift, use_ranges, occupi
                                 wgt = 1.0 - acc
                                 if use_cue:
                                     wgt = wgt / (k1c + k2c * ((t * cosf - dnear) / drange))  # eq. 2.1 depth cue
-                                for c in range(nc):
-                                    dterm, sterm = _light_terms(ex, ey, ez, lights, c, ka, shading[5 + c], kd, ks, n_spec, n_int)
-                                    shaded = min(_preint_at(preint, ig, ig1, fg, ia, ia1, fa, ib, ib1, fb, 1 + c) * dterm
-                                                 + a * sterm, a)
-                                    if c == 0:
-                                        col0 += shaded * wgt
-                                    elif c == 1:
-                                        col1 += shaded * wgt
-                                    else:
-                                        col2 += shaded * wgt
+                                d0, d1, d2, s0, s1, s2 = _light_terms(ex, ey, ez, lights, shading, nc)
+                                # eq. 2.1 is affine in the base colour: K D + α S for the segment
+                                k0 = _preint_at(preint, ig, ig1, fg, ia, ia1, fa, ib, ib1, fb, 1)
+                                col0 += min(k0 * d0 + a * s0, a) * wgt
+                                if nc > 1:
+                                    k1 = _preint_at(preint, ig, ig1, fg, ia, ia1, fa, ib, ib1, fb, 2)
+                                    k2 = _preint_at(preint, ig, ig1, fg, ia, ia1, fa, ib, ib1, fb, 3)
+                                    col1 += min(k1 * d1 + a * s1, a) * wgt
+                                    col2 += min(k2 * d2 + a * s2, a) * wgt
                         vf_ = v
                         gxf = gx
                         gyf = gy
@@ -342,16 +368,14 @@ def post_rays_kernel(values, gradient, ranges, coarse, shift, use_ranges, occupi
                             if use_cue:
                                 wgt = wgt / (k1c + k2c * ((t * cosf - dnear) / drange))  # eq. 2.1 depth cue
                             ir, ir1, fr = table_cell((v - c0) * c_scale, colors.shape[0])
-                            for c in range(nc):
-                                base = colors[ir, c] * (1.0 - fr) + colors[ir1, c] * fr
-                                dterm, sterm = _light_terms(gx, gy, gz, lights, c, ka, shading[5 + c], kd, ks, n_spec, n_int)
-                                shaded = min(base * dterm + sterm, 1.0)  # eq. 2.1
-                                if c == 0:
-                                    col0 += shaded * wgt  # eq. 2.11
-                                elif c == 1:
-                                    col1 += shaded * wgt
-                                else:
-                                    col2 += shaded * wgt
+                            d0, d1, d2, s0, s1, s2 = _light_terms(gx, gy, gz, lights, shading, nc)
+                            base = colors[ir, 0] * (1.0 - fr) + colors[ir1, 0] * fr
+                            col0 += min(base * d0 + s0, 1.0) * wgt  # eqs. 2.1, 2.11
+                            if nc > 1:
+                                base = colors[ir, 1] * (1.0 - fr) + colors[ir1, 1] * fr
+                                col1 += min(base * d1 + s1, 1.0) * wgt
+                                base = colors[ir, 2] * (1.0 - fr) + colors[ir1, 2] * fr
+                                col2 += min(base * d2 + s2, 1.0) * wgt
                     if a > 0.0:
                         nonzero += 1
                         if depth == np.inf:
@@ -377,8 +401,8 @@ def post_rays_kernel(values, gradient, ranges, coarse, shift, use_ranges, occupi
 
 def post_rays(values, gradient, ranges, coarse, shift, use_ranges, occupied, occ_origin, occ_scale, opacity, v0,
               v_scale, g_scale, colors, c0, c_scale, lights, shading, preint, p0, p_scale, pg_scale, preintegrated,
-              cam, w2i, reference, width, height, pixels, step, step_exp, eps, bg, cue, jitter_seed, out_rgba,
-              out_depth, out_counts, block, scatter):
+              cam, w2i, reference, width, height, pixels, step, step_exp, eps, bg, cue, jitter_seed, bounds_min,
+              bounds_max, out_rgba, out_depth, out_counts, block, scatter):
     """Validate the inputs of :func:`post_rays_kernel` and run it on the thread team.
 
     Parameters
@@ -430,6 +454,9 @@ def post_rays(values, gradient, ranges, coarse, shift, use_ranges, occupied, occ
         Depth cue k1, k2, nearest and farthest depth.
     jitter_seed : int
         >= 0: jittered ray starts with this seed; -1: none.
+    bounds_min, bounds_max : (height * width,) float32
+        Per-pixel perpendicular depth range of the occupied cells (inf/-inf where none),
+        used with ``use_ranges``; empty arrays: none.
     out_rgba : (n, 4) float32, or (height * width, 4) with ``scatter``
     out_depth : (n,) float32
         Depth of the first sample (segment) with opacity > 0, inf where none.
@@ -464,6 +491,10 @@ def post_rays(values, gradient, ranges, coarse, shift, use_ranges, occupied, occ
     check.array("cam", cam, np.float64, (15,))
     check.array("w2i", w2i, np.float64, (3, 4))
     npix = check.array("pixels", pixels, np.int64, 1)
+    check.array("bounds_min", bounds_min, np.float32, 1, contiguous=False)
+    check.array("bounds_max", bounds_max, np.float32, (bounds_min.shape[0],), contiguous=False)
+    if bounds_min.shape[0] not in (0, width * height):
+        raise ValueError(f"bounds_min: {bounds_min.shape[0]} entries, expected 0 or width * height = {width * height}")
     rows = width * height if scatter else npix
     check.array("out_rgba", out_rgba, np.float32, (rows, 4))
     check.array("out_depth", out_depth, np.float32, (rows,))
@@ -478,7 +509,7 @@ def post_rays(values, gradient, ranges, coarse, shift, use_ranges, occupied, occ
             np.ascontiguousarray(cam, dtype=np.float64), np.ascontiguousarray(w2i, dtype=np.float64), float(reference),
             int(width), int(height), pixels, float(step), float(step_exp), float(eps),
             np.ascontiguousarray(bg, dtype=np.float64), np.ascontiguousarray(cue, dtype=np.float64), int(jitter_seed),
-            out_rgba, out_depth, out_counts, bool(scatter), values.reshape(-1), gradient.reshape(-1))
+            bounds_min, bounds_max, out_rgba, out_depth, out_counts, bool(scatter), values.reshape(-1), gradient.reshape(-1))
     threads.run(post_rays_kernel, args, block=max(int(block), 1))
 
 

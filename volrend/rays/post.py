@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._kernels.postclass import post_rays
+from ..stages.pyramid import NO_BOUNDS, RayBounds
 from ..stages.shading import NO_DEPTH_CUE
 from ..stages.volume import working_volume
 from .composite import work_block
@@ -58,6 +59,7 @@ class PostInputs:
     background: np.ndarray
     depth_cue: np.ndarray
     jitter_seed: int
+    bounds: RayBounds
 
 
 def light_rows(scene, lighting) -> np.ndarray:
@@ -81,7 +83,7 @@ class PostFamily(RayFamily):
 
     name = "post"
     stages = ("values", "value_ranges", "index_gradient", "opacity_lut", "occupied_rows", "color_table",
-              "lighting", "depth_cue", "preintegration")
+              "lighting", "depth_cue", "preintegration", "post_ray_bounds")
 
     def applies(self, scene) -> bool:
         return scene.blend == "composite" and scene.sampling.classification == "post"
@@ -97,6 +99,7 @@ class PostFamily(RayFamily):
         pre = plan["preintegration"] if smp.preintegrated else None
         occupied = pre.occupied if pre is not None else plan["occupied_rows"]
         cue = plan["depth_cue"] if plan["depth_cue"] is not None else NO_DEPTH_CUE
+        bounds = plan["post_ray_bounds"] if plan["post_ray_bounds"] is not None else NO_BOUNDS
         reference = renderer.reference_spacing
         return PostInputs(
             values=plan["values"], gradient=plan["index_gradient"], ranges=ranges.ranges, coarse=ranges.coarse,
@@ -114,7 +117,7 @@ class PostFamily(RayFamily):
             world_to_index=np.ascontiguousarray(volume.world_to_index_matrix()[:3], dtype=np.float64),
             reference=reference, width=w, height=h, step_world=smp.step * reference, step=smp.step,
             epsilon=smp.epsilon, background=np.asarray(scene.background, dtype=np.float64),
-            depth_cue=cue.parameters, jitter_seed=smp.jitter_seed if smp.jitter else -1)
+            depth_cue=cue.parameters, jitter_seed=smp.jitter_seed if smp.jitter else -1, bounds=bounds)
 
     def cast_into(self, renderer, scene, inputs: PostInputs, pixels, rgba, depth, counts, scatter) -> None:
         i = inputs
@@ -123,5 +126,5 @@ class PostFamily(RayFamily):
                   i.color_origin, i.color_scale, i.lights, i.shading, i.preintegration, i.preintegration_origin,
                   i.preintegration_scale, i.preintegration_gradient_scale, i.preintegrated, i.camera,
                   i.world_to_index, i.reference, i.width, i.height, pixels, i.step_world, i.step, i.epsilon,
-                  i.background, i.depth_cue, i.jitter_seed, rgba, depth, counts, work_block(pixels.shape[0]),
-                  scatter)
+                  i.background, i.depth_cue, i.jitter_seed, i.bounds.near, i.bounds.far, rgba, depth, counts,
+                  work_block(pixels.shape[0]), scatter)
