@@ -223,6 +223,9 @@ def add_render_parser(sub) -> argparse.ArgumentParser:
                    help="with --classification post: shift each ray's samples by a fixed per-pixel fraction of the "
                         "step (wood-grain becomes fine noise; reproducible)")
     r.add_argument("--jitter-seed", type=int, default=0, metavar="N", help="seed of --jitter's offsets (default 0)")
+    r.add_argument("--normal-smoothing", type=float, default=0.0, metavar="MM",
+                   help="with --classification post: smooth the shading normals' directions by a Gaussian of MM "
+                        "world units (about the slice spacing removes thick slices' contour rings; default 0: off)")
     r.add_argument("--background", type=color, default=(0.0, 0.0, 0.0), help="background color (default black)")
     r.add_argument("--frames", type=int, default=1, help="render a turntable of N views about the up axis")
     r.add_argument("--fps", type=positive("--fps"), default=12.0, help="frame rate of .gif/.mp4 output")

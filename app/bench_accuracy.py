@@ -336,12 +336,14 @@ GROUND_TRUTH_SECTION = "## Accuracy against ground truth (issue 20)"
 GROUND_TRUTH_SPACINGS = ((1.0, 1.0, 1.5), (1.0, 1.0, 3.0))
 
 
-def ground_truth_settings() -> list:
-    """The image-quality knobs measured against the analytic images: (label, Sampling kwargs)."""
+def ground_truth_settings(slice_spacing=1.5) -> list:
+    """The image-quality knobs measured against the analytic images: (label, Sampling
+    kwargs); the normals' smoothing is one slice spacing."""
     return [("pre (default)", {}),
             ("post", {"classification": "post"}),
             ("post + pre-integration", {"classification": "post", "preintegrated": True}),
             ("post + jitter", {"classification": "post", "jitter": True}),
+            ("post + normals σ = slice", {"classification": "post", "normal_smoothing": float(slice_spacing)}),
             ("post + z ×2 cubic", {"classification": "post", "supersample_z": 2}),
             ("pre, z ×3 cubic", {"supersample_z": 3}),
             ("pre, step 1/8, ε 0 (today's reference)", {"step": 0.125, "epsilon": 0.0})]
@@ -368,27 +370,33 @@ def run_ground_truth(size=(128, 128), repeats=5, threads=1, names=None, log=sys.
             cams = [gt.side_camera(scanned, azimuth=a, size=size) for a in (30.0, 75.0)]
             truths = [gt.analytic_image(scanned, volume, c, size=size) for c in cams]
             frequency = gt.terrace_frequency(volume, cams[0], size[1])
-            base_ms = None
-            for label, kwargs in ground_truth_settings():
+            setups = []
+            for label, kwargs in ground_truth_settings(spacing[2]):
                 renderer = Renderer(volume)
                 scenes = [gt.isosurface_scene(scanned, c, size=size, sampling=Sampling(**kwargs)) for c in cams]
                 images = [renderer.render(s).rgba[..., 0] for s in scenes]  # compiles and caches the stages
-                times = []
-                for rep in range(repeats):
+                setups.append((label, renderer, scenes, images, [], []))
+            # side by side: each pass renders every setting once, so load on the shared
+            # machine falls on all alike; CPU time (all threads) is the less noisy clock
+            for rep in range(repeats):
+                for label, renderer, scenes, images, wall, cpu in setups:
                     for s in scenes:
-                        t = time.perf_counter()
+                        t, c = time.perf_counter(), time.process_time()
                         renderer.render(s)
-                        times.append(1e3 * (time.perf_counter() - t))
+                        cpu.append(1e3 * (time.process_time() - c))
+                        wall.append(1e3 * (time.perf_counter() - t))
+            base_cpu = None
+            for label, renderer, scenes, images, wall, cpu in setups:
                 errs = [gt.image_errors(i, tr, frequency) for i, tr in zip(images, truths)]
-                ms = statistics.median(times)
-                base_ms = ms if base_ms is None else base_ms
+                cpu_ms = statistics.median(cpu)
+                base_cpu = cpu_ms if base_cpu is None else base_cpu
                 row = {"phantom": name, "spacing": "×".join(f"{s:g}" for s in spacing), "label": label,
-                       "ms": ms, "time_ratio": ms / base_ms,
+                       "ms": statistics.median(wall), "cpu_ms": cpu_ms, "time_ratio": cpu_ms / base_cpu,
                        "rmse": float(np.mean([e["rmse"] for e in errs])),
                        "max": float(np.max([e["max"] for e in errs])),
                        "terrace": float(np.mean([e["terrace"] for e in errs]))}
                 rows.append(row)
-                print(f"{name} {row['spacing']}: {label:42s} {ms:7.1f} ms ({row['time_ratio']:.2f}×)  rmse "
+                print(f"{name} {row['spacing']}: {label:42s} {cpu_ms:7.1f} ms CPU ({row['time_ratio']:.2f}×)  rmse "
                       f"{100 * row['rmse']:.2f}%  terrace {100 * row['terrace']:.2f}%  max {100 * row['max']:.0f}%",
                       file=log)
     return rows
@@ -404,13 +412,14 @@ def ground_truth_markdown(rows, size, repeats, threads) -> str:
              f"the same lighting). The scene is an opaque white solid above the isovalue (ramp over 1 % below it), "
              f"so as step and grid refine volrend converges to the analytic image. Errors in % of full scale: RMSE, "
              f"maximum, and the terracing measure (RMS of the error in a ±20 % band around the slice frequency and "
-             f"its harmonics, per image column). Times: median of {repeats} passes, {threads} thread(s), the "
-             f"per-volume stages cached; '× pre' is the time over the default's on the same phantom and grid.")
+             f"its harmonics, per image column). Times: CPU ms per frame (all threads; {threads} thread(s)), median "
+             f"of {repeats} passes over the settings side by side, the per-volume stages cached; '× pre' is that "
+             f"time over the default's on the same phantom and grid.")
     lines = [GROUND_TRUTH_SECTION, "", intro, "",
-             "| phantom | grid mm | setting | ms per frame | × pre | RMSE % | terracing % | max % |",
+             "| phantom | grid mm | setting | CPU ms per frame | × pre | RMSE % | terracing % | max % |",
              "|---|---|---|---:|---:|---:|---:|---:|"]
     for r in rows:
-        lines.append(f"| {r['phantom']} | {r['spacing']} | {r['label']} | {r['ms']:.1f} | {r['time_ratio']:.2f} | "
+        lines.append(f"| {r['phantom']} | {r['spacing']} | {r['label']} | {r['cpu_ms']:.1f} | {r['time_ratio']:.2f} | "
                      f"{100 * r['rmse']:.2f} | {100 * r['terrace']:.2f} | {100 * r['max']:.0f} |")
     by = {}
     for r in rows:

@@ -214,9 +214,9 @@ def make_scene(args, classification, camera, preset, sampling):
     from volrend.scene import Scene
 
     if getattr(args, "classification", "pre") != "pre" or getattr(args, "jitter", False) \
-            or getattr(args, "preintegrate", False):
+            or getattr(args, "preintegrate", False) or getattr(args, "normal_smoothing", 0.0):
         sampling = replace(sampling, classification=args.classification, preintegrated=args.preintegrate,
-                           jitter=args.jitter, jitter_seed=args.jitter_seed)
+                           jitter=args.jitter, jitter_seed=args.jitter_seed, normal_smoothing=args.normal_smoothing)
     return Scene(classification, camera, shading=preset.shading, image_size=args.size, sampling=sampling,
                  background=args.background, blend=args.blend or preset.blend, slab=args.slab)
 

@@ -92,7 +92,7 @@ def test_preintegration_table_is_rebuilt_only_when_the_step_changes():
     assert renderer.counters["preintegration"] == 1
     renderer.render(scene.replace(sampling=Sampling(classification="post", preintegrated=True, step=1.0)))
     assert renderer.counters["preintegration"] == 2
-    assert renderer.counters["index_gradient"] == 1
+    assert renderer.counters["post_samples"] == 1
 
 
 def test_jitter_is_reproducible_and_follows_the_seed():
@@ -116,7 +116,7 @@ def test_jitter_is_reproducible_and_follows_the_seed():
 
 
 def test_scene_rejects_post_options_without_post():
-    with pytest.raises(SceneError, match="need classification 'post'"):
+    with pytest.raises(SceneError, match="need classification .post."):
         Sampling(jitter=True)
     with pytest.raises(SceneError, match="unknown sampling classification"):
         Sampling(classification="later")
@@ -169,3 +169,24 @@ def test_post_halves_the_error_of_pre_on_an_anisotropic_phantom():
         scene = gt.isosurface_scene(scanned, cam, size=(64, 64), sampling=Sampling(classification=order))
         rmse[order] = gt.image_errors(renderer.render(scene).rgba[..., 0], truth)["rmse"]
     assert rmse["post"] < 0.5 * rmse["pre"]
+
+
+def test_normal_smoothing_keeps_magnitudes_and_smooths_directions():
+    """The smoothed normals' field keeps each voxel's gradient magnitude (so eq. 2.4's
+    opacities do not change) and only turns its direction."""
+    from volrend.stages.postclass import gaussian_smooth
+
+    rng = np.random.default_rng(1)
+    noisy = rng.normal(size=(12, 14, 16)).astype(np.float32)
+    smooth = gaussian_smooth(noisy, (1.0, 1.0, 1.0))
+    assert smooth.std() < 0.5 * noisy.std()
+    assert abs(float(gaussian_smooth(np.full((5, 5, 5), 7.0, np.float32), (2.0, 1.0, 0.0)).mean()) - 7.0) < 1e-5
+    vol, scene = _thin_shell()
+    plain = Renderer(vol)
+    plain.render(scene.replace(sampling=Sampling(classification="post")))
+    smoothed = Renderer(vol)
+    smoothed.render(scene.replace(sampling=Sampling(classification="post", normal_smoothing=1.5)))
+    a = plain.stage_result("post_samples")[1:-1, 1:-1, 1:-1, 1:]
+    b = smoothed.stage_result("post_samples")[1:-1, 1:-1, 1:-1, 1:]
+    np.testing.assert_allclose(np.linalg.norm(a, axis=-1), np.linalg.norm(b, axis=-1), rtol=1e-4, atol=1e-3)
+    assert not np.allclose(a, b)

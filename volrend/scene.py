@@ -696,6 +696,12 @@ class Sampling:
         reproducible.  ``classification="post"`` only.
     jitter_seed : int
         The seed of the per-pixel offsets (>= 0).
+    normal_smoothing : float
+        With ``classification="post"``: the standard deviation, in world units (mm), of a
+        Gaussian that smooths the data for the shading normals' directions only (the
+        gradient magnitude and the surfaces stay as sharp as the data); about the
+        slice spacing removes the contour rings of thick slices.  0 (the default):
+        plain central differences.
     """
 
     step: float = 1.0
@@ -710,6 +716,7 @@ class Sampling:
     preintegrated: bool = False
     jitter: bool = False
     jitter_seed: int = 0
+    normal_smoothing: float = 0.0
 
     def __post_init__(self):
         st = float(self.step)
@@ -752,8 +759,16 @@ class Sampling:
                 or not 0 <= int(self.jitter_seed) < 2 ** 62:
             raise SceneError(f"jitter_seed must be a non-negative integer, got {self.jitter_seed!r}")
         object.__setattr__(self, "jitter_seed", int(self.jitter_seed))
-        if self.classification == "pre" and (self.preintegrated or self.jitter):
-            raise SceneError("sampling preintegrated and jitter need classification 'post'")
+        try:
+            smoothing = float(self.normal_smoothing)
+        except (TypeError, ValueError):
+            smoothing = float("nan")
+        if not 0.0 <= smoothing <= 20.0:
+            raise SceneError(f"normal_smoothing must be a standard deviation from 0 to 20 world units (mm), got "
+                             f"{self.normal_smoothing!r}")
+        object.__setattr__(self, "normal_smoothing", smoothing)
+        if self.classification == "pre" and (self.preintegrated or self.jitter or smoothing > 0):
+            raise SceneError("sampling preintegrated, jitter and normal_smoothing need classification 'post'")
         if self.classification == "post" and (self.interpolation != "trilinear" or self.opacity_blur > 0):
             raise SceneError("sampling classification 'post' interpolates the data trilinearly and has no opacity "
                              "volume to blur: use interpolation 'trilinear' and opacity_blur 0")

@@ -122,48 +122,42 @@ def _empty_until(ranges, coarse, shift, occupied, origin, scale, nbins, ox, oy, 
 
 
 @nb.njit(cache=True, inline="always")
-def _value_only(vf, ox, oy, oz, dx, dy, dz, t, sy_, sz_):
-    """The interpolated value at ``t`` (as :func:`_sample`, without the gradient)."""
-    one = np.uint64(1)
+def _corners(ox, oy, oz, dx, dy, dz, t, sy_, sz_):
+    """The flat offsets (channel 0) of the sample's cell corners in the packed (value,
+    gradient) array and the trilinear weights."""
     sx = ox + t * dx
     sy = oy + t * dy
     sz = oz + t * dz
     ix = int(sx)
     iy = int(sy)
     iz = int(sz)
+    four = np.uint64(4)
     i000 = np.uint64(iz) * sz_ + np.uint64(iy) * sy_ + np.uint64(ix)
-    return _trilinear(vf, i000, i000 + sy_, i000 + sz_, i000 + sz_ + sy_, one, np.float32(sx - ix),
-                      np.float32(sy - iy), np.float32(sz - iz), np.float32(0.0))
+    return (i000 * four, (i000 + sy_) * four, (i000 + sz_) * four, (i000 + sz_ + sy_) * four,
+            np.float32(sx - ix), np.float32(sy - iy), np.float32(sz - iz))
 
 
 @nb.njit(cache=True, inline="always")
-def _sample(vf, gf, ox, oy, oz, dx, dy, dz, t, sy_, sz_, w2i, reference):
-    """Value, world gradient (per world unit) and |∇f| per reference voxel at ``t``."""
+def _value_only(pf, ox, oy, oz, dx, dy, dz, t, sy_, sz_):
+    """The interpolated value at ``t`` (as :func:`_sample`, without the gradient)."""
+    j000, j010, j001, j011, wx, wy, wz = _corners(ox, oy, oz, dx, dy, dz, t, sy_, sz_)
+    return _trilinear(pf, j000, j010, j001, j011, np.uint64(4), wx, wy, wz, np.float32(0.0))
+
+
+@nb.njit(cache=True, inline="always")
+def _sample(pf, ox, oy, oz, dx, dy, dz, t, sy_, sz_, w2i, reference):
+    """Value, world gradient (per world unit) and |∇f| per reference voxel at ``t``:
+    trilinear in the packed (value, d/di, d/dj, d/dk) array's cell."""
+    j000, j010, j001, j011, wx, wy, wz = _corners(ox, oy, oz, dx, dy, dz, t, sy_, sz_)
     one = np.uint64(1)
-    sx = ox + t * dx
-    sy = oy + t * dy
-    sz = oz + t * dz
-    ix = int(sx)
-    iy = int(sy)
-    iz = int(sz)
-    wx = np.float32(sx - ix)
-    wy = np.float32(sy - iy)
-    wz = np.float32(sz - iz)
-    zero = np.float32(0.0)
-    i000 = np.uint64(iz) * sz_ + np.uint64(iy) * sy_ + np.uint64(ix)
-    i010 = i000 + sy_
-    i001 = i000 + sz_
-    i011 = i001 + sy_
-    v = _trilinear(vf, i000, i010, i001, i011, one, wx, wy, wz, zero)
+    two = np.uint64(2)
     three = np.uint64(3)
-    j000 = i000 * three
-    j010 = i010 * three
-    j001 = i001 * three
-    j011 = i011 * three
-    gi = _trilinear(gf, j000, j010, j001, j011, three, wx, wy, wz, zero)
-    gj = _trilinear(gf, j000 + one, j010 + one, j001 + one, j011 + one, three, wx, wy, wz, zero)
-    gk = _trilinear(gf, j000 + one + one, j010 + one + one, j001 + one + one, j011 + one + one, three,
-                    wx, wy, wz, zero)
+    four = np.uint64(4)
+    zero = np.float32(0.0)
+    v = _trilinear(pf, j000, j010, j001, j011, four, wx, wy, wz, zero)
+    gi = _trilinear(pf, j000 + one, j010 + one, j001 + one, j011 + one, four, wx, wy, wz, zero)
+    gj = _trilinear(pf, j000 + two, j010 + two, j001 + two, j011 + two, four, wx, wy, wz, zero)
+    gk = _trilinear(pf, j000 + three, j010 + three, j001 + three, j011 + three, four, wx, wy, wz, zero)
     # the chain rule through the world -> index map: ∇_x f = W^T ∇_index f
     gx = w2i[0, 0] * gi + w2i[1, 0] * gj + w2i[2, 0] * gk
     gy = w2i[0, 1] * gi + w2i[1, 1] * gj + w2i[2, 1] * gk
@@ -222,17 +216,17 @@ def _preint_at(preint, ig, ig1, fg, ia, ia1, fa, ib, ib1, fb, ch):
 
 
 @nb.njit(cache=True, fastmath=_FAST, error_model="numpy", nogil=True, _nrt=False)
-def post_rays_kernel(values, gradient, ranges, coarse, shift, use_ranges, occupied, occ_origin, occ_scale,
+def post_rays_kernel(samples, ranges, coarse, shift, use_ranges, occupied, occ_origin, occ_scale,
                      opacity, v0, v_scale, g_scale, colors, c0, c_scale, lights, shading, preint, p0, p_scale,
                      pg_scale, preintegrated, cam, w2i, reference, width, height, pixels, step, step_exp, eps, bg,
-                     cue, jitter_seed, bounds_min, bounds_max, out_rgba, out_depth, out_counts, scatter, vf, gf, ctl):
+                     cue, jitter_seed, bounds_min, bounds_max, out_rgba, out_depth, out_counts, scatter, pf, ctl):
     """Cast post-classified rays (see the module docstring); arguments as
-    :func:`post_rays` plus the flat views ``vf``, ``gf`` and the control array."""
-    nz = values.shape[0] - 2
-    ny = values.shape[1] - 2
-    nx = values.shape[2] - 2
-    sy_ = np.uint64(values.shape[2])
-    sz_ = np.uint64(values.shape[1] * values.shape[2])
+    :func:`post_rays` plus the flat view ``pf`` of ``samples`` and the control array."""
+    nz = samples.shape[0] - 2
+    ny = samples.shape[1] - 2
+    nx = samples.shape[2] - 2
+    sy_ = np.uint64(samples.shape[2])
+    sz_ = np.uint64(samples.shape[1] * samples.shape[2])
     nc = colors.shape[1]
     nv = opacity.shape[0]
     nbins = occupied.shape[0] - 1
@@ -314,18 +308,18 @@ def post_rays_kernel(values, gradient, ranges, coarse, shift, use_ranges, occupi
                             continue
                         if preintegrated and not have_front and k > kfirst:
                             # the segment into this sample starts in empty space: its front value
-                            vf_, gxf, gyf, gzf, gmf = _sample(vf, gf, ox, oy, oz, dx, dy, dz, shift_t + (k - 1) * step, sy_, sz_,
+                            vf_, gxf, gyf, gzf, gmf = _sample(pf, ox, oy, oz, dx, dy, dz, shift_t + (k - 1) * step, sy_, sz_,
                                                               w2i, reference)
                             have_front = True
                     if not preintegrated:
                         # a value whose table rows are all transparent needs no gradient
-                        vq = _value_only(vf, ox, oy, oz, dx, dy, dz, t, sy_, sz_)
+                        vq = _value_only(pf, ox, oy, oz, dx, dy, dz, t, sy_, sz_)
                         iq, _, _ = table_cell((vq - occ_origin) * occ_scale, nbins)
                         if occupied[iq + 2] - occupied[iq] == 0:
                             drawn += 1
                             k += 1
                             continue
-                    v, gx, gy, gz, gm = _sample(vf, gf, ox, oy, oz, dx, dy, dz, t, sy_, sz_, w2i, reference)
+                    v, gx, gy, gz, gm = _sample(pf, ox, oy, oz, dx, dy, dz, t, sy_, sz_, w2i, reference)
                     drawn += 1
                     a = 0.0
                     if preintegrated:
@@ -399,7 +393,7 @@ def post_rays_kernel(values, gradient, ranges, coarse, shift, use_ranges, occupi
         i0, i1 = next_item(ctl, npix)
 
 
-def post_rays(values, gradient, ranges, coarse, shift, use_ranges, occupied, occ_origin, occ_scale, opacity, v0,
+def post_rays(samples, ranges, coarse, shift, use_ranges, occupied, occ_origin, occ_scale, opacity, v0,
               v_scale, g_scale, colors, c0, c_scale, lights, shading, preint, p0, p_scale, pg_scale, preintegrated,
               cam, w2i, reference, width, height, pixels, step, step_exp, eps, bg, cue, jitter_seed, bounds_min,
               bounds_max, out_rgba, out_depth, out_counts, block, scatter):
@@ -407,10 +401,9 @@ def post_rays(values, gradient, ranges, coarse, shift, use_ranges, occupied, occ
 
     Parameters
     ----------
-    values : (nz + 2, ny + 2, nx + 2) float32
-        Data values padded by one voxel of edge copies.
-    gradient : (nz + 2, ny + 2, nx + 2, 3) float32
-        The data's gradient per index step (d/di, d/dj, d/dk), padded likewise.
+    samples : (nz + 2, ny + 2, nx + 2, 4) float32
+        Per voxel, padded by one voxel of edge copies: the data value and its gradient
+        per index step (d/di, d/dj, d/dk), packed so a sample's corners share cache lines.
     ranges, coarse : (C., C., C., 2) float32
         Per-cell value ranges (cells of ``2**shift`` and ``2**(shift + 2)`` voxels).
     shift : int
@@ -466,12 +459,12 @@ def post_rays(values, gradient, ranges, coarse, shift, use_ranges, occupied, occ
         Rays per work item.
     scatter : bool
     """
-    nz, ny, nx = (s - 2 for s in values.shape)
-    check.array("values", values, np.float32, 3)
-    check.array("gradient", gradient, np.float32, values.shape + (3,))
+    check.array("samples", samples, np.float32, 4)
+    if samples.shape[3] != 4 or min(samples.shape[:3]) < 3:
+        raise ValueError(f"samples: shape {samples.shape}, expected a padded (nz + 2, ny + 2, nx + 2, 4) volume")
     for name, r, s in (("ranges", ranges, shift), ("coarse", coarse, shift + 2)):
         check.array(name, r, np.float32, 4)
-        cells = tuple(-(-n // (1 << s)) for n in values.shape) + (2,)
+        cells = tuple(-(-n // (1 << s)) for n in samples.shape[:3]) + (2,)
         if r.shape != cells:
             raise ValueError(f"{name} must be {cells} for cells of {1 << s} voxels, got {r.shape}")
     check.array("occupied", occupied, np.int64, 1)
@@ -503,13 +496,13 @@ def post_rays(values, gradient, ranges, coarse, shift, use_ranges, occupied, occ
         raise ValueError(f"step must be positive, got {step!r}")
     if npix == 0:
         return
-    args = (values, gradient, ranges, coarse, int(shift), bool(use_ranges), occupied, float(occ_origin),
+    args = (samples, ranges, coarse, int(shift), bool(use_ranges), occupied, float(occ_origin),
             float(occ_scale), opacity, float(v0), float(v_scale), float(g_scale), colors, float(c0), float(c_scale),
             lights, shading, preint, float(p0), float(p_scale), float(pg_scale), bool(preintegrated),
             np.ascontiguousarray(cam, dtype=np.float64), np.ascontiguousarray(w2i, dtype=np.float64), float(reference),
             int(width), int(height), pixels, float(step), float(step_exp), float(eps),
             np.ascontiguousarray(bg, dtype=np.float64), np.ascontiguousarray(cue, dtype=np.float64), int(jitter_seed),
-            bounds_min, bounds_max, out_rgba, out_depth, out_counts, bool(scatter), values.reshape(-1), gradient.reshape(-1))
+            bounds_min, bounds_max, out_rgba, out_depth, out_counts, bool(scatter), samples.reshape(-1))
     threads.run(post_rays_kernel, args, block=max(int(block), 1))
 
 

@@ -25,8 +25,7 @@ class PostInputs:
     """Everything the post-classification kernel reads for one scene (the arguments of
     :func:`volrend._kernels.postclass.post_rays`, by name)."""
 
-    values: np.ndarray
-    gradient: np.ndarray
+    samples: np.ndarray
     ranges: np.ndarray
     coarse: np.ndarray
     shift: int
@@ -82,7 +81,7 @@ class PostFamily(RayFamily):
     back (eq. 2.11), with exact empty-cell skipping and adaptive termination (§3.2.2)."""
 
     name = "post"
-    stages = ("values", "value_ranges", "index_gradient", "opacity_lut", "occupied_rows", "color_table",
+    stages = ("values", "value_ranges", "post_samples", "post_opacity_lut", "occupied_rows", "color_table",
               "lighting", "depth_cue", "preintegration", "post_ray_bounds")
 
     def applies(self, scene) -> bool:
@@ -93,7 +92,7 @@ class PostFamily(RayFamily):
         volume = working_volume(view)
         smp = scene.sampling
         w, h = scene.image_size
-        lut = plan["opacity_lut"]
+        lut = plan["post_opacity_lut"]
         colors = plan["color_table"]
         ranges = plan["value_ranges"]
         pre = plan["preintegration"] if smp.preintegrated else None
@@ -102,7 +101,7 @@ class PostFamily(RayFamily):
         bounds = plan["post_ray_bounds"] if plan["post_ray_bounds"] is not None else NO_BOUNDS
         reference = renderer.reference_spacing
         return PostInputs(
-            values=plan["values"], gradient=plan["index_gradient"], ranges=ranges.ranges, coarse=ranges.coarse,
+            samples=plan["post_samples"], ranges=ranges.ranges, coarse=ranges.coarse,
             shift=ranges.shift, use_ranges=smp.method == "pyramid", occupied=occupied.counts,
             occupied_origin=occupied.origin, occupied_scale=occupied.scale, opacity=lut.table,
             value_origin=lut.value_origin, value_scale=lut.value_scale, gradient_scale=lut.gradient_scale,
@@ -121,7 +120,7 @@ class PostFamily(RayFamily):
 
     def cast_into(self, renderer, scene, inputs: PostInputs, pixels, rgba, depth, counts, scatter) -> None:
         i = inputs
-        post_rays(i.values, i.gradient, i.ranges, i.coarse, i.shift, i.use_ranges, i.occupied, i.occupied_origin,
+        post_rays(i.samples, i.ranges, i.coarse, i.shift, i.use_ranges, i.occupied, i.occupied_origin,
                   i.occupied_scale, i.opacity, i.value_origin, i.value_scale, i.gradient_scale, i.colors,
                   i.color_origin, i.color_scale, i.lights, i.shading, i.preintegration, i.preintegration_origin,
                   i.preintegration_scale, i.preintegration_gradient_scale, i.preintegrated, i.camera,

@@ -11,7 +11,8 @@ Dependency order (each stage reads only stages above it)::
     lighting · shadow_lights · light_buffer · normal_codes
         · surface · color · specular · depth_cue                 (shading.py)
     values · value_ranges                                        (projection.py)
-    index_gradient · occupied_rows · preintegration              (postclass.py)
+    post_samples · occupied_rows · preintegration · occupied_cells
+        · post_ray_bounds                                        (postclass.py)
 
 To add a stage, declare a :class:`volrend.planner.Stage` in the module of its family
 (or a new module) and list it in :data:`STAGE_MODULES` order; a ray family

@@ -17,20 +17,83 @@ from .pyramid import RayBounds, box_depths
 from .volume import working_volume
 
 PREINTEGRATION_BINS = 256  # value bins of the pre-integration table
+# Gradient-magnitude columns of the opacity table a post-classified sample reads: the
+# full 512-column table (8 MB) misses the cache at each sample; 64 columns (1 MB) cost
+# 16-20 % less CPU time per frame on the CT head (4096 x 32 no less), 256² turntables.
+POST_GRADIENT_COLUMNS = 64
 PREINTEGRATION_COLUMNS = 32  # gradient magnitude columns
 
 
-def _index_gradient(context):
-    """Central differences per index step (§2.2.1) of the padded values; the padding's
-    edge copies make them one-sided halves on the border, then the result is padded."""
-    values = context["values"]
-    old = context.previous
-    shape = values.shape + (3,)
-    out = old if isinstance(old, np.ndarray) and old.shape == shape else np.empty(shape, dtype=np.float32)
-    inner = out[1:-1, 1:-1, 1:-1]
+def gaussian_smooth(values: np.ndarray, sigmas) -> np.ndarray:
+    """Separable Gaussian smoothing of a volume, edge values extended.
+
+    Parameters
+    ----------
+    values : (nz, ny, nx) float32
+    sigmas : (sz, sy, sx)
+        Standard deviations in voxels along z, y, x (0: that axis untouched).
+
+    Returns
+    -------
+    (nz, ny, nx) float32
+    """
+    out = np.asarray(values, dtype=np.float32)
+    for axis, sigma in enumerate(sigmas):
+        if not sigma > 0:
+            continue
+        radius = int(np.ceil(3.0 * sigma))
+        taps = np.exp(-0.5 * (np.arange(-radius, radius + 1) / sigma) ** 2)
+        taps = (taps / taps.sum()).astype(np.float32)
+        pad = [(0, 0)] * 3
+        pad[axis] = (radius, radius)
+        source = np.pad(out, pad, mode="edge")
+        acc = np.zeros_like(out)
+        n = out.shape[axis]
+        for i, weight in enumerate(taps):
+            index = [slice(None)] * 3
+            index[axis] = slice(i, i + n)
+            acc += weight * source[tuple(index)]
+        out = acc
+    return out
+
+
+def _central(values, inner):
+    """Central differences per index step of a padded volume into ``inner`` (..., 3)."""
     inner[..., 0] = 0.5 * (values[1:-1, 1:-1, 2:] - values[1:-1, 1:-1, :-2])
     inner[..., 1] = 0.5 * (values[1:-1, 2:, 1:-1] - values[1:-1, :-2, 1:-1])
     inner[..., 2] = 0.5 * (values[2:, 1:-1, 1:-1] - values[:-2, 1:-1, 1:-1])
+
+
+def _post_samples(context):
+    """Per voxel the value and its central differences per index step (§2.2.1) of the
+    padded values (the padding's edge copies make them one-sided halves on the border),
+    packed (value, d/di, d/dj, d/dk) and padded.
+
+    With ``Sampling.normal_smoothing`` σ > 0 (world units), the direction comes from the
+    data smoothed by a Gaussian of σ along every axis, the magnitude from the data as
+    they are: thick slices then give smooth normals (no contour rings on surfaces
+    nearly parallel to the slices) while the |∇f| of eq. 2.4 and the surfaces'
+    positions stay as sharp as the data."""
+    values = context["values"]
+    old = context.previous
+    shape = values.shape + (4,)
+    out = old if isinstance(old, np.ndarray) and old.shape == shape else np.empty(shape, dtype=np.float32)
+    out[..., 0] = values
+    inner = np.empty(tuple(n - 2 for n in values.shape) + (3,), dtype=np.float32)
+    _central(values, inner)
+    sigma = context.scene.sampling.normal_smoothing
+    if sigma > 0:
+        sx, sy, sz = working_volume(context).spacing
+        smooth = np.empty_like(values)
+        smooth[...] = gaussian_smooth(values, (sigma / sz, sigma / sy, sigma / sx))
+        direction = np.empty_like(inner)
+        _central(smooth, direction)
+        length = np.sqrt(np.einsum("...i,...i->...", direction, direction))
+        magnitude = np.sqrt(np.einsum("...i,...i->...", inner, inner))
+        scale = np.where(length > 0, magnitude / np.where(length > 0, length, 1.0), 0.0).astype(np.float32)
+        # a smoothed zero direction keeps the plain gradient
+        inner[...] = np.where((length > 0)[..., None], direction * scale[..., None], inner)
+    out[1:-1, 1:-1, 1:-1, 1:] = inner
     pad_edges(out)
     return out
 
@@ -45,8 +108,19 @@ class OccupiedRows:
     scale: float
 
 
+def _post_opacity_lut(context):
+    from .. import classify
+    from .classification import OpacityTable
+
+    gradient = context["gradient"]
+    bins = (context.settings["lut_bins"][0], POST_GRADIENT_COLUMNS)
+    table, v0, vs, gs = classify.build_opacity_lut(context.scene.classification, tuple(context["value_range"]),
+                                                   gradient.maximum, gradient.robust_maximum, bins)
+    return OpacityTable(table, v0, vs, gs)
+
+
 def _occupied_rows(context):
-    lut = context["opacity_lut"]
+    lut = context["post_opacity_lut"]
     return OccupiedRows(occupied_rows((lut.table > 0).any(axis=1)), lut.value_origin, lut.value_scale)
 
 
@@ -73,7 +147,7 @@ class Preintegration:
 
 
 def _preintegration(context):
-    lut = context["opacity_lut"]
+    lut = context["post_opacity_lut"]
     colors = context["color_table"]
     table, p0, ps, pgs, occupied = preintegration_table(
         lut.table, lut.value_origin, lut.value_scale, lut.gradient_scale, colors.table, colors.value_origin,
@@ -158,11 +232,15 @@ def _post_ray_bounds(context):
 
 
 STAGES = (
-    Stage("index_gradient", _index_gradient, inputs=("values",), when=_post,
-          description="gradient per index step, padded: interpolated at the samples (post-classification)"),
-    Stage("occupied_rows", _occupied_rows, inputs=("opacity_lut",), when=_post,
+    Stage("post_opacity_lut", _post_opacity_lut, fields=("classification.opacity_parameters",),
+          inputs=("value_range", "gradient"), when=_post,
+          description="opacity over (value, |∇f|), fewer |∇f| columns: read at every post-classified sample"),
+    Stage("post_samples", _post_samples, fields=("sampling.normal_smoothing",), inputs=("supersample", "values"),
+          when=_post,
+          description="value and gradient per index step, packed and padded: interpolated at the samples"),
+    Stage("occupied_rows", _occupied_rows, inputs=("post_opacity_lut",), when=_post,
           description="opacity table rows with opacity > 0: exact empty-cell skipping"),
-    Stage("preintegration", _preintegration, fields=("sampling.step",), inputs=("opacity_lut", "color_table"),
+    Stage("preintegration", _preintegration, fields=("sampling.step",), inputs=("post_opacity_lut", "color_table"),
           when=lambda scene: _post(scene) and scene.sampling.preintegrated,
           description="pre-integrated transfer function for the step (Engel, Kraus & Ertl 2001)"),
     Stage("occupied_cells", _occupied_cells, inputs=("value_ranges", "occupied_rows", "preintegration"),
