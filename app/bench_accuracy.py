@@ -66,6 +66,11 @@ def settings(width: int, height: int) -> list:
     for sigma in (0.5, 1.0):
         out.append(Setting("blur", f"blur σ {sigma:g}", {"opacity_blur": sigma}))
     out.append(Setting("precision", "float64", {"precision": "float64"}))
+    # issue 20: classify after interpolating (its 'error' here is its difference from a
+    # pre-classified reference; against ground truth see run_ground_truth)
+    out.append(Setting("classification", "post", {"classification": "post"}))
+    out.append(Setting("classification", "post + pre-integration", {"classification": "post", "preintegrated": True}))
+    out.append(Setting("classification", "post + normals σ 1.5", {"classification": "post", "normal_smoothing": 1.5}))
     return out
 
 
@@ -205,7 +210,7 @@ def default_place(result) -> str:
 
 MARKERS = {"default": ("*", "black"), "step": ("o", "tab:blue"), "interpolation": ("s", "tab:orange"),
            "epsilon": ("^", "tab:green"), "adaptive": ("D", "tab:red"), "supersample": ("v", "tab:purple"),
-           "blur": ("P", "tab:brown"), "precision": ("X", "tab:gray")}
+           "blur": ("P", "tab:brown"), "precision": ("X", "tab:gray"), "classification": ("h", "tab:olive")}
 
 
 def plot(results, path) -> Path:
@@ -258,9 +263,10 @@ def markdown(results, args_line, size, views, repeats, threads, plot_path) -> st
              "sampling the rays it casts and the interpolation); 'one-off stage ms' is the time of all the stages "
              "a first frame of that setting runs (supersampling and blurring add to it). The reference renders every "
              "knob at its most accurate: step 1/8, ε = 0, every pixel ray-cast, float64 arithmetic, trilinear, "
-             "the data as given. Supersampling and blurring change the data the rays see, so their 'error' is how much "
-             "they change the image, not a loss of accuracy against a truth we have; they are in the plot for their "
-             "cost. The frontier (●) is the set of settings that no other setting beats: no more RMSE (within 0.1 %) and faster "
+             "the data as given. Supersampling and blurring change the data the rays see, and post-classification "
+             "classifies the interpolated data instead of interpolating classified voxels, so their 'error' is how much "
+             "they change the image, not a loss of accuracy against a truth we have (for that see the ground-truth "
+             "section below); they are in the plot for their cost. The frontier (●) is the set of settings that no other setting beats: no more RMSE (within 0.1 %) and faster "
              f"by more than the {100 * TIME_TOLERANCE:.0f} % timing noise (times closer than that count as equal).")
     parts = [SECTION, "", intro, "", f"![accuracy versus time]({Path(plot_path).name})", ""]
     for res in results:

@@ -18,10 +18,11 @@ from volrend.output import write_image
 from volrend.registry import get_preset
 from volrend.scene import Sampling, Scene
 
-SIZE = (300, 300)
+SIZE = (224, 224)
 PANELS = (("pre (default)", {}), ("post", {"classification": "post"}),
           ("post + pre-integration", {"classification": "post", "preintegrated": True}),
-          ("post + jitter", {"classification": "post", "jitter": True}))
+          ("post + jitter", {"classification": "post", "jitter": True}),
+          ("post + normals smoothed 1.5 mm", {"classification": "post", "normal_smoothing": 1.5}))
 
 
 def label(image, text):

@@ -190,3 +190,46 @@ def test_normal_smoothing_keeps_magnitudes_and_smooths_directions():
     b = smoothed.stage_result("post_samples")[1:-1, 1:-1, 1:-1, 1:]
     np.testing.assert_allclose(np.linalg.norm(a, axis=-1), np.linalg.norm(b, axis=-1), rtol=1e-4, atol=1e-3)
     assert not np.allclose(a, b)
+
+
+def _hard_cases():
+    """(name, volume, scene) of the hard cases the thesis raises, for the post path."""
+    from volrend.camera import Camera
+    from volrend.scene import Isosurface, IsovalueContours, RegionBoundaries, Tissue
+
+    tissues = RegionBoundaries((Tissue(0, 0.0, 0.8), Tissue(50, 0.7, (1.0, 0.6, 0.3)), Tissue(100, 1.0, 1.0)),
+                               gradient_scale=40.0)
+    single = np.zeros((9, 9, 9), np.float32)
+    single[4, 4, 4] = 100.0
+    ball = _blobs(5, (12, 12, 12), (1.0, 1.0, 1.0))
+    inside = Camera(position=tuple(ball.center), focal_point=tuple(ball.center + np.array([0.0, 1.0, 0.0])),
+                    view_up=(0.0, 0.0, 1.0), parallel_projection=False, view_angle=70.0)
+    iso = IsovalueContours((Isosurface(value=300.0, opacity=1.0, thickness=0.05),))
+    return [
+        ("single bright voxel", Volume(single), Scene(tissues, orbit_camera(Volume(single), azimuth=17.0),
+                                                       image_size=(24, 24))),
+        ("constant volume", Volume(np.full((6, 7, 8), 50.0, np.float32)),
+         Scene(tissues, orbit_camera(Volume(np.full((6, 7, 8), 50.0, np.float32))), image_size=(16, 16))),
+        ("camera inside, perspective", ball, Scene(_ramp(200.0, 300.0), inside, image_size=(24, 24))),
+        ("tiny transition thickness", ball, Scene(iso, orbit_camera(ball, azimuth=40.0), image_size=(24, 24))),
+        ("rays along an axis, grazing", ball, Scene(_ramp(200.0, 300.0), orbit_camera(ball), image_size=(24, 24))),
+        ("anisotropic 1:20", Volume(ball.data[:, :, :3].copy(), spacing=(20.0, 1.0, 1.0)),
+         Scene(_ramp(200.0, 300.0), orbit_camera(Volume(ball.data[:, :, :3].copy(), spacing=(20.0, 1.0, 1.0)),
+                                                 azimuth=60.0, elevation=30.0), image_size=(24, 24))),
+    ]
+
+
+@pytest.mark.parametrize("case", range(6))
+@pytest.mark.parametrize("preintegrated", [False, True])
+def test_hard_cases_on_the_post_path(case, preintegrated):
+    name, vol, scene = _hard_cases()[case]
+    images = [Renderer(vol).render(scene.replace(sampling=Sampling(
+        classification="post", preintegrated=preintegrated, method=method, epsilon=0.0))) for method in
+        ("pyramid", "brute")]
+    for img in images:
+        assert np.all(np.isfinite(img.rgba)), name
+        assert img.rgba.min() >= 0.0 and img.rgba.max() <= 1.0, name
+        assert not np.any(np.isnan(img.depth)), name
+    np.testing.assert_array_equal(images[0].rgba, images[1].rgba, err_msg=name)
+    if name == "constant volume":  # no boundary anywhere: eq. 2.4 gives no opacity
+        assert images[0].rgba[..., 3].max() == 0.0
