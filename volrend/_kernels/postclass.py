@@ -138,9 +138,8 @@ def _corners(ox, oy, oz, dx, dy, dz, t, sy_, sz_):
 
 
 @nb.njit(cache=True, inline="always")
-def _value_only(pf, ox, oy, oz, dx, dy, dz, t, sy_, sz_):
-    """The interpolated value at ``t`` (as :func:`_sample`, without the gradient)."""
-    j000, j010, j001, j011, wx, wy, wz = _corners(ox, oy, oz, dx, dy, dz, t, sy_, sz_)
+def _value_at(pf, j000, j010, j001, j011, wx, wy, wz):
+    """The interpolated value in the cell of :func:`_corners`."""
     return _trilinear(pf, j000, j010, j001, j011, np.uint64(4), wx, wy, wz, np.float32(0.0))
 
 
@@ -149,12 +148,20 @@ def _sample(pf, ox, oy, oz, dx, dy, dz, t, sy_, sz_, w2i, reference):
     """Value, world gradient (per world unit) and |∇f| per reference voxel at ``t``:
     trilinear in the packed (value, d/di, d/dj, d/dk) array's cell."""
     j000, j010, j001, j011, wx, wy, wz = _corners(ox, oy, oz, dx, dy, dz, t, sy_, sz_)
+    v = _value_at(pf, j000, j010, j001, j011, wx, wy, wz)
+    gx, gy, gz, gm = _gradient_at(pf, j000, j010, j001, j011, wx, wy, wz, w2i, reference)
+    return v, gx, gy, gz, gm
+
+
+@nb.njit(cache=True, inline="always")
+def _gradient_at(pf, j000, j010, j001, j011, wx, wy, wz, w2i, reference):
+    """World gradient (per world unit) and |∇f| per reference voxel in the cell of
+    :func:`_corners`."""
     one = np.uint64(1)
     two = np.uint64(2)
     three = np.uint64(3)
     four = np.uint64(4)
     zero = np.float32(0.0)
-    v = _trilinear(pf, j000, j010, j001, j011, four, wx, wy, wz, zero)
     gi = _trilinear(pf, j000 + one, j010 + one, j001 + one, j011 + one, four, wx, wy, wz, zero)
     gj = _trilinear(pf, j000 + two, j010 + two, j001 + two, j011 + two, four, wx, wy, wz, zero)
     gk = _trilinear(pf, j000 + three, j010 + three, j001 + three, j011 + three, four, wx, wy, wz, zero)
@@ -163,7 +170,7 @@ def _sample(pf, ox, oy, oz, dx, dy, dz, t, sy_, sz_, w2i, reference):
     gy = w2i[0, 1] * gi + w2i[1, 1] * gj + w2i[2, 1] * gk
     gz = w2i[0, 2] * gi + w2i[1, 2] * gj + w2i[2, 2] * gk
     gm = math.sqrt(gx * gx + gy * gy + gz * gz)
-    return v, gx, gy, gz, gm * reference
+    return gx, gy, gz, gm * reference
 
 
 @nb.njit(cache=True, inline="always")
@@ -216,7 +223,7 @@ def _preint_at(preint, ig, ig1, fg, ia, ia1, fa, ib, ib1, fb, ch):
 
 
 @nb.njit(cache=True, fastmath=_FAST, error_model="numpy", nogil=True, _nrt=False)
-def post_rays_kernel(samples, ranges, coarse, shift, use_ranges, occupied, occ_origin, occ_scale,
+def post_rays_kernel(samples, ranges, coarse, shift, use_ranges, mask, occupied, occ_origin, occ_scale,
                      opacity, v0, v_scale, g_scale, colors, c0, c_scale, lights, shading, preint, p0, p_scale,
                      pg_scale, preintegrated, cam, w2i, reference, width, height, pixels, step, step_exp, eps, bg,
                      cue, jitter_seed, bounds_min, bounds_max, out_rgba, out_depth, out_counts, scatter, pf, ctl):
@@ -241,6 +248,7 @@ def post_rays_kernel(samples, ranges, coarse, shift, use_ranges, occupied, occ_o
     inv_step = 1.0 / step
     nudge = 1e-6 * step
     use_bounds = use_ranges and bounds_min.shape[0] == width * height
+    use_mask = use_ranges and mask.shape[0] == nz + 1
     npix = pixels.shape[0]
     i0, i1 = first_item(ctl, npix)
     while i0 < i1:
@@ -311,15 +319,23 @@ def post_rays_kernel(samples, ranges, coarse, shift, use_ranges, occupied, occ_o
                             vf_, gxf, gyf, gzf, gmf = _sample(pf, ox, oy, oz, dx, dy, dz, shift_t + (k - 1) * step, sy_, sz_,
                                                               w2i, reference)
                             have_front = True
-                    if not preintegrated:
+                    if preintegrated:
+                        v, gx, gy, gz, gm = _sample(pf, ox, oy, oz, dx, dy, dz, t, sy_, sz_, w2i, reference)
+                    else:
+                        if use_mask and mask[int(oz + t * dz), int(oy + t * dy), int(ox + t * dx)] == 0:
+                            # all 8 corners' values read only transparent rows: opacity 0 exactly
+                            cells += 1
+                            k += 1
+                            continue
+                        j000, j010, j001, j011, wx, wy, wz = _corners(ox, oy, oz, dx, dy, dz, t, sy_, sz_)
+                        v = _value_at(pf, j000, j010, j001, j011, wx, wy, wz)
                         # a value whose table rows are all transparent needs no gradient
-                        vq = _value_only(pf, ox, oy, oz, dx, dy, dz, t, sy_, sz_)
-                        iq, _, _ = table_cell((vq - occ_origin) * occ_scale, nbins)
+                        iq, _, _ = table_cell((v - occ_origin) * occ_scale, nbins)
                         if occupied[iq + 2] - occupied[iq] == 0:
                             drawn += 1
                             k += 1
                             continue
-                    v, gx, gy, gz, gm = _sample(pf, ox, oy, oz, dx, dy, dz, t, sy_, sz_, w2i, reference)
+                        gx, gy, gz, gm = _gradient_at(pf, j000, j010, j001, j011, wx, wy, wz, w2i, reference)
                     drawn += 1
                     a = 0.0
                     if preintegrated:
@@ -393,7 +409,7 @@ def post_rays_kernel(samples, ranges, coarse, shift, use_ranges, occupied, occ_o
         i0, i1 = next_item(ctl, npix)
 
 
-def post_rays(samples, ranges, coarse, shift, use_ranges, occupied, occ_origin, occ_scale, opacity, v0,
+def post_rays(samples, ranges, coarse, shift, use_ranges, mask, occupied, occ_origin, occ_scale, opacity, v0,
               v_scale, g_scale, colors, c0, c_scale, lights, shading, preint, p0, p_scale, pg_scale, preintegrated,
               cam, w2i, reference, width, height, pixels, step, step_exp, eps, bg, cue, jitter_seed, bounds_min,
               bounds_max, out_rgba, out_depth, out_counts, block, scatter):
@@ -409,6 +425,11 @@ def post_rays(samples, ranges, coarse, shift, use_ranges, occupied, occ_origin, 
     shift : int
     use_ranges : bool
         Skip empty cells (exact); False draws every sample (brute force).
+    mask : (nz + 1, ny + 1, nx + 1) uint8, or (0, 0, 0)
+        Per voxel cell (padded index coordinates: cell c spans [c, c + 1]), 0 where its
+        eight values read only transparent table rows; point samples in such a cell are
+        passed over without interpolating (one byte, as hierarchical enumeration's
+        level 0).  Used with ``use_ranges`` and without pre-integration.
     occupied : (nbins + 1,) int64
         Running count of occupied rows of the table whose rows the cell test reads
         (the opacity table, or the pre-integration table's value bins), row
@@ -467,6 +488,9 @@ def post_rays(samples, ranges, coarse, shift, use_ranges, occupied, occ_origin, 
         cells = tuple(-(-n // (1 << s)) for n in samples.shape[:3]) + (2,)
         if r.shape != cells:
             raise ValueError(f"{name} must be {cells} for cells of {1 << s} voxels, got {r.shape}")
+    check.array("mask", mask, np.uint8, 3)
+    if mask.size and mask.shape != tuple(n - 1 for n in samples.shape[:3]):
+        raise ValueError(f"mask: shape {mask.shape}, expected {tuple(n - 1 for n in samples.shape[:3])} or empty")
     check.array("occupied", occupied, np.int64, 1)
     check.array("opacity", opacity, np.float32, 2)
     if min(opacity.shape) < 2:
@@ -496,7 +520,7 @@ def post_rays(samples, ranges, coarse, shift, use_ranges, occupied, occ_origin, 
         raise ValueError(f"step must be positive, got {step!r}")
     if npix == 0:
         return
-    args = (samples, ranges, coarse, int(shift), bool(use_ranges), occupied, float(occ_origin),
+    args = (samples, ranges, coarse, int(shift), bool(use_ranges), mask, occupied, float(occ_origin),
             float(occ_scale), opacity, float(v0), float(v_scale), float(g_scale), colors, float(c0), float(c_scale),
             lights, shading, preint, float(p0), float(p_scale), float(pg_scale), bool(preintegrated),
             np.ascontiguousarray(cam, dtype=np.float64), np.ascontiguousarray(w2i, dtype=np.float64), float(reference),
@@ -599,3 +623,40 @@ def preintegration_table(opacity, v0, v_scale, g_scale, colors, c0, c_scale, ste
     p_scale = (bins - 1) / (v_hi - v0) if v_hi > v0 else 1.0
     pg_scale = (columns - 1) / g_hi if g_hi > 0 else 0.0
     return table, float(v0), float(p_scale), float(pg_scale), occupied_rows((tau > 0).any(axis=0))
+
+
+@nb.njit(cache=True, nogil=True, _nrt=False)
+def _cell_mask(samples, occupied, origin, scale, out, ctl):
+    """Work items of :func:`cell_mask` (one z slab of cells each)."""
+    nbins = occupied.shape[0] - 1
+    nz, ny, nx = out.shape
+    z0, z1 = first_item(ctl, nz)
+    while z0 < z1:
+        for z in range(z0, z1):
+            for y in range(ny):
+                for x in range(nx):
+                    lo = np.inf
+                    hi = -np.inf
+                    for dz in range(2):
+                        for dy in range(2):
+                            for dx in range(2):
+                                v = samples[z + dz, y + dy, x + dx, 0]
+                                lo = min(lo, v)
+                                hi = max(hi, v)
+                    a, _, _ = table_cell((np.float64(lo) - origin) * scale, nbins)
+                    b, _, _ = table_cell((np.float64(hi) - origin) * scale, nbins)
+                    out[z, y, x] = 1 if occupied[min(b + 2, nbins)] - occupied[a] > 0 else 0
+        z0, z1 = next_item(ctl, nz)
+
+
+def cell_mask(samples, occupied, origin, scale, out):
+    """Mark the voxel cells whose eight values can read an occupied table row.
+
+    samples: (nz + 2, ny + 2, nx + 2, 4) float32 (value in channel 0); occupied:
+    (nbins + 1,) int64 running count, row ``(f - origin) * scale``; out: (nz + 1, ny + 1,
+    nx + 1) uint8, cell c between padded voxels c and c + 1 per axis.
+    """
+    check.array("samples", samples, np.float32, 4)
+    check.array("occupied", occupied, np.int64, 1)
+    check.array("out", out, np.uint8, tuple(n - 1 for n in samples.shape[:3]))
+    threads.run(_cell_mask, (samples, occupied, float(origin), float(scale), out), block=1)

@@ -18,6 +18,7 @@ from .composite import work_block
 from .family import RayFamily, results_view
 
 NO_TABLE = np.zeros((1, 1, 1, 1), dtype=np.float32)
+NO_MASK = np.zeros((0, 0, 0), dtype=np.uint8)
 
 
 @dataclass(frozen=True, eq=False)
@@ -30,6 +31,7 @@ class PostInputs:
     coarse: np.ndarray
     shift: int
     use_ranges: bool
+    mask: np.ndarray
     occupied: np.ndarray
     occupied_origin: float
     occupied_scale: float
@@ -82,7 +84,7 @@ class PostFamily(RayFamily):
 
     name = "post"
     stages = ("values", "value_ranges", "post_samples", "post_opacity_lut", "occupied_rows", "color_table",
-              "lighting", "depth_cue", "preintegration", "post_ray_bounds")
+              "lighting", "depth_cue", "preintegration", "cell_mask", "post_ray_bounds")
 
     def applies(self, scene) -> bool:
         return scene.blend == "composite" and scene.sampling.classification == "post"
@@ -102,7 +104,8 @@ class PostFamily(RayFamily):
         reference = renderer.reference_spacing
         return PostInputs(
             samples=plan["post_samples"], ranges=ranges.ranges, coarse=ranges.coarse,
-            shift=ranges.shift, use_ranges=smp.method == "pyramid", occupied=occupied.counts,
+            shift=ranges.shift, use_ranges=smp.method == "pyramid",
+            mask=plan["cell_mask"] if plan["cell_mask"] is not None else NO_MASK, occupied=occupied.counts,
             occupied_origin=occupied.origin, occupied_scale=occupied.scale, opacity=lut.table,
             value_origin=lut.value_origin, value_scale=lut.value_scale, gradient_scale=lut.gradient_scale,
             colors=np.ascontiguousarray(colors.table, dtype=np.float32), color_origin=colors.value_origin,
@@ -120,7 +123,7 @@ class PostFamily(RayFamily):
 
     def cast_into(self, renderer, scene, inputs: PostInputs, pixels, rgba, depth, counts, scatter) -> None:
         i = inputs
-        post_rays(i.samples, i.ranges, i.coarse, i.shift, i.use_ranges, i.occupied, i.occupied_origin,
+        post_rays(i.samples, i.ranges, i.coarse, i.shift, i.use_ranges, i.mask, i.occupied, i.occupied_origin,
                   i.occupied_scale, i.opacity, i.value_origin, i.value_scale, i.gradient_scale, i.colors,
                   i.color_origin, i.color_scale, i.lights, i.shading, i.preintegration, i.preintegration_origin,
                   i.preintegration_scale, i.preintegration_gradient_scale, i.preintegrated, i.camera,

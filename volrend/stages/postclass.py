@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._kernels.postclass import occupied_rows, preintegration_table
+from .._kernels.postclass import cell_mask, occupied_rows, preintegration_table
 from .._kernels.pyramid import boundary_cells_kernel, project_cells_kernel, rasterize_bounds_kernel
 from ..padding import pad_edges
 from ..planner import Stage
@@ -199,6 +199,17 @@ def _occupied_cells(context):
                          1 << ranges.shift)
 
 
+def _cell_mask(context):
+    """Per voxel cell, whether a point sample in it can have opacity > 0 (uint8)."""
+    samples = context["post_samples"]
+    rows = context["occupied_rows"]
+    old = context.previous
+    shape = tuple(n - 1 for n in samples.shape[:3])
+    out = old if isinstance(old, np.ndarray) and old.shape == shape else np.empty(shape, dtype=np.uint8)
+    cell_mask(samples, rows.counts, rows.origin, rows.scale, out)
+    return out
+
+
 def _post_ray_bounds(context):
     """Per pixel, the depth range of the occupied cells (as the ``ray_bounds`` stage does
     for the pyramid): rays start and stop there."""
@@ -245,6 +256,9 @@ STAGES = (
           description="pre-integrated transfer function for the step (Engel, Kraus & Ertl 2001)"),
     Stage("occupied_cells", _occupied_cells, inputs=("value_ranges", "occupied_rows", "preintegration"),
           when=_skipping, description="value-range cells a sample of opacity > 0 can lie in"),
+    Stage("cell_mask", _cell_mask, inputs=("post_samples", "occupied_rows"),
+          when=lambda scene: _skipping(scene) and not scene.sampling.preintegrated,
+          description="voxel cells a point sample of opacity > 0 can lie in (post-classification)"),
     Stage("post_ray_bounds", _post_ray_bounds, fields=("camera", "image_size"),
           inputs=("supersample", "occupied_cells"), when=_skipping,
           description="per-pixel depth range of the occupied cells (post-classification)"),
