@@ -319,7 +319,9 @@ def main(args) -> int:
             f"--threads {threads}")
     text = markdown(results, line, size, views, repeats, threads, plot_path)
     truth_rows = run_ground_truth((128, 128), repeats, threads)
-    truth_text = ground_truth_markdown(truth_rows, (128, 128), repeats, threads)
+    real_rows = run_real_data(size, views, min(repeats, 3), threads)
+    truth_text = (ground_truth_markdown(truth_rows, (128, 128), repeats, threads)
+                  + real_data_markdown(real_rows, size, views, min(repeats, 3), threads))
     print(text)
     print(truth_text)
     if getattr(args, "results", None):
@@ -329,7 +331,7 @@ def main(args) -> int:
         from volrend.output import write_json
 
         write_json(Path(args.output), {"size": list(size), "views": views, "repeats": repeats, "threads": threads,
-                                       "results": results, "ground_truth": truth_rows,
+                                       "results": results, "ground_truth": truth_rows, "real_data": real_rows,
                                        "markdown": text + "\n" + truth_text})
     ok = all(next(r for r in res["rows"] if r["default"])["frontier"] for res in results)
     print("defaults on the frontier: " + ("yes" if ok else "NO"), file=sys.stderr)
@@ -439,3 +441,81 @@ def ground_truth_markdown(rows, size, repeats, threads) -> str:
                                      for r, p in zip(rs, pre)])))
         lines.append(f"* {label}: RMSE {ratio:.2f}×, terracing {terr:.2f}×, time {tratio:.2f}× the default's")
     return "\n".join(lines) + "\n"
+
+
+REAL_DATA_CASES = (("CT head", "ct-head", "ct-bone"), ("CT head", "ct-head", "ct-skin-bone"),
+                   ("1jzv density map", "electron-density", "em-contours"))
+REAL_DATA_SETTINGS = (("pre (default)", {}), ("post", {"classification": "post"}),
+                      ("post + pre-integration", {"classification": "post", "preintegrated": True}),
+                      ("post + jitter", {"classification": "post", "jitter": True}),
+                      ("post + normals σ 1.5", {"classification": "post", "normal_smoothing": 1.5}))
+
+
+def run_real_data(size=(512, 512), views=3, repeats=3, threads=1, log=sys.stderr) -> list:
+    """The post-classification settings on the bundled CT and density map (no ground
+    truth): CPU ms per frame side by side, and the RMSE against a step-1/8, ε-0 reference
+    of the same classification order and of pre-classification."""
+    import numba
+
+    from volrend import Renderer, data
+    from volrend.adaptive import image_error
+    from volrend.camera import orbit_camera
+    from volrend.registry import get_preset
+    from volrend.scene import Sampling, Scene
+
+    rows = []
+    for name, sample, preset_name in REAL_DATA_CASES:
+        volume = {"ct-head": data.load_ct_head, "electron-density": data.load_electron_density}[sample]()
+        preset = get_preset(preset_name)
+        cams = [orbit_camera(volume, azimuth=30.0 + 360.0 * i / views, elevation=10.0) for i in range(views)]
+        base = Scene(preset.classification, cams[0], shading=preset.shading, image_size=size)
+        numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+        refs = {}
+        for order in ("pre", "post"):
+            renderer = Renderer(volume)
+            refs[order] = [renderer.render(base.replace(camera=c, sampling=Sampling(
+                step=0.125, epsilon=0.0, classification=order))).rgba for c in cams]
+        numba.set_num_threads(threads)
+        setups = []
+        for label, kwargs in REAL_DATA_SETTINGS:
+            renderer = Renderer(volume)
+            scenes = [base.replace(camera=c, sampling=Sampling(**kwargs)) for c in cams]
+            images = [renderer.render(s).rgba.copy() for s in scenes]
+            setups.append((label, kwargs, renderer, scenes, images, []))
+        for _ in range(repeats):
+            for label, kwargs, renderer, scenes, images, cpu in setups:
+                for s in scenes:
+                    c = time.process_time()
+                    renderer.render(s)
+                    cpu.append(1e3 * (time.process_time() - c))
+        base_ms = statistics.median(setups[0][5])
+        for label, kwargs, renderer, scenes, images, cpu in setups:
+            own = refs["post" if kwargs.get("classification") == "post" else "pre"]
+            ms = statistics.median(cpu)
+            row = {"case": f"{name} {preset_name}", "label": label, "cpu_ms": ms, "ratio": ms / base_ms,
+                   "rmse_own": image_error(np.concatenate(images), np.concatenate(own))["rmse"],
+                   "rmse_pre": image_error(np.concatenate(images), np.concatenate(refs["pre"]))["rmse"]}
+            rows.append(row)
+            print(f"{row['case']}: {label:28s} {ms:7.1f} ms CPU ({row['ratio']:.2f}×)  rmse own "
+                  f"{100 * row['rmse_own']:.2f}%  vs pre {100 * row['rmse_pre']:.2f}%", file=log)
+    return rows
+
+
+def real_data_markdown(rows, size, views, repeats, threads) -> str:
+    """The real-data part of the ground-truth section."""
+    lines = ["", f"Real data, where there is no ground truth: the same settings at {size[0]}×{size[1]}, {views} views "
+             f"(azimuth 30° + k·{360 // views}°, elevation 10°), {repeats} passes side by side, CPU ms per frame with "
+             f"{threads} thread(s), per-volume stages cached. 'RMSE vs own reference' is against the same "
+             "classification order at step 1/8, ε 0 (the sampling error of the path); 'vs pre reference' against "
+             "pre-classification at step 1/8 (how much the picture changes, not an error).", "",
+             "| data, preset | setting | CPU ms per frame | × pre | RMSE vs own reference % | vs pre reference % |",
+             "|---|---|---:|---:|---:|---:|"]
+    for r in rows:
+        lines.append(f"| {r['case']} | {r['label']} | {r['cpu_ms']:.1f} | {r['ratio']:.2f} | "
+                     f"{100 * r['rmse_own']:.2f} | {100 * r['rmse_pre']:.2f} |")
+    lines += ["", "The bundled CT at the default step, pre / post / post + pre-integration / post + jitter / post + "
+              "normals smoothed over 1.5 mm (`python bench/make_quality_figure.py`): the vertex's contour rings go with "
+              "the smoothed normals; post-classification alone keeps them (they come from the normals, central "
+              "differences across 1.5 mm slices, not from the classification order).", "",
+              "![CT quality](quality.png)", ""]
+    return "\n".join(lines)

@@ -22,7 +22,7 @@ SIZE = (224, 224)
 PANELS = (("pre (default)", {}), ("post", {"classification": "post"}),
           ("post + pre-integration", {"classification": "post", "preintegrated": True}),
           ("post + jitter", {"classification": "post", "jitter": True}),
-          ("post + normals smoothed 1.5 mm", {"classification": "post", "normal_smoothing": 1.5}))
+          ("post + normals 1.5 mm", {"classification": "post", "normal_smoothing": 1.5}))
 
 
 def label(image, text):
