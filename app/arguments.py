@@ -220,8 +220,8 @@ def add_render_parser(sub) -> argparse.ArgumentParser:
                    help="with --classification post: pre-integrated transfer function over each step (thin "
                         "surfaces stay at coarse steps)")
     r.add_argument("--jitter", action="store_true",
-                   help="with --classification post: shift each ray's samples by a fixed per-pixel fraction of the "
-                        "step (wood-grain becomes fine noise; reproducible)")
+                   help="shift each ray's samples by a fixed per-pixel fraction of the step (wood-grain becomes "
+                        "fine noise; reproducible; either classification)")
     r.add_argument("--jitter-seed", type=int, default=0, metavar="N", help="seed of --jitter's offsets (default 0)")
     r.add_argument("--normal-smoothing", type=float, default=0.0, metavar="MM",
                    help="with --classification post: smooth the shading normals' directions by a Gaussian of MM "

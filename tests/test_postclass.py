@@ -117,7 +117,7 @@ def test_jitter_is_reproducible_and_follows_the_seed():
 
 def test_scene_rejects_post_options_without_post():
     with pytest.raises(SceneError, match="need classification .post."):
-        Sampling(jitter=True)
+        Sampling(preintegrated=True)
     with pytest.raises(SceneError, match="unknown sampling classification"):
         Sampling(classification="later")
     with pytest.raises(SceneError, match="jitter_seed"):
@@ -233,3 +233,25 @@ def test_hard_cases_on_the_post_path(case, preintegrated):
     np.testing.assert_array_equal(images[0].rgba, images[1].rgba, err_msg=name)
     if name == "constant volume":  # no boundary anywhere: eq. 2.4 gives no opacity
         assert images[0].rgba[..., 3].max() == 0.0
+
+
+def test_jitter_on_the_pre_path_is_exact_under_skipping_and_reproducible():
+    """Jittered starts in the composite kernel: hierarchical enumeration still equals
+    brute force (the ray bounds move with the samples), a seed reproduces its image,
+    and depths stay those of the camera plane: the first sample with opacity > 0 moves
+    by less than two steps (one for the shift, one for the lattice it lands on)."""
+    vol = _blobs(11, (16, 18, 20), (1.0, 1.0, 1.5))
+    scene = Scene(_ramp(250.0, 400.0), orbit_camera(vol, azimuth=35.0, elevation=15.0), image_size=(32, 32))
+
+    def render(**kw):
+        return Renderer(vol).render(scene.replace(sampling=Sampling(epsilon=0.0, step=1.5, **kw)))
+
+    skip = render(jitter=True, jitter_seed=5)
+    brute = render(jitter=True, jitter_seed=5, method="brute")
+    np.testing.assert_allclose(skip.rgba, brute.rgba, atol=2e-6)
+    np.testing.assert_array_equal(skip.rgba, render(jitter=True, jitter_seed=5).rgba)
+    plain = render()
+    assert not np.array_equal(skip.rgba, plain.rgba)
+    seen = np.isfinite(plain.depth) & np.isfinite(skip.depth)
+    assert seen.sum() > 50
+    assert np.abs(skip.depth[seen] - plain.depth[seen]).max() < 2 * 1.5

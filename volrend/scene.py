@@ -693,7 +693,7 @@ class Sampling:
     jitter : bool
         Shift each ray's samples by a fixed pseudo-random fraction of the step, per
         pixel (``jitter_seed``): wood-grain turns into fine noise; images stay
-        reproducible.  ``classification="post"`` only.
+        reproducible.  Both classification orders; not with ray-traced polygons.
     jitter_seed : int
         The seed of the per-pixel offsets (>= 0).
     normal_smoothing : float
@@ -767,8 +767,8 @@ class Sampling:
             raise SceneError(f"normal_smoothing must be a standard deviation from 0 to 20 world units (mm), got "
                              f"{self.normal_smoothing!r}")
         object.__setattr__(self, "normal_smoothing", smoothing)
-        if self.classification == "pre" and (self.preintegrated or self.jitter or smoothing > 0):
-            raise SceneError("sampling preintegrated, jitter and normal_smoothing need classification 'post'")
+        if self.classification == "pre" and (self.preintegrated or smoothing > 0):
+            raise SceneError("sampling preintegrated and normal_smoothing need classification 'post'")
         if self.classification == "post" and (self.interpolation != "trilinear" or self.opacity_blur > 0):
             raise SceneError("sampling classification 'post' interpolates the data trilinearly and has no opacity "
                              "volume to blur: use interpolation 'trilinear' and opacity_blur 0")
@@ -842,6 +842,9 @@ class Scene:
                 light.light_buffer for light in self.shading.lights)):
             raise SceneError("sampling classification 'post' does not draw regions of interest, polygons, shadows "
                              "or projected textures yet: use classification 'pre'")
+        if self.sampling.jitter and self.polygons and self.polygon_rendering.method == "hybrid":
+            raise SceneError("sampling jitter does not work with ray-traced (hybrid) polygons yet; use polygon "
+                             "rendering method 'scan'")
         if self.blend != "composite" and self.polygons:
             raise SceneError(f"blend mode {self.blend!r} projects the data values: it renders no polygons "
                              "(remove them or use 'composite')")

@@ -33,21 +33,11 @@ import numba as nb
 import numpy as np
 
 from . import check, threads
-from .raycast import _trilinear, camera_ray, ray_interval, ray_inverse
+from .raycast import _trilinear, camera_ray, jitter_fraction, ray_interval, ray_inverse
 from .voxel import table2d, table_cell
 from .work import first_item, next_item
 
 _FAST = {"contract", "arcp", "nsz", "reassoc"}  # no nnan/ninf: the kernel compares with inf
-
-
-@nb.njit(cache=True, inline="always")
-def jitter_fraction(pix, seed):
-    """A fixed pseudo-random number in [0, 1) for pixel ``pix`` and ``seed`` (splitmix64)."""
-    z = np.uint64(pix) * np.uint64(0x9E3779B97F4A7C15) + np.uint64(seed) * np.uint64(0xD1B54A32D192ED03)
-    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-    z = z ^ (z >> np.uint64(31))
-    return np.float64(z >> np.uint64(11)) * (1.0 / 9007199254740992.0)
 
 
 @nb.njit(cache=True, inline="always")

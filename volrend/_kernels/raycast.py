@@ -335,25 +335,49 @@ def _ray_state(k, proto):
 
 
 @nb.njit(cache=True, inline="always")
-def _ray_begin(cam, w2i, bounds_min, bounds_max, bg, out_rgba, out_depth, out_counts, pixels, G, r, rgb):
+def jitter_fraction(pix, seed):
+    """A fixed pseudo-random number in [0, 1) for pixel ``pix`` and ``seed`` (splitmix64):
+    jittered ray starts, reproducible, independent of which other rays are cast."""
+    z = np.uint64(pix) * np.uint64(0x9E3779B97F4A7C15) + np.uint64(seed) * np.uint64(0xD1B54A32D192ED03)
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    z = z ^ (z >> np.uint64(31))
+    return np.float64(z >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+
+
+@nb.njit(cache=True, inline="always")
+def _ray_begin(cam, w2i, bounds_min, bounds_max, bg, out_rgba, out_depth, out_counts, pixels, G, r, rgb, jitter):
     """Set up ray ``r`` of ``pixels``: its output row, its constants (R), its first
-    sample and whether it has samples to march.  A ray with none is written out here
-    (background, no samples).  G: the scalars (width, height, nx, ny, nz, step,
-    use_bounds, scatter, nc, zero).  Arrays are passed one by one: numba 0.68 loses
-    writes through arrays held in a tuple inside a parallel loop."""
+    sample and whether it has samples to march, and its jitter shift.  A ray with none
+    is written out here (background, no samples).  G: the scalars (width, height, nx,
+    ny, nz, step, use_bounds, scatter, nc, zero).  ``jitter`` >= 0: the ray's origin
+    moves back along it by a fixed fraction of the step (:func:`jitter_fraction`), so
+    its samples lie that much nearer (the returned shift, world units); -1: none.
+    Arrays are passed one by one: numba 0.68 loses writes through arrays held in a
+    tuple inside a parallel loop."""
     width, height, nx, ny, nz, step, use_bounds, scatter, nc, zero = G
     pix = pixels[r]
     o = pix if scatter else r
     if use_bounds and bounds_min[pix] == np.inf:
         # no occupied cell projects onto this pixel: background, no ray
         _ray_end(out_rgba, out_depth, out_counts, bg, rgb, o, _ray_state(0, zero))
-        return o, _NO_RAY, 0, False
+        return o, _NO_RAY, 0, False, 0.0
     py = pix // width
     px = pix - py * width
     ox, oy, oz, dx, dy, dz, cosf = camera_ray(cam, w2i, ((px + 0.5) / width) * 2.0 - 1.0,
                                               1.0 - ((py + 0.5) / height) * 2.0)
+    shift = 0.0
+    if jitter >= 0:
+        shift = jitter_fraction(pix, jitter) * step
+        ox -= shift * dx
+        oy -= shift * dy
+        oz -= shift * dz
     inv_dx, inv_dy, inv_dz = ray_inverse(dx, dy, dz)
-    t0, t1 = ray_interval(ox, oy, oz, dx, dy, dz, cosf, nx, ny, nz, use_bounds, bounds_min, bounds_max, pix)
+    t0, t1 = ray_interval(ox, oy, oz, dx, dy, dz, cosf, nx, ny, nz, use_bounds and jitter < 0, bounds_min, bounds_max,
+                          pix)
+    if use_bounds and jitter >= 0:  # the bounds in the shifted ray's parameter
+        t0 = max(t0, bounds_min[pix] / cosf + shift)
+        t1 = min(t1, bounds_max[pix] / cosf + shift)
     k = 0
     klast = -1
     if t1 >= t0:
@@ -362,8 +386,8 @@ def _ray_begin(cam, w2i, bounds_min, bounds_max, bg, out_rgba, out_depth, out_co
     R = (ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, cosf, klast)
     if k > klast:
         _ray_end(out_rgba, out_depth, out_counts, bg, rgb, o, _ray_state(k, zero))
-        return o, R, k, False
-    return o, R, k, True
+        return o, R, k, False, shift
+    return o, R, k, True, shift
 
 
 @nb.njit(cache=True, inline="always")
@@ -515,8 +539,8 @@ def composite_kernel(nearest, rgb):
 
     @nb.njit(cache=True, fastmath=_FAST, error_model="numpy", nogil=True, _nrt=False)
     def _composite(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_min, bounds_max, cam, w2i, width, height, pixels,
-                   step, step_exp, eps, bg, cue, out_rgba, out_depth, out_counts, fp, scatter, lead, af, cf, m0f,
-                   ctl):
+                   step, step_exp, eps, bg, cue, out_rgba, out_depth, out_counts, fp, scatter, lead, jitter, af, cf,
+                   m0f, ctl):
         nz = alpha.shape[0] - 2
         ny = alpha.shape[1] - 2
         nx = alpha.shape[2] - 2
@@ -560,8 +584,8 @@ def composite_kernel(nearest, rgb):
         i0, i1 = first_item(ctl, npix)
         while i0 < i1:
             for r in range(i0, i1):
-                o, R, k0, live = _ray_begin(cam, w2i, bounds_min, bounds_max, bg, out_rgba, out_depth, out_counts,
-                                            pixels, G, r, rgb)
+                o, R, k0, live, shift = _ray_begin(cam, w2i, bounds_min, bounds_max, bg, out_rgba, out_depth,
+                                                   out_counts, pixels, G, r, rgb, jitter)
                 if not live:
                     continue
                 S = _ray_state(k0, proto)
@@ -581,6 +605,8 @@ def composite_kernel(nearest, rgb):
                     if done:
                         break
                 _ray_end(out_rgba, out_depth, out_counts, bg, rgb, o, S)
+                if shift != 0.0 and out_depth[o] != np.inf:
+                    out_depth[o] -= shift * R[9]  # the depth from the camera plane, not the moved origin
             i0, i1 = next_item(ctl, npix)
 
     return _composite
@@ -589,7 +615,7 @@ def composite_kernel(nearest, rgb):
 def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_min, bounds_max,
                      cam, w2i, width, height, pixels,
                      step, step_exp, eps, bg, cue,
-                     out_rgba, out_depth, out_counts, block, nearest, fp, scatter=False, lead=0.0):
+                     out_rgba, out_depth, out_counts, block, nearest, fp, scatter=False, lead=0.0, jitter=-1):
     """Cast the rays of ``pixels`` and composite them front to back (eq. 2.11).
 
     Parameters (arrays and scalars only)
@@ -666,6 +692,10 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_min
         opacities and colors at ``lead`` further along the ray are requested, so that
         the ray finds them in cache (0 disables).  The kernel is bound by memory
         latency where rays are incoherent (the sparse batches of ch. 4).
+    jitter : int
+        >= 0: jittered ray starts with this seed (each ray's samples move nearer by a
+        fixed per-pixel fraction of the step, :func:`jitter_fraction`; the depth cue
+        sees the moved samples, the depth output does not); -1 (default): none.
 
     Raises
     ------
@@ -692,7 +722,8 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_min
     kernel = composite_kernel(bool(nearest), color.shape[3] == 3)
     threads.run(kernel, (alpha, color, pyr, pdims, poffs, bool(use_pyr), mask0, bounds_min, bounds_max, cam, w2i, width, height,
                          pixels, float(step), float(step_exp), float(eps), bg, cue, out_rgba, out_depth, out_counts,
-                         fp, bool(scatter), float(lead), alpha.reshape(-1), color.reshape(-1), mask0.reshape(-1)),
+                         fp, bool(scatter), float(lead), int(jitter), alpha.reshape(-1), color.reshape(-1),
+                         mask0.reshape(-1)),
                 block=max(int(block), 1))
 
 

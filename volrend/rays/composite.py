@@ -63,6 +63,8 @@ class CompositeInputs:
         Prototype selecting the kernel's arithmetic.
     lead : float
         Prefetch distance for sparse batches, world units (0: none).
+    jitter : int
+        Jittered ray starts' seed, -1 for none (``Sampling.jitter``).
     """
 
     alpha: np.ndarray
@@ -82,6 +84,7 @@ class CompositeInputs:
     nearest: bool
     precision: np.ndarray
     lead: float
+    jitter: int = -1
 
 
 def composite_inputs(renderer, scene, plan) -> CompositeInputs:
@@ -103,7 +106,8 @@ def composite_inputs(renderer, scene, plan) -> CompositeInputs:
         precision=PRECISION_PROTOTYPE[smp.precision],
         # brute-force rays draw every sample: the hardware prefetcher follows them, and
         # the explicit hints only cost
-        lead=0.0 if smp.method == "brute" else PREFETCH_VOXELS * reference)
+        lead=0.0 if smp.method == "brute" else PREFETCH_VOXELS * reference,
+        jitter=smp.jitter_seed if smp.jitter else -1)
 
 
 class CompositeFamily(RayFamily):
@@ -127,4 +131,4 @@ class CompositeFamily(RayFamily):
                          inputs.bounds.near, inputs.bounds.far, inputs.camera, inputs.world_to_index, inputs.width,
                          inputs.height, pixels, inputs.step_world, inputs.step, inputs.epsilon, inputs.background,
                          inputs.depth_cue, rgba, depth, counts, work_block(pixels.shape[0]), inputs.nearest,
-                         inputs.precision, scatter, lead)
+                         inputs.precision, scatter, lead, inputs.jitter)
