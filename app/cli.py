@@ -213,6 +213,11 @@ def make_scene(args, classification, camera, preset, sampling):
 
     from volrend.scene import Scene
 
+    if getattr(args, "classification", "pre") == "pre" and (getattr(args, "preintegrate", False)
+                                                             or getattr(args, "normal_smoothing", 0.0)):
+        from volrend_app.inputs import CLIError
+
+        raise CLIError("--preintegrate and --normal-smoothing need --classification post")
     if getattr(args, "classification", "pre") != "pre" or getattr(args, "jitter", False) \
             or getattr(args, "preintegrate", False) or getattr(args, "normal_smoothing", 0.0):
         sampling = replace(sampling, classification=args.classification, preintegrated=args.preintegrate,

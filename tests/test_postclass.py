@@ -255,3 +255,19 @@ def test_jitter_on_the_pre_path_is_exact_under_skipping_and_reproducible():
     seen = np.isfinite(plain.depth) & np.isfinite(skip.depth)
     assert seen.sum() > 50
     assert np.abs(skip.depth[seen] - plain.depth[seen]).max() < 2 * 1.5
+
+
+def test_cli_flags(tmp_path, capsys):
+    from volrend_app.cli import main
+
+    data = tmp_path / "blobs.npz"
+    np.savez(data, data=_blobs(2, (12, 14, 16), (1.0, 1.0, 1.5)).data, spacing=np.array([1.0, 1.0, 1.5]),
+             units="HU", modality="CT")
+    out = tmp_path / "post.png"
+    assert main(["render", str(data), "-o", str(out), "--size", "24x24", "--classification", "post",
+                 "--preintegrate", "--jitter", "--jitter-seed", "2", "--normal-smoothing", "1", "--quiet"]) == 0
+    assert out.exists()
+    bad = tmp_path / "bad.png"
+    assert main(["render", str(data), "-o", str(bad), "--size", "24x24", "--preintegrate", "--quiet"]) == 2
+    assert "volrend: error: --preintegrate and --normal-smoothing need --classification post" in capsys.readouterr().err
+    assert not bad.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["blobs.npz", "post.png"]
