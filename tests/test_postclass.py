@@ -1,6 +1,8 @@
 """Post-classification, pre-integration and jittered ray starts (issue 20), and the
 analytic ground truth they are measured against."""
 
+import io
+
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
@@ -271,3 +273,23 @@ def test_cli_flags(tmp_path, capsys):
     assert main(["render", str(data), "-o", str(bad), "--size", "24x24", "--preintegrate", "--quiet"]) == 2
     assert "volrend: error: --preintegrate and --normal-smoothing need --classification post" in capsys.readouterr().err
     assert not bad.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["blobs.npz", "post.png"]
+
+
+def test_bench_ground_truth_section(tmp_path):
+    from volrend_app import bench_accuracy
+
+    rows = bench_accuracy.run_ground_truth((48, 48), repeats=1, threads=1, names=["sphere"], log=io.StringIO())
+    labels = [label for label, _ in bench_accuracy.ground_truth_settings()]
+    assert [r["label"] for r in rows] == labels * len(bench_accuracy.GROUND_TRUTH_SPACINGS)
+    by = {(r["spacing"], r["label"]): r for r in rows}
+    for spacing in ("1×1×1.5", "1×1×3"):
+        assert by[(spacing, "post")]["rmse"] < by[(spacing, "pre (default)")]["rmse"]
+        assert all(0 <= by[(spacing, label)]["terrace"] <= by[(spacing, label)]["rmse"] for label in labels)
+    text = bench_accuracy.ground_truth_markdown(rows, (48, 48), 1, 1)
+    assert text.startswith(bench_accuracy.GROUND_TRUTH_SECTION)
+    results = tmp_path / "RESULTS.md"
+    results.write_text("# Results\n\n## Other\n\nkept\n")
+    bench_accuracy.replace_section(results, text, bench_accuracy.GROUND_TRUTH_SECTION)
+    bench_accuracy.replace_section(results, text, bench_accuracy.GROUND_TRUTH_SECTION)
+    body = results.read_text()
+    assert body.count(bench_accuracy.GROUND_TRUTH_SECTION) == 1 and "kept" in body
