@@ -16,7 +16,11 @@ gradients (eq. 2.1 is affine in the base colour: ``K D + α S``).
 
 Empty space is skipped exactly with the per-cell value ranges of the projection stages
 (cells of 4 and 16 voxels): a cell whose value range covers only table rows of zero
-opacity (at any gradient magnitude) holds only samples of opacity 0.  The point-sample
+opacity (at any gradient magnitude) holds only samples of opacity 0.  Rays start and
+stop at the depth range of the occupied cells that project onto their pixel (ray
+bounds, as for hierarchical enumeration), and inside occupied cells a byte per voxel
+cell (its eight values read only transparent rows) passes point samples over without
+interpolating.  The point-sample
 path tests each sample's cell; the segment path walks the cells from one sample to the
 next (each exit to the next cell), so a segment is skipped only when every cell it
 crosses is empty.  Without ranges (``use_ranges`` False) every sample is drawn: the
