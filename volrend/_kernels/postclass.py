@@ -207,6 +207,30 @@ def _light_terms(gx, gy, gz, lights, shading, nc):
 
 
 @nb.njit(cache=True, inline="always")
+def _opacity_at(of, nv, ng, a, b):
+    """Bilinear value of the flat (nv, ng) opacity table at (a, b), clamped to [0, 1] (as
+    ``voxel.table2d``, with unsigned flat indices: no wraparound tests)."""
+    if a <= 0.0:
+        a = 0.0
+    if a >= nv - 1:
+        a = nv - 1.0
+    if b <= 0.0:
+        b = 0.0
+    if b >= ng - 1:
+        b = ng - 1.0
+    ia = min(int(a), nv - 2)
+    ib = min(int(b), ng - 2)
+    fa = a - ia
+    fb = b - ib
+    p = np.uint64(ia * ng + ib)
+    one = np.uint64(1)
+    row = np.uint64(ng)
+    v = ((of[p] * (1.0 - fb) + of[p + one] * fb) * (1.0 - fa)
+         + (of[p + row] * (1.0 - fb) + of[p + row + one] * fb) * fa)
+    return min(max(v, 0.0), 1.0)
+
+
+@nb.njit(cache=True, inline="always")
 def _preint_at(preint, ig, ig1, fg, ia, ia1, fa, ib, ib1, fb, ch):
     """Channel ``ch`` of the pre-integration table, trilinear in (column, front, back)."""
     e = ((preint[ig, ia, ib, ch] * (1 - fb) + preint[ig, ia, ib1, ch] * fb) * (1 - fa)
@@ -220,9 +244,10 @@ def _preint_at(preint, ig, ig1, fg, ia, ia1, fa, ib, ib1, fb, ch):
 def post_rays_kernel(samples, ranges, coarse, shift, use_ranges, mask, occupied, occ_origin, occ_scale,
                      opacity, v0, v_scale, g_scale, colors, c0, c_scale, lights, shading, preint, p0, p_scale,
                      pg_scale, preintegrated, cam, w2i, reference, width, height, pixels, step, step_exp, eps, bg,
-                     cue, jitter_seed, bounds_min, bounds_max, out_rgba, out_depth, out_counts, scatter, pf, ctl):
+                     cue, jitter_seed, bounds_min, bounds_max, out_rgba, out_depth, out_counts, scatter, pf, of, ctl):
     """Cast post-classified rays (see the module docstring); arguments as
-    :func:`post_rays` plus the flat view ``pf`` of ``samples`` and the control array."""
+    :func:`post_rays` plus the flat views ``pf`` of ``samples`` and ``of`` of
+    ``opacity``, and the control array."""
     nz = samples.shape[0] - 2
     ny = samples.shape[1] - 2
     nx = samples.shape[2] - 2
@@ -230,6 +255,7 @@ def post_rays_kernel(samples, ranges, coarse, shift, use_ranges, mask, occupied,
     sz_ = np.uint64(samples.shape[1] * samples.shape[2])
     nc = colors.shape[1]
     nv = opacity.shape[0]
+    ng = opacity.shape[1]
     nbins = occupied.shape[0] - 1
     k1c = cue[0]
     k2c = cue[1]
@@ -364,7 +390,7 @@ def post_rays_kernel(samples, ranges, coarse, shift, use_ranges, mask, occupied,
                         have_front = True
                         tc = t
                     else:
-                        a = table2d(opacity, (v - v0) * v_scale, gm * g_scale)  # eqs. 2.2-2.4
+                        a = _opacity_at(of, nv, ng, (v - v0) * v_scale, gm * g_scale)  # eqs. 2.2-2.4
                         if a > 0.0:
                             if a < 1.0 and step_exp != 1.0:
                                 a = -math.expm1(step_exp * math.log1p(-a))  # eq. 5.1
@@ -520,7 +546,8 @@ def post_rays(samples, ranges, coarse, shift, use_ranges, mask, occupied, occ_or
             np.ascontiguousarray(cam, dtype=np.float64), np.ascontiguousarray(w2i, dtype=np.float64), float(reference),
             int(width), int(height), pixels, float(step), float(step_exp), float(eps),
             np.ascontiguousarray(bg, dtype=np.float64), np.ascontiguousarray(cue, dtype=np.float64), int(jitter_seed),
-            bounds_min, bounds_max, out_rgba, out_depth, out_counts, bool(scatter), samples.reshape(-1))
+            bounds_min, bounds_max, out_rgba, out_depth, out_counts, bool(scatter), samples.reshape(-1),
+            opacity.reshape(-1))
     threads.run(post_rays_kernel, args, block=max(int(block), 1))
 
 
