@@ -124,6 +124,9 @@ def test_scene_rejects_post_options_without_post():
         Sampling(classification="later")
     with pytest.raises(SceneError, match="jitter_seed"):
         Sampling(classification="post", jitter=True, jitter_seed=-1)
+    vol = _blobs(0, (8, 8, 8), (1.0, 1.0, 1.0))
+    with pytest.raises(SceneError, match="jitter works with blend 'composite' only"):
+        Scene(_ramp(100.0, 200.0), orbit_camera(vol), blend="mip", sampling=Sampling(jitter=True))
 
 
 def test_analytic_image_is_exact_on_a_sphere():

@@ -842,6 +842,8 @@ class Scene:
                 light.light_buffer for light in self.shading.lights)):
             raise SceneError("sampling classification 'post' does not draw regions of interest, polygons, shadows "
                              "or projected textures yet: use classification 'pre'")
+        if self.sampling.jitter and self.blend != "composite":
+            raise SceneError(f"sampling jitter works with blend 'composite' only, not {self.blend!r}")
         if self.sampling.jitter and self.polygons and self.polygon_rendering.method == "hybrid":
             raise SceneError("sampling jitter does not work with ray-traced (hybrid) polygons yet; use polygon "
                              "rendering method 'scan'")
