@@ -77,8 +77,6 @@ def test_cost_images(tmp_path, npz):
     (["render", "{npz}", "-o", "{tmp}/x.png", "--preset", "nope"], "unknown preset 'nope'; valid:"),
     (["render", "{npz}", "-o", "{tmp}/nodir/x.png"], "does not exist"),
     (["render", "{npz}", "-o", "{tmp}/x.gif"], "needs --frames"),
-    (["render", "{npz}", "-o", "{tmp}/x.png", "--epsilon", "1.5"], "--epsilon must be in"),
-    (["render", "{npz}", "-o", "{tmp}/x.png", "--frames", "0"], "--frames must be at least 1"),
     (["render", "{npz}", "-o", "{tmp}/x.xyz"], "unsupported image type"),
     (["render", "{tmp}/bad.npy", "-o", "{tmp}/x.png"], "not a readable NumPy file"),
 ])
@@ -91,13 +89,27 @@ def test_user_errors_exit_2_with_one_line(tmp_path, npz, capsys, args, message):
     assert not list(tmp_path.glob("x.*")) and not list(tmp_path.glob(".x.*"))
 
 
-@pytest.mark.parametrize("flag", [["--size", "12"], ["--size", "0x5"], ["--zoom", "-1"], ["--background", "zz"],
-                                  ["--azimuth", "inf"], ["--level", "nan"], ["--adaptive", "16,4"]])
-def test_bad_option_values_exit_2(npz, tmp_path, capsys, flag):
+@pytest.mark.parametrize("flag, message", [
+    (["--size", "12"], "--size must be WIDTHxHEIGHT"), (["--size", "0x5"], "between 1x1 and 16384x16384"),
+    (["--size", "16000x16000"], "at most 64,000,000"), (["--zoom", "-1"], "--zoom must be a number in [0.001, 1000]"),
+    (["--background", "zz"], "--background must be"), (["--azimuth", "inf"], "--azimuth must be a number in"),
+    (["--elevation", "1e300"], "[-1e+06, 1e+06]"), (["--level", "nan"], "--level must be"),
+    (["--width", "1e300"], "--width must be a number in [1e-20, 1e+30]"),
+    (["--adaptive", "16,4"], "--adaptive must be"),
+    (["--epsilon", "1.5"], "--epsilon must be a number in [0, 1)"), (["--epsilon", "nan"], "--epsilon"),
+    (["--frames", "0"], "--frames must be a whole number from 1 to 100000"),
+    (["--frames", "9" * 40], "from 1 to 100000"), (["--fps", "1e9"], "--fps must be a number in [0.1, 240]"),
+    (["--fps", "0"], "[0.1, 240]"), (["--supersample-z", "9"], "from 1 to 8"),
+    (["--opacity-blur", "nan"], "--opacity-blur must be a number in [0, 4]"), (["--step", "inf"], "--step must be"),
+    (["--step", "5000"], "--step must be at most 1000"), (["--view-angle", "180"], "at most 170"),
+    (["--slab", "-1"], "--slab must be positive"), (["--frame", "-1"], "--frame must be 0 or more"),
+])
+def test_absurd_option_values_are_refused_by_the_parser_with_one_line(npz, tmp_path, capsys, flag, message):
     with pytest.raises(SystemExit) as exc:
         main(["render", str(npz), "-o", str(tmp_path / "x.png")] + flag)
     assert exc.value.code == 2
-    assert "volrend: error:" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert err.startswith("volrend: error: ") and message in err and err.count("\n") == 1, err
 
 
 def test_failed_write_leaves_nothing_behind(tmp_path, npz, monkeypatch, capsys):
@@ -123,3 +135,22 @@ def test_outputs_get_the_usual_file_mode(tmp_path, npz):
     finally:
         os.umask(old)
     assert (out.stat().st_mode & 0o777) == 0o644
+
+
+def test_render_with_a_clip_plane(tmp_path, npz):
+    # the ball of the npz fixture, cut through its centre: the half toward the camera
+    # (the default view looks along +y) removed
+    full, cut = tmp_path / "full.png", tmp_path / "cut.png"
+    stats = tmp_path / "cut.json"
+    assert main(["render", str(npz), "-o", str(full), "--size", "48x48", "--quiet"]) == 0
+    from volrend.registry import load_volume
+
+    centre = load_volume(str(npz))[0].center
+    clip = ",".join(f"{v:g}" for v in (*centre, 0.0, 1.0, 0.0))
+    assert main(["render", str(npz), "-o", str(cut), "--size", "48x48", f"--clip={clip}", "--stats-json",
+                 str(stats), "--quiet"]) == 0
+    record = json.loads(stats.read_text())["clip"]
+    assert record["normal"] == [0.0, 1.0, 0.0] and record["point"] == pytest.approx(list(centre))
+    a, b = (np.asarray(Image.open(p), dtype=int) for p in (full, cut))
+    assert np.abs(a - b).mean() > 2  # the cut face is not the ball's front
+    assert (b[20:28, 20:28, :3].max(axis=2) > 30).mean() > 0.9  # ... and the ball is still there, lit (tests/test_clip.py checks the cap itself)

@@ -12,11 +12,13 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field, replace
+from typing import Annotated
 
 import numpy as np
 
 from .camera import Camera
 from .errors import SceneError
+from .parameter_types import Color, Direction, Numbers, PixelSize, Position
 from .window import window_tuple as _window
 
 
@@ -472,8 +474,8 @@ class Light:
         for the light even without ``shadows`` (then without attenuation).
     """
 
-    direction: tuple = (0.0, 0.0, 1.0)
-    color: tuple = (1.0, 1.0, 1.0)
+    direction: Direction = (0.0, 0.0, 1.0)
+    color: Color = (1.0, 1.0, 1.0)
     follow_camera: bool = True
     shadows: bool = False
     shadow_bias: float = 2.0
@@ -539,9 +541,9 @@ class Shading:
     diffuse: float = 0.75
     specular: float = 0.2
     specular_power: float = 20.0
-    ambient_color: tuple = (1.0, 1.0, 1.0)
+    ambient_color: Color = (1.0, 1.0, 1.0)
     lights: tuple = (Light(direction=(-0.3, 0.4, 1.0)),)
-    depth_cue: tuple = (1.0, 0.0)
+    depth_cue: Annotated[tuple, Numbers(2)] = (1.0, 0.0)
     quantized_normals: bool = True
 
     def __post_init__(self):
@@ -604,8 +606,8 @@ class RegionOfInterest:
         they enter the region with a surface along the cut (figure 2.14).
     """
 
-    box_min: tuple
-    box_max: tuple
+    box_min: Position
+    box_max: Position
     scale: float = 0.0
     inside: bool = True
     transition: float = 3.0
@@ -635,6 +637,62 @@ class RegionOfInterest:
         """The same box translated by ``offset`` (world units)."""
         off = np.asarray(offset, dtype=np.float64)
         return replace(self, box_min=tuple(np.add(self.box_min, off)), box_max=tuple(np.add(self.box_max, off)))
+
+
+# --------------------------------------------------------------------------- clip plane
+@dataclass(frozen=True)
+class ClipPlane:
+    """An oblique clip plane: the half of the volume behind it is removed.
+
+    The opacity of a voxel at world point ``x`` is multiplied by ``1 - w`` where ``w``
+    is the smoothstep weight (as for :class:`RegionOfInterest`) of the signed distance
+    ``(x - point) · normal``: 1 well on the removed side (distance below
+    ``-transition / 2``), 0 well on the kept side.  Rays start (or stop) at the plane.
+
+    Parameters
+    ----------
+    point : 3 floats
+        A point on the plane, world coordinates (mm).
+    normal : 3 floats
+        The plane's normal, world coordinates; it points toward the half that is kept
+        (VTK's convention for a mapper's clipping planes).  Normalized on construction.
+    transition : float
+        Width of the transition zone in reference voxels (>= 0).
+    cap : bool
+        Shade the transition zone as if the removed half held air, so structures cut
+        by the plane are capped with a surface along it (as :class:`RegionOfInterest`'s
+        ``cap``, figure 2.14).
+    """
+
+    point: Position
+    normal: Direction
+    transition: float = 3.0
+    cap: bool = True
+
+    def __post_init__(self):
+        try:
+            p = np.asarray(self.point, dtype=np.float64)
+            n = np.asarray(self.normal, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise SceneError(f"clip plane point and normal must be 3 numbers each, got {self.point!r}, "
+                             f"{self.normal!r}") from None
+        if p.shape != (3,) or n.shape != (3,) or not (np.all(np.isfinite(p)) and np.all(np.isfinite(n))):
+            raise SceneError(f"clip plane point and normal must be 3 finite numbers each, got {self.point!r}, "
+                             f"{self.normal!r}")
+        length = float(np.linalg.norm(n))
+        if not length > 0:
+            raise SceneError(f"clip plane normal must not be zero, got {self.normal!r}")
+        object.__setattr__(self, "point", tuple(float(v) for v in p))
+        object.__setattr__(self, "normal", tuple(float(v) for v in n / length))
+        tr = float(self.transition)
+        if not (tr >= 0 and math.isfinite(tr)):
+            raise SceneError(f"clip plane transition must be >= 0 voxels, got {self.transition!r}")
+        object.__setattr__(self, "transition", tr)
+        object.__setattr__(self, "cap", bool(self.cap))
+
+    def signed_distance(self, points) -> np.ndarray:
+        """``(x - point) · normal`` for world points (..., 3): negative on the removed side."""
+        return (np.asarray(points, dtype=np.float64) - np.asarray(self.point)) @ np.asarray(self.normal)
 
 
 # --------------------------------------------------------------------------- sampling, scene
@@ -807,21 +865,30 @@ class Scene:
         Thickness in world units (mm) of a slab centred on the camera's focal point and
         perpendicular to the view: only samples inside it count (a reading station's
         thin slab).  None: the whole volume.
+    clip : ClipPlane or None
+        An oblique clip plane (composite blending): the half behind it is removed and
+        the cut optionally capped.
     """
 
     classification: object
     camera: Camera
     shading: Shading = field(default_factory=Shading)
-    image_size: tuple = (512, 512)
+    image_size: PixelSize = (512, 512)
     sampling: Sampling = field(default_factory=Sampling)
-    background: tuple = (0.0, 0.0, 0.0)
+    background: Color = (0.0, 0.0, 0.0)
     roi: RegionOfInterest | None = None
     polygons: tuple = ()
     polygon_rendering: PolygonRendering = field(default_factory=PolygonRendering)
     blend: str = "composite"
     slab: float | None = None
+    clip: ClipPlane | None = None
 
     def __post_init__(self):
+        if self.clip is not None:
+            if not isinstance(self.clip, ClipPlane):
+                raise SceneError(f"clip must be a ClipPlane or None, got {type(self.clip).__name__}")
+            if self.blend != "composite":
+                raise SceneError(f"a clip plane works with blend mode 'composite' only, not {self.blend!r}")
         if self.blend not in BLEND_MODES:
             raise SceneError(f"unknown blend mode {self.blend!r}; valid: {', '.join(BLEND_MODES)}")
         if self.slab is not None:
@@ -838,10 +905,10 @@ class Scene:
             if self.polygons and self.polygon_rendering.method == "hybrid":
                 raise SceneError("a slab does not work with ray-traced (hybrid) polygons yet; use polygon "
                                  "rendering method 'scan'")
-        if self.sampling.classification == "post" and (self.roi is not None or self.polygons or any(
-                light.light_buffer for light in self.shading.lights)):
-            raise SceneError("sampling classification 'post' does not draw regions of interest, polygons, shadows "
-                             "or projected textures yet: use classification 'pre'")
+        if self.sampling.classification == "post" and (self.roi is not None or self.clip is not None or self.polygons
+                                                       or any(light.light_buffer for light in self.shading.lights)):
+            raise SceneError("sampling classification 'post' does not draw regions of interest, clip planes, "
+                             "polygons, shadows or projected textures yet: use classification 'pre'")
         if self.sampling.jitter and self.blend != "composite":
             raise SceneError(f"sampling jitter works with blend 'composite' only, not {self.blend!r}")
         if self.sampling.jitter and self.polygons and self.polygon_rendering.method == "hybrid":

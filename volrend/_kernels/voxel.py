@@ -21,55 +21,186 @@ VOXEL_ITEM = 4096
 SHADE_ITEM = 16384
 
 
-@nb.njit(cache=True, nogil=True, fastmath=False)
-def _gradient(data, sx, sy, sz, out, ctl):
-    """Work items of :func:`gradient_kernel` (see :mod:`.work`)."""
+# Largest finite float32: gradients and magnitudes are stored clamped to it
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
+@nb.njit(cache=True, inline="always")
+def _difference(a, b, guarded):
+    """``a - b`` of two float32 samples as float64.  Taken in float32 (the arithmetic
+    every volrend version has used, so images stay bit for bit); ``guarded`` (a
+    compile-time constant of each kernel) takes it again in float64 where float32
+    overflows, so two values near ±FLT_MAX give their finite difference, never inf."""
+    d = np.float64(a - b)
+    if guarded and abs(d) == np.inf:
+        d = np.float64(a) - np.float64(b)
+    return d
+
+
+@nb.njit(cache=True, inline="always")
+def _index_differences(data, k, j, i, guarded):
+    """(df/di, df/dj, df/dk) at voxel (k, j, i), float64: central differences, one-sided
+    at the border, 0 along an axis of length 1 (§2.2.1)."""
     nz, ny, nx = data.shape
+    if nx == 1:
+        di = 0.0
+    elif i == 0:
+        di = _difference(data[k, j, 1], data[k, j, 0], guarded)
+    elif i == nx - 1:
+        di = _difference(data[k, j, nx - 1], data[k, j, nx - 2], guarded)
+    else:
+        di = 0.5 * _difference(data[k, j, i + 1], data[k, j, i - 1], guarded)
+    if ny == 1:
+        dj = 0.0
+    elif j == 0:
+        dj = _difference(data[k, 1, i], data[k, 0, i], guarded)
+    elif j == ny - 1:
+        dj = _difference(data[k, ny - 1, i], data[k, ny - 2, i], guarded)
+    else:
+        dj = 0.5 * _difference(data[k, j + 1, i], data[k, j - 1, i], guarded)
+    if nz == 1:
+        dk = 0.0
+    elif k == 0:
+        dk = _difference(data[1, j, i], data[0, j, i], guarded)
+    elif k == nz - 1:
+        dk = _difference(data[nz - 1, j, i], data[nz - 2, j, i], guarded)
+    else:
+        dk = 0.5 * _difference(data[k + 1, j, i], data[k - 1, j, i], guarded)
+    return di, dj, dk
+
+
+@nb.njit(cache=True, inline="always")
+def _store(out, k, j, i, gx, gy, gz, guarded):
+    """Store a float64 gradient as float32; ``guarded``: scaled down as a whole (its
+    direction kept) where a component would overflow float32."""
+    if guarded:
+        big = max(abs(gx), max(abs(gy), abs(gz)))
+        if big > FLOAT32_MAX:
+            f = FLOAT32_MAX / big
+            gx = min(max(gx * f, -FLOAT32_MAX), FLOAT32_MAX)
+            gy = min(max(gy * f, -FLOAT32_MAX), FLOAT32_MAX)
+            gz = min(max(gz * f, -FLOAT32_MAX), FLOAT32_MAX)
+    out[k, j, i, 0] = gx
+    out[k, j, i, 1] = gy
+    out[k, j, i, 2] = gz
+
+
+@nb.njit(cache=True, inline="always")
+def _axis_gradient_items(data, divisors, out, ctl, guarded):
+    nz = data.shape[0]
     i0_, i1_ = first_item(ctl, nz)
     while i0_ < i1_:
         for k in range(i0_, i1_):
-            for j in range(ny):
-                for i in range(nx):
-                    # x
-                    if nx == 1:
-                        gx = 0.0
-                    elif i == 0:
-                        gx = (data[k, j, 1] - data[k, j, 0]) / sx
-                    elif i == nx - 1:
-                        gx = (data[k, j, nx - 1] - data[k, j, nx - 2]) / sx
-                    else:
-                        gx = 0.5 * (data[k, j, i + 1] - data[k, j, i - 1]) / sx
-                    if ny == 1:
-                        gy = 0.0
-                    elif j == 0:
-                        gy = (data[k, 1, i] - data[k, 0, i]) / sy
-                    elif j == ny - 1:
-                        gy = (data[k, ny - 1, i] - data[k, ny - 2, i]) / sy
-                    else:
-                        gy = 0.5 * (data[k, j + 1, i] - data[k, j - 1, i]) / sy
-                    if nz == 1:
-                        gz = 0.0
-                    elif k == 0:
-                        gz = (data[1, j, i] - data[0, j, i]) / sz
-                    elif k == nz - 1:
-                        gz = (data[nz - 1, j, i] - data[nz - 2, j, i]) / sz
-                    else:
-                        gz = 0.5 * (data[k + 1, j, i] - data[k - 1, j, i]) / sz
-                    out[k, j, i, 0] = gx
-                    out[k, j, i, 1] = gy
-                    out[k, j, i, 2] = gz
+            for j in range(data.shape[1]):
+                for i in range(data.shape[2]):
+                    di, dj, dk = _index_differences(data, k, j, i, guarded)
+                    _store(out, k, j, i, di / divisors[0], dj / divisors[1], dk / divisors[2], guarded)
         i0_, i1_ = next_item(ctl, nz)
 
 
-def gradient_kernel(data, sx, sy, sz, out):
-    """Central differences divided by spacing; one-sided on the border (§2.2.1).
+@nb.njit(cache=True, inline="always")
+def _sheared_gradient_items(data, normal, out, ctl, guarded):
+    nz = data.shape[0]
+    i0_, i1_ = first_item(ctl, nz)
+    while i0_ < i1_:
+        for k in range(i0_, i1_):
+            for j in range(data.shape[1]):
+                for i in range(data.shape[2]):
+                    di, dj, dk = _index_differences(data, k, j, i, guarded)
+                    # ∇f = A^-T ∇_index f: normals through the inverse transpose
+                    _store(out, k, j, i,
+                           normal[0, 0] * di + normal[0, 1] * dj + normal[0, 2] * dk,
+                           normal[1, 0] * di + normal[1, 1] * dj + normal[1, 2] * dk,
+                           normal[2, 0] * di + normal[2, 1] * dj + normal[2, 2] * dk, guarded)
+        i0_, i1_ = next_item(ctl, nz)
 
-    data: (nz, ny, nx) float32; out: (nz, ny, nx, 3) float32 as (gx, gy, gz) per world unit.
-    An axis of length 1 has zero derivative.
+
+# Work items of the gradient fronts (see .work): axis-aligned or sheared, and guarded
+# against float32 overflow only where the data's size makes it possible (the guards
+# cost about 1.8x on the CT head)
+@nb.njit(cache=True, nogil=True, fastmath=False)
+def _axis_gradient(data, divisors, out, ctl):
+    _axis_gradient_items(data, divisors, out, ctl, False)
+
+
+@nb.njit(cache=True, nogil=True, fastmath=False)
+def _axis_gradient_guarded(data, divisors, out, ctl):
+    _axis_gradient_items(data, divisors, out, ctl, True)
+
+
+@nb.njit(cache=True, nogil=True, fastmath=False)
+def _sheared_gradient(data, normal, out, ctl):
+    _sheared_gradient_items(data, normal, out, ctl, False)
+
+
+@nb.njit(cache=True, nogil=True, fastmath=False)
+def _sheared_gradient_guarded(data, normal, out, ctl):
+    _sheared_gradient_items(data, normal, out, ctl, True)
+
+
+def _overflow_possible(data, row_bounds) -> bool:
+    """Whether a float32 difference or a gradient component can pass half the largest
+    float32: differences are at most 2 max|f|, and component r at most that times
+    ``row_bounds[r]`` (the sum of |M[r, :]| of the index → world map of differences)."""
+    if data.size == 0:
+        return False
+    biggest = 2.0 * max(abs(float(data.max())), abs(float(data.min())))
+    return not (biggest <= 0.5 * FLOAT32_MAX and biggest * float(np.max(row_bounds)) <= 0.5 * FLOAT32_MAX)
+
+
+def gradient_kernel(data, sx, sy, sz, out):
+    """Central differences divided by spacing; one-sided at the border (§2.2.1).
+
+    Parameters
+    ----------
+    data : (nz, ny, nx) float32
+    sx, sy, sz : float
+        World length of one index step along i, j, k (signed: an axis that runs
+        against its world axis has a negative one); the grid's axes are the world axes.
+    out : (nz, ny, nx, 3) float32
+        (gx, gy, gz) per world unit, float64 arithmetic.  Where the data's size makes
+        float32 overflow possible (values near ±FLT_MAX), a difference that overflows
+        is taken in float64 and a gradient beyond float32 is stored scaled down to the
+        largest float32 (direction kept): never inf.  An axis of length 1 has zero
+        derivative.
     """
     check.array("data", data, np.float32, 3, contiguous=False)
     check.array("out", out, np.float32, data.shape + (3,), contiguous=False)
-    threads.run(_gradient, (data, sx, sy, sz, out), block=1)
+    divisors = np.array([sx, sy, sz], dtype=np.float64)
+    if not (np.all(np.isfinite(divisors)) and np.all(divisors != 0)):
+        raise ValueError(f"sx, sy, sz: must be finite and non-zero, got {divisors.tolist()}")
+    kernel = _axis_gradient_guarded if _overflow_possible(data, 1.0 / np.abs(divisors)) else _axis_gradient
+    threads.run(kernel, (data, divisors, out), block=1)
+
+
+def sheared_gradient_kernel(data, linear, out):
+    """The world gradient on any grid: index-space central differences (one-sided at
+    the border, §2.2.1) mapped through the inverse transpose of the index → world linear
+    part, ``∇f = A^-T ∇_index f``.
+
+    Parameters
+    ----------
+    data : (nz, ny, nx) float32
+    linear : (3, 3) float64
+        ``A``, the index → world linear part (columns: world steps of i, j, k);
+        non-singular.  A diagonal ``A`` takes :func:`gradient_kernel` (divided by the
+        diagonal), so an axis-aligned grid gets exactly its gradient.
+    out : (nz, ny, nx, 3) float32
+        (gx, gy, gz) per world unit, float64 arithmetic, guarded against float32
+        overflow as in :func:`gradient_kernel`.
+    """
+    check.array("data", data, np.float32, 3, contiguous=False)
+    check.array("linear", linear, np.float64, (3, 3), contiguous=False)
+    check.array("out", out, np.float32, data.shape + (3,), contiguous=False)
+    if not np.all(np.isfinite(linear)) or not abs(np.linalg.det(linear)) > 0:
+        raise ValueError("linear: must be a finite, non-singular 3x3 matrix")
+    diagonal = np.diag(linear)
+    if np.count_nonzero(linear - np.diag(diagonal)) == 0:
+        gradient_kernel(data, *(float(v) for v in diagonal), out)
+        return
+    normal = np.ascontiguousarray(np.linalg.inv(linear).T)
+    kernel = _sheared_gradient_guarded if _overflow_possible(data, np.abs(normal).sum(axis=1)) else _sheared_gradient
+    threads.run(kernel, (data, normal, out), block=1)
 
 
 @nb.njit(cache=True, nogil=True)
@@ -84,12 +215,13 @@ def _gradient_magnitude(grad, scale, out, ctl):
                     gx = np.float64(grad[k, j, i, 0])
                     gy = np.float64(grad[k, j, i, 1])
                     gz = np.float64(grad[k, j, i, 2])
-                    out[k, j, i] = np.sqrt(gx * gx + gy * gy + gz * gz) * scale
+                    out[k, j, i] = min(np.sqrt(gx * gx + gy * gy + gz * gz) * scale, FLOAT32_MAX)
         i0_, i1_ = next_item(ctl, nz)
 
 
 def gradient_magnitude_kernel(grad, scale, out):
-    """|∇f| times ``scale`` (world units per reference voxel) per voxel."""
+    """|∇f| times ``scale`` (world units per reference voxel) per voxel, in float64,
+    stored clamped to the largest float32 (never inf)."""
     check.array("grad", grad, np.float32, 4, contiguous=False)
     check.array("out", out, (np.float32, np.float64), grad.shape[:3], contiguous=False)
     threads.run(_gradient_magnitude, (grad, scale, out), block=1)
@@ -98,7 +230,7 @@ def gradient_magnitude_kernel(grad, scale, out):
 @nb.njit(cache=True, inline="always")
 def table_cell(coord, n):
     """Clamp a table coordinate to [0, n - 1]; return lower index, upper index, fraction."""
-    if coord <= 0.0:
+    if not coord > 0.0:  # NaN too: it never reaches an integer index
         coord = 0.0
     if coord >= n - 1:
         coord = n - 1.0

@@ -186,6 +186,48 @@ def _slab(context):
     return slab_range(context.scene.camera, context.scene.slab)
 
 
+def plane_depths(clip, camera, width: int, height: int) -> tuple:
+    """Per pixel, where the ray meets the clip plane, as perpendicular depths from the
+    camera plane (world units), and which side of that depth is kept.
+
+    Rays as the ray caster casts them (through pixel centres, ``camera.ray_parameters``).
+
+    Returns
+    -------
+    near, far : (height * width,) float64
+        The kept depth range of each ray: ``[plane, inf)`` for rays entering the kept
+        half, ``(-inf, plane]`` for rays leaving it, everything or nothing (``far =
+        -inf``) for rays parallel to the plane.
+    """
+    fwd, right, up = camera.basis()
+    hw, hh = camera.half_extents(width, height)
+    u = ((np.arange(width) + 0.5) / width) * 2.0 - 1.0
+    v = 1.0 - ((np.arange(height) + 0.5) / height) * 2.0
+    offsets = (v[:, None, None] * hh * up + u[None, :, None] * hw * right).reshape(-1, 3)
+    position = np.asarray(camera.position, dtype=np.float64)
+    if camera.parallel_projection:
+        origins = position + offsets
+        directions = np.broadcast_to(fwd, origins.shape)
+    else:
+        origins = np.broadcast_to(position, offsets.shape)
+        directions = fwd + offsets
+        directions = directions / np.linalg.norm(directions, axis=1, keepdims=True)
+    normal = np.asarray(clip.normal)
+    facing = directions @ normal  # > 0: the ray enters the kept half at the plane
+    ahead = clip.signed_distance(origins)  # the origin's side
+    cosines = directions @ fwd
+    with np.errstate(divide="ignore", invalid="ignore"):
+        depth = -ahead / facing * cosines
+    near = np.full(depth.shape, -np.inf)
+    far = np.full(depth.shape, np.inf)
+    entering, leaving = facing > 0, facing < 0
+    near[entering] = depth[entering]
+    far[leaving] = depth[leaving]
+    parallel_removed = (facing == 0) & (ahead < 0)
+    far[parallel_removed] = -np.inf
+    return near, far
+
+
 def _ray_bounds(context):
     scene = context.scene
     camera = scene.camera
@@ -225,6 +267,11 @@ def _ray_bounds(context):
         np.maximum(dmin, np.float32(slab.near), out=dmin)
         np.minimum(dmax, np.float32(slab.far), out=dmax)
         dmin[dmin > dmax] = np.inf  # no sample of this pixel lies in the slab
+    if scene.clip is not None:  # a clip plane: rays start (or stop) where they meet it
+        near, far = plane_depths(scene.clip, camera, width, height)
+        np.maximum(dmin, (near - slack).astype(np.float32), out=dmin)
+        np.minimum(dmax, (far + slack).astype(np.float32), out=dmax)
+        dmin[dmin > dmax] = np.inf  # the whole ray lies behind the plane
     return RayBounds(dmin, dmax)
 
 
@@ -233,13 +280,13 @@ def _uses_pyramid(scene) -> bool:
 
 
 STAGES = (
-    Stage("pyramid", _pyramid, inputs=("opacity", "opacity_blur", "roi", "matte"),
+    Stage("pyramid", _pyramid, inputs=("opacity", "opacity_blur", "roi", "clip", "matte"),
           description="the pyramid of binary volumes (eqs. 3.1a–b)"),
     Stage("bound_cells", _bound_cells, inputs=("pyramid",), when=_uses_pyramid,
           description="occupied coarse cells on the occupied region's boundary"),
     Stage("slab", _slab, fields=("slab", "camera"), when=lambda scene: scene.slab is not None,
           description="the thin slab's depth range, centred on the focal point"),
-    Stage("ray_bounds", _ray_bounds, fields=("camera", "image_size"),
+    Stage("ray_bounds", _ray_bounds, fields=("camera", "image_size", "clip"),
           inputs=("supersample", "bound_cells", "pyramid", "slab"),
           when=_uses_pyramid, description="per-pixel depth range of the occupied cells (§3.2.1), within the slab"),
 )
