@@ -66,6 +66,11 @@ def settings(width: int, height: int) -> list:
     for sigma in (0.5, 1.0):
         out.append(Setting("blur", f"blur σ {sigma:g}", {"opacity_blur": sigma}))
     out.append(Setting("precision", "float64", {"precision": "float64"}))
+    # issue 20: classify after interpolating (its 'error' here is its difference from a
+    # pre-classified reference; against ground truth see run_ground_truth)
+    out.append(Setting("classification", "post", {"classification": "post"}))
+    out.append(Setting("classification", "post + pre-integration", {"classification": "post", "preintegrated": True}))
+    out.append(Setting("classification", "post + normals σ 1.5", {"classification": "post", "normal_smoothing": 1.5}))
     return out
 
 
@@ -205,7 +210,7 @@ def default_place(result) -> str:
 
 MARKERS = {"default": ("*", "black"), "step": ("o", "tab:blue"), "interpolation": ("s", "tab:orange"),
            "epsilon": ("^", "tab:green"), "adaptive": ("D", "tab:red"), "supersample": ("v", "tab:purple"),
-           "blur": ("P", "tab:brown"), "precision": ("X", "tab:gray")}
+           "blur": ("P", "tab:brown"), "precision": ("X", "tab:gray"), "classification": ("h", "tab:olive")}
 
 
 def plot(results, path) -> Path:
@@ -258,9 +263,10 @@ def markdown(results, args_line, size, views, repeats, threads, plot_path) -> st
              "sampling the rays it casts and the interpolation); 'one-off stage ms' is the time of all the stages "
              "a first frame of that setting runs (supersampling and blurring add to it). The reference renders every "
              "knob at its most accurate: step 1/8, ε = 0, every pixel ray-cast, float64 arithmetic, trilinear, "
-             "the data as given. Supersampling and blurring change the data the rays see, so their 'error' is how much "
-             "they change the image, not a loss of accuracy against a truth we have; they are in the plot for their "
-             "cost. The frontier (●) is the set of settings that no other setting beats: no more RMSE (within 0.1 %) and faster "
+             "the data as given. Supersampling and blurring change the data the rays see, and post-classification "
+             "classifies the interpolated data instead of interpolating classified voxels, so their 'error' is how much "
+             "they change the image, not a loss of accuracy against a truth we have (for that see the ground-truth "
+             "section below); they are in the plot for their cost. The frontier (●) is the set of settings that no other setting beats: no more RMSE (within 0.1 %) and faster "
              f"by more than the {100 * TIME_TOLERANCE:.0f} % timing noise (times closer than that count as equal).")
     parts = [SECTION, "", intro, "", f"![accuracy versus time]({Path(plot_path).name})", ""]
     for res in results:
@@ -270,15 +276,15 @@ def markdown(results, args_line, size, views, repeats, threads, plot_path) -> st
     return "\n".join(parts) + "\n"
 
 
-def replace_section(path: Path, text: str) -> None:
-    """Put ``text`` in place of the SECTION of ``path`` (appended when absent), leaving the rest alone."""
+def replace_section(path: Path, text: str, section: str = SECTION) -> None:
+    """Put ``text`` in place of the ``section`` of ``path`` (appended when absent), leaving the rest alone."""
     path = Path(path)
     old = path.read_text() if path.exists() else ""
-    start = old.find(SECTION)
+    start = old.find(section)
     if start < 0:
         new = old.rstrip("\n") + ("\n\n" if old else "") + text
     else:
-        nxt = old.find("\n## ", start + len(SECTION))
+        nxt = old.find("\n## ", start + len(section))
         tail = "" if nxt < 0 else old[nxt + 1:]
         new = old[:start] + text + ("\n" + tail if tail else "")
     tmp = path.with_suffix(path.suffix + ".tmp")
@@ -312,14 +318,208 @@ def main(args) -> int:
     line = (f"volrend bench accuracy --size {size[0]}x{size[1]} --views {views} --repeats {repeats} "
             f"--threads {threads}")
     text = markdown(results, line, size, views, repeats, threads, plot_path)
+    truth_rows = run_ground_truth((128, 128), repeats, threads)
+    real_rows = run_real_data(size, views, min(repeats, 3), threads)
+    truth_text = (ground_truth_markdown(truth_rows, (128, 128), repeats, threads)
+                  + real_data_markdown(real_rows, size, views, min(repeats, 3), threads))
     print(text)
+    print(truth_text)
     if getattr(args, "results", None):
         replace_section(Path(args.results), text)
+        replace_section(Path(args.results), truth_text, GROUND_TRUTH_SECTION)
     if args.output:
         from volrend.output import write_json
 
         write_json(Path(args.output), {"size": list(size), "views": views, "repeats": repeats, "threads": threads,
-                                       "results": results, "markdown": text})
+                                       "results": results, "ground_truth": truth_rows, "real_data": real_rows,
+                                       "markdown": text + "\n" + truth_text})
     ok = all(next(r for r in res["rows"] if r["default"])["frontier"] for res in results)
     print("defaults on the frontier: " + ("yes" if ok else "NO"), file=sys.stderr)
     return 0
+
+
+# ------------------------------------------------------------------ ground truth (issue 20)
+
+GROUND_TRUTH_SECTION = "## Accuracy against ground truth (issue 20)"
+GROUND_TRUTH_SPACINGS = ((1.0, 1.0, 1.5), (1.0, 1.0, 3.0))
+
+
+def ground_truth_settings(slice_spacing=1.5) -> list:
+    """The image-quality knobs measured against the analytic images: (label, Sampling
+    kwargs); the normals' smoothing is one slice spacing."""
+    return [("pre (default)", {}),
+            ("post", {"classification": "post"}),
+            ("post + pre-integration", {"classification": "post", "preintegrated": True}),
+            ("post + jitter", {"classification": "post", "jitter": True}),
+            ("pre + jitter", {"jitter": True}),
+            ("post, step 2", {"classification": "post", "step": 2.0}),
+            ("post, step 2 + jitter", {"classification": "post", "step": 2.0, "jitter": True}),
+            ("post, step 2 + pre-integration", {"classification": "post", "step": 2.0, "preintegrated": True}),
+            ("post + normals σ = slice", {"classification": "post", "normal_smoothing": float(slice_spacing)}),
+            ("post + z ×2 cubic", {"classification": "post", "supersample_z": 2}),
+            ("pre, z ×3 cubic", {"supersample_z": 3}),
+            ("pre, step 1/8, ε 0 (today's reference)", {"step": 0.125, "epsilon": 0.0})]
+
+
+def run_ground_truth(size=(128, 128), repeats=5, threads=1, names=None, log=sys.stderr) -> list:
+    """Each phantom on each anisotropic grid: every setting's error against the analytic
+    image (RMSE, maximum, terracing; full scale = 1) and its frame time (median of
+    ``repeats`` frames at a new view with the per-volume stages cached, one thread)."""
+    import numba
+
+    from volrend import Renderer
+    from volrend.scene import Sampling
+    from volrend_app import ground_truth as gt
+
+    numba.set_num_threads(threads)
+    rows = []
+    for name, phantom in gt.phantoms().items():
+        if names and name not in names:
+            continue
+        for spacing in GROUND_TRUTH_SPACINGS:
+            scanned = phantom.scanned(spacing)
+            volume = scanned.volume(spacing)
+            cams = [gt.side_camera(scanned, azimuth=a, size=size) for a in (30.0, 75.0)]
+            truths = [gt.analytic_image(scanned, volume, c, size=size) for c in cams]
+            frequency = gt.terrace_frequency(volume, cams[0], size[1])
+            setups = []
+            for label, kwargs in ground_truth_settings(spacing[2]):
+                renderer = Renderer(volume)
+                scenes = [gt.isosurface_scene(scanned, c, size=size, sampling=Sampling(**kwargs)) for c in cams]
+                images = [renderer.render(s).rgba[..., 0] for s in scenes]  # compiles and caches the stages
+                setups.append((label, renderer, scenes, images, [], []))
+            # side by side: each pass renders every setting once, so load on the shared
+            # machine falls on all alike; CPU time (all threads) is the less noisy clock
+            for rep in range(repeats):
+                for label, renderer, scenes, images, wall, cpu in setups:
+                    for s in scenes:
+                        t, c = time.perf_counter(), time.process_time()
+                        renderer.render(s)
+                        cpu.append(1e3 * (time.process_time() - c))
+                        wall.append(1e3 * (time.perf_counter() - t))
+            base_cpu = None
+            for label, renderer, scenes, images, wall, cpu in setups:
+                errs = [gt.image_errors(i, tr, frequency) for i, tr in zip(images, truths)]
+                cpu_ms = statistics.median(cpu)
+                base_cpu = cpu_ms if base_cpu is None else base_cpu
+                row = {"phantom": name, "spacing": "×".join(f"{s:g}" for s in spacing), "label": label,
+                       "ms": statistics.median(wall), "cpu_ms": cpu_ms, "time_ratio": cpu_ms / base_cpu,
+                       "rmse": float(np.mean([e["rmse"] for e in errs])),
+                       "max": float(np.max([e["max"] for e in errs])),
+                       "terrace": float(np.mean([e["terrace"] for e in errs]))}
+                rows.append(row)
+                print(f"{name} {row['spacing']}: {label:42s} {cpu_ms:7.1f} ms CPU ({row['time_ratio']:.2f}×)  rmse "
+                      f"{100 * row['rmse']:.2f}%  terrace {100 * row['terrace']:.2f}%  max {100 * row['max']:.0f}%",
+                      file=log)
+    return rows
+
+
+def ground_truth_markdown(rows, size, repeats, threads) -> str:
+    """The RESULTS.md section for :func:`run_ground_truth`."""
+    intro = (f"Analytic phantoms (`volrend_app.ground_truth`: sphere, torus, 3 mm shell, slanted 6 mm plate, a skull "
+             f"of nested ellipsoidal shells under soft tissue; values 0-1000, edges blurred by a scanner profile at "
+             f"least half a voxel wide per axis) sampled on 1×1×1.5 and 1×1×3 mm grids, rendered at {size[0]}×{size[1]} "
+             f"(0.5 mm pixels), two views (azimuth 30° and 75°, elevation 0: the slices project onto image rows), "
+             f"against the exact image of the continuous object (first isovalue crossing by bisection, exact normal, "
+             f"the same lighting). The scene is an opaque white solid above the isovalue (ramp over 1 % below it), "
+             f"so as step and grid refine volrend converges to the analytic image. Errors in % of full scale: RMSE, "
+             f"maximum, and the terracing measure (RMS of the error in a ±20 % band around the slice frequency and "
+             f"its harmonics, per image column). Times: CPU ms per frame (all threads; {threads} thread(s)), median "
+             f"of {repeats} passes over the settings side by side, the per-volume stages cached; '× pre' is that "
+             f"time over the default's on the same phantom and grid.")
+    lines = [GROUND_TRUTH_SECTION, "", intro, "",
+             "| phantom | grid mm | setting | CPU ms per frame | × pre | RMSE % | terracing % | max % |",
+             "|---|---|---|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        lines.append(f"| {r['phantom']} | {r['spacing']} | {r['label']} | {r['cpu_ms']:.1f} | {r['time_ratio']:.2f} | "
+                     f"{100 * r['rmse']:.2f} | {100 * r['terrace']:.2f} | {100 * r['max']:.0f} |")
+    by = {}
+    for r in rows:
+        by.setdefault(r["label"], []).append(r)
+    pre = by[ground_truth_settings()[0][0]]
+    lines += ["", "Over all phantoms and grids (geometric means against the default):", ""]
+    for label, rs in by.items():
+        ratio = float(np.exp(np.mean([np.log(max(r["rmse"], 1e-9) / max(p["rmse"], 1e-9)) for r, p in zip(rs, pre)])))
+        tratio = float(np.exp(np.mean([np.log(r["time_ratio"]) for r in rs])))
+        terr = float(np.exp(np.mean([np.log(max(r["terrace"], 1e-9) / max(p["terrace"], 1e-9))
+                                     for r, p in zip(rs, pre)])))
+        lines.append(f"* {label}: RMSE {ratio:.2f}×, terracing {terr:.2f}×, time {tratio:.2f}× the default's")
+    return "\n".join(lines) + "\n"
+
+
+REAL_DATA_CASES = (("CT head", "ct-head", "ct-bone"), ("CT head", "ct-head", "ct-skin-bone"),
+                   ("1jzv density map", "electron-density", "em-contours"))
+REAL_DATA_SETTINGS = (("pre (default)", {}), ("post", {"classification": "post"}),
+                      ("post + pre-integration", {"classification": "post", "preintegrated": True}),
+                      ("post + jitter", {"classification": "post", "jitter": True}),
+                      ("post + normals σ 1.5", {"classification": "post", "normal_smoothing": 1.5}))
+
+
+def run_real_data(size=(512, 512), views=3, repeats=3, threads=1, log=sys.stderr) -> list:
+    """The post-classification settings on the bundled CT and density map (no ground
+    truth): CPU ms per frame side by side, and the RMSE against a step-1/8, ε-0 reference
+    of the same classification order and of pre-classification."""
+    import numba
+
+    from volrend import Renderer, data
+    from volrend.adaptive import image_error
+    from volrend.camera import orbit_camera
+    from volrend.registry import get_preset
+    from volrend.scene import Sampling, Scene
+
+    rows = []
+    for name, sample, preset_name in REAL_DATA_CASES:
+        volume = {"ct-head": data.load_ct_head, "electron-density": data.load_electron_density}[sample]()
+        preset = get_preset(preset_name)
+        cams = [orbit_camera(volume, azimuth=30.0 + 360.0 * i / views, elevation=10.0) for i in range(views)]
+        base = Scene(preset.classification, cams[0], shading=preset.shading, image_size=size)
+        numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+        refs = {}
+        for order in ("pre", "post"):
+            renderer = Renderer(volume)
+            refs[order] = [renderer.render(base.replace(camera=c, sampling=Sampling(
+                step=0.125, epsilon=0.0, classification=order))).rgba for c in cams]
+        numba.set_num_threads(threads)
+        setups = []
+        for label, kwargs in REAL_DATA_SETTINGS:
+            renderer = Renderer(volume)
+            scenes = [base.replace(camera=c, sampling=Sampling(**kwargs)) for c in cams]
+            images = [renderer.render(s).rgba.copy() for s in scenes]
+            setups.append((label, kwargs, renderer, scenes, images, []))
+        for _ in range(repeats):
+            for label, kwargs, renderer, scenes, images, cpu in setups:
+                for s in scenes:
+                    c = time.process_time()
+                    renderer.render(s)
+                    cpu.append(1e3 * (time.process_time() - c))
+        base_ms = statistics.median(setups[0][5])
+        for label, kwargs, renderer, scenes, images, cpu in setups:
+            own = refs["post" if kwargs.get("classification") == "post" else "pre"]
+            ms = statistics.median(cpu)
+            row = {"case": f"{name} {preset_name}", "label": label, "cpu_ms": ms, "ratio": ms / base_ms,
+                   "rmse_own": image_error(np.concatenate(images), np.concatenate(own))["rmse"],
+                   "rmse_pre": image_error(np.concatenate(images), np.concatenate(refs["pre"]))["rmse"]}
+            rows.append(row)
+            print(f"{row['case']}: {label:28s} {ms:7.1f} ms CPU ({row['ratio']:.2f}×)  rmse own "
+                  f"{100 * row['rmse_own']:.2f}%  vs pre {100 * row['rmse_pre']:.2f}%", file=log)
+    return rows
+
+
+def real_data_markdown(rows, size, views, repeats, threads) -> str:
+    """The real-data part of the ground-truth section."""
+    lines = ["", f"Real data, where there is no ground truth: the same settings at {size[0]}×{size[1]}, {views} views "
+             f"(azimuth 30° + k·{360 // views}°, elevation 10°), {repeats} passes side by side, CPU ms per frame with "
+             f"{threads} thread(s), per-volume stages cached. 'RMSE vs own reference' is against the same "
+             "classification order at step 1/8, ε 0 (the sampling error of the path); 'vs pre reference' against "
+             "pre-classification at step 1/8 (how much the picture changes, not an error).", "",
+             "| data, preset | setting | CPU ms per frame | × pre | RMSE vs own reference % | vs pre reference % |",
+             "|---|---|---:|---:|---:|---:|"]
+    for r in rows:
+        lines.append(f"| {r['case']} | {r['label']} | {r['cpu_ms']:.1f} | {r['ratio']:.2f} | "
+                     f"{100 * r['rmse_own']:.2f} | {100 * r['rmse_pre']:.2f} |")
+    lines += ["", "The bundled CT at the default step, pre / post / post + pre-integration / post + jitter / post + "
+              "normals smoothed over 1.5 mm (`python bench/make_quality_figure.py`): the vertex's contour rings go with "
+              "the smoothed normals; post-classification alone keeps them (they come from the normals, central "
+              "differences across 1.5 mm slices, not from the classification order).", "",
+              "![CT quality](quality.png)", ""]
+    return "\n".join(lines)

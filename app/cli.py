@@ -272,7 +272,11 @@ def render_volume_cli(args, watch) -> int:
 
 def make_scene(args, classification, camera, preset, sampling):
     """The Scene of one view from the command line: ``--blend`` (default the preset's),
-    ``--slab`` and ``--clip`` beside the classification, camera and sampling."""
+    ``--slab`` and ``--clip`` beside the classification, camera and sampling, and the
+    image-quality flags (``--classification``, ``--preintegrate``, ``--jitter``,
+    ``--normal-smoothing``) in the sampling."""
+    from dataclasses import replace
+
     from volrend.scene import ClipPlane, Scene
 
     blend = args.blend or preset.blend
@@ -283,6 +287,15 @@ def make_scene(args, classification, camera, preset, sampling):
 
             raise CLIError(f"--clip works with compositing only, not --blend {blend}")
         clip = ClipPlane(*args.clip)
+    if getattr(args, "classification", "pre") == "pre" and (getattr(args, "preintegrate", False)
+                                                             or getattr(args, "normal_smoothing", 0.0)):
+        from volrend_app.inputs import CLIError
+
+        raise CLIError("--preintegrate and --normal-smoothing need --classification post")
+    if getattr(args, "classification", "pre") != "pre" or getattr(args, "jitter", False) \
+            or getattr(args, "preintegrate", False) or getattr(args, "normal_smoothing", 0.0):
+        sampling = replace(sampling, classification=args.classification, preintegrated=args.preintegrate,
+                           jitter=args.jitter, jitter_seed=args.jitter_seed, normal_smoothing=args.normal_smoothing)
     return Scene(classification, camera, shading=preset.shading, image_size=args.size, sampling=sampling,
                  background=args.background, blend=blend, slab=args.slab, clip=clip)
 

@@ -739,6 +739,27 @@ class Sampling:
         Standard deviation, in voxels, of a 3-D Gaussian blur of the opacity volume
         (thesis §2.5: softens over-sharp silhouettes); 0 (the default) disables it.
         At most 4.
+    classification : str
+        ``"pre"`` (the thesis, the default: voxels are classified and shaded, then
+        colour and opacity are interpolated along the ray) or ``"post"`` (the value
+        and the gradient are interpolated at each sample, then classified by the same
+        (value, |∇f|) table and shaded there; see :mod:`volrend.rays.post`).
+    preintegrated : bool
+        With ``classification="post"``: composite segments between samples through a
+        pre-integrated table over (front value, back value) for the step (Engel, Kraus
+        & Ertl 2001), so thin shells do not vanish at coarse steps.
+    jitter : bool
+        Shift each ray's samples by a fixed pseudo-random fraction of the step, per
+        pixel (``jitter_seed``): wood-grain turns into fine noise; images stay
+        reproducible.  Both classification orders; not with ray-traced polygons.
+    jitter_seed : int
+        The seed of the per-pixel offsets (>= 0).
+    normal_smoothing : float
+        With ``classification="post"``: the standard deviation, in world units (mm), of a
+        Gaussian that smooths the data for the shading normals' directions only (the
+        gradient magnitude and the surfaces stay as sharp as the data); about the
+        slice spacing removes the contour rings of thick slices.  0 (the default):
+        plain central differences.
     """
 
     step: float = 1.0
@@ -749,6 +770,11 @@ class Sampling:
     supersample_z: int = 1
     supersample_method: str = "cubic"
     opacity_blur: float = 0.0
+    classification: str = "pre"
+    preintegrated: bool = False
+    jitter: bool = False
+    jitter_seed: int = 0
+    normal_smoothing: float = 0.0
 
     def __post_init__(self):
         st = float(self.step)
@@ -776,6 +802,37 @@ class Sampling:
         if not (0.0 <= blur <= 4.0):
             raise SceneError(f"opacity_blur must be a standard deviation from 0 to 4 voxels, got {self.opacity_blur!r}")
         object.__setattr__(self, "opacity_blur", blur)
+        self._check_classification()
+
+    def _check_classification(self):
+        if self.classification not in CLASSIFICATION_ORDERS:
+            raise SceneError(f"unknown sampling classification {self.classification!r}; "
+                             f"valid: {', '.join(CLASSIFICATION_ORDERS)}")
+        for name in ("preintegrated", "jitter"):
+            value = getattr(self, name)
+            if not isinstance(value, (bool, np.bool_)):
+                raise SceneError(f"sampling {name} must be true or false, got {value!r}")
+            object.__setattr__(self, name, bool(value))
+        if isinstance(self.jitter_seed, bool) or not isinstance(self.jitter_seed, (int, np.integer)) \
+                or not 0 <= int(self.jitter_seed) < 2 ** 62:
+            raise SceneError(f"jitter_seed must be a non-negative integer, got {self.jitter_seed!r}")
+        object.__setattr__(self, "jitter_seed", int(self.jitter_seed))
+        try:
+            smoothing = float(self.normal_smoothing)
+        except (TypeError, ValueError):
+            smoothing = float("nan")
+        if not 0.0 <= smoothing <= 20.0:
+            raise SceneError(f"normal_smoothing must be a standard deviation from 0 to 20 world units (mm), got "
+                             f"{self.normal_smoothing!r}")
+        object.__setattr__(self, "normal_smoothing", smoothing)
+        if self.classification == "pre" and (self.preintegrated or smoothing > 0):
+            raise SceneError("sampling preintegrated and normal_smoothing need classification 'post'")
+        if self.classification == "post" and (self.interpolation != "trilinear" or self.opacity_blur > 0):
+            raise SceneError("sampling classification 'post' interpolates the data trilinearly and has no opacity "
+                             "volume to blur: use interpolation 'trilinear' and opacity_blur 0")
+
+
+CLASSIFICATION_ORDERS = ("pre", "post")
 
 
 @dataclass(frozen=True)
@@ -848,6 +905,15 @@ class Scene:
             if self.polygons and self.polygon_rendering.method == "hybrid":
                 raise SceneError("a slab does not work with ray-traced (hybrid) polygons yet; use polygon "
                                  "rendering method 'scan'")
+        if self.sampling.classification == "post" and (self.roi is not None or self.clip is not None or self.polygons
+                                                       or any(light.light_buffer for light in self.shading.lights)):
+            raise SceneError("sampling classification 'post' does not draw regions of interest, clip planes, "
+                             "polygons, shadows or projected textures yet: use classification 'pre'")
+        if self.sampling.jitter and self.blend != "composite":
+            raise SceneError(f"sampling jitter works with blend 'composite' only, not {self.blend!r}")
+        if self.sampling.jitter and self.polygons and self.polygon_rendering.method == "hybrid":
+            raise SceneError("sampling jitter does not work with ray-traced (hybrid) polygons yet; use polygon "
+                             "rendering method 'scan'")
         if self.blend != "composite" and self.polygons:
             raise SceneError(f"blend mode {self.blend!r} projects the data values: it renders no polygons "
                              "(remove them or use 'composite')")

@@ -12,6 +12,8 @@ Dependency order (each stage reads only stages above it)::
     lighting · shadow_lights · light_buffer · normal_codes
         · surface · color · specular · depth_cue                 (shading.py)
     values · value_ranges                                        (projection.py)
+    post_samples · occupied_rows · preintegration · occupied_cells
+        · post_ray_bounds                                        (postclass.py)
 
 To add a stage, declare a :class:`volrend.planner.Stage` in the module of its family
 (or a new module) and list it in :data:`STAGE_MODULES` order; a ray family
@@ -21,9 +23,9 @@ To add a stage, declare a :class:`volrend.planner.Stage` in the module of its fa
 from __future__ import annotations
 
 from ..planner import StageGraph
-from . import classification, clip, polygons, projection, pyramid, roi, shading, volume
+from . import classification, clip, polygons, postclass, projection, pyramid, roi, shading, volume
 
-STAGE_MODULES = (volume, classification, roi, clip, polygons, pyramid, shading, projection)
+STAGE_MODULES = (volume, classification, roi, clip, polygons, pyramid, shading, projection, postclass)
 
 
 def default_graph() -> StageGraph:
