@@ -32,7 +32,7 @@ render: setup out
 	$(BIN)/volrend render sample_data/ct_head.vti --preset ct-skin-bone -o out/ct_head.png --stats-json out/ct_head.json
 
 test: setup
-	$(BIN)/python -m pytest -q -p no:cacheprovider
+	$(BIN)/python -m pytest -q -p no:cacheprovider -n 2
 
 bench: setup
 	$(BIN)/volrend bench vtk --output bench/vtk_compare.json

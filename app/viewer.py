@@ -52,9 +52,9 @@ STATUS_AT = (0.01, 0.985)       # top left, two lines downward
 STATUS_SEPARATOR = "  \u00b7  "
 LETTERS_AT = {"top": (0.5, 0.86), "bottom": (0.5, 0.015), "left": (0.012, 0.5), "right": (0.988, 0.5)}
 HELP_AT = (0.01, 0.07)          # bottom left, above the lower orientation letter
-LEVEL_SLIDER = ((0.64, 0.80), (0.97, 0.80))
-WIDTH_SLIDER = ((0.64, 0.67), (0.97, 0.67))
-FRAME_SLIDER = ((0.64, 0.54), (0.97, 0.54))
+LEVEL_SLIDER = ((0.64, 0.84), (0.97, 0.84))
+WIDTH_SLIDER = ((0.64, 0.66), (0.97, 0.66))
+FRAME_SLIDER = ((0.64, 0.48), (0.97, 0.48))
 AXES_VIEWPORT = (0.85, 0.0, 1.0, 0.15)
 
 

@@ -172,7 +172,10 @@ XVFB_CLIP = textwrap.dedent("""
     out["fonts"] = [font_before, v.texts["status"].GetTextProperty().GetFontSize()]
     img = np.asarray(v.plotter.screenshot(return_img=True))[..., :3].astype(int)
     h, w = img.shape[:2]
-    band = img[int((1 - 0.80) * h) - 2:int((1 - 0.80) * h) + 3, int(0.70 * w):int(0.93 * w)]
+    from volrend_app.viewer import LEVEL_SLIDER
+
+    row = int((1 - LEVEL_SLIDER[0][1]) * h)
+    band = img[row - 2:row + 3, int(0.70 * w):int(0.93 * w)]
     gray = (np.abs(band - band.mean(axis=2, keepdims=True)).max(axis=2) < 12) & (band.mean(axis=2) > 120)
     out["resized"] = [w, h, float(gray.mean()), list(c.size)]
     v.plotter.close()
