@@ -113,7 +113,9 @@ def check_numbered_outputs(pattern, count: int, option: str) -> None:
 GIF_MOST_FPS = 100.0
 """A GIF's frame delay is in hundredths of a second: at most 100 frames a second."""
 FRAME_MEMORY_FRACTION = 0.5
-"""A turntable holds its frames in memory: they may take at most this share of the machine's memory."""
+"""The frames a turntable keeps until its file is written (a GIF's palette indices, DICOM
+instances) may take at most this share of the machine's memory; numbered images and
+MP4s are written frame by frame and keep none."""
 
 
 def check_frames(out: Path, frames: int, size, fps: float) -> None:
@@ -123,7 +125,10 @@ def check_frames(out: Path, frames: int, size, fps: float) -> None:
     if out.suffix.lower() == ".gif" and fps > GIF_MOST_FPS:
         raise CLIError(f"--fps {fps:g}: a GIF's frame delay is in hundredths of a second, so at most "
                        f"{GIF_MOST_FPS:g} frames a second (or write .mp4)")
-    need = frames * size[0] * size[1] * 4
+    suffix = out.suffix.lower()
+    if suffix not in (".gif", ".dcm"):
+        return  # written as they are rendered
+    need = frames * size[0] * size[1] * (1 if suffix == ".gif" else 4)
     memory = physical_memory()
     if memory is not None and need > FRAME_MEMORY_FRACTION * memory:
         raise CLIError(f"--frames {frames} at --size {size[0]}x{size[1]} would hold {need / 2**30:.1f} GiB of frames "
@@ -204,48 +209,62 @@ def render_volume_cli(args, watch) -> int:
                         precision=args.precision, supersample_z=args.supersample_z, opacity_blur=args.opacity_blur)
     if adaptive:
         return render_adaptive_cli(args, out, volume, renderer, classification, preset, sampling, watch)
-    frames, stats = [], []
+    stats = []
     angles = [args.azimuth + 360.0 * i / args.frames for i in range(args.frames)]
-    iterator = angles
-    if not args.quiet and args.frames > 1:
-        from tqdm import tqdm
+    cameras = [orbit_camera(volume, azimuth=az, elevation=args.elevation, zoom=args.zoom,
+                            perspective=args.perspective, view_angle=args.view_angle) for az in angles]
+    rendered = {"last": None, "first_frame_at": None}
 
-        iterator = tqdm(angles, desc="rendering", unit="frame", file=sys.stderr)
-    last = None
-    first_frame_at = None
-    cameras = []
-    try:
-        for i, az in enumerate(iterator):
-            camera = orbit_camera(volume, azimuth=az, elevation=args.elevation, zoom=args.zoom,
-                                  perspective=args.perspective, view_angle=args.view_angle)
-            cameras.append(camera)
-            scene = make_scene(args, classification, camera, preset, sampling)
-            t = time.perf_counter()
-            with frame_progress(enabled=not args.quiet and args.frames == 1) as bar:
-                img = renderer.render(scene, progress=bar)
-            ms = 1e3 * (time.perf_counter() - t)
-            if first_frame_at is None:
-                first_frame_at = time.time()
-            frames.append(img.to_uint8())
-            s = img.stats
-            stats.append({"frame": i, "azimuth": az, "ms": ms, "rays": s["rays"], "samples": s["samples"],
-                          "samples_nonzero": s["samples_nonzero"], "cells": s["cells"], "stages": s["stages"]})
-            last = img
-    finally:
-        if iterator is not angles:
-            iterator.close()
+    def frames():
+        # each frame is rendered when its writer asks for it: a turntable of numbered
+        # images or an MP4 never holds more than one frame (a GIF its palette indices)
+        iterator = enumerate(zip(angles, cameras))
+        if not args.quiet and args.frames > 1:
+            from tqdm import tqdm
+
+            iterator = tqdm(iterator, total=args.frames, desc="rendering", unit="frame", file=sys.stderr)
+        try:
+            for i, (az, camera) in iterator:
+                scene = make_scene(args, classification, camera, preset, sampling)
+                t = time.perf_counter()
+                with frame_progress(enabled=not args.quiet and args.frames == 1) as bar:
+                    img = renderer.render(scene, progress=bar)
+                ms = 1e3 * (time.perf_counter() - t)
+                if rendered["first_frame_at"] is None:
+                    rendered["first_frame_at"] = time.time()
+                s = img.stats
+                stats.append({"frame": i, "azimuth": az, "ms": ms, "rays": s["rays"], "samples": s["samples"],
+                              "samples_nonzero": s["samples_nonzero"], "cells": s["cells"], "stages": s["stages"]})
+                rendered["last"] = img
+                yield img.to_uint8()
+        finally:
+            if hasattr(iterator, "close"):
+                iterator.close()
+
     with naming(out):
-        dicom_written = dicom_output.render_outputs(args, out, frames, volume, preset, classification, cameras,
-                                                    angles)
-        if dicom_written is not None:
-            written = dicom_written
+        if dicom_output.is_dicom_output(out) or getattr(args, "send", None):
+            # DICOM instances are built from every frame at once (one series)
+            images = list(frames())
+            dicom_written = dicom_output.render_outputs(args, out, images, volume, preset, classification, cameras,
+                                                        angles)
+            if dicom_written is not None:
+                written = dicom_written
+            elif animated:
+                written = [write_animation(out, images, fps=args.fps)]
+            elif args.frames == 1:
+                written = [write_image(out, images[0])]
+            else:
+                written = write_all(write_image, zip(frame_paths(out, args.frames), images))
         elif animated:
-            write_animation(out, frames, fps=args.fps)
-            written = [out]
+            written = [write_animation(out, frames(), fps=args.fps)]
         elif args.frames == 1:
-            written = [write_image(out, frames[0])]
+            written = [write_image(out, list(frames())[0])]
         else:
-            written = write_all(write_image, zip(frame_paths(out, args.frames), frames))
+            # frames() first, so that zip runs it to its end (and closes its bar)
+            paths = frame_paths(out, args.frames)
+            written = write_all(write_image, ((path, frame) for frame, path in zip(frames(), paths)))
+    last, first_frame_at = rendered["last"], rendered["first_frame_at"]
+    scene = make_scene(args, classification, cameras[-1], preset, sampling)
     if args.cost_image:
         with naming(args.cost_image):
             write_cost_images(args.cost_image, last)
@@ -370,19 +389,23 @@ def render_time_cli(args, watch) -> int:
     camera = orbit_camera(series.geometry, azimuth=args.azimuth, elevation=args.elevation, zoom=args.zoom,
                           perspective=args.perspective, view_angle=args.view_angle)
     scene = make_scene(args, classification, camera, preset, sampling)
-    frames, stats = [], []
-    for k in range(len(series)):
-        t = time.perf_counter()
-        img = Renderer(series.frame(k)).render(scene)
-        stats.append({"frame": k, "label": series.labels[k], "ms": 1e3 * (time.perf_counter() - t),
-                      "rays": img.stats["rays"], "samples": img.stats["samples"]})
-        frames.append(img.to_uint8())
+    stats = []
+
+    def frames():  # rendered as the writer asks for them (one frame in memory at a time)
+        for k in range(len(series)):
+            t = time.perf_counter()
+            img = Renderer(series.frame(k)).render(scene)
+            stats.append({"frame": k, "label": series.labels[k], "ms": 1e3 * (time.perf_counter() - t),
+                          "rays": img.stats["rays"], "samples": img.stats["samples"]})
+            yield img.to_uint8()
+
     with naming(out):
         if animated:
-            write_animation(out, frames, fps=args.fps)
+            write_animation(out, frames(), fps=args.fps)
             written = [out]
         else:
-            written = write_all(write_image, zip(frame_paths(out, len(frames)), frames))
+            paths = frame_paths(out, len(series))
+            written = write_all(write_image, ((path, frame) for frame, path in zip(frames(), paths)))
     if args.stats_json:
         with naming(args.stats_json):
             write_json(args.stats_json, {"input": str(args.input), "preset": preset.name, "size": list(args.size),

@@ -325,3 +325,33 @@ def test_a_clip_plane_with_a_projection_is_one_line(npz, tmp_path, capsys):
     assert main(["render", str(npz), "-o", str(tmp_path / "x.png"), "--clip=0,0,0,0,0,1", "--blend", "mip",
                  "--quiet"]) == 2
     assert "--clip works with compositing only" in capsys.readouterr().err
+
+
+def test_a_turntable_writes_each_frame_as_it_is_rendered(npz, tmp_path, monkeypatch):
+    # numbered images and MP4s keep no frames: the first file is written after the first
+    # render, not after the last (issue 19: a turntable must not hold every frame)
+    from volrend import renderer as renderer_module
+    from volrend import output
+
+    events = []
+    render = renderer_module.Renderer.render
+    monkeypatch.setattr(renderer_module.Renderer, "render",
+                        lambda self, *a, **k: (events.append("render"), render(self, *a, **k))[1])
+    write_image = output.write_image
+    monkeypatch.setattr(output, "write_image", lambda *a, **k: (events.append("write"), write_image(*a, **k))[1])
+    assert main(["render", str(npz), "-o", str(tmp_path / "turn_{:02d}.png"), "--frames", "4", "--size", "8x8",
+                 "--quiet"]) == 0
+    assert events == ["render", "write"] * 4
+    assert sorted(p.name for p in tmp_path.glob("turn_*.png")) == [f"turn_{i:02d}.png" for i in range(4)]
+
+
+def test_only_turntables_kept_in_memory_are_checked_against_it(npz, tmp_path, capsys, monkeypatch):
+    from volrend_app import inputs
+
+    # 0.6 MB of memory: 3 frames of 256² are 0.79 MB as RGBA, 0.2 MB as GIF palette indices
+    monkeypatch.setattr(inputs, "physical_memory", lambda: 600_000)
+    args = ["--frames", "3", "--size", "256x256", "--quiet"]
+    assert main(["render", str(npz), "-o", str(tmp_path / "t_{}.png")] + args) == 0
+    assert main(["render", str(npz), "-o", str(tmp_path / "t.gif")] + args) == 0
+    assert main(["render", str(npz), "-o", str(tmp_path / "t.dcm")] + args) == 2
+    assert "frames in memory" in capsys.readouterr().err

@@ -62,24 +62,46 @@ def _pil_format(path: Path) -> str:
 
 
 def write_animation(path, frames, fps: float = 12.0) -> Path:
-    """Write frames ((h, w, 3) uint8 each) as an animated GIF or an MP4, atomically."""
+    """Write frames as an animated GIF or an MP4, atomically, taking them one at a time.
+
+    Parameters
+    ----------
+    path : str or Path
+        ``.gif`` or ``.mp4``.
+    frames : iterable of (h, w, 3|4) uint8 arrays
+        Consumed as written (a generator may render each frame when asked): an MP4 is
+        encoded frame by frame (ffmpeg through imageio), so no frame is kept; a GIF keeps
+        each frame's palette indices (one byte a pixel) until the file is written.
+    fps : float
+        Frames per second.
+    """
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix == ".gif":
         from PIL import Image as PILImage
 
-        images = [PILImage.fromarray(f) for f in frames]
+        # each RGB frame to its adaptive palette as it comes (what the GIF writer does to
+        # an RGB frame itself, so the file is the same as from the RGB frames)
+        images = [PILImage.fromarray(np.ascontiguousarray(f)).convert("P", palette=PILImage.Palette.ADAPTIVE)
+                  for f in frames]
+        if not images:
+            raise VolrendError(f"{path}: an animation needs at least one frame")
         with atomic_path(path) as tmp:
             images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:],
                            duration=int(round(1000 / fps)), loop=0)
         return path
     if suffix == ".mp4":
         try:
-            import imageio.v3 as iio
+            import imageio.v2 as imageio
         except ImportError:
             raise VolrendError("MP4 output needs the video extra: pip install 'volrend[video]'") from None
         with atomic_path(path) as tmp:
-            iio.imwrite(tmp, np.stack(frames), extension=".mp4", fps=fps)
+            writer = imageio.get_writer(tmp, format="FFMPEG", mode="I", fps=fps, macro_block_size=16)
+            try:
+                for frame in frames:
+                    writer.append_data(np.ascontiguousarray(frame))
+            finally:
+                writer.close()
         return path
     raise VolrendError(f"{path}: animations are written as .gif or .mp4, not {suffix!r}")
 
