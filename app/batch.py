@@ -213,6 +213,9 @@ def render_task(job, frames, out_dir, threads=None, series_uid=None) -> dict:
         had = bool(_LOADED) and next(iter(_LOADED))[0] == job.input
         volume, renderer, reader_warnings = _load(job)
         result["load_s"] = 0.0 if had else time.perf_counter() - t
+        from volrend_app.inputs import check_samples_per_ray
+
+        check_samples_per_ray(volume, job.step, option="step")  # a step of 1e-9 fails the job, not the worker
         result["warnings"] = reader_warnings
         preset = resolve_preset(job)
         classification = preset.classification_for(job.level, job.width)

@@ -310,3 +310,14 @@ def test_batch_options_errors(tmp_path, ball, capsys):
 
 if __name__ == "__main__":
     sys.exit(pytest.main([__file__, "-q"]))
+
+
+def test_a_job_whose_step_would_take_too_many_samples_per_ray_fails_alone(tmp_path, ball):
+    # the worker checks the step against the volume it loaded (a step of 1e-9 would run
+    # for days): the job fails with the CLI's one-line reason, before any frame
+    (tmp_path / "tiny.toml").write_text(f'[[job]]\nname="tiny"\ninput="{ball}"\nsize=[8, 8]\nstep=1e-9\n')
+    (job,) = load_jobs(tmp_path / "tiny.toml")
+    out = tmp_path / "out"
+    res = batch.render_task(job, [0], str(out), threads=1)
+    assert res["status"] == "failed" and res["frames"] == 0 and res["outputs"] == []
+    assert "step 1e-09 would take" in res["error"] and "samples per ray" in res["error"]
