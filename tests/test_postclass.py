@@ -33,11 +33,14 @@ def _ramp(low, high, color=(1.0, 0.8, 0.6)):
 
 
 @settings(max_examples=6, deadline=None)
-@given(seed=st.integers(0, 10_000), azimuth=st.floats(0, 360), iso=st.floats(150, 700),
+@given(seed=st.integers(0, 10_000), azimuth=st.floats(0, 360), level=st.floats(0.25, 0.75),
        preintegrated=st.booleans(), jitter=st.booleans(), epsilon=st.sampled_from([0.0, 0.05]),
        step=st.sampled_from([0.7, 1.0, 2.5]))
-def test_skipping_equals_brute_force(seed, azimuth, iso, preintegrated, jitter, epsilon, step):
+def test_skipping_equals_brute_force(seed, azimuth, level, preintegrated, jitter, epsilon, step):
     vol = _blobs(seed, (14, 20, 18), (1.0, 1.0, 1.5))
+    # the iso-value a fraction of the way up the blobs' peak, so there is always a surface
+    # to draw (a fixed value could lie above every blob: seed 1524 at 459)
+    iso = float(level * vol.data.max())
     scene = Scene(_ramp(iso, iso + 80.0), orbit_camera(vol, azimuth=azimuth, elevation=20.0),
                   image_size=(32, 32), shading=Shading(quantized_normals=False))
     images = []
