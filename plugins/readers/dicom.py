@@ -169,6 +169,8 @@ def _read_header(path: Path):
             _decode_elements(ds)
     except ReaderError:
         raise
+    # what pydicom raises on a corrupt file; NotImplementedError is its answer to an
+    # element or encoding it has no decoder for (the file is refused, not a gap in volrend)
     except (InvalidDicomError, BytesLengthException, EOFError, OSError, ValueError, KeyError, TypeError,
             OverflowError, IndexError, struct.error, NotImplementedError, UnicodeError) as exc:
         raise ReaderError(f"{path}: corrupt or truncated DICOM file ({type(exc).__name__}: {exc})") from None

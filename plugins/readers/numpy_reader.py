@@ -30,7 +30,8 @@ _GEOMETRY_KEYS = ("spacing", "origin", "direction", "units", "modality", "defaul
 _GEOMETRY_BYTES = 1 << 16  # a geometry array (spacing, direction, ...) is a few numbers
 _FILE_ERRORS = (OSError, ValueError, EOFError, SyntaxError, TypeError, KeyError, IndexError, zipfile.BadZipFile,
                 zlib.error, NotImplementedError, tokenize.TokenError, struct.error, UnicodeError)
-"""What NumPy's and zipfile's parsers raise on a corrupt file (a bad header, a bad zip member, bad deflate)."""
+"""What NumPy's and zipfile's parsers raise on a corrupt file (a bad header, a bad zip member, bad deflate;
+``NotImplementedError`` is zipfile's answer to a compression method it has no decoder for)."""
 
 
 def _array_header(fh, label):

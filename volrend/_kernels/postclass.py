@@ -37,8 +37,9 @@ import numba as nb
 import numpy as np
 
 from . import check, threads
+from .raycast import _cell_exit as axis_exit
 from .raycast import _trilinear, camera_ray, jitter_fraction, ray_interval, ray_inverse
-from .voxel import table2d, table_cell
+from .voxel import table_cell
 from .work import first_item, next_item
 
 _FAST = {"contract", "arcp", "nsz", "reassoc"}  # no nnan/ninf: the kernel compares with inf
@@ -46,21 +47,11 @@ _FAST = {"contract", "arcp", "nsz", "reassoc"}  # no nnan/ninf: the kernel compa
 
 @nb.njit(cache=True, inline="always")
 def _cell_exit(ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, cx, cy, cz, size):
-    """Ray parameter where the ray leaves cell (cx, cy, cz) of ``size`` voxels."""
-    te = np.inf
-    if dx > 0.0:
-        te = min(te, ((cx + 1) * size - ox) * inv_dx)
-    elif dx < 0.0:
-        te = min(te, (cx * size - ox) * inv_dx)
-    if dy > 0.0:
-        te = min(te, ((cy + 1) * size - oy) * inv_dy)
-    elif dy < 0.0:
-        te = min(te, (cy * size - oy) * inv_dy)
-    if dz > 0.0:
-        te = min(te, ((cz + 1) * size - oz) * inv_dz)
-    elif dz < 0.0:
-        te = min(te, (cz * size - oz) * inv_dz)
-    return te
+    """Ray parameter where the ray leaves cell (cx, cy, cz) of ``size`` voxels: the
+    nearest of the three axes' exits (:func:`.raycast._cell_exit`)."""
+    return min(axis_exit(ox, dx, inv_dx, cx * size, (cx + 1) * size),
+               axis_exit(oy, dy, inv_dy, cy * size, (cy + 1) * size),
+               axis_exit(oz, dz, inv_dz, cz * size, (cz + 1) * size))
 
 
 @nb.njit(cache=True, inline="always")

@@ -53,29 +53,6 @@ def _value(vf, ix, iy, iz, wx, wy, wz, sy_, sz_, nearest):
 
 
 @nb.njit(cache=True, inline="always")
-def _cell_exit_index(ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, cx, cy, cz, size, inv_step, k):
-    """The first lattice index past the exit of the cell (cx, cy, cz) of ``size`` voxels
-    (padded index coordinates: cell c spans [c size, (c + 1) size])."""
-    te = np.inf
-    if dx > 0.0:
-        te = min(te, ((cx + 1) * size - ox) * inv_dx)
-    elif dx < 0.0:
-        te = min(te, (cx * size - ox) * inv_dx)
-    if dy > 0.0:
-        te = min(te, ((cy + 1) * size - oy) * inv_dy)
-    elif dy < 0.0:
-        te = min(te, (cy * size - oy) * inv_dy)
-    if dz > 0.0:
-        te = min(te, ((cz + 1) * size - oz) * inv_dz)
-    elif dz < 0.0:
-        te = min(te, (cz * size - oz) * inv_dz)
-    kn = int(math.ceil(te * inv_step))
-    if kn <= k:
-        kn = k + 1
-    return kn
-
-
-@nb.njit(cache=True, inline="always")
 def _skippable(ranges, cx, cy, cz, mode, best, start, chosen):
     """True when no sample in the cell can change the projection: its maximum is below
     the ray's maximum (for MinIP its minimum above the ray's minimum), or equal to it
@@ -125,6 +102,27 @@ def _axis_start(o, d, inv, t, shift, count):
 
 
 @nb.njit(cache=True, inline="always")
+def _dda_exit_index(tx, ty, tz, inv_step):
+    """The first lattice index past the current DDA cell (whose nearest boundary lies at
+    the least of the three axes' next-boundary parameters)."""
+    if tx <= ty and tx <= tz:
+        return int(math.ceil(tx * inv_step))
+    if ty <= tz:
+        return int(math.ceil(ty * inv_step))
+    return int(math.ceil(tz * inv_step))
+
+
+@nb.njit(cache=True, inline="always")
+def _dda_advance(cx, cy, cz, tx, ty, tz, stx, sty, stz, ddx, ddy, ddz):
+    """Step the DDA into the next cell, across the nearest boundary."""
+    if tx <= ty and tx <= tz:
+        return cx + stx, cy, cz, tx + ddx, ty, tz
+    if ty <= tz:
+        return cx, cy + sty, cz, tx, ty + ddy, tz
+    return cx, cy, cz + stz, tx, ty, tz + ddz
+
+
+@nb.njit(cache=True, inline="always")
 def _extreme_span(vf, ranges, shift, mode, nearest, ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, step, inv_step,
                   ka, kb, sy_, sz_, best, chosen, drawn, changed, cells):
     """MIP/MinIP over the samples ``ka <= k < kb`` (one coarse cell's), walking its fine
@@ -135,13 +133,7 @@ def _extreme_span(vf, ranges, shift, mode, nearest, ox, oy, oz, dx, dy, dz, inv_
     cz, tz, ddz, stz = _axis_start(oz, dz, inv_dz, ka * step, shift, ranges.shape[0])
     k = ka
     while k < kb:
-        if tx <= ty and tx <= tz:
-            kn = int(math.ceil(tx * inv_step))
-        elif ty <= tz:
-            kn = int(math.ceil(ty * inv_step))
-        else:
-            kn = int(math.ceil(tz * inv_step))
-        kn = min(kn, kb)
+        kn = min(_dda_exit_index(tx, ty, tz, inv_step), kb)
         if kn > k:  # the cell holds samples k .. kn - 1
             cells += 1
             if not _skippable(ranges, cx, cy, cz, mode, best, k, chosen):
@@ -153,15 +145,7 @@ def _extreme_span(vf, ranges, shift, mode, nearest, ox, oy, oz, dx, dy, dz, inv_
                         chosen = j
                         changed += 1
             k = kn
-        if tx <= ty and tx <= tz:
-            cx += stx
-            tx += ddx
-        elif ty <= tz:
-            cy += sty
-            ty += ddy
-        else:
-            cz += stz
-            tz += ddz
+        cx, cy, cz, tx, ty, tz = _dda_advance(cx, cy, cz, tx, ty, tz, stx, sty, stz, ddx, ddy, ddz)
     return best, chosen, drawn, changed, cells
 
 
@@ -272,13 +256,7 @@ def project_rays_kernel(values, vf, ranges, coarse, shift, use_ranges, mode, nea
                     m = 0
                     k = kfirst
                     while k < kend:
-                        if tx <= ty and tx <= tz:
-                            kn = int(math.ceil(tx * inv_step))
-                        elif ty <= tz:
-                            kn = int(math.ceil(ty * inv_step))
-                        else:
-                            kn = int(math.ceil(tz * inv_step))
-                        kn = min(kn, kend)
+                        kn = min(_dda_exit_index(tx, ty, tz, inv_step), kend)
                         if kn > k:
                             cells += 1
                             if not _skippable(coarse, cx, cy, cz, mode, best, k, chosen):
@@ -302,15 +280,7 @@ def project_rays_kernel(values, vf, ranges, coarse, shift, use_ranges, mode, nea
                                         vf, ranges, shift, mode, nearest, ox, oy, oz, dx, dy, dz, inv_dx, inv_dy,
                                         inv_dz, step, inv_step, k, kn, sy_, sz_, best, chosen, drawn, changed, cells)
                             k = kn
-                        if tx <= ty and tx <= tz:
-                            cx += stx
-                            tx += ddx
-                        elif ty <= tz:
-                            cy += sty
-                            ty += ddy
-                        else:
-                            cz += stz
-                            tz += ddz
+                        cx, cy, cz, tx, ty, tz = _dda_advance(cx, cy, cz, tx, ty, tz, stx, sty, stz, ddx, ddy, ddz)
                     # sampled in that order, so the extreme is reached early and the cells
                     # left can no longer change it
                     for j in range(m):

@@ -10,12 +10,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._kernels.clip import clip_cap_kernel, clip_scale_kernel
-from .._kernels.voxel import normal_codes_kernel, support_mask_kernel
+from .._kernels.voxel import support_mask_kernel
 from ..padding import pad_edges, padded_shape
 from ..planner import Stage
 from .classification import classified_opacity
 from .roi import CapZone
-from .shading import NORMAL_TABLE_RES
 from .volume import working_volume
 
 
@@ -61,13 +60,7 @@ def _clip(context):
         clip_cap_kernel(volume.data, idx, i2w, point, normal, width, context["value_range"].low, sx, sy, sz,
                         reference, lut.table, lut.value_origin, lut.value_scale, lut.gradient_scale, colors.table,
                         colors.value_origin, colors.value_scale, padded[1:-1, 1:-1, 1:-1], normals, base)
-        k, j, i = np.unravel_index(idx, volume.shape)
-        idx_padded = ((k + 1) * (volume.shape[1] + 2) + j + 1) * (volume.shape[2] + 2) + i + 1
-        codes = None
-        if scene.shading.quantized_normals:
-            codes = np.empty(idx.size, dtype=np.uint32)
-            normal_codes_kernel(normals, NORMAL_TABLE_RES, codes)
-        cap = CapZone(idx, idx_padded, normals, base, codes)
+        cap = CapZone.at(idx, volume.shape, normals, base, scene.shading.quantized_normals)
     pad_edges(padded)
     return ClipOpacity(padded, cap)
 

@@ -38,6 +38,19 @@ class CapZone:
     base: np.ndarray
     codes: np.ndarray | None
 
+    @classmethod
+    def at(cls, flat, shape, normals, base, quantized: bool) -> "CapZone":
+        """The cap zone of the voxels ``flat`` (flat indices into a volume of ``shape``),
+        with their normals and base colors, and their normal codes when shading uses
+        quantized normals."""
+        k, j, i = np.unravel_index(flat, shape)
+        padded = ((k + 1) * (shape[1] + 2) + j + 1) * (shape[2] + 2) + i + 1
+        codes = None
+        if quantized:
+            codes = np.empty(flat.size, dtype=np.uint32)
+            normal_codes_kernel(normals, NORMAL_TABLE_RES, codes)
+        return cls(flat, padded, normals, base, codes)
+
 
 @dataclass(frozen=True, eq=False)
 class RegionOpacity:
@@ -82,13 +95,7 @@ def _roi(context):
                         context["value_range"].low, reference, lut.table, lut.value_origin,
                         lut.value_scale, lut.gradient_scale, colors.table, colors.value_origin, colors.value_scale,
                         padded[1:-1, 1:-1, 1:-1], normals, base)
-        k, j, i = np.unravel_index(idx, volume.shape)
-        idx_padded = ((k + 1) * (volume.shape[1] + 2) + j + 1) * (volume.shape[2] + 2) + i + 1
-        codes = None
-        if scene.shading.quantized_normals:
-            codes = np.empty(idx.size, dtype=np.uint32)
-            normal_codes_kernel(normals, NORMAL_TABLE_RES, codes)
-        cap = CapZone(idx, idx_padded, normals, base, codes)
+        cap = CapZone.at(idx, volume.shape, normals, base, scene.shading.quantized_normals)
     pad_edges(padded)
     return RegionOpacity(padded, cap)
 
