@@ -2,7 +2,6 @@
 
 import json
 import os
-import shutil
 import subprocess
 import sys
 import textwrap
@@ -12,6 +11,7 @@ import pytest
 from PIL import Image
 
 from conftest import SAMPLE_CT
+from xserver import needs_xvfb, run_in_window
 
 OFFSCREEN = textwrap.dedent("""
     import json, sys
@@ -73,16 +73,14 @@ def test_offscreen_viewer_matches_batch_renderer_after_interactions():
     assert res["max_diff"] <= 1, res
 
 
-@pytest.mark.skipif(shutil.which("xvfb-run") is None,
-                    reason="xvfb-run missing: `make test` installs Debian's xvfb; run the suite through it")
+@needs_xvfb
 @pytest.mark.gl
 def test_real_window_under_xvfb(tmp_path):
     out = tmp_path / "shot.png"
     env = {"VTK_DEFAULT_OPENGL_WINDOW": "vtkXOpenGLRenderWindow"}
-    env.pop("DISPLAY", None)
-    cmd = ["xvfb-run", "-a", "-s", "-screen 0 640x480x24", sys.executable, "-m", "volrend_app.cli", "view",
+    cmd = [sys.executable, "-m", "volrend_app.cli", "view",
            str(SAMPLE_CT), "--size", "256x256", "--screenshot", str(out)]
-    proc = _run(cmd, env=env, timeout=600)
+    proc = run_in_window(cmd, env=env, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     img = np.asarray(Image.open(out))[..., :3]
     assert img.shape[:2] == (256, 256)
@@ -183,14 +181,12 @@ XVFB_CLIP = textwrap.dedent("""
 """)
 
 
-@pytest.mark.skipif(shutil.which("xvfb-run") is None,
-                    reason="xvfb-run missing: `make test` installs Debian's xvfb; run the suite through it")
+@needs_xvfb
 @pytest.mark.gl
 def test_real_window_clip_plane_keys_and_window_drag_under_xvfb(tmp_path):
     env = {"VTK_DEFAULT_OPENGL_WINDOW": "vtkXOpenGLRenderWindow"}
-    cmd = ["xvfb-run", "-a", "-s", "-screen 0 640x480x24", sys.executable, "-c", XVFB_CLIP, str(SAMPLE_CT),
-           str(tmp_path)]
-    proc = _run(cmd, env=env, timeout=600)
+    cmd = [sys.executable, "-c", XVFB_CLIP, str(SAMPLE_CT), str(tmp_path)]
+    proc = run_in_window(cmd, env=env, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     res = json.loads(proc.stdout.strip().splitlines()[-1])
     assert res["title"] == "volrend — ct_head.vti"

@@ -1,9 +1,6 @@
 """The viewer's reading layout in a real X window (Xvfb): panel, slices, crosshair, keys, clicks."""
 
 import json
-import os
-import shutil
-import subprocess
 import sys
 import textwrap
 
@@ -12,6 +9,7 @@ import pytest
 from PIL import Image
 
 from conftest import SAMPLE_CT
+from xserver import needs_xvfb, run_in_window
 
 READING = textwrap.dedent("""
     import json, sys
@@ -89,14 +87,11 @@ def _near(region, color, tolerance=40):
     return (np.abs(region - np.array(color)).max(axis=2) < tolerance).sum()
 
 
-@pytest.mark.skipif(shutil.which("xvfb-run") is None,
-                    reason="xvfb-run missing: `make test` installs Debian's xvfb; run the suite through it")
+@needs_xvfb
 @pytest.mark.gl
 def test_reading_layout_in_a_real_window(tmp_path):
-    env = dict(os.environ, VTK_DEFAULT_OPENGL_WINDOW="vtkXOpenGLRenderWindow")
-    env.pop("DISPLAY", None)
-    proc = subprocess.run(["xvfb-run", "-a", "-s", "-screen 0 640x480x24", sys.executable, "-c", READING,
-                           str(SAMPLE_CT), str(tmp_path)], capture_output=True, text=True, env=env, timeout=600)
+    env = {"VTK_DEFAULT_OPENGL_WINDOW": "vtkXOpenGLRenderWindow"}
+    proc = run_in_window([sys.executable, "-c", READING, str(SAMPLE_CT), str(tmp_path)], env=env, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     res = json.loads(proc.stdout.strip().splitlines()[-1])
     ports = res["ports"]
