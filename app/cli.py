@@ -211,21 +211,24 @@ def render_volume_cli(args, watch) -> int:
         return render_adaptive_cli(args, out, volume, renderer, classification, preset, sampling, watch)
     stats = []
     angles = [args.azimuth + 360.0 * i / args.frames for i in range(args.frames)]
-    cameras = [orbit_camera(volume, azimuth=az, elevation=args.elevation, zoom=args.zoom,
-                            perspective=args.perspective, view_angle=args.view_angle) for az in angles]
+
+    def camera_at(azimuth):  # built as its frame is rendered: a long turntable starts at once
+        return orbit_camera(volume, azimuth=azimuth, elevation=args.elevation, zoom=args.zoom,
+                            perspective=args.perspective, view_angle=args.view_angle)
+
     rendered = {"last": None, "first_frame_at": None}
 
     def frames():
         # each frame is rendered when its writer asks for it: a turntable of numbered
         # images or an MP4 never holds more than one frame (a GIF its palette indices)
-        iterator = enumerate(zip(angles, cameras))
+        iterator = enumerate(angles)
         if not args.quiet and args.frames > 1:
             from tqdm import tqdm
 
             iterator = tqdm(iterator, total=args.frames, desc="rendering", unit="frame", file=sys.stderr)
         try:
-            for i, (az, camera) in iterator:
-                scene = make_scene(args, classification, camera, preset, sampling)
+            for i, az in iterator:
+                scene = make_scene(args, classification, camera_at(az), preset, sampling)
                 t = time.perf_counter()
                 with frame_progress(enabled=not args.quiet and args.frames == 1) as bar:
                     img = renderer.render(scene, progress=bar)
@@ -245,8 +248,8 @@ def render_volume_cli(args, watch) -> int:
         if dicom_output.is_dicom_output(out) or getattr(args, "send", None):
             # DICOM instances are built from every frame at once (one series)
             images = list(frames())
-            dicom_written = dicom_output.render_outputs(args, out, images, volume, preset, classification, cameras,
-                                                        angles)
+            dicom_written = dicom_output.render_outputs(args, out, images, volume, preset, classification,
+                                                        [camera_at(az) for az in angles], angles)
             if dicom_written is not None:
                 written = dicom_written
             elif animated:
@@ -264,7 +267,7 @@ def render_volume_cli(args, watch) -> int:
             paths = frame_paths(out, args.frames)
             written = write_all(write_image, ((path, frame) for frame, path in zip(frames(), paths)))
     last, first_frame_at = rendered["last"], rendered["first_frame_at"]
-    scene = make_scene(args, classification, cameras[-1], preset, sampling)
+    scene = make_scene(args, classification, camera_at(angles[-1]), preset, sampling)
     if args.cost_image:
         with naming(args.cost_image):
             write_cost_images(args.cost_image, last)
