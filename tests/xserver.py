@@ -5,6 +5,13 @@ two test workers start at once: both pick the same number, one server fails to s
 its client draws on the other's server until that one exits under it ("Could not create
 shader object", the window destroyed). ``Xvfb -displayfd`` lets the server claim a free
 display itself and report it, so parallel workers each get their own.
+
+In two of three full runs of the suite on fresh clones (the project's CI on xvfb-run,
+then a clone here on a server of its own), the reading-layout window's first render found
+no current OpenGL context ("Could not create shader object"; PyVista then closes the
+window); it never failed when the test ran alone, beside the other window tests, under
+CPU load or with a cold numba cache.  A command that fails that way is run once more on a new server; a second
+failure fails the test, with both runs' errors.
 """
 
 import os
@@ -19,11 +26,25 @@ needs_xvfb = pytest.mark.skipif(
     XVFB is None, reason="Xvfb missing: `make test` installs Debian's xvfb; run the suite through it")
 
 
+NO_CONTEXT = "Could not create shader object"
+
+
 def run_in_window(args, env=None, timeout=600, screen="640x480x24"):
     """Run ``args`` with DISPLAY set to a fresh Xvfb server; stop the server afterwards.
 
-    Returns the command's ``subprocess.CompletedProcess`` (text output captured).
+    Returns the command's ``subprocess.CompletedProcess`` (text output captured); a run
+    whose window got no OpenGL context is repeated once (see the module's docstring).
     """
+    proc = _run_on_new_server(args, env, timeout, screen)
+    if proc.returncode != 0 and NO_CONTEXT in proc.stderr:
+        first = proc.stderr
+        proc = _run_on_new_server(args, env, timeout, screen)
+        if proc.returncode != 0:
+            proc.stderr = f"first run:\n{first[-3000:]}\nsecond run:\n{proc.stderr}"
+    return proc
+
+
+def _run_on_new_server(args, env, timeout, screen):
     read, write = os.pipe()
     server = subprocess.Popen([XVFB, "-displayfd", str(write), "-screen", "0", screen, "-nolisten", "tcp"],
                               pass_fds=(write,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
