@@ -52,6 +52,31 @@ def test_direct_run_in_the_calling_thread_does_every_entry():
 
 
 
+def test_runs_started_from_several_threads_at_once_each_do_every_entry():
+    # the persistent team takes one run at a time; the runs that find it busy go to the
+    # pool: every run still does each of its entries once, none waits for another's end
+    per = _seconds_per_entry()
+    n = max(64, int(0.2 / per))  # about 0.2 s of work each on one thread
+    outs = [np.zeros(n, np.int64) for _ in range(4)]
+    errors = []
+
+    def one(out):
+        try:
+            for _ in range(3):
+                threads.run(_slow_items, (out, 20000), block=1, threads=2)
+        except BaseException as error:  # reported by the assertion below
+            errors.append(error)
+
+    workers = [threading.Thread(target=one, args=(out,)) for out in outs]
+    for w in workers:
+        w.start()
+    for w in workers:
+        w.join(timeout=120)
+    assert not errors and not any(w.is_alive() for w in workers)
+    for out in outs:
+        assert np.array_equal(out, np.full(n, 3, np.int64))
+
+
 def test_cancel_stops_a_long_kernel_early():
     per = _seconds_per_entry()
     n = max(400, int(3.0 / per))  # about 3 s of work on one thread

@@ -43,9 +43,10 @@ _active = set()  # the control arrays of the runs in progress (id -> array)
 
 def _after_fork():
     # a forked child (a batch worker) has none of the parent's threads: start a new team
-    global _pool, _pool_size, _lock
+    global _pool, _pool_size, _lock, _crew
     _pool = None
     _pool_size = 0
+    _crew = None
     _lock = threading.Lock()
     _active.clear()
 
@@ -86,6 +87,96 @@ def cancel():
         runs = list(_active)
     for ctl in runs:
         ctl[CANCEL] = 1
+
+
+class _Team:
+    """Persistent threads that run one kernel call at a time.
+
+    Each thread blocks on a lock of its own until the caller releases it, runs the
+    kernel once and releases its "done" lock, which the caller waits on: two lock
+    hand-overs per thread and run, without the futures, queue and waiter objects of a
+    ``ThreadPoolExecutor`` (see ``bench/RESULTS.md`` for the per-run cost).
+    """
+
+    def __init__(self, size):
+        self.size = size
+        self.busy = threading.Lock()  # held by the run in progress
+        self.broken = False
+        self.job = None
+        self.results = [None] * size
+        self.errors = [None] * size
+        self.go = []
+        self.done = []
+        for i in range(size):
+            go, done = threading.Lock(), threading.Lock()
+            go.acquire()
+            done.acquire()
+            self.go.append(go)
+            self.done.append(done)
+            threading.Thread(target=self._work, args=(i,), daemon=True, name=f"volrend-kernel-{i}").start()
+
+    def _work(self, i):
+        go, done = self.go[i], self.done[i]
+        while True:
+            go.acquire()
+            kernel, args = self.job
+            try:
+                self.results[i] = kernel(*args)
+                self.errors[i] = None
+            except BaseException as error:  # handed to the caller, which re-raises it
+                self.results[i] = None
+                self.errors[i] = error
+            done.release()
+
+    def run(self, kernel, args, ctl, n, callback):
+        """Run ``kernel(*args)`` on the first ``n`` threads and wait (the caller holds
+        :attr:`busy`); returns the last thread's result."""
+        self.job = (kernel, args)
+        started = waited = 0
+        try:
+            while started < n:
+                self.go[started].release()
+                started += 1
+            last = time.monotonic()
+            while waited < n:
+                if self.done[waited].acquire(timeout=POLL_S):
+                    if self.errors[waited] is not None:
+                        ctl[CANCEL] = 1  # one thread failed: stop the others
+                    waited += 1
+                    continue
+                if callback is not None and time.monotonic() - last >= POLL_S * 0.9:
+                    last = time.monotonic()
+                    total = int(ctl[TOTAL])
+                    if total > 0:
+                        callback(min(int(ctl[DONE]), total), total)
+        except BaseException:  # KeyboardInterrupt above all: stop the threads, then re-raise
+            ctl[CANCEL] = 1
+            try:
+                while waited < started:
+                    self.done[waited].acquire()
+                    waited += 1
+            finally:
+                if waited < started:  # interrupted again while waiting: never reuse these threads
+                    self.broken = True
+            raise
+        finally:
+            self.job = None
+        for i in range(n):
+            if self.errors[i] is not None:
+                error, self.errors[i] = self.errors[i], None
+                raise error
+        return self.results[n - 1]
+
+
+_crew = None  # the persistent team (see _Team); the pool serves runs that start while it is busy
+
+
+def _crew_for(n):
+    global _crew
+    with _lock:
+        if _crew is None or _crew.size < n or _crew.broken:
+            _crew = _Team(n)  # a larger team; the old one's threads stay blocked, idle
+        return _crew
 
 
 def _team(n):
@@ -152,10 +243,19 @@ def run(kernel, args, block=1, direct=False, threads=None):
         return kernel(*args, ctl)
     n = numba.get_num_threads() if threads is None else max(int(threads), 1)
     _compile_here(kernel, args + (ctl,))
-    pool = _team(n)
     callback = _progress.get()
     with _lock:
         _active.add(_Key(ctl))
+    crew = _crew_for(n)
+    if crew.busy.acquire(blocking=False):
+        try:
+            result = crew.run(kernel, args + (ctl,), ctl, n, callback)
+        finally:
+            crew.busy.release()
+            with _lock:
+                _active.discard(_Key(ctl))
+        return _finish(ctl, callback, result)
+    pool = _team(n)  # another thread's run holds the team: this one goes to the pool
     try:
         futures = [pool.submit(kernel, *args, ctl) for _ in range(n)]
         try:
@@ -182,6 +282,10 @@ def run(kernel, args, block=1, direct=False, threads=None):
     finally:
         with _lock:
             _active.discard(_Key(ctl))
+    return _finish(ctl, callback, result)
+
+
+def _finish(ctl, callback, result):
     if ctl[CANCEL]:
         raise Cancelled("volrend: the kernel run was cancelled")
     if callback is not None:
