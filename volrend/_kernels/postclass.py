@@ -31,6 +31,7 @@ fraction ``h(pix, seed)`` in [0, 1) of the step (a fixed integer hash, so an ima
 reproducible and a pixel's offset does not depend on which other rays are cast).
 """
 
+import functools
 import math
 
 import numba as nb
@@ -231,200 +232,212 @@ def _preint_at(preint, ig, ig1, fg, ia, ia1, fa, ib, ib1, fb, ch):
     return e + fg * (e1 - e)
 
 
-@nb.njit(cache=True, fastmath=_FAST, error_model="numpy", nogil=True, _nrt=False)
-def post_rays_kernel(samples, ranges, coarse, shift, use_ranges, mask, occupied, occ_origin, occ_scale,
-                     opacity, v0, v_scale, g_scale, colors, c0, c_scale, lights, shading, preint, p0, p_scale,
-                     pg_scale, preintegrated, cam, w2i, reference, width, height, pixels, step, step_exp, eps, bg,
-                     cue, jitter_seed, bounds_min, bounds_max, out_rgba, out_depth, out_counts, scatter, pf, of, ctl):
-    """Cast post-classified rays (see the module docstring); arguments as
-    :func:`post_rays` plus the flat views ``pf`` of ``samples`` and ``of`` of
-    ``opacity``, and the control array."""
-    nz = samples.shape[0] - 2
-    ny = samples.shape[1] - 2
-    nx = samples.shape[2] - 2
-    sy_ = np.uint64(samples.shape[2])
-    sz_ = np.uint64(samples.shape[1] * samples.shape[2])
-    nc = colors.shape[1]
-    nv = opacity.shape[0]
-    ng = opacity.shape[1]
-    nbins = occupied.shape[0] - 1
-    k1c = cue[0]
-    k2c = cue[1]
-    dnear = cue[2]
-    drange = cue[3] - cue[2]
-    if drange <= 0.0:
-        drange = 1.0
-    use_cue = k2c != 0.0 or k1c != 1.0
-    term = 1.0 - eps
-    inv_step = 1.0 / step
-    nudge = 1e-6 * step
-    use_bounds = use_ranges and bounds_min.shape[0] == width * height
-    use_mask = use_ranges and mask.shape[0] == nz + 1
-    npix = pixels.shape[0]
-    i0, i1 = first_item(ctl, npix)
-    while i0 < i1:
-        for r in range(i0, i1):
-            pix = pixels[r]
-            o = pix if scatter else r
-            py = pix // width
-            px = pix - py * width
-            ox, oy, oz, dx, dy, dz, cosf = camera_ray(cam, w2i, ((px + 0.5) / width) * 2.0 - 1.0,
-                                                      1.0 - ((py + 0.5) / height) * 2.0)
-            inv_dx, inv_dy, inv_dz = ray_inverse(dx, dy, dz)
-            t0, t1 = ray_interval(ox, oy, oz, dx, dy, dz, cosf, nx, ny, nz, False, out_depth, out_depth, pix)
-            shift_t = 0.0
-            if jitter_seed >= 0:
-                shift_t = jitter_fraction(pix, jitter_seed) * step  # sample k at t = shift_t + k step
-            # the samples (segments) of the box; with bounds, those near the occupied cells
-            kbox0 = int(math.ceil((t0 - shift_t) * inv_step))
-            kbox1 = int(math.floor((t1 - shift_t) * inv_step))
-            if use_bounds:
-                if bounds_min[pix] == np.inf:
-                    t1 = -np.inf  # no occupied cell projects onto this pixel
-                else:
-                    t0 = max(t0, bounds_min[pix] / cosf)
-                    t1 = min(t1, bounds_max[pix] / cosf)
-            col0 = 0.0
-            col1 = 0.0
-            col2 = 0.0
-            acc = 0.0
-            depth = np.inf
-            drawn = 0
-            nonzero = 0
-            cells = 0
-            if t1 >= t0:
-                kfirst = int(math.ceil((t0 - shift_t) * inv_step))
-                klast = int(math.floor((t1 - shift_t) * inv_step))
-                if preintegrated and use_bounds:
-                    # the segments that cross into and out of the bounds: one sample more each side
-                    kfirst = max(kfirst - 1, kbox0)
-                    klast = min(klast + 1, kbox1)
-                k = kfirst
-                have_front = False
-                vf_ = 0.0
-                gxf = 0.0
-                gyf = 0.0
-                gzf = 0.0
-                gmf = 0.0
-                tc = shift_t + k * step
-                occupied_until = -np.inf  # samples before it lie in an occupied cell already tested
-                while k <= klast:
-                    t = shift_t + k * step
-                    if use_ranges and t >= occupied_until:
-                        if not preintegrated:
-                            tc = t  # a point sample: its own cell
-                        tf, visited, occupied_until = _empty_until(ranges, coarse, shift, occupied, occ_origin,
-                                                                   occ_scale, nbins, ox, oy, oz, dx, dy, dz, inv_dx,
-                                                                   inv_dy, inv_dz, tc, t, nudge)
-                        cells += visited
-                        if tf > t:  # empty up to past this sample: jump to the first sample after tf
-                            kn = int(math.ceil((tf - shift_t) * inv_step))
-                            if kn <= k:
-                                kn = k + 1
-                            k = kn
-                            tc = tf
-                            have_front = False
-                            continue
-                        if preintegrated and not have_front and k > kfirst:
-                            # the segment into this sample starts in empty space: its front value
-                            vf_, gxf, gyf, gzf, gmf = _sample(pf, ox, oy, oz, dx, dy, dz, shift_t + (k - 1) * step, sy_, sz_,
-                                                              w2i, reference)
-                            have_front = True
-                    if preintegrated:
-                        v, gx, gy, gz, gm = _sample(pf, ox, oy, oz, dx, dy, dz, t, sy_, sz_, w2i, reference)
+@functools.lru_cache(maxsize=None)
+def post_kernel(preintegrated):
+    """The compiled post-classification ray kernel with or without pre-integration.
+
+    The flag is a constant of the closure, so numba prunes the other branch: a scene
+    compiles (or loads from numba's cache) only the kernel it uses.
+    """
+    preintegrated = bool(preintegrated)
+
+    @nb.njit(cache=True, fastmath=_FAST, error_model="numpy", nogil=True, _nrt=False)
+    def _post_rays(samples, ranges, coarse, shift, use_ranges, mask, occupied, occ_origin, occ_scale,
+                   opacity, v0, v_scale, g_scale, colors, c0, c_scale, lights, shading, preint, p0, p_scale,
+                   pg_scale, preintegrated_arg, cam, w2i, reference, width, height, pixels, step, step_exp, eps, bg,
+                   cue, jitter_seed, bounds_min, bounds_max, out_rgba, out_depth, out_counts, scatter, pf, of, ctl):
+        """Cast post-classified rays (see the module docstring); arguments as
+        :func:`post_rays` plus the flat views ``pf`` of ``samples`` and ``of`` of
+        ``opacity``, and the control array (``preintegrated_arg`` is not read: the
+        closure's constant decides)."""
+        nz = samples.shape[0] - 2
+        ny = samples.shape[1] - 2
+        nx = samples.shape[2] - 2
+        sy_ = np.uint64(samples.shape[2])
+        sz_ = np.uint64(samples.shape[1] * samples.shape[2])
+        nc = colors.shape[1]
+        nv = opacity.shape[0]
+        ng = opacity.shape[1]
+        nbins = occupied.shape[0] - 1
+        k1c = cue[0]
+        k2c = cue[1]
+        dnear = cue[2]
+        drange = cue[3] - cue[2]
+        if drange <= 0.0:
+            drange = 1.0
+        use_cue = k2c != 0.0 or k1c != 1.0
+        term = 1.0 - eps
+        inv_step = 1.0 / step
+        nudge = 1e-6 * step
+        use_bounds = use_ranges and bounds_min.shape[0] == width * height
+        use_mask = use_ranges and mask.shape[0] == nz + 1
+        npix = pixels.shape[0]
+        i0, i1 = first_item(ctl, npix)
+        while i0 < i1:
+            for r in range(i0, i1):
+                pix = pixels[r]
+                o = pix if scatter else r
+                py = pix // width
+                px = pix - py * width
+                ox, oy, oz, dx, dy, dz, cosf = camera_ray(cam, w2i, ((px + 0.5) / width) * 2.0 - 1.0,
+                                                          1.0 - ((py + 0.5) / height) * 2.0)
+                inv_dx, inv_dy, inv_dz = ray_inverse(dx, dy, dz)
+                t0, t1 = ray_interval(ox, oy, oz, dx, dy, dz, cosf, nx, ny, nz, False, out_depth, out_depth, pix)
+                shift_t = 0.0
+                if jitter_seed >= 0:
+                    shift_t = jitter_fraction(pix, jitter_seed) * step  # sample k at t = shift_t + k step
+                # the samples (segments) of the box; with bounds, those near the occupied cells
+                kbox0 = int(math.ceil((t0 - shift_t) * inv_step))
+                kbox1 = int(math.floor((t1 - shift_t) * inv_step))
+                if use_bounds:
+                    if bounds_min[pix] == np.inf:
+                        t1 = -np.inf  # no occupied cell projects onto this pixel
                     else:
-                        if use_mask and mask[int(oz + t * dz), int(oy + t * dy), int(ox + t * dx)] == 0:
-                            # all 8 corners' values read only transparent rows: opacity 0 exactly
-                            cells += 1
-                            k += 1
-                            continue
-                        j000, j010, j001, j011, wx, wy, wz = _corners(ox, oy, oz, dx, dy, dz, t, sy_, sz_)
-                        v = _value_at(pf, j000, j010, j001, j011, wx, wy, wz)
-                        # a value whose table rows are all transparent needs no gradient
-                        iq, _, _ = table_cell((v - occ_origin) * occ_scale, nbins)
-                        if occupied[iq + 2] - occupied[iq] == 0:
-                            drawn += 1
-                            k += 1
-                            continue
-                        gx, gy, gz, gm = _gradient_at(pf, j000, j010, j001, j011, wx, wy, wz, w2i, reference)
-                    drawn += 1
-                    a = 0.0
-                    if preintegrated:
-                        if have_front:
-                            # eq. 2.11 over the segment (front, this sample], pre-integrated
-                            gmean = 0.5 * (gmf + gm)
-                            ig, ig1, fg = table_cell(gmean * pg_scale, preint.shape[0])
-                            ia, ia1, fa = table_cell((vf_ - p0) * p_scale, preint.shape[1])
-                            ib, ib1, fb = table_cell((v - p0) * p_scale, preint.shape[2])
-                            ex = 0.5 * (gxf + gx)
-                            ey = 0.5 * (gyf + gy)
-                            ez = 0.5 * (gzf + gz)
-                            a = min(max(_preint_at(preint, ig, ig1, fg, ia, ia1, fa, ib, ib1, fb, 0), 0.0), 1.0)
+                        t0 = max(t0, bounds_min[pix] / cosf)
+                        t1 = min(t1, bounds_max[pix] / cosf)
+                col0 = 0.0
+                col1 = 0.0
+                col2 = 0.0
+                acc = 0.0
+                depth = np.inf
+                drawn = 0
+                nonzero = 0
+                cells = 0
+                if t1 >= t0:
+                    kfirst = int(math.ceil((t0 - shift_t) * inv_step))
+                    klast = int(math.floor((t1 - shift_t) * inv_step))
+                    if preintegrated and use_bounds:
+                        # the segments that cross into and out of the bounds: one sample more each side
+                        kfirst = max(kfirst - 1, kbox0)
+                        klast = min(klast + 1, kbox1)
+                    k = kfirst
+                    have_front = False
+                    vf_ = 0.0
+                    gxf = 0.0
+                    gyf = 0.0
+                    gzf = 0.0
+                    gmf = 0.0
+                    tc = shift_t + k * step
+                    occupied_until = -np.inf  # samples before it lie in an occupied cell already tested
+                    while k <= klast:
+                        t = shift_t + k * step
+                        if use_ranges and t >= occupied_until:
+                            if not preintegrated:
+                                tc = t  # a point sample: its own cell
+                            tf, visited, occupied_until = _empty_until(ranges, coarse, shift, occupied, occ_origin,
+                                                                       occ_scale, nbins, ox, oy, oz, dx, dy, dz, inv_dx,
+                                                                       inv_dy, inv_dz, tc, t, nudge)
+                            cells += visited
+                            if tf > t:  # empty up to past this sample: jump to the first sample after tf
+                                kn = int(math.ceil((tf - shift_t) * inv_step))
+                                if kn <= k:
+                                    kn = k + 1
+                                k = kn
+                                tc = tf
+                                have_front = False
+                                continue
+                            if preintegrated and not have_front and k > kfirst:
+                                # the segment into this sample starts in empty space: its front value
+                                vf_, gxf, gyf, gzf, gmf = _sample(pf, ox, oy, oz, dx, dy, dz, shift_t + (k - 1) * step,
+                                                                  sy_, sz_, w2i, reference)
+                                have_front = True
+                        if preintegrated:
+                            v, gx, gy, gz, gm = _sample(pf, ox, oy, oz, dx, dy, dz, t, sy_, sz_, w2i, reference)
+                        else:
+                            if use_mask and mask[int(oz + t * dz), int(oy + t * dy), int(ox + t * dx)] == 0:
+                                # all 8 corners' values read only transparent rows: opacity 0 exactly
+                                cells += 1
+                                k += 1
+                                continue
+                            j000, j010, j001, j011, wx, wy, wz = _corners(ox, oy, oz, dx, dy, dz, t, sy_, sz_)
+                            v = _value_at(pf, j000, j010, j001, j011, wx, wy, wz)
+                            # a value whose table rows are all transparent needs no gradient
+                            iq, _, _ = table_cell((v - occ_origin) * occ_scale, nbins)
+                            if occupied[iq + 2] - occupied[iq] == 0:
+                                drawn += 1
+                                k += 1
+                                continue
+                            gx, gy, gz, gm = _gradient_at(pf, j000, j010, j001, j011, wx, wy, wz, w2i, reference)
+                        drawn += 1
+                        a = 0.0
+                        if preintegrated:
+                            if have_front:
+                                # eq. 2.11 over the segment (front, this sample], pre-integrated
+                                gmean = 0.5 * (gmf + gm)
+                                ig, ig1, fg = table_cell(gmean * pg_scale, preint.shape[0])
+                                ia, ia1, fa = table_cell((vf_ - p0) * p_scale, preint.shape[1])
+                                ib, ib1, fb = table_cell((v - p0) * p_scale, preint.shape[2])
+                                ex = 0.5 * (gxf + gx)
+                                ey = 0.5 * (gyf + gy)
+                                ez = 0.5 * (gzf + gz)
+                                a = min(max(_preint_at(preint, ig, ig1, fg, ia, ia1, fa, ib, ib1, fb, 0), 0.0), 1.0)
+                                if a > 0.0:
+                                    wgt = 1.0 - acc
+                                    if use_cue:
+                                        wgt = wgt / (k1c + k2c * ((t * cosf - dnear) / drange))  # eq. 2.1 depth cue
+                                    d0, d1, d2, s0, s1, s2 = _light_terms(ex, ey, ez, lights, shading, nc)
+                                    # eq. 2.1 is affine in the base colour: K D + α S for the segment
+                                    k0 = _preint_at(preint, ig, ig1, fg, ia, ia1, fa, ib, ib1, fb, 1)
+                                    col0 += min(k0 * d0 + a * s0, a) * wgt
+                                    if nc > 1:
+                                        k1 = _preint_at(preint, ig, ig1, fg, ia, ia1, fa, ib, ib1, fb, 2)
+                                        k2 = _preint_at(preint, ig, ig1, fg, ia, ia1, fa, ib, ib1, fb, 3)
+                                        col1 += min(k1 * d1 + a * s1, a) * wgt
+                                        col2 += min(k2 * d2 + a * s2, a) * wgt
+                            vf_ = v
+                            gxf = gx
+                            gyf = gy
+                            gzf = gz
+                            gmf = gm
+                            have_front = True
+                            tc = t
+                        else:
+                            a = _opacity_at(of, nv, ng, (v - v0) * v_scale, gm * g_scale)  # eqs. 2.2-2.4
                             if a > 0.0:
-                                wgt = 1.0 - acc
+                                if a < 1.0 and step_exp != 1.0:
+                                    a = -math.expm1(step_exp * math.log1p(-a))  # eq. 5.1
+                                wgt = a * (1.0 - acc)
                                 if use_cue:
                                     wgt = wgt / (k1c + k2c * ((t * cosf - dnear) / drange))  # eq. 2.1 depth cue
-                                d0, d1, d2, s0, s1, s2 = _light_terms(ex, ey, ez, lights, shading, nc)
-                                # eq. 2.1 is affine in the base colour: K D + α S for the segment
-                                k0 = _preint_at(preint, ig, ig1, fg, ia, ia1, fa, ib, ib1, fb, 1)
-                                col0 += min(k0 * d0 + a * s0, a) * wgt
+                                ir, ir1, fr = table_cell((v - c0) * c_scale, colors.shape[0])
+                                d0, d1, d2, s0, s1, s2 = _light_terms(gx, gy, gz, lights, shading, nc)
+                                base = colors[ir, 0] * (1.0 - fr) + colors[ir1, 0] * fr
+                                col0 += min(base * d0 + s0, 1.0) * wgt  # eqs. 2.1, 2.11
                                 if nc > 1:
-                                    k1 = _preint_at(preint, ig, ig1, fg, ia, ia1, fa, ib, ib1, fb, 2)
-                                    k2 = _preint_at(preint, ig, ig1, fg, ia, ia1, fa, ib, ib1, fb, 3)
-                                    col1 += min(k1 * d1 + a * s1, a) * wgt
-                                    col2 += min(k2 * d2 + a * s2, a) * wgt
-                        vf_ = v
-                        gxf = gx
-                        gyf = gy
-                        gzf = gz
-                        gmf = gm
-                        have_front = True
-                        tc = t
-                    else:
-                        a = _opacity_at(of, nv, ng, (v - v0) * v_scale, gm * g_scale)  # eqs. 2.2-2.4
+                                    base = colors[ir, 1] * (1.0 - fr) + colors[ir1, 1] * fr
+                                    col1 += min(base * d1 + s1, 1.0) * wgt
+                                    base = colors[ir, 2] * (1.0 - fr) + colors[ir1, 2] * fr
+                                    col2 += min(base * d2 + s2, 1.0) * wgt
                         if a > 0.0:
-                            if a < 1.0 and step_exp != 1.0:
-                                a = -math.expm1(step_exp * math.log1p(-a))  # eq. 5.1
-                            wgt = a * (1.0 - acc)
-                            if use_cue:
-                                wgt = wgt / (k1c + k2c * ((t * cosf - dnear) / drange))  # eq. 2.1 depth cue
-                            ir, ir1, fr = table_cell((v - c0) * c_scale, colors.shape[0])
-                            d0, d1, d2, s0, s1, s2 = _light_terms(gx, gy, gz, lights, shading, nc)
-                            base = colors[ir, 0] * (1.0 - fr) + colors[ir1, 0] * fr
-                            col0 += min(base * d0 + s0, 1.0) * wgt  # eqs. 2.1, 2.11
-                            if nc > 1:
-                                base = colors[ir, 1] * (1.0 - fr) + colors[ir1, 1] * fr
-                                col1 += min(base * d1 + s1, 1.0) * wgt
-                                base = colors[ir, 2] * (1.0 - fr) + colors[ir1, 2] * fr
-                                col2 += min(base * d2 + s2, 1.0) * wgt
-                    if a > 0.0:
-                        nonzero += 1
-                        if depth == np.inf:
-                            depth = t * cosf
-                        acc += a * (1.0 - acc)  # eq. 2.11
-                        if acc >= term:
-                            break
-                    k += 1
-            if nc == 1:
-                col1 = col0
-                col2 = col0
-            rem = 1.0 - acc
-            out_rgba[o, 0] = min(max(col0 + rem * bg[0], 0.0), 1.0)
-            out_rgba[o, 1] = min(max(col1 + rem * bg[1], 0.0), 1.0)
-            out_rgba[o, 2] = min(max(col2 + rem * bg[2], 0.0), 1.0)
-            out_rgba[o, 3] = acc
-            out_depth[o] = depth
-            out_counts[o, 0] = drawn
-            out_counts[o, 1] = nonzero
-            out_counts[o, 2] = cells
-        i0, i1 = next_item(ctl, npix)
+                            nonzero += 1
+                            if depth == np.inf:
+                                depth = t * cosf
+                            acc += a * (1.0 - acc)  # eq. 2.11
+                            if acc >= term:
+                                break
+                        k += 1
+                if nc == 1:
+                    col1 = col0
+                    col2 = col0
+                rem = 1.0 - acc
+                out_rgba[o, 0] = min(max(col0 + rem * bg[0], 0.0), 1.0)
+                out_rgba[o, 1] = min(max(col1 + rem * bg[1], 0.0), 1.0)
+                out_rgba[o, 2] = min(max(col2 + rem * bg[2], 0.0), 1.0)
+                out_rgba[o, 3] = acc
+                out_depth[o] = depth
+                out_counts[o, 0] = drawn
+                out_counts[o, 1] = nonzero
+                out_counts[o, 2] = cells
+            i0, i1 = next_item(ctl, npix)
+
+    return _post_rays
 
 
 def post_rays(samples, ranges, coarse, shift, use_ranges, mask, occupied, occ_origin, occ_scale, opacity, v0,
               v_scale, g_scale, colors, c0, c_scale, lights, shading, preint, p0, p_scale, pg_scale, preintegrated,
               cam, w2i, reference, width, height, pixels, step, step_exp, eps, bg, cue, jitter_seed, bounds_min,
               bounds_max, out_rgba, out_depth, out_counts, block, scatter):
-    """Validate the inputs of :func:`post_rays_kernel` and run it on the thread team.
+    """Validate the inputs of the ray kernel of :func:`post_kernel` and run it on the thread team.
 
     Parameters
     ----------
@@ -539,7 +552,7 @@ def post_rays(samples, ranges, coarse, shift, use_ranges, mask, occupied, occ_or
             np.ascontiguousarray(bg, dtype=np.float64), np.ascontiguousarray(cue, dtype=np.float64), int(jitter_seed),
             bounds_min, bounds_max, out_rgba, out_depth, out_counts, bool(scatter), samples.reshape(-1),
             opacity.reshape(-1))
-    threads.run(post_rays_kernel, args, block=max(int(block), 1))
+    threads.run(post_kernel(bool(preintegrated)), args, block=max(int(block), 1))
 
 
 def occupied_rows(table_rows_nonzero: np.ndarray) -> np.ndarray:
