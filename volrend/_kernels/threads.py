@@ -89,6 +89,17 @@ def cancel():
         ctl[CANCEL] = 1
 
 
+def _report(callback, ctl, last):
+    """Call the progress callback (if any) when a poll's time has passed since ``last``;
+    returns the time of the last report."""
+    if callback is not None and time.monotonic() - last >= POLL_S * 0.9:
+        last = time.monotonic()
+        total = int(ctl[TOTAL])
+        if total > 0:
+            callback(min(int(ctl[DONE]), total), total)
+    return last
+
+
 class _Team:
     """Persistent threads that run one kernel call at a time.
 
@@ -144,11 +155,7 @@ class _Team:
                         ctl[CANCEL] = 1  # one thread failed: stop the others
                     waited += 1
                     continue
-                if callback is not None and time.monotonic() - last >= POLL_S * 0.9:
-                    last = time.monotonic()
-                    total = int(ctl[TOTAL])
-                    if total > 0:
-                        callback(min(int(ctl[DONE]), total), total)
+                last = _report(callback, ctl, last)
         except BaseException:  # KeyboardInterrupt above all: stop the threads, then re-raise
             ctl[CANCEL] = 1
             try:
@@ -264,11 +271,7 @@ def run(kernel, args, block=1, direct=False, threads=None):
                 done, pending = wait(futures, timeout=POLL_S, return_when=FIRST_EXCEPTION)
                 if not pending or any(f.exception() is not None for f in done):
                     break
-                if callback is not None and time.monotonic() - last >= POLL_S * 0.9:
-                    last = time.monotonic()
-                    total = int(ctl[TOTAL])
-                    if total > 0:
-                        callback(min(int(ctl[DONE]), total), total)
+                last = _report(callback, ctl, last)
         except BaseException:  # KeyboardInterrupt above all: stop the threads, then re-raise
             ctl[CANCEL] = 1
             wait(futures)
