@@ -476,6 +476,13 @@ def build_job(raw: dict, defaults: dict, where: str, base_dir: Path, default_out
         raise ValueError("nothing to write: give send (a DICOMweb URL to store the views at) or output (a pattern)")
     if output is not None:
         _check_output(output, len(views))
+        if Path(output).suffix.lower() == ".mp4":
+            from volrend.output import check_video_size
+
+            try:
+                check_video_size(output, *values.get("size", (512, 512)))
+            except VolrendError as exc:
+                raise ValueError(str(exc)) from None
         if "send" in values and Path(output).suffix.lower() in ANIMATION_SUFFIXES:
             raise ValueError(f"send stores DICOM views, one instance per view; output {output!r} is an animation "
                              "(write .dcm or stills)")

@@ -126,6 +126,14 @@ def check_frames(out: Path, frames: int, size, fps: float) -> None:
         raise CLIError(f"--fps {fps:g}: a GIF's frame delay is in hundredths of a second, so at most "
                        f"{GIF_MOST_FPS:g} frames a second (or write .mp4)")
     suffix = out.suffix.lower()
+    if suffix == ".mp4":
+        from volrend.errors import VolrendError
+        from volrend.output import check_video_size
+
+        try:
+            check_video_size(out, *size)
+        except VolrendError as exc:
+            raise CLIError(str(exc)) from None
     if suffix not in (".gif", ".dcm"):
         return  # written as they are rendered
     need = frames * size[0] * size[1] * (1 if suffix == ".gif" else 4)

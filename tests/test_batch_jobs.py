@@ -321,3 +321,13 @@ def test_a_job_whose_step_would_take_too_many_samples_per_ray_fails_alone(tmp_pa
     res = batch.render_task(job, [0], str(out), threads=1)
     assert res["status"] == "failed" and res["frames"] == 0 and res["outputs"] == []
     assert "step 1e-09 would take" in res["error"] and "samples per ray" in res["error"]
+
+
+def test_an_mp4_job_of_odd_size_is_refused_with_its_line(tmp_path, ball):
+    jobs = tmp_path / "jobs.toml"
+    jobs.write_text('[[job]]\nname = "turn"\ninput = "ball.npy"\nframes = 4\nsize = [51, 40]\n'
+                    'output = "{name}.mp4"\n')
+    with pytest.raises(JobFileError) as err:
+        load_jobs(jobs)
+    [line] = err.value.lines()
+    assert "MP4 video needs an even width and height, got 51x40" in line and line.startswith(f"{jobs}:")

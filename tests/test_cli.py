@@ -56,11 +56,39 @@ def test_turntable_numbered_pngs_and_gif(tmp_path, npz):
         assert im.n_frames == 4
 
 
-def test_mp4_output(tmp_path, npz):
+def test_mp4_output_keeps_the_size_asked_for_and_quiet_is_quiet(tmp_path, npz, capfd):
     pytest.importorskip("imageio_ffmpeg", reason="MP4 needs the video extra (imageio-ffmpeg)")
+    import imageio.v2 as imageio
+
     out = tmp_path / "turn.mp4"
-    assert main(["render", str(npz), "-o", str(out), "--size", "32x32", "--frames", "3", "--quiet"]) == 0
-    assert out.stat().st_size > 0
+    # 50 is even but no multiple of 16: imageio's default blocks would stretch it to 64x64
+    assert main(["render", str(npz), "-o", str(out), "--size", "50x34", "--frames", "3", "--quiet"]) == 0
+    assert capfd.readouterr().err == ""  # no resizing warning from the encoder either
+    reader = imageio.get_reader(out)
+    try:
+        assert reader.count_frames() == 3
+        assert reader.get_data(0).shape[:2] == (34, 50)
+    finally:
+        reader.close()
+
+
+def test_an_odd_mp4_size_is_refused_before_rendering(tmp_path, npz, capsys):
+    out = tmp_path / "turn.mp4"
+    assert main(["render", str(npz), "-o", str(out), "--size", "51x50", "--frames", "3", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"volrend: error: {out}: MP4 video needs an even width and height, got 51x50 (e.g. --size 52x50)"
+    assert list(tmp_path.iterdir()) == [npz]
+
+
+def test_write_animation_refuses_odd_mp4_frames_and_leaves_no_file(tmp_path):
+    pytest.importorskip("imageio_ffmpeg", reason="MP4 needs the video extra (imageio-ffmpeg)")
+    from volrend.errors import VolrendError
+    from volrend.output import write_animation
+
+    frames = (np.zeros((21, 30, 4), np.uint8) for _ in range(3))
+    with pytest.raises(VolrendError, match="got 30x21"):
+        write_animation(tmp_path / "x.mp4", frames)
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_cost_images(tmp_path, npz):

@@ -95,15 +95,37 @@ def write_animation(path, frames, fps: float = 12.0) -> Path:
             import imageio.v2 as imageio
         except ImportError:
             raise VolrendError("MP4 output needs the video extra: pip install 'volrend[video]'") from None
+        frames = iter(frames)
+        first = next(frames, None)
+        if first is None:
+            raise VolrendError(f"{path}: an animation needs at least one frame")
+        check_video_size(path, first.shape[1], first.shape[0])
         with atomic_path(path) as tmp:
-            writer = imageio.get_writer(tmp, format="FFMPEG", mode="I", fps=fps, macro_block_size=16)
+            # 2-pixel blocks: an even frame is encoded at its own size (imageio's default of
+            # 16 would stretch a 50x50 turntable to 64x64, with a warning on stderr)
+            writer = imageio.get_writer(tmp, format="FFMPEG", mode="I", fps=fps, macro_block_size=2)
             try:
+                writer.append_data(np.ascontiguousarray(first))
                 for frame in frames:
                     writer.append_data(np.ascontiguousarray(frame))
             finally:
                 writer.close()
         return path
     raise VolrendError(f"{path}: animations are written as .gif or .mp4, not {suffix!r}")
+
+
+def check_video_size(path, width: int, height: int) -> None:
+    """Refuse an MP4 frame size that H.264 in 4:2:0 cannot hold unchanged (an odd width or
+    height: its colour planes are half the size of the frame).
+
+    Raises
+    ------
+    VolrendError
+        Naming the file, the size and the nearest even size.
+    """
+    if width % 2 or height % 2:
+        raise VolrendError(f"{path}: MP4 video needs an even width and height, got {width}x{height} "
+                           f"(e.g. --size {width + width % 2}x{height + height % 2})")
 
 
 def write_json(path, obj) -> Path:
