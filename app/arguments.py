@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 
 EXIT_USAGE = 2
 """Exit status of every user error (a bad argument, an unreadable file)."""
@@ -28,8 +29,18 @@ NAMED_COLORS = {"black": (0.0, 0.0, 0.0), "white": (1.0, 1.0, 1.0), "gray": (0.5
                 "grey": (0.5, 0.5, 0.5)}
 
 
+# what reads as a negative number rather than an option: argparse's own pattern (-5, -.5,
+# -1.5) misses exponents, so ``--azimuth -1e6`` was "expected one argument"
+NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
+
+
 class Parser(argparse.ArgumentParser):
-    """An :class:`argparse.ArgumentParser` whose errors are one line, exit status 2."""
+    """An :class:`argparse.ArgumentParser` whose errors are one line, exit status 2, and
+    which reads ``-1e6`` and ``-2.5E-3`` as numbers (argparse's own test misses exponents)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = NEGATIVE_NUMBER
 
     def error(self, message):
         self.exit(EXIT_USAGE, f"volrend: error: {message}\n")

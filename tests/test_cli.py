@@ -182,3 +182,11 @@ def test_render_with_a_clip_plane(tmp_path, npz):
     a, b = (np.asarray(Image.open(p), dtype=int) for p in (full, cut))
     assert np.abs(a - b).mean() > 2  # the cut face is not the ball's front
     assert (b[20:28, 20:28, :3].max(axis=2) > 30).mean() > 0.9  # ... and the ball is still there, lit (tests/test_clip.py checks the cap itself)
+
+
+@pytest.mark.parametrize("value, azimuth", [("-1e6", -1e6), ("-2.5E-3", -2.5e-3), ("-30", -30.0), ("-.5", -0.5)])
+def test_negative_numbers_with_exponents_are_values_not_options(value, azimuth):
+    from volrend_app.arguments import build_parser
+
+    args = build_parser().parse_args(["render", "x.vti", "-o", "x.png", "--azimuth", value, "--level", "-1e3"])
+    assert args.azimuth == azimuth and args.level == -1000.0
