@@ -70,8 +70,9 @@ def nifti_patch(path, offset: int, fmt: str, *values):
     return path
 
 
-def vti(folder, name="v.vti", data=CUBE, compressor="zlib"):
-    """A VTK XML ImageData written by VTK itself (appended raw data, ``compressor`` zlib or none)."""
+def vti(folder, name="v.vti", data=CUBE, compressor="zlib", inline=False):
+    """A VTK XML ImageData written by VTK itself (appended raw data, or with ``inline``
+    base64 inside each DataArray; ``compressor`` zlib or none)."""
     from vtkmodules.util.numpy_support import numpy_to_vtk
     from vtkmodules.vtkCommonDataModel import vtkImageData
     from vtkmodules.vtkIOXML import vtkXMLImageDataWriter
@@ -86,8 +87,11 @@ def vti(folder, name="v.vti", data=CUBE, compressor="zlib"):
     path = Path(folder) / name
     writer.SetFileName(str(path))
     writer.SetInputData(image)
-    writer.SetDataModeToAppended()
-    writer.EncodeAppendedDataOff()
+    if inline:
+        writer.SetDataModeToBinary()
+    else:
+        writer.SetDataModeToAppended()
+        writer.EncodeAppendedDataOff()
     if compressor == "zlib":
         writer.SetCompressorTypeToZLib()
     else:

@@ -8,11 +8,13 @@ a subprocess with a timeout (``hostile.run_cli_cases``: many cases, one process)
 
 from __future__ import annotations
 
+import base64
 import bz2
 import gzip
 import io
 import os
 import random
+import struct
 import subprocess
 import sys
 import tracemalloc
@@ -386,6 +388,41 @@ def test_malformed_headers_are_refused_naming_the_key(tmp_path):
     assert load_volume(outside / "up.mhd", allow_outside_data=True)[0].dims == (4, 3, 2)
 
 
+def _inline_header_case(folder, name, compressor, values):
+    """An inline-base64 VTI whose first array's block header is replaced by ``values``."""
+    path = hostile.vti(folder, name, compressor=compressor, inline=True)
+    data = path.read_bytes()
+    tag = data.index(b'format="binary"')
+    start = data.index(b">", tag) + 1
+    start += len(data[start:]) - len(data[start:].lstrip())
+    count = 4 if compressor == "zlib" else 1  # (blocks, block size, last size, one compressed size) or (bytes)
+    chars = 4 * -(-4 * count // 3)
+    header = base64.b64decode(data[start:start + chars])
+    new = base64.b64encode(struct.pack(f"<{len(values)}I", *values) + header[4 * len(values):])
+    assert len(new) == chars
+    path.write_bytes(data[:start] + new + data[start + chars:])
+    return path
+
+
+def test_inline_base64_block_headers_are_vetted_before_vtk_reads_them(tmp_path):
+    # unchecked, VTK aborted on the block count (std::bad_alloc) and died of SIGFPE on a block size of 0
+    good = hostile.vti(tmp_path, "good.vti", inline=True)
+    plain = hostile.vti(tmp_path, "plain.vti", compressor="none", inline=True)
+    cases = [
+        (_inline_header_case(tmp_path, "blocks.vti", "zlib", (0xFFFFFFF0,)),
+         "the compressed block header says 4294967280 blocks, more than the"),
+        (_inline_header_case(tmp_path, "size0.vti", "zlib", (1, 0)), "compressed block size 0 (last 48) is not a block"),
+        (_inline_header_case(tmp_path, "total.vti", "zlib", (3,)), "the compressed blocks hold"),
+        (_inline_header_case(tmp_path, "bytes.vti", "none", (0x7FFFFFF0,)),
+         "the inline block says 2147483632 bytes; the array needs 48"),
+    ]
+    results = hostile.run_cli_cases([["info", good], ["info", plain]] + [["info", path] for path, _ in cases])
+    assert results[0]["rc"] == 0 and results[1]["rc"] == 0, results[:2]
+    for (path, message), result in zip(cases, results[2:]):
+        line = hostile.clean_error(result)
+        assert line.startswith(f"volrend: error: {path}: DataArray 'v': ") and message in line, line
+
+
 # --------------------------------------------------------------------------- 5. silently wrong data
 def test_corrupt_or_unparseable_data_is_an_error_not_a_wrong_image(tmp_path):
     raw = CUBE.astype("<i2").tobytes()
@@ -463,6 +500,7 @@ def _seeds(folder):
             "gnrrd": hostile.nrrd(folder, "seedg.nrrd", encoding="gzip").read_bytes(),
             "nii": hostile.nifti(folder, "seed.nii").read_bytes(),
             "vti": hostile.vti(folder, "seed.vti").read_bytes(),
+            "ivti": hostile.vti(folder, "seedi.vti", inline=True).read_bytes(),
             "npy": _saved(np.save, folder / "seed.npy", CUBE), "npz": _saved(np.savez_compressed, folder / "seed.npz",
                                                                              data=CUBE),
             "mrc": _mrc(folder, "seed.mrc").read_bytes(),
@@ -475,7 +513,7 @@ def _saved(write, path, *args, **kwargs) -> bytes:
 
 
 SUFFIX = {"mha": ".mha", "zmha": ".mha", "nrrd": ".nrrd", "gnrrd": ".nrrd", "nii": ".nii", "vti": ".vti",
-          "npy": ".npy", "npz": ".npz", "mrc": ".mrc", "dcm": ".dcm"}
+          "ivti": ".vti", "npy": ".npy", "npz": ".npz", "mrc": ".mrc", "dcm": ".dcm"}
 BINARY = ("npy", "npz", "mrc", "dcm")  # mutated by cuts, flips and insertions only
 TOKENS = ["", "0", "-1", "1e308", "nan", "inf", "abc", "99999999999999999999", "4 3", "4 3 2 1", "\x00", "A" * 9000,
           "MET_FLOAT", "MET_NONE", "True", "2 2 2", "1 1", "-0", "0x10", "3.5", "gzip", "bzip2", "LIST", "/dev/zero",
@@ -491,7 +529,8 @@ def mutation(rnd):
 def mutate(seed: bytes, kind: str, op: str, where: int, token: str, noise: bytes) -> bytes:
     """One mutation of a seed file: a header value replaced by a token, the file cut, bytes flipped or
     inserted, a header line dropped, or (NIfTI) a binary header field overwritten."""
-    header_end = {"vti": seed.find(b"<AppendedData"), "nii": 348}.get(kind, seed.find(b"\n\n") + 1 or None)
+    header_end = {"vti": seed.find(b"<AppendedData"), "ivti": len(seed), "nii": 348}.get(
+        kind, seed.find(b"\n\n") + 1 or None)  # an inline VTI is XML throughout
     if kind in ("mha", "zmha"):
         header_end = seed.find(b"ElementDataFile = LOCAL\n") + 24
     if kind in BINARY:
@@ -509,7 +548,7 @@ def mutate(seed: bytes, kind: str, op: str, where: int, token: str, noise: bytes
         at = [0, 40, 42, 44, 46, 70, 72, 108, 112, 116, 344][where % 11]
         return seed[:at] + (noise * 4)[:4] + seed[at + 4:]
     head, body = seed[:header_end], seed[header_end:]
-    if kind == "vti":
+    if kind in ("vti", "ivti"):
         values = [m for m in __import__("re").finditer(rb'="([^"]*)"', head)]
         m = values[where % len(values)]
         return head[: m.start(1)] + token.encode("latin-1") + head[m.end(1):] + body

@@ -323,8 +323,9 @@ def vet_vti(path: Path) -> Vetted:
         if vetted.nbytes >= largest.nbytes:
             largest = vetted
     size = file_size(path)
-    appended = []
-    for tag, attributes in re.findall(rb"<(DataArray|Array)\b([^<>]*)>", head):
+    appended, inline = [], []
+    for match in re.finditer(rb"<(DataArray|Array)\b([^<>]*)>", head):
+        tag, attributes = match.group(1), match.group(2)
         array = {k.decode("latin-1"): v.decode("latin-1") for k, v in _ATTRIBUTE.findall(attributes)}
         label = f"{tag.decode()} {array.get('Name', '')!r}"
         if array.get("format", "ascii") not in ("ascii", "binary", "appended"):
@@ -333,11 +334,13 @@ def vet_vti(path: Path) -> Vetted:
             raise ReaderError(f"{path}: {label} offset {array['offset']} lies past the end of the file ({size} bytes)")
         if "NumberOfTuples" in array:
             _whole(path, f"{label} NumberOfTuples", array["NumberOfTuples"], 0)
+        expected = None
+        if tag == b"DataArray" and array in arrays:
+            expected = voxels * int(array.get("NumberOfComponents", "1")) * VTK_TYPES[array["type"]]
         if array.get("format") == "appended" and "offset" in array:
-            expected = None
-            if tag == b"DataArray" and array in arrays:
-                expected = voxels * int(array.get("NumberOfComponents", "1")) * VTK_TYPES[array["type"]]
             appended.append((label, int(array["offset"]), expected))
+        elif array.get("format") == "binary" and not attributes.rstrip().endswith(b"/"):
+            inline.append((label, match.end(), expected))
     what = f"WholeExtent {image['WholeExtent']} ({' x '.join(map(str, dims))} points)"
     require_memory(path, what, total)
     codec = "" if compressor is None else _COMPRESSORS[compressor]
@@ -345,6 +348,8 @@ def vet_vti(path: Path) -> Vetted:
         require_file_holds(path, what, total, size, codec=codec)
     if appended:
         _vet_appended_blocks(path, full, cut, root, appended, size)
+    if inline:
+        _vet_inline_blocks(path, head, root, inline, size)
     return largest
 
 
@@ -354,8 +359,6 @@ def _vet_appended_blocks(path: Path, full: bytes, cut: int, root: dict, arrays: 
 
     A flipped block count once made VTK allocate 2^32 block sizes and abort (``std::bad_alloc``).
     """
-    import base64
-
     if cut < 0:
         raise ReaderError(f"{path}: arrays are stored appended, but there is no <AppendedData> section in the first "
                           f"{HEADER_BYTES} bytes (truncated)")
@@ -368,18 +371,38 @@ def _vet_appended_blocks(path: Path, full: bytes, cut: int, root: dict, arrays: 
     if close < 0 or marker < 0 or full[close + 1:marker].strip():
         raise ReaderError(f"{path}: the <AppendedData> section does not start with '_' (truncated or corrupt)")
     start = marker + 1
+    with open(path, "rb") as fh:
+        for label, offset, expected in arrays:
+            _check_block_header(path, fh, root, label, start + offset, expected, size, encoding, "appended")
+
+
+def _vet_inline_blocks(path: Path, head: bytes, root: dict, arrays: list, size: int):
+    """The same check for the arrays stored inline as base64 (``format="binary"``): each
+    one's text starts with the header VTK decodes first.  Unchecked, a corrupt block count
+    made VTK abort (``std::bad_alloc``) and a block size of 0 divide by zero (SIGFPE)."""
+    with open(path, "rb") as fh:
+        for label, end_of_tag, expected in arrays:
+            at = end_of_tag + len(head[end_of_tag:]) - len(head[end_of_tag:].lstrip())
+            _check_block_header(path, fh, root, label, at, expected, size, "base64", "inline")
+
+
+def _check_block_header(path, fh, root, label, at, expected, size, encoding, where):
+    """Check one binary array's header at file offset ``at`` (raw bytes, or base64 text)
+    against the bytes left in the file and the ``expected`` byte count (None: unknown);
+    ``where`` ("appended" or "inline") names the block in the messages."""
+    import base64
+
     width = 8 if root.get("header_type") == "UInt64" else 4
     order = ">" if root.get("byte_order") == "BigEndian" else "<"
-    unit = order + ("Q" if width == 8 else "I")
+    kind = "Q" if width == 8 else "I"
     compressed = root.get("compressor") is not None
 
-    def numbers(fh, at: int, count: int, label: str):
-        """``count`` header integers of the array at ``at`` (file offset, or encoded offset for base64)."""
+    def numbers(count: int):
+        """``count`` header integers of the array."""
+        fh.seek(at)
         if encoding == "raw":
-            fh.seek(at)
             raw = fh.read(count * width)
         else:
-            fh.seek(at)
             text = fh.read(4 * -(-count * width // 3))
             try:
                 raw = base64.b64decode(text, validate=True)[: count * width]
@@ -387,39 +410,35 @@ def _vet_appended_blocks(path: Path, full: bytes, cut: int, root: dict, arrays: 
                 raise ReaderError(f"{path}: {label}: the base64 block header is corrupt") from None
         if len(raw) < count * width:
             raise ReaderError(f"{path}: {label}: the block header is cut short by the end of the file (truncated)")
-        return struct.unpack(f"{order}{count}{unit[1]}", raw)
+        return struct.unpack(f"{order}{count}{kind}", raw)
 
-    scale = 1.0 if encoding == "raw" else 0.75  # base64: three bytes in four characters
-    with open(path, "rb") as fh:
-        for label, offset, expected in arrays:
-            at = start + offset
-            left = int((size - at) * scale)
-            if not compressed:
-                (nbytes,) = numbers(fh, at, 1, label)
-                if nbytes > left - width or (expected is not None and nbytes != expected):
-                    raise ReaderError(f"{path}: {label}: the appended block says {nbytes} bytes; the array needs "
-                                      f"{expected if expected is not None else 'at most'} and the file has "
-                                      f"{max(left - width, 0)} left (truncated or corrupt)")
-                continue
-            blocks, block_size, last_size = numbers(fh, at, 3, label)
-            if (3 + blocks) * width > left:
-                raise ReaderError(f"{path}: {label}: the compressed block header says {blocks} blocks, more than the "
-                                  f"{left} bytes left in the file can describe (truncated or corrupt)")
-            if blocks == 0:
-                total = 0
-            elif block_size == 0 or last_size > block_size:
-                raise ReaderError(f"{path}: {label}: compressed block size {block_size} (last {last_size}) is not "
-                                  "a block size (corrupt)")
-            else:
-                total = (blocks - 1) * block_size + (last_size or block_size)
-            if expected is not None and total != expected:
-                raise ReaderError(f"{path}: {label}: the compressed blocks hold {total} bytes, but the extent needs "
-                                  f"{expected} (corrupt, or the extent is wrong)")
-            if encoding == "raw":
-                sizes = numbers(fh, at, 3 + blocks, label)[3:]
-                if sum(sizes) > left - (3 + blocks) * width:
-                    raise ReaderError(f"{path}: {label}: the compressed blocks need {sum(sizes)} bytes, but the file "
-                                      f"has {left - (3 + blocks) * width} left (truncated)")
+    left = int((size - at) * (1.0 if encoding == "raw" else 0.75))  # base64: three bytes in four characters
+    if not compressed:
+        (nbytes,) = numbers(1)
+        if nbytes > left - width or (expected is not None and nbytes != expected):
+            raise ReaderError(f"{path}: {label}: the {where} block says {nbytes} bytes; the array needs "
+                              f"{expected if expected is not None else 'at most'} and the file has "
+                              f"{max(left - width, 0)} left (truncated or corrupt)")
+        return
+    blocks, block_size, last_size = numbers(3)
+    if (3 + blocks) * width > left:
+        raise ReaderError(f"{path}: {label}: the compressed block header says {blocks} blocks, more than the "
+                          f"{left} bytes left in the file can describe (truncated or corrupt)")
+    if blocks == 0:
+        total = 0
+    elif block_size == 0 or last_size > block_size:
+        raise ReaderError(f"{path}: {label}: compressed block size {block_size} (last {last_size}) is not "
+                          "a block size (corrupt)")
+    else:
+        total = (blocks - 1) * block_size + (last_size or block_size)
+    if expected is not None and total != expected:
+        raise ReaderError(f"{path}: {label}: the compressed blocks hold {total} bytes, but the extent needs "
+                          f"{expected} (corrupt, or the extent is wrong)")
+    if encoding == "raw":
+        sizes = numbers(3 + blocks)[3:]
+        if sum(sizes) > left - (3 + blocks) * width:
+            raise ReaderError(f"{path}: {label}: the compressed blocks need {sum(sizes)} bytes, but the file "
+                              f"has {left - (3 + blocks) * width} left (truncated)")
 
 
 # --------------------------------------------------------------------------- NIfTI
