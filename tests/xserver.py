@@ -6,9 +6,9 @@ its client draws on the other's server until that one exits under it ("Could not
 shader object", the window destroyed). ``Xvfb -displayfd`` lets the server claim a free
 display itself and report it, so parallel workers each get their own.
 
-In two of three full runs of the suite on fresh clones (the project's CI on xvfb-run,
-then a clone here on a server of its own), the reading-layout window's first render found
-no current OpenGL context ("Could not create shader object"; PyVista then closes the
+In the project's CI (on xvfb-run) and in one of eight full runs of the suite on fresh
+clones here (on a server of its own), the reading-layout window's first render found no
+current OpenGL context ("Could not create shader object"; PyVista then closes the
 window); it never failed when the test ran alone, beside the other window tests, under
 CPU load or with a cold numba cache.  A command that fails that way is run once more on a new server; a second
 failure fails the test, with both runs' errors.
