@@ -17,6 +17,7 @@ failure fails the test, with both runs' errors.
 import os
 import shutil
 import subprocess
+import warnings
 
 import pytest
 
@@ -38,6 +39,8 @@ def run_in_window(args, env=None, timeout=600, screen="640x480x24"):
     proc = _run_on_new_server(args, env, timeout, screen)
     if proc.returncode != 0 and NO_CONTEXT in proc.stderr:
         first = proc.stderr
+        warnings.warn(f"{NO_CONTEXT!r} on the first run of {args[1:3]}: run again on a new Xvfb server",
+                      stacklevel=2)  # in the suite's warnings summary: how often it happens
         proc = _run_on_new_server(args, env, timeout, screen)
         if proc.returncode != 0:
             proc.stderr = f"first run:\n{first[-3000:]}\nsecond run:\n{proc.stderr}"
