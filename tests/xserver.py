@@ -39,7 +39,8 @@ def run_in_window(args, env=None, timeout=600, screen="640x480x24"):
     proc = _run_on_new_server(args, env, timeout, screen)
     if proc.returncode != 0 and NO_CONTEXT in proc.stderr:
         first = proc.stderr
-        warnings.warn(f"{NO_CONTEXT!r} on the first run of {args[1:3]}: run again on a new Xvfb server",
+        test = os.environ.get("PYTEST_CURRENT_TEST", "a real-window command").split(" ")[0]
+        warnings.warn(f"{NO_CONTEXT!r} on the first run of {test}: run again on a new Xvfb server",
                       stacklevel=2)  # in the suite's warnings summary: how often it happens
         proc = _run_on_new_server(args, env, timeout, screen)
         if proc.returncode != 0:
