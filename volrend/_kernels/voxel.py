@@ -469,7 +469,7 @@ def normal_codes_kernel(normals, res, out):
     threads.run(_normal_codes, (normals, res, out), block=SHADE_ITEM, direct=m <= SHADE_ITEM)
 
 
-@nb.njit(cache=True, nogil=True)
+@nb.njit(cache=True, nogil=True, error_model="numpy")
 def _lighting_table(res, light_dirs, light_colors, halfways, kd, ks, n_spec, n_int, diffuse, specular, ctl):
     """Work items of :func:`lighting_table_kernel`: rows ``iv`` of the map (see :mod:`.work`)."""
     nc = diffuse.shape[1]
