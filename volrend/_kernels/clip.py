@@ -6,7 +6,7 @@ import numba as nb
 import numpy as np
 
 from . import check, threads
-from .roi import ROI_ITEM, region_weight
+from .roi import ROI_ITEM, axis_neighbours, region_weight
 from .voxel import table2d, table_rows
 from .work import first_item, next_item
 
@@ -63,23 +63,11 @@ def _blended(data, k, j, i, i2w, point, normal, width, f_air):
 
 @nb.njit(cache=True, inline="always")
 def _blend_diff(data, k, j, i, axis, n, i2w, point, normal, width, f_air, fc):
-    """Derivative of the blended data along one index axis (per voxel).
-
-    Two blended lookups, at the neighbours the branches choose, rather than two in each
-    of three branches: inlined three times, the six copies had made the cap kernel take
-    6-11 s to compile on an empty cache (now 2.6-4.3 s, the same code per voxel)."""
+    """Derivative of the blended data along one index axis (per voxel): two blended
+    lookups, at the neighbours :func:`axis_neighbours` names."""
     if n == 1:
         return 0.0
-    c = (k, j, i)[axis]
-    lo = c - 1 if c > 0 else c
-    hi = c + 1 if c < n - 1 else c
-    kl, jl, il, kh, jh, ih = k, j, i, k, j, i
-    if axis == 0:
-        kl, kh = lo, hi
-    elif axis == 1:
-        jl, jh = lo, hi
-    else:
-        il, ih = lo, hi
+    kl, jl, il, kh, jh, ih, lo, c, hi = axis_neighbours(k, j, i, axis, n)
     f_lo = _blended(data, kl, jl, il, i2w, point, normal, width, f_air) if lo != c else fc
     f_hi = _blended(data, kh, jh, ih, i2w, point, normal, width, f_air) if hi != c else fc
     return (f_hi - f_lo) / (hi - lo)

@@ -160,23 +160,15 @@ def cap_zone_kernel(data, zone, i2w, bmin, bmax, width, scale, inside, f_air, re
 
 
 @nb.njit(cache=True, inline="always")
-def _blended(data, k, j, i, i2w, bmin, bmax, width, scale, inside, f_air):
-    w, _ = side_weight(i, j, k, i2w, bmin, bmax, width, inside)
-    r = (1.0 - scale) * w
-    if r < 0.0:
-        r = 0.0
-    return (1.0 - r) * np.float64(data[k, j, i]) + r * f_air
+def axis_neighbours(k, j, i, axis, n):
+    """The voxels a central difference along ``axis`` (0: k, 1: j, 2: i; ``n`` voxels on
+    it) reads, one-sided on the border: (k, j, i) low, (k, j, i) high, and the low, own
+    and high coordinates on the axis.
 
-
-@nb.njit(cache=True, inline="always")
-def _blend_diff(data, k, j, i, axis, n, i2w, bmin, bmax, width, scale, inside, f_air, fc):
-    """Derivative of the blended data along one index axis (per voxel).
-
-    Two blended lookups, at the neighbours the branches choose, rather than two in each
-    of three branches: inlined three times, the six copies had made the cap kernel take
-    6-11 s to compile on an empty cache (now 2.6-4.3 s, the same code per voxel)."""
-    if n == 1:
-        return 0.0
+    One pair of lookups after it, rather than a pair in each of three branches: the cap
+    kernels inline the derivative three times, and the six copies of each lookup had
+    made them take 6-11 s to compile on an empty cache (now 2.6-4.3 s, the same code
+    per voxel)."""
     c = (k, j, i)[axis]
     lo = c - 1 if c > 0 else c
     hi = c + 1 if c < n - 1 else c
@@ -187,6 +179,25 @@ def _blend_diff(data, k, j, i, axis, n, i2w, bmin, bmax, width, scale, inside, f
         jl, jh = lo, hi
     else:
         il, ih = lo, hi
+    return kl, jl, il, kh, jh, ih, lo, c, hi
+
+
+@nb.njit(cache=True, inline="always")
+def _blended(data, k, j, i, i2w, bmin, bmax, width, scale, inside, f_air):
+    w, _ = side_weight(i, j, k, i2w, bmin, bmax, width, inside)
+    r = (1.0 - scale) * w
+    if r < 0.0:
+        r = 0.0
+    return (1.0 - r) * np.float64(data[k, j, i]) + r * f_air
+
+
+@nb.njit(cache=True, inline="always")
+def _blend_diff(data, k, j, i, axis, n, i2w, bmin, bmax, width, scale, inside, f_air, fc):
+    """Derivative of the blended data along one index axis (per voxel): two blended
+    lookups, at the neighbours :func:`axis_neighbours` names."""
+    if n == 1:
+        return 0.0
+    kl, jl, il, kh, jh, ih, lo, c, hi = axis_neighbours(k, j, i, axis, n)
     f_lo = _blended(data, kl, jl, il, i2w, bmin, bmax, width, scale, inside, f_air) if lo != c else fc
     f_hi = _blended(data, kh, jh, ih, i2w, bmin, bmax, width, scale, inside, f_air) if hi != c else fc
     return (f_hi - f_lo) / (hi - lo)
