@@ -515,7 +515,7 @@ _FAST = {"contract", "arcp", "nsz", "reassoc"}  # no nnan/ninf: the kernel compa
 
 
 @functools.lru_cache(maxsize=None)
-def composite_kernel(nearest, rgb):
+def composite_kernel(nearest, rgb, jittered=False):
     """The compiled composite ray kernel for one combination of the scene's choices.
 
     Each combination of nearest or trilinear resampling and gray or RGB colors is a
@@ -536,6 +536,7 @@ def composite_kernel(nearest, rgb):
     """
     nearest = bool(nearest)
     rgb = bool(rgb)
+    jittered = bool(jittered)
 
     @nb.njit(cache=True, fastmath=_FAST, error_model="numpy", nogil=True, _nrt=False)
     def _composite(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_min, bounds_max, cam, w2i, width, height, pixels,
@@ -581,11 +582,12 @@ def composite_kernel(nearest, rgb):
         # static split of strided runs: bone -13 to -20%, skin over bone -3 to -10%, density
         # map -4 to -17%, brute force -14%; a static split of the plain tile order is 14%
         # slower, the middle of a head falling to one thread).
+        seed = jitter if jittered else -1  # a constant -1 without jitter: its code is pruned
         i0, i1 = first_item(ctl, npix)
         while i0 < i1:
             for r in range(i0, i1):
                 o, R, k0, live, shift = _ray_begin(cam, w2i, bounds_min, bounds_max, bg, out_rgba, out_depth,
-                                                   out_counts, pixels, G, r, rgb, jitter)
+                                                   out_counts, pixels, G, r, rgb, seed)
                 if not live:
                     continue
                 S = _ray_state(k0, proto)
@@ -605,7 +607,7 @@ def composite_kernel(nearest, rgb):
                     if done:
                         break
                 _ray_end(out_rgba, out_depth, out_counts, bg, rgb, o, S)
-                if shift != 0.0 and out_depth[o] != np.inf:
+                if jittered and shift != 0.0 and out_depth[o] != np.inf:
                     out_depth[o] -= shift * R[9]  # the depth from the camera plane, not the moved origin
             i0, i1 = next_item(ctl, npix)
 
@@ -719,7 +721,7 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_min
     check.array("out_counts", out_counts, np.int32, (rows, 3))
     if npix == 0:
         return
-    kernel = composite_kernel(bool(nearest), color.shape[3] == 3)
+    kernel = composite_kernel(bool(nearest), color.shape[3] == 3, int(jitter) >= 0)
     threads.run(kernel, (alpha, color, pyr, pdims, poffs, bool(use_pyr), mask0, bounds_min, bounds_max, cam, w2i, width, height,
                          pixels, float(step), float(step_exp), float(eps), bg, cue, out_rgba, out_depth, out_counts,
                          fp, bool(scatter), float(lead), int(jitter), alpha.reshape(-1), color.reshape(-1),
