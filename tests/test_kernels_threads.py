@@ -44,26 +44,9 @@ def test_every_entry_is_done_once(nthreads, block):
     assert np.array_equal(out, np.ones(997, np.int64))
 
 
-@nb.njit(nogil=True)
-def _timed_items(out, iterations, ctl):
-    """As ``_slow_items``, but the iterations per entry come as a float (which the team's
-    guess of a run's length does not look at)."""
-    n = out.shape[0]
-    spin = int(iterations)
-    i0, i1 = first_item(ctl, n)
-    while i0 < i1:
-        for i in range(i0, i1):
-            x = 0.0
-            for k in range(spin):
-                x += np.sqrt(k + x)
-            out[i] += 1 + (x < 0.0)
-        i0, i1 = next_item(ctl, n)
-
-
 def test_short_runs_back_to_back_each_do_every_entry():
-    # after its first run a short kernel is shared by the calling thread and the team's
-    # threads, which watch for the next run between runs: hundreds of runs in a row,
-    # each of its entries once, on two and three threads
+    # hundreds of short runs in a row on the persistent team (each a hand-over to its
+    # threads and back), on two and three threads: each does every entry once
     for nthreads in (2, 3):
         out = np.zeros(301, np.int64)
         for i in range(400):
@@ -71,31 +54,6 @@ def test_short_runs_back_to_back_each_do_every_entry():
             if i % 97 == 0:
                 assert np.array_equal(out, np.full(301, i + 1, np.int64))
         assert np.array_equal(out, np.full(301, 400, np.int64))
-
-
-def test_cancel_stops_a_run_the_caller_shares():
-    # short runs first, then the same shapes made long by a float: the team guesses a
-    # short run, so the calling thread takes items itself; cancel() still stops it
-    # within an item and the run raises Cancelled
-    per = _seconds_per_entry() / 20000  # one iteration
-    small = np.zeros(400, np.int64)
-    for _ in range(3):
-        threads.run(_timed_items, (small, 1.0), block=1, threads=2)
-    out = np.zeros(400, np.int64)
-    spin = float(max(1000, int(3.0 / 400 / per)))  # about 3 s of work on one thread
-    timer = threading.Timer(0.3, threads.cancel)
-    t0 = time.perf_counter()
-    timer.start()
-    with pytest.raises(threads.Cancelled):
-        threads.run(_timed_items, (out, spin), block=1, threads=2)
-    elapsed = time.perf_counter() - t0
-    timer.join()
-    done = int(out.sum())
-    assert 0 < done < out.shape[0] and out.max() == 1
-    assert elapsed < 0.3 + 1.0
-    # and the team still works
-    threads.run(_timed_items, (small, 1.0), block=1, threads=2)
-    assert np.array_equal(small, np.full(400, 4, np.int64))
 
 
 def test_direct_run_in_the_calling_thread_does_every_entry():

@@ -2,9 +2,9 @@
 
 The kernels of this package are serial ``nogil`` numba functions that take their work
 items from a shared counter (see :mod:`.work`).  :func:`run` calls one of them on
-``numba.get_num_threads()`` threads at once (so ``NUMBA_NUM_THREADS`` and
-``numba.set_num_threads`` still decide how many).  For a run expected to be long the
-calling thread only waits, in short timeouts, while that many team threads work.  So:
+``numba.get_num_threads()`` Python threads at once (so ``NUMBA_NUM_THREADS`` and
+``numba.set_num_threads`` still decide how many), while the calling thread only waits,
+in short timeouts.  So:
 
 - Ctrl-C (``KeyboardInterrupt`` in the calling thread) sets the run's cancel flag; the
   kernels check it once per work item, the threads stop within a work item, and the
@@ -14,13 +14,6 @@ calling thread only waits, in short timeouts, while that many team threads work.
 - a callback installed with :func:`progress_scope` is called at most about ten times a
   second with ``(items done, items total)`` of the run in progress, and once at its end
   with ``(total, total)``.
-
-A run expected to be short (its kernel, with arguments of the same shapes, took under
-:data:`JOIN_MS` last time: a frame's small kernels) is shared by the calling thread,
-which is then one of the threads, as the master thread of an OpenMP team is; Ctrl-C is
-then seen when its share is done, and :func:`cancel` still stops it within an item.
-Between runs the team's threads watch the team's control array for a while without
-the GIL before they sleep, so a run that follows soon starts without a wake-up.
 
 A kernel is compiled on the calling thread before the team starts (so a compile is
 never done twice, and Ctrl-C interrupts it like any Python code).
@@ -36,7 +29,7 @@ from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
 import numba
 import numpy as np
 
-from .work import BLOCK, CANCEL, CTL_SIZE, DONE, RUN, STARTED, TOTAL, fetch_add
+from .work import BLOCK, CANCEL, CTL_SIZE, DONE, TOTAL
 
 # seconds between two looks of the calling thread at a run (progress, Ctrl-C)
 POLL_S = 0.1
@@ -90,9 +83,10 @@ def progress_scope(callback):
 def cancel():
     """Cancel every kernel run in progress (thread-safe).  Each stops within one work
     item of each of its threads and raises :class:`Cancelled` in its caller."""
-    with _lock:  # under the lock: a team's control array is reset under it for its next run
-        for ctl in _active:
-            ctl[CANCEL] = 1
+    with _lock:
+        runs = list(_active)
+    for ctl in runs:
+        ctl[CANCEL] = 1
 
 
 def _report(callback, ctl, last):
@@ -106,65 +100,13 @@ def _report(callback, ctl, last):
     return last
 
 
-@numba.njit(nogil=True, cache=True)
-def _await_run(ctl, flags, me, run, spins):
-    """A team thread between runs, without the GIL: mark run ``run`` done in
-    ``flags[me]``, then look at most ``spins`` times for the next run to start (a new
-    ``ctl[RUN]`` that a thread has entered); returns whether one did."""
-    fetch_add(flags, me, run - fetch_add(flags, me, 0))  # flags[me] = run, atomically
-    for _ in range(spins):
-        if fetch_add(ctl, RUN, 0) != run and fetch_add(ctl, STARTED, 0) > 0:
-            return True
-    return False
-
-
-@numba.njit(nogil=True, cache=True)
-def _await_helpers(flags, n, run, spins):
-    """The calling thread, without the GIL: look at most ``spins`` times for
-    ``flags[:n]`` to all say run ``run`` is done; returns whether they do."""
-    for _ in range(spins):
-        i = 0
-        while i < n and fetch_add(flags, i, 0) == run:
-            i += 1
-        if i == n:
-            return True
-    return False
-
-
-# Looks of a waiting thread at the team's control array before it sleeps on its lock,
-# an atomic read each (about 5 ns here).  A thread that sleeps costs a wake-up when the
-# next run starts; one that is still looking starts at once, without the GIL changing
-# hands.  A team thread looks for about 2 ms after a run (the gaps between a frame's
-# kernels are 0.1-0.8 ms of Python), or a sixteenth of that after a wait in which no run
-# came (so that sparse runs, as in a test suite, cost little CPU); the caller, waiting for
-# the others' last work items, for about 0.2 ms.
-SPIN_HELPER = 400_000
-SPIN_CALLER = 40_000
-# The calling thread takes a share of a run that is expected to last less than this: one
-# whose kernel, with arrays of the same shapes and the same integer and boolean
-# arguments, took less last time.  (A thread in a kernel cannot see Ctrl-C or report
-# progress until its share is done; :func:`cancel` still stops it within a work item.)
-JOIN_MS = 5.0
-_last_run = {}  # id(kernel) -> (the arguments' shapes, milliseconds of its last run on the team)
-
-
-def _shape_of(args):
-    """What decides a kernel run's length, but for the data: the arrays' shapes and the
-    integer and boolean arguments."""
-    return tuple(a.shape if isinstance(a, np.ndarray) else (a if isinstance(a, (int, bool)) else None)
-                 for a in args)
-
-
 class _Team:
     """Persistent threads that run one kernel call at a time.
 
     Each thread blocks on a lock of its own until the caller releases it, runs the
     kernel once and releases its "done" lock, which the caller waits on: two lock
     hand-overs per thread and run, without the futures, queue and waiter objects of a
-    ``ThreadPoolExecutor``.  Between runs a thread first watches the team's control
-    array for a while without the GIL (:func:`_await_run`), so that a run which starts
-    soon after the last one needs no wake-up; and the caller takes a share of short
-    runs itself (see ``bench/RESULTS.md`` for the per-run cost).
+    ``ThreadPoolExecutor`` (see ``bench/RESULTS.md`` for the per-run cost).
     """
 
     def __init__(self, size):
@@ -172,9 +114,6 @@ class _Team:
         self.busy = threading.Lock()  # held by the run in progress
         self.broken = False
         self.job = None
-        self.run_number = 0
-        self.ctl = new_control()  # reused by every run: the threads watch it between runs
-        self.flags = np.zeros(size, dtype=np.int64)  # the last run each thread has finished
         self.results = [None] * size
         self.errors = [None] * size
         self.go = []
@@ -187,27 +126,11 @@ class _Team:
             self.done.append(done)
             threading.Thread(target=self._work, args=(i,), daemon=True, name=f"volrend-kernel-{i}").start()
 
-    def control(self, block):
-        """The team's control array, reset for a new run (call holding :attr:`busy`
-        and the module's lock, so that :func:`cancel` never sees it half-reset)."""
-        ctl = self.ctl
-        ctl[:] = 0
-        ctl[BLOCK] = max(int(block), 1)
-        self.run_number += 1
-        ctl[RUN] = self.run_number
-        return ctl
-
     def _work(self, i):
         go, done = self.go[i], self.done[i]
-        # the last thread is only in runs the caller does not share (long ones): it sleeps
-        # at once, leaving the cores to the caller and the others between runs
-        spins = SPIN_HELPER if i < self.size - 1 else 0
-        run = 0
-        started = False
         while True:
-            started = _await_run(self.ctl, self.flags, i, run, spins if started else spins // 16)
             go.acquire()
-            kernel, args, run = self.job
+            kernel, args = self.job
             try:
                 self.results[i] = kernel(*args)
                 self.errors[i] = None
@@ -216,27 +139,17 @@ class _Team:
                 self.errors[i] = error
             done.release()
 
-    def run(self, kernel, args, ctl, n, callback, join):
-        """Run ``kernel(*args)`` on ``n`` threads and wait (the caller holds
-        :attr:`busy`; ``ctl`` is :meth:`control`'s); with ``join`` the calling thread is
-        one of them.  Returns the last thread's result (the caller's, with ``join``)."""
-        run = self.run_number
-        self.job = (kernel, args, run)
-        helpers = n - 1 if join else n
+    def run(self, kernel, args, ctl, n, callback):
+        """Run ``kernel(*args)`` on the first ``n`` threads and wait (the caller holds
+        :attr:`busy`); returns the last thread's result."""
+        self.job = (kernel, args)
         started = waited = 0
-        result = None
         try:
-            while started < helpers:
+            while started < n:
                 self.go[started].release()
                 started += 1
-            if join:
-                result = kernel(*args)  # its first_item() sets ctl[STARTED]: the helpers go
-                if helpers:
-                    _await_helpers(self.flags, helpers, run, SPIN_CALLER)
-            else:
-                ctl[STARTED] = 1
             last = time.monotonic()
-            while waited < helpers:
+            while waited < n:
                 if self.done[waited].acquire(timeout=POLL_S):
                     if self.errors[waited] is not None:
                         ctl[CANCEL] = 1  # one thread failed: stop the others
@@ -255,11 +168,11 @@ class _Team:
             raise
         finally:
             self.job = None
-        for i in range(helpers):
+        for i in range(n):
             if self.errors[i] is not None:
                 error, self.errors[i] = self.errors[i], None
                 raise error
-        return result if join else self.results[n - 1]
+        return self.results[n - 1]
 
 
 _crew = None  # the persistent team (see _Team); the pool serves runs that start while it is busy
@@ -332,33 +245,23 @@ def run(kernel, args, block=1, direct=False, threads=None):
     Cancelled
         :func:`cancel` was called during the run.
     """
+    ctl = new_control(block)
     if direct:
-        return kernel(*args, new_control(block))
+        return kernel(*args, ctl)
     n = numba.get_num_threads() if threads is None else max(int(threads), 1)
-    _compile_here(kernel, args + (new_control(block),))
+    _compile_here(kernel, args + (ctl,))
     callback = _progress.get()
+    with _lock:
+        _active.add(_Key(ctl))
     crew = _crew_for(n)
     if crew.busy.acquire(blocking=False):
         try:
-            with _lock:
-                ctl = crew.control(block)
-                _active.add(_Key(ctl))
-            shape = _shape_of(args)
-            last = _last_run.get(id(kernel))
-            join = last is not None and last[0] == shape and last[1] < JOIN_MS
-            start = time.perf_counter()
-            try:
-                result = crew.run(kernel, args + (ctl,), ctl, n, callback, join)
-            finally:
-                with _lock:
-                    _active.discard(_Key(ctl))
-            _last_run[id(kernel)] = (shape, 1e3 * (time.perf_counter() - start))
-            return _finish(ctl, callback, result)
+            result = crew.run(kernel, args + (ctl,), ctl, n, callback)
         finally:
             crew.busy.release()
-    ctl = new_control(block)
-    with _lock:
-        _active.add(_Key(ctl))
+            with _lock:
+                _active.discard(_Key(ctl))
+        return _finish(ctl, callback, result)
     pool = _team(n)  # another thread's run holds the team: this one goes to the pool
     try:
         futures = [pool.submit(kernel, *args, ctl) for _ in range(n)]

@@ -36,8 +36,6 @@ CANCEL = 2   # non-zero: take no more items
 TOTAL = 3    # the number of work items (written by the kernel)
 BLOCK = 4    # entries per work item (written by the caller)
 SLOT = 5     # thread slots handed out (see thread_slot)
-STARTED = 6  # threads that have entered the kernel (see first_item)
-RUN = 7      # the run's number in its thread team (written by the caller)
 CTL_SIZE = 8
 
 
@@ -73,10 +71,7 @@ def _take(ctl, n, block, nitems):
 def first_item(ctl, n):
     """The entries [i0, i1) of the first work item this thread takes out of ``n``
     entries (``ctl[BLOCK]`` entries an item), or an empty range when none is left or
-    the run is cancelled.  Also records the number of items in ``ctl[TOTAL]`` and that
-    one more thread has started in ``ctl[STARTED]`` (which the team's waiting threads
-    watch: see :mod:`.threads`)."""
-    fetch_add(ctl, STARTED, 1)
+    the run is cancelled.  Also records the number of items in ``ctl[TOTAL]``."""
     block = ctl[BLOCK]
     nitems = (n + block - 1) // block
     ctl[TOTAL] = nitems
