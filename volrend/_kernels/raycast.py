@@ -511,7 +511,6 @@ def _march(af, cf, pyr, pdims, poffs, m0f, Q, R, S, use_pyr, nearest, rgb, use_c
 _FAST = {"contract", "arcp", "nsz", "reassoc"}  # no nnan/ninf: the kernel compares with inf
 
 
-_FAST = {"contract", "arcp", "nsz", "reassoc"}  # no nnan/ninf: the kernel compares with inf
 
 
 @functools.lru_cache(maxsize=None)
