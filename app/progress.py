@@ -53,10 +53,16 @@ class DelayedBar:
         self._closed = False
 
     def __call__(self, done, total) -> None:
-        """Report ``done`` of ``total`` items (ints ≥ 0; ``total`` may change between calls)."""
+        """Report ``done`` of ``total`` items (ints ≥ 0; ``total`` may change between calls, and
+        a ``done`` below the last one starts the count again: the next kernel run of the frame)."""
         with self._lock:
             if self._closed:
                 return
+            if self._bar is not None and int(done) < self._bar.n:
+                # the frame's next kernel run counts from 0 again: a fresh bar, whose rate
+                # does not start from the last run's (tqdm's reset() then showed negative rates)
+                self._bar.close()
+                self._bar = None
             if self._bar is None:
                 if time.monotonic() - self._t0 < self.delay:
                     return

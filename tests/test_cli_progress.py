@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import re
 import time
 
 from volrend_app.progress import DelayedBar, frame_progress
@@ -35,6 +36,24 @@ def test_after_the_delay_the_bar_shows_progress_and_is_cleared_at_the_end():
     before = len(text)
     bar(50, 50)  # after close: ignored
     assert len(stream.getvalue()) == before
+
+
+def test_a_frames_next_kernel_run_starts_the_count_again_without_a_negative_rate():
+    # a projection frame runs the rays (128 items), then the gray mapping (16): the bar
+    # counts the second run from 0, never backwards (tqdm then printed "-369.33it/s")
+    stream = io.StringIO()
+    bar = DelayedBar(delay=0.0, stream=stream)
+    for done in (10, 64, 128):
+        bar(done, 128)
+        time.sleep(0.11)
+    bar(4, 16)
+    time.sleep(0.11)
+    bar(16, 16)
+    bar.close()
+    text = stream.getvalue()
+    assert "128/128" in text and "16/16" in text
+    rates = [float(r) for r in re.findall(r"(-?[0-9.]+)it/s", text)]
+    assert rates and min(rates) >= 0.0
 
 
 def test_frame_progress_is_off_when_disabled_and_renders_either_way(ct_volume):
