@@ -127,13 +127,9 @@ def check_frames(out: Path, frames: int, size, fps: float) -> None:
                        f"{GIF_MOST_FPS:g} frames a second (or write .mp4)")
     suffix = out.suffix.lower()
     if suffix == ".mp4":
-        from volrend.errors import VolrendError
         from volrend.output import check_video_size
 
-        try:
-            check_video_size(out, *size)
-        except VolrendError as exc:
-            raise CLIError(str(exc)) from None
+        check_video_size(out, *size)  # a VolrendError: one line and exit status 2, as a CLIError
     if suffix not in (".gif", ".dcm"):
         return  # written as they are rendered
     need = frames * size[0] * size[1] * (1 if suffix == ".gif" else 4)

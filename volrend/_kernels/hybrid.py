@@ -25,7 +25,8 @@ import numba as nb
 import numpy as np
 
 from . import check, threads
-from .raycast import _check_view, _check_volume, camera_ray, next_sample, ray_interval, ray_inverse, sample_or_skip
+from .raycast import (_check_view, _check_volume, camera_ray, depth_cue_terms, next_sample, ray_interval, ray_inverse,
+                      sample_or_skip)
 from .work import first_item, next_item
 
 MAX_HITS = 64  # ray-polygon intersections kept per ray (the nearest)
@@ -301,13 +302,7 @@ def _cast_hybrid(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_min, bo
     cf = color.reshape(-1)
     nlev = pdims.shape[0]
     npix = rays_xy.shape[0]
-    k1c = cue[0]
-    k2c = cue[1]
-    dnear = cue[2]
-    drange = cue[3] - cue[2]
-    if drange <= 0.0:
-        drange = 1.0
-    use_cue = k2c != 0.0 or k1c != 1.0
+    k1c, k2c, dnear, drange, use_cue = depth_cue_terms(cue)
     term = 1.0 - eps
     inv_step = 1.0 / step
     half = 0.5 * step

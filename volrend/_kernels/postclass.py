@@ -39,7 +39,7 @@ import numpy as np
 
 from . import check, threads
 from .raycast import _cell_exit as axis_exit
-from .raycast import _trilinear, camera_ray, jitter_fraction, ray_interval, ray_inverse
+from .raycast import _trilinear, depth_cue_terms, jitter_fraction, pixel_ray, ray_interval, ray_inverse
 from .voxel import table_cell
 from .work import first_item, next_item
 
@@ -244,12 +244,12 @@ def post_kernel(preintegrated):
     @nb.njit(cache=True, fastmath=_FAST, error_model="numpy", nogil=True, _nrt=False)
     def _post_rays(samples, ranges, coarse, shift, use_ranges, mask, occupied, occ_origin, occ_scale,
                    opacity, v0, v_scale, g_scale, colors, c0, c_scale, lights, shading, preint, p0, p_scale,
-                   pg_scale, preintegrated_arg, cam, w2i, reference, width, height, pixels, step, step_exp, eps, bg,
+                   pg_scale, cam, w2i, reference, width, height, pixels, step, step_exp, eps, bg,
                    cue, jitter_seed, bounds_min, bounds_max, out_rgba, out_depth, out_counts, scatter, pf, of, ctl):
         """Cast post-classified rays (see the module docstring); arguments as
         :func:`post_rays` plus the flat views ``pf`` of ``samples`` and ``of`` of
-        ``opacity``, and the control array (``preintegrated_arg`` is not read: the
-        closure's constant decides)."""
+        ``opacity``, and the control array (less ``preintegrated``: the closure's
+        constant)."""
         nz = samples.shape[0] - 2
         ny = samples.shape[1] - 2
         nx = samples.shape[2] - 2
@@ -259,13 +259,7 @@ def post_kernel(preintegrated):
         nv = opacity.shape[0]
         ng = opacity.shape[1]
         nbins = occupied.shape[0] - 1
-        k1c = cue[0]
-        k2c = cue[1]
-        dnear = cue[2]
-        drange = cue[3] - cue[2]
-        if drange <= 0.0:
-            drange = 1.0
-        use_cue = k2c != 0.0 or k1c != 1.0
+        k1c, k2c, dnear, drange, use_cue = depth_cue_terms(cue)
         term = 1.0 - eps
         inv_step = 1.0 / step
         nudge = 1e-6 * step
@@ -277,10 +271,7 @@ def post_kernel(preintegrated):
             for r in range(i0, i1):
                 pix = pixels[r]
                 o = pix if scatter else r
-                py = pix // width
-                px = pix - py * width
-                ox, oy, oz, dx, dy, dz, cosf = camera_ray(cam, w2i, ((px + 0.5) / width) * 2.0 - 1.0,
-                                                          1.0 - ((py + 0.5) / height) * 2.0)
+                ox, oy, oz, dx, dy, dz, cosf = pixel_ray(cam, w2i, pix, width, height)
                 inv_dx, inv_dy, inv_dz = ray_inverse(dx, dy, dz)
                 t0, t1 = ray_interval(ox, oy, oz, dx, dy, dz, cosf, nx, ny, nz, False, out_depth, out_depth, pix)
                 shift_t = 0.0
@@ -546,7 +537,7 @@ def post_rays(samples, ranges, coarse, shift, use_ranges, mask, occupied, occ_or
         return
     args = (samples, ranges, coarse, int(shift), bool(use_ranges), mask, occupied, float(occ_origin),
             float(occ_scale), opacity, float(v0), float(v_scale), float(g_scale), colors, float(c0), float(c_scale),
-            lights, shading, preint, float(p0), float(p_scale), float(pg_scale), bool(preintegrated),
+            lights, shading, preint, float(p0), float(p_scale), float(pg_scale),
             np.ascontiguousarray(cam, dtype=np.float64), np.ascontiguousarray(w2i, dtype=np.float64), float(reference),
             int(width), int(height), pixels, float(step), float(step_exp), float(eps),
             np.ascontiguousarray(bg, dtype=np.float64), np.ascontiguousarray(cue, dtype=np.float64), int(jitter_seed),

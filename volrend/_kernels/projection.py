@@ -28,7 +28,7 @@ import numba as nb
 import numpy as np
 
 from . import threads
-from .raycast import _trilinear, camera_ray, ray_interval, ray_inverse
+from .raycast import _trilinear, pixel_ray, ray_interval, ray_inverse
 from .work import first_item, next_item, thread_slot
 
 MAXIMUM = 0
@@ -227,10 +227,7 @@ def project_rays_kernel(values, vf, ranges, coarse, shift, use_ranges, mode, nea
         for r in range(i0, i1):
             pix = pixels[r]
             o = pix if scatter else r
-            py = pix // width
-            px = pix - py * width
-            ox, oy, oz, dx, dy, dz, cosf = camera_ray(cam, w2i, ((px + 0.5) / width) * 2.0 - 1.0,
-                                                      1.0 - ((py + 0.5) / height) * 2.0)
+            ox, oy, oz, dx, dy, dz, cosf = pixel_ray(cam, w2i, pix, width, height)
             inv_dx, inv_dy, inv_dz = ray_inverse(dx, dy, dz)
             t0, t1 = ray_interval(ox, oy, oz, dx, dy, dz, cosf, nx, ny, nz, False, out_depth, out_depth, pix)
             if slab[0] / cosf > t0:

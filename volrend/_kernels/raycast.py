@@ -139,6 +139,28 @@ def camera_ray(cam, w2i, u, v):
 
 
 @nb.njit(cache=True, inline="always")
+def pixel_ray(cam, w2i, pix, width, height):
+    """:func:`camera_ray` through the centre of flat pixel ``pix`` of a ``width`` ×
+    ``height`` image (row 0 at the top)."""
+    py = pix // width
+    px = pix - py * width
+    return camera_ray(cam, w2i, ((px + 0.5) / width) * 2.0 - 1.0, 1.0 - ((py + 0.5) / height) * 2.0)
+
+
+@nb.njit(cache=True, inline="always")
+def depth_cue_terms(cue):
+    """The depth cue's terms from ``cue`` = (k1, k2, near, far) (eq. 2.1: the cue is
+    ``1 / (k1 + k2 (d - near) / (far - near))``): k1, k2, near, the depth range (1 where
+    far <= near) and whether the cue is on."""
+    k1c = cue[0]
+    k2c = cue[1]
+    drange = cue[3] - cue[2]
+    if drange <= 0.0:
+        drange = 1.0
+    return k1c, k2c, cue[2], drange, k2c != 0.0 or k1c != 1.0
+
+
+@nb.njit(cache=True, inline="always")
 def sample_point(ox, oy, oz, dx, dy, dz, t):
     """The sample at parameter ``t`` and its voxel cell: (sx, sy, sz, ix, iy, iz).  Inside
     the box [0.5, n + 0.5] int() is floor; rounding just outside a face still lands in the
@@ -362,10 +384,7 @@ def _ray_begin(cam, w2i, bounds_min, bounds_max, bg, out_rgba, out_depth, out_co
         # no occupied cell projects onto this pixel: background, no ray
         _ray_end(out_rgba, out_depth, out_counts, bg, rgb, o, _ray_state(0, zero))
         return o, _NO_RAY, 0, False, 0.0
-    py = pix // width
-    px = pix - py * width
-    ox, oy, oz, dx, dy, dz, cosf = camera_ray(cam, w2i, ((px + 0.5) / width) * 2.0 - 1.0,
-                                              1.0 - ((py + 0.5) / height) * 2.0)
+    ox, oy, oz, dx, dy, dz, cosf = pixel_ray(cam, w2i, pix, width, height)
     shift = 0.0
     if jitter >= 0:
         shift = jitter_fraction(pix, jitter) * step
@@ -511,8 +530,6 @@ def _march(af, cf, pyr, pdims, poffs, m0f, Q, R, S, use_pyr, nearest, rgb, use_c
 _FAST = {"contract", "arcp", "nsz", "reassoc"}  # no nnan/ninf: the kernel compares with inf
 
 
-
-
 @functools.lru_cache(maxsize=None)
 def composite_kernel(nearest, rgb, jittered=False):
     """The compiled composite ray kernel for one combination of the scene's choices.
@@ -550,13 +567,7 @@ def composite_kernel(nearest, rgb, jittered=False):
         ncu = np.uint64(color.shape[3])
         nlev = pdims.shape[0]
         npix = pixels.shape[0]
-        k1c = cue[0]
-        k2c = cue[1]
-        dnear = cue[2]
-        drange = cue[3] - cue[2]
-        if drange <= 0.0:
-            drange = 1.0
-        use_cue = k2c != 0.0 or k1c != 1.0
+        k1c, k2c, dnear, drange, use_cue = depth_cue_terms(cue)
         proto = fp[0]
         zero = _like(0.0, proto)
         term = _like(1.0 - eps, proto)

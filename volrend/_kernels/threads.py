@@ -186,7 +186,7 @@ def _crew_for(n):
         return _crew
 
 
-def _team(n):
+def _pool_for(n):
     global _pool, _pool_size
     with _lock:
         if _pool is None or _pool_size < n:
@@ -262,7 +262,7 @@ def run(kernel, args, block=1, direct=False, threads=None):
             with _lock:
                 _active.discard(_Key(ctl))
         return _finish(ctl, callback, result)
-    pool = _team(n)  # another thread's run holds the team: this one goes to the pool
+    pool = _pool_for(n)  # another thread's run holds the team: this one goes to the pool
     try:
         futures = [pool.submit(kernel, *args, ctl) for _ in range(n)]
         try:
