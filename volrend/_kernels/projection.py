@@ -19,6 +19,14 @@ the extreme is near its final value early and the cells left are skipped, most o
 without a look at their fine cells.  Visiting cells out of depth order keeps the result
 exact, the depth too: on a tie the earlier sample wins, as in brute force's single pass
 front to back.
+
+Each ray first draws the three samples beside the lattice index at which the ray before
+it in the same work item (its neighbour in the image row) found its extreme: rays side
+by side see nearly the same values, so the ray's extreme starts close to its final value
+and far more cells are skipped.  Those samples are real samples of this ray, so the
+result is still exact, and the walk does not draw them again.  Once the ray holds the
+volume's own extreme (the least minimum, for MinIP, of every coarse cell: often the
+scanner's floor value), no cell past the chosen sample can count, and the walk ends.
 """
 
 import math
@@ -123,27 +131,43 @@ def _dda_advance(cx, cy, cz, tx, ty, tz, stx, sty, stz, ddx, ddy, ddz):
 
 
 @nb.njit(cache=True, inline="always")
+def _extreme_samples(vf, mode, nearest, ox, oy, oz, dx, dy, dz, step, ka, kb, sy_, sz_, best, chosen, drawn, changed):
+    """MIP/MinIP over the samples ``ka <= k < kb``, every one drawn, front to back."""
+    for j in range(ka, kb):
+        v = _sample_at(vf, ox, oy, oz, dx, dy, dz, j * step, sy_, sz_, nearest)
+        drawn += 1
+        if _better(v, j, best, chosen, mode):
+            best = v
+            chosen = j
+            changed += 1
+    return best, chosen, drawn, changed
+
+
+@nb.njit(cache=True, inline="always")
 def _extreme_span(vf, ranges, shift, mode, nearest, ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, step, inv_step,
-                  ka, kb, sy_, sz_, best, chosen, drawn, changed, cells):
+                  ka, kb, pa, pb, extreme, sy_, sz_, best, chosen, drawn, changed, cells):
     """MIP/MinIP over the samples ``ka <= k < kb`` (one coarse cell's), walking its fine
     cells (3-D DDA, Amanatides & Woo 1987): a cell that cannot change the projection is
-    skipped whole, every sample of one that can is drawn."""
+    skipped whole, every sample of one that can is drawn, except ``pa <= k < pb`` (the
+    seed's, drawn already)."""
     cx, tx, ddx, stx = _axis_start(ox, dx, inv_dx, ka * step, shift, ranges.shape[2])
     cy, ty, ddy, sty = _axis_start(oy, dy, inv_dy, ka * step, shift, ranges.shape[1])
     cz, tz, ddz, stz = _axis_start(oz, dz, inv_dz, ka * step, shift, ranges.shape[0])
     k = ka
     while k < kb:
+        if best == extreme and k > chosen >= 0:
+            break  # the volume holds no value past the extreme: nothing later can count
         kn = min(_dda_exit_index(tx, ty, tz, inv_step), kb)
         if kn > k:  # the cell holds samples k .. kn - 1
             cells += 1
             if not _skippable(ranges, cx, cy, cz, mode, best, k, chosen):
-                for j in range(k, kn):
-                    v = _sample_at(vf, ox, oy, oz, dx, dy, dz, j * step, sy_, sz_, nearest)
-                    drawn += 1
-                    if _better(v, j, best, chosen, mode):
-                        best = v
-                        chosen = j
-                        changed += 1
+                # samples pa .. pb - 1 were drawn already (the seed)
+                best, chosen, drawn, changed = _extreme_samples(
+                    vf, mode, nearest, ox, oy, oz, dx, dy, dz, step, k, min(kn, pa), sy_, sz_, best, chosen, drawn,
+                    changed)
+                best, chosen, drawn, changed = _extreme_samples(
+                    vf, mode, nearest, ox, oy, oz, dx, dy, dz, step, max(k, pb), kn, sy_, sz_, best, chosen, drawn,
+                    changed)
             k = kn
         cx, cy, cz, tx, ty, tz = _dda_advance(cx, cy, cz, tx, ty, tz, stx, sty, stz, ddx, ddy, ddz)
     return best, chosen, drawn, changed, cells
@@ -151,7 +175,7 @@ def _extreme_span(vf, ranges, shift, mode, nearest, ox, oy, oz, dx, dy, dz, inv_
 
 @nb.njit(cache=True, fastmath={"contract", "arcp", "nsz", "reassoc"}, error_model="numpy", nogil=True, _nrt=False)
 def project_rays_kernel(values, vf, ranges, coarse, shift, use_ranges, mode, nearest, cam, w2i, width, height, pixels,
-                        step, slab, floor, out_value, out_depth, out_counts, scatter, bounds, spans, ctl):
+                        step, slab, floor, extreme, out_value, out_depth, out_counts, scatter, bounds, spans, ctl):
     """Project the data value along the rays of ``pixels``.
 
     A serial ``nogil`` kernel: the thread team runs it on several threads, each taking
@@ -195,6 +219,9 @@ def project_rays_kernel(values, vf, ranges, coarse, shift, use_ranges, mode, nea
         MIP: the ray's maximum starts here (values at or below it never count); MinIP:
         the ray's minimum starts here (values at or above it never count).  Average:
         ignored.
+    extreme : float32
+        The volume's extreme: MIP, the greatest maximum of ``coarse``; MinIP, its least
+        minimum.  A ray that holds it stops looking past its chosen sample.
     out_value : (n,) float32, or (height * width,) with ``scatter``
         The projected value: ``floor`` where the ray has samples but none counted, NaN
         where it has none (it misses the volume or the slab).
@@ -224,6 +251,7 @@ def project_rays_kernel(values, vf, ranges, coarse, shift, use_ranges, mode, nea
     span_row = spans[slot]
     i0, i1 = first_item(ctl, npix)
     while i0 < i1:
+        seed = -1  # the previous ray's chosen sample in this work item
         for r in range(i0, i1):
             pix = pixels[r]
             o = pix if scatter else r
@@ -245,6 +273,17 @@ def project_rays_kernel(values, vf, ranges, coarse, shift, use_ranges, mode, nea
                 kfirst = int(math.ceil(t0 * inv_step))
                 kend = int(math.floor(t1 * inv_step)) + 1
                 if use_ranges:
+                    # the seed: the samples of this ray beside the previous ray's chosen one
+                    # (rays side by side see nearly the same values), so the extreme starts
+                    # close to its final value; they are not drawn again
+                    pa = 0
+                    pb = 0
+                    if seed >= 0:
+                        pa = max(seed - 1, kfirst)
+                        pb = max(min(seed + 2, kend), pa)
+                        best, chosen, drawn, changed = _extreme_samples(
+                            vf, mode, nearest, ox, oy, oz, dx, dy, dz, step, pa, pb, sy_, sz_, best, chosen, drawn,
+                            changed)
                     # the coarse cells that could change the projection (3-D DDA,
                     # Amanatides & Woo 1987), with their bounds ...
                     cx, tx, ddx, stx = _axis_start(ox, dx, inv_dx, kfirst * step, coarse_shift, coarse.shape[2])
@@ -253,6 +292,8 @@ def project_rays_kernel(values, vf, ranges, coarse, shift, use_ranges, mode, nea
                     m = 0
                     k = kfirst
                     while k < kend:
+                        if best == extreme and k > chosen >= 0:
+                            break  # the volume's extreme reached: no cell further on can count
                         kn = min(_dda_exit_index(tx, ty, tz, inv_step), kend)
                         if kn > k:
                             cells += 1
@@ -275,7 +316,7 @@ def project_rays_kernel(values, vf, ranges, coarse, shift, use_ranges, mode, nea
                                 else:  # no room left (the rows hold every cell a ray crosses): draw it now
                                     best, chosen, drawn, changed, cells = _extreme_span(
                                         vf, ranges, shift, mode, nearest, ox, oy, oz, dx, dy, dz, inv_dx, inv_dy,
-                                        inv_dz, step, inv_step, k, kn, sy_, sz_, best, chosen, drawn, changed, cells)
+                                        inv_dz, step, inv_step, k, kn, pa, pb, extreme, sy_, sz_, best, chosen, drawn, changed, cells)
                             k = kn
                         cx, cy, cz, tx, ty, tz = _dda_advance(cx, cy, cz, tx, ty, tz, stx, sty, stz, ddx, ddy, ddz)
                     # sampled in that order, so the extreme is reached early and the cells
@@ -284,12 +325,12 @@ def project_rays_kernel(values, vf, ranges, coarse, shift, use_ranges, mode, nea
                         b = bound_row[j]
                         if b == best:
                             if chosen < 0 or span_row[j, 0] > chosen:
-                                continue  # a tie past the chosen sample (or at the floor)
+                                break  # a tie past the chosen sample (or at the floor), and the ties after it
                         elif (b < best) if mode == MAXIMUM else (b > best):
                             break  # this bound and every one after it
                         best, chosen, drawn, changed, cells = _extreme_span(
                             vf, ranges, shift, mode, nearest, ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz,
-                            step, inv_step, span_row[j, 0], span_row[j, 1], sy_, sz_, best, chosen, drawn, changed,
+                            step, inv_step, span_row[j, 0], span_row[j, 1], pa, pb, extreme, sy_, sz_, best, chosen, drawn, changed,
                             cells)
                 else:
                     for k in range(kfirst, kend):
@@ -306,6 +347,7 @@ def project_rays_kernel(values, vf, ranges, coarse, shift, use_ranges, mode, nea
                             changed += 1
                 if chosen >= 0:
                     depth = chosen * step * cosf
+            seed = chosen
             if mode == AVERAGE:
                 out_value[o] = total / drawn if drawn > 0 else np.nan
             elif changed > 0:
@@ -465,6 +507,7 @@ def project_rays(values, ranges, coarse, shift, use_ranges, mode, nearest, cam, 
     args = (values, values.reshape(-1), ranges, coarse, int(shift), bool(use_ranges and mode != AVERAGE), int(mode),
             bool(nearest), np.ascontiguousarray(cam, dtype=np.float64), np.ascontiguousarray(w2i, dtype=np.float64),
             int(width), int(height), pixels, float(step), np.ascontiguousarray(slab, dtype=np.float64), float(floor),
+            np.float32(coarse[..., 1].max() if mode == MAXIMUM else coarse[..., 0].min()),
             out_value, out_depth, out_counts, bool(scatter))
     team = numba.get_num_threads()
     crossed = sum(coarse.shape[:3]) + 1  # coarse cells a ray can cross, at most
