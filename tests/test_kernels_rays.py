@@ -123,9 +123,9 @@ def test_depth_cue_darkens_with_distance_and_off_is_the_plain_image():
 
 
 def test_specialisations_are_built_once_per_choice():
-    k1 = composite_kernel(False, True)
-    assert composite_kernel(False, True) is k1
-    assert composite_kernel(True, True) is not k1 and composite_kernel(False, False) is not k1
+    k1 = composite_kernel(True)
+    assert composite_kernel(True) is k1
+    assert composite_kernel(False) is not k1 and composite_kernel(True, True) is not k1
 
 
 def test_scatter_writes_whole_image_rows():

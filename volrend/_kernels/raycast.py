@@ -9,7 +9,7 @@ image sampler of ch. 4) can cast any subset in one call.
 
 The family's front is :func:`cast_rays_kernel`: it checks every argument (a one-line
 ``TypeError``/``ValueError`` naming it), picks the compiled specialisation the scene
-needs (:func:`composite_kernel`: nearest or trilinear, gray or RGB; float32 or float64
+needs (:func:`composite_kernel`: gray or RGB, jittered or not; float32 or float64
 by the dtype of ``fp``), compiling it on first use only, and runs it on the thread team
 (:mod:`.threads`), whose threads take runs of rays from a shared counter.
 """
@@ -531,15 +531,20 @@ _FAST = {"contract", "arcp", "nsz", "reassoc"}  # no nnan/ninf: the kernel compa
 
 
 @functools.lru_cache(maxsize=None)
-def composite_kernel(nearest, rgb, jittered=False):
+def composite_kernel(rgb, jittered=False):
     """The compiled composite ray kernel for one combination of the scene's choices.
 
-    Each combination of nearest or trilinear resampling and gray or RGB colors is a
-    kernel of its own, compiled (or loaded from numba's cache) on first use only: the
-    flags are constants of the closure, so numba prunes the branches of the others, also
-    inside the inlined helpers.  The precision follows the dtype of ``fp`` (one compile
-    per dtype).  Brute force and hierarchical enumeration (``use_pyr``) and the depth cue
-    stay run-time choices inside one kernel: made constant, they saved no compile time
+    Gray or RGB colors, and jittered ray starts or none, are kernels of their own,
+    compiled (or loaded from numba's cache) on first use only: the flags are constants of
+    the closure, so numba prunes the branches of the others, also inside the inlined
+    helpers.  The precision follows the dtype of ``fp`` (one compile per dtype).
+    Nearest or trilinear resampling is a run-time argument (``nearest``): with it
+    constant too, LLVM laid out the trilinear march of the gray kernel worse, and the
+    CT bone rays took 5 % longer on two threads and 8-13 % on one than the old
+    ``parallel=True`` kernel's, which had it at run time as well (bench/RESULTS.md,
+    "nearest at run time"); its branch is a few instructions.  Brute force and
+    hierarchical enumeration (``use_pyr``) and the depth cue stay run-time choices
+    inside one kernel as well: made constant, they saved no compile time
     (CT skin over bone, CPU seconds of the compile: 9.5 with ``use_pyr`` constant, 9.8
     without, and 8.3 more for the brute-force kernel), and moved LLVM's fused
     multiply-adds, so the images changed in the last bit (a 1-ulp difference in 19% of
@@ -548,16 +553,15 @@ def composite_kernel(nearest, rgb, jittered=False):
     counter ``ctl`` (see :mod:`.work`), so the thread team runs it on several threads.
     Arguments as :func:`cast_rays_kernel` (less ``block`` and ``nearest``),
     then the flat views ``af = alpha.reshape(-1)``, ``cf = color.reshape(-1)``,
-    ``m0f = mask0.reshape(-1)`` and ``ctl``.
+    ``m0f = mask0.reshape(-1)``, ``nearest`` and ``ctl``.
     """
-    nearest = bool(nearest)
     rgb = bool(rgb)
     jittered = bool(jittered)
 
     @nb.njit(cache=True, fastmath=_FAST, error_model="numpy", nogil=True, _nrt=False)
     def _composite(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_min, bounds_max, cam, w2i, width, height, pixels,
                    step, step_exp, eps, bg, cue, out_rgba, out_depth, out_counts, fp, scatter, lead, jitter, af, cf,
-                   m0f, ctl):
+                   m0f, nearest, ctl):
         nz = alpha.shape[0] - 2
         ny = alpha.shape[1] - 2
         nx = alpha.shape[2] - 2
@@ -731,11 +735,11 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_min
     check.array("out_counts", out_counts, np.int32, (rows, 3))
     if npix == 0:
         return
-    kernel = composite_kernel(bool(nearest), color.shape[3] == 3, int(jitter) >= 0)
+    kernel = composite_kernel(color.shape[3] == 3, int(jitter) >= 0)
     threads.run(kernel, (alpha, color, pyr, pdims, poffs, bool(use_pyr), mask0, bounds_min, bounds_max, cam, w2i, width, height,
                          pixels, float(step), float(step_exp), float(eps), bg, cue, out_rgba, out_depth, out_counts,
                          fp, bool(scatter), float(lead), int(jitter), alpha.reshape(-1), color.reshape(-1),
-                         mask0.reshape(-1)),
+                         mask0.reshape(-1), bool(nearest)),
                 block=max(int(block), 1))
 
 
