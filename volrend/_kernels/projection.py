@@ -316,7 +316,8 @@ def project_rays_kernel(values, vf, ranges, coarse, shift, use_ranges, mode, nea
                                 else:  # no room left (the rows hold every cell a ray crosses): draw it now
                                     best, chosen, drawn, changed, cells = _extreme_span(
                                         vf, ranges, shift, mode, nearest, ox, oy, oz, dx, dy, dz, inv_dx, inv_dy,
-                                        inv_dz, step, inv_step, k, kn, pa, pb, extreme, sy_, sz_, best, chosen, drawn, changed, cells)
+                                        inv_dz, step, inv_step, k, kn, pa, pb, extreme, sy_, sz_, best, chosen, drawn,
+                                        changed, cells)
                             k = kn
                         cx, cy, cz, tx, ty, tz = _dda_advance(cx, cy, cz, tx, ty, tz, stx, sty, stz, ddx, ddy, ddz)
                     # sampled in that order, so the extreme is reached early and the cells
@@ -330,8 +331,8 @@ def project_rays_kernel(values, vf, ranges, coarse, shift, use_ranges, mode, nea
                             break  # this bound and every one after it
                         best, chosen, drawn, changed, cells = _extreme_span(
                             vf, ranges, shift, mode, nearest, ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz,
-                            step, inv_step, span_row[j, 0], span_row[j, 1], pa, pb, extreme, sy_, sz_, best, chosen, drawn, changed,
-                            cells)
+                            step, inv_step, span_row[j, 0], span_row[j, 1], pa, pb, extreme, sy_, sz_, best, chosen,
+                            drawn, changed, cells)
                 else:
                     for k in range(kfirst, kend):
                         v = _sample_at(vf, ox, oy, oz, dx, dy, dz, k * step, sy_, sz_, nearest)
