@@ -172,6 +172,24 @@ def test_cell_skipping_is_exact_on_the_ct_and_draws_far_fewer_samples():
         assert fast.stats.samples < 0.5 * brute.stats.samples and fast.stats.cells > 0
 
 
+@pytest.mark.parametrize("blend, share", [("minip", 0.28), ("mip", 0.27)])
+def test_the_row_neighbours_seed_keeps_the_ct_projection_exact_with_a_quarter_of_the_samples(blend, share):
+    # the head's air at a MinIP window: each ray starts from its own samples beside its row
+    # neighbour's chosen one and stops at the volume's extreme (the scanner's floor).  Without
+    # them the kernel drew 31 % (MinIP) and 29 % (MIP) of brute force's samples here
+    from volrend import data
+
+    vol = data.load_ct_head()
+    scene = Scene(_window_classification(-500.0, 1500.0), orbit_camera(vol, azimuth=35, elevation=10),
+                  image_size=(256, 256), blend=blend)
+    r = Renderer(vol)
+    fast = r.render(scene)
+    brute = r.render(scene.replace(sampling=Sampling(method="brute")))
+    np.testing.assert_array_equal(fast.rgba, brute.rgba)
+    np.testing.assert_array_equal(fast.depth, brute.depth)
+    assert fast.stats.samples < share * brute.stats.samples
+
+
 @pytest.mark.parametrize("spacing", [(1.0, 1.0, 1.0), (0.8, 0.8, 2.5)])
 @pytest.mark.parametrize("az, el", [(0.0, 0.0), (37.0, 21.0), (-120.0, -40.0)])
 def test_slab_bounds_are_exact_in_millimetres(spacing, az, el):
