@@ -205,3 +205,163 @@ def test_a_forked_child_gets_a_team_of_its_own():
         p.join(timeout=10)
         if p.is_alive():
             p.kill()
+
+
+# --- per-frame runs on numba's pool -------------------------------------------------
+
+
+def _counts_after(fn):
+    before = threads.run_counts()
+    fn()
+    after = threads.run_counts()
+    return {k: after[k] - before[k] for k in after}
+
+
+@nb.njit(nogil=True)
+def _frame_items(out, spin, ctl):
+    """:func:`_slow_items` under a name of its own, so that these tests' records of past
+    runs (which decide between the team and numba's pool) are theirs alone."""
+    _slow_items(out, spin, ctl)
+
+
+@nb.njit(nogil=True)
+def _fresh_items(out, spin, ctl):
+    """:func:`_slow_items` once more, for the one test that needs a kernel never run before."""
+    _slow_items(out, spin, ctl)
+
+
+def test_the_first_per_frame_run_of_a_kernel_goes_to_the_team():
+    out = np.zeros(100, np.int64)
+    counts = _counts_after(lambda: threads.run(_fresh_items, (out, 5), block=3, per_frame=True))
+    assert counts["team"] == 1 and counts["pool"] == 0  # nothing known of it yet
+    counts = _counts_after(lambda: threads.run(_fresh_items, (out, 5), block=3, per_frame=True))
+    assert counts["team"] == 0 and counts["pool"] == 1
+    assert np.array_equal(out, np.full(100, 2, np.int64))
+
+
+@pytest.mark.parametrize("nthreads", [1, 2, 3])
+@pytest.mark.parametrize("block", [1, 7, 1000])
+def test_a_short_per_frame_kernel_runs_on_numbas_pool_and_does_every_entry_once(nthreads, block):
+    out = np.zeros(997, np.int64)
+    threads.run(_frame_items, (out, 5), block=block, threads=nthreads, per_frame=True)  # known short now
+    for i in range(2, 40):
+        later = _counts_after(lambda: threads.run(_frame_items, (out, 5), block=block, threads=nthreads,
+                                                  per_frame=True))
+        assert later["pool"] == 1 and later["team"] == 0
+        assert np.array_equal(out, np.full(997, i, np.int64))  # every entry once per run
+
+
+def test_a_per_frame_run_on_arrays_grown_past_the_limit_stays_on_the_team():
+    out = np.zeros(64, np.int64)
+    threads.run(_frame_items, (out, 20000), block=1, threads=2, per_frame=True)
+    t = time.perf_counter()
+    threads.run(_frame_items, (out, 20000), block=1, threads=2, per_frame=True)
+    seconds = time.perf_counter() - t
+    # arrays so much larger that the last run, scaled up, predicts 4x the limit
+    n = 64 * max(2, int(np.ceil(4 * threads.NATIVE_S / seconds)))
+    big = np.zeros(n, np.int64)
+    counts = _counts_after(lambda: threads.run(_frame_items, (big, 20000), block=1, threads=2, per_frame=True))
+    assert counts["team"] == 1 and counts["pool"] == 0
+    assert np.array_equal(big, np.ones(n, np.int64))
+    # a run that is not per_frame never goes to the pool, however short
+    small = np.zeros(10, np.int64)
+    for _ in range(3):
+        counts = _counts_after(lambda: threads.run(_frame_items, (small, 1), block=1))
+        assert counts["team"] == 1 and counts["pool"] == 0
+
+
+def test_cancel_stops_a_per_frame_run_on_numbas_pool():
+    # the prediction knows the arrays' sizes, not the work per entry: a run predicted
+    # short (a spin of 1 per entry before) that is long (20000) still goes to the pool,
+    # and cancel() still stops it there within a work item
+    per = _seconds_per_entry()
+    n = max(400, int(3.0 / per))
+    out = np.zeros(n, np.int64)
+    threads.run(_frame_items, (out, 1), block=1, threads=2, per_frame=True)
+    threads.run(_frame_items, (out, 1), block=1, threads=2, per_frame=True)
+    out[:] = 0
+    before = threads.run_counts()
+    timer = threading.Timer(0.3, threads.cancel)
+    t0 = time.perf_counter()
+    timer.start()
+    with pytest.raises(threads.Cancelled):
+        threads.run(_frame_items, (out, 20000), block=1, threads=2, per_frame=True)
+    elapsed = time.perf_counter() - t0
+    timer.join()
+    assert threads.run_counts()["pool"] == before["pool"] + 1
+    done = int(out.sum())
+    assert 0 < done < n and out.max() == 1
+    assert elapsed < 0.3 + 1.0
+
+
+def test_per_frame_runs_from_several_threads_at_once_each_do_every_entry():
+    # one launch at a time on numba's pool: the others find it busy and go to the team
+    # (or its overflow pool); every run does each of its entries once
+    outs = [np.zeros(5000, np.int64) for _ in range(4)]
+    errors = []
+
+    def one(out):
+        try:
+            for _ in range(50):
+                threads.run(_frame_items, (out, 50), block=16, threads=2, per_frame=True)
+        except BaseException as error:  # reported by the assertion below
+            errors.append(error)
+
+    workers = [threading.Thread(target=one, args=(out,)) for out in outs]
+    for w in workers:
+        w.start()
+    for w in workers:
+        w.join(timeout=120)
+    assert not errors and not any(w.is_alive() for w in workers)
+    for out in outs:
+        assert np.array_equal(out, np.full(5000, 50, np.int64))
+
+
+@pytest.mark.skipif(not hasattr(__import__("os"), "fork"), reason="needs fork")
+def test_a_forked_child_of_a_parent_that_used_numbas_pool_runs_on_its_own_team():
+    # GNU OpenMP's threads do not survive a fork: the child must not launch on them
+    import multiprocessing as mp
+
+    out = np.zeros(10, np.int64)
+    for _ in range(3):
+        threads.run(_frame_items, (out, 1), block=1, threads=2, per_frame=True)
+    assert threads.run_counts()["pool"] > 0
+    ctx = mp.get_context("fork")
+    q = ctx.Queue()
+
+    def child(q):
+        o = np.zeros(20, np.int64)
+        before = threads.run_counts()
+        for _ in range(3):
+            threads.run(_frame_items, (o, 1), block=1, threads=2, per_frame=True)
+        q.put((int(o.sum()), threads.run_counts()["pool"] - before["pool"]))
+
+    p = ctx.Process(target=child, args=(q,))
+    p.start()
+    try:
+        assert q.get(timeout=60) == (60, 0)
+    finally:
+        p.join(timeout=10)
+        if p.is_alive():
+            p.kill()
+
+
+def test_frames_after_the_first_run_on_numbas_pool_and_give_the_same_image(ct_volume):
+    from volrend import Renderer, Scene, orbit_camera
+    from volrend_plugins.presets import CT_BONE
+
+    def scene(azimuth):
+        return Scene(CT_BONE.classification, orbit_camera(ct_volume, azimuth=azimuth, elevation=10.0),
+                     shading=CT_BONE.shading, image_size=(256, 256))
+
+    warm = Renderer(ct_volume)
+    warm.render(scene(0.0))
+    warm.render(scene(30.0))  # a first run that took long (page faults) goes to the team once more
+    pooled = []
+    counts = _counts_after(lambda: pooled.append(warm.render(scene(60.0))))
+    # a new view: the rays, the ray bounds (cell projection, rasterization), the lighting
+    # table and the shading run again, now on numba's pool
+    assert counts["pool"] >= 5 and counts["team"] == 0
+    fresh = Renderer(ct_volume).render(scene(60.0))  # a first frame's runs: the team's
+    assert np.array_equal(pooled[0].rgba, fresh.rgba) and np.array_equal(pooled[0].depth, fresh.depth)
+    assert np.array_equal(pooled[0].counts, fresh.counts)

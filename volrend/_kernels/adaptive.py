@@ -412,8 +412,8 @@ def fill_kernel(leaves, width, cast, interp, rgba):
     if leaves.min() < 0 or (leaves[:, 3].max() + 1) * width > npx or leaves[:, 1].max() >= width:
         raise ValueError(f"leaves: a square reaches outside the {width}-pixel-wide image of {npx} pixels")
     starts = _balanced_chunks(leaves, 64)
-    threads.run(_fill_edges, (leaves, width, cast, interp, rgba, starts), block=1)
-    threads.run(_fill_interiors, (leaves, width, cast, interp, rgba, starts), block=1)
+    threads.run(_fill_edges, (leaves, width, cast, interp, rgba, starts), block=1, per_frame=True)
+    threads.run(_fill_interiors, (leaves, width, cast, interp, rgba, starts), block=1, per_frame=True)
 
 
 @nb.njit(cache=True, nogil=True)
@@ -442,6 +442,6 @@ def clear_frame_kernel(cast, depth, counts):
     n = check.array("cast", cast, np.uint8, 1, contiguous=False)
     check.array("depth", depth, np.float32, (n,), contiguous=False)
     check.array("counts", counts, np.int32, (n, 3), contiguous=False)
-    threads.run(_clear_frame, (cast, depth, counts), block=1, direct=n <= 65536)
+    threads.run(_clear_frame, (cast, depth, counts), block=1, direct=n <= 65536, per_frame=True)
 
 

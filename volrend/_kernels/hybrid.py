@@ -601,4 +601,4 @@ def cast_hybrid_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_m
                          tri_v, tri_n, tri_col, tri_alpha, tri_mesh, tri_uv, tri_tex, tex_flat, tex_offs, tex_dims,
                          bvh_min, bvh_max, bvh_left, bvh_right, bvh_first, bvh_count,
                          light_dirs, light_colors, halfways, amb, kd, ks, n_spec, lb, lb_index, lb_shift,
-                         out_rgba, out_depth, out_counts, out_cg, out_ca), block=max(int(block), 1))
+                         out_rgba, out_depth, out_counts, out_cg, out_ca), block=max(int(block), 1), per_frame=True)

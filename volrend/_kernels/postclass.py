@@ -543,7 +543,7 @@ def post_rays(samples, ranges, coarse, shift, use_ranges, mask, occupied, occ_or
             np.ascontiguousarray(bg, dtype=np.float64), np.ascontiguousarray(cue, dtype=np.float64), int(jitter_seed),
             bounds_min, bounds_max, out_rgba, out_depth, out_counts, bool(scatter), samples.reshape(-1),
             opacity.reshape(-1))
-    threads.run(post_kernel(bool(preintegrated)), args, block=max(int(block), 1))
+    threads.run(post_kernel(bool(preintegrated)), args, block=max(int(block), 1), per_frame=True)
 
 
 def occupied_rows(table_rows_nonzero: np.ndarray) -> np.ndarray:

@@ -482,7 +482,7 @@ def window_pixels(value, pixels, scatter, window, background, rgba):
     if back.shape != (3,):
         raise ValueError(f"background must be 3 numbers, got shape {back.shape}")
     threads.run(window_pixels_kernel, (value, pixels, bool(scatter), level - 0.5 * width, width, back, rgba),
-                block=16384, direct=pixels.shape[0] <= 16384)
+                block=16384, direct=pixels.shape[0] <= 16384, per_frame=True)
 
 
 def project_rays(values, ranges, coarse, shift, use_ranges, mode, nearest, cam, w2i, width, height, pixels, step,
@@ -514,7 +514,7 @@ def project_rays(values, ranges, coarse, shift, use_ranges, mode, nearest, cam, 
     crossed = sum(coarse.shape[:3]) + 1  # coarse cells a ray can cross, at most
     bounds = np.empty((team, crossed), dtype=np.float32)
     spans = np.empty((team, crossed, 2), dtype=np.int64)
-    threads.run(project_rays_kernel, args + (bounds, spans), block=int(block), threads=team)
+    threads.run(project_rays_kernel, args + (bounds, spans), block=int(block), threads=team, per_frame=True)
 
 
 def value_ranges(values, shift):

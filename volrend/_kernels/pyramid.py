@@ -212,7 +212,7 @@ def project_cells_kernel(cells, size, nbox, i2w, cam, width, height, rects, dept
     check.array("rects", rects, np.int64, (m, 4), contiguous=False)
     check.array("depths", depths, np.float64, (m, 2), contiguous=False)
     threads.run(_project_cells, (cells, float(size), nbox, i2w, cam, width, height, rects, depths), block=CELL_ITEM,
-                direct=m <= CELL_ITEM)
+                direct=m <= CELL_ITEM, per_frame=True)
 
 
 @nb.njit(cache=True, nogil=True)
@@ -343,7 +343,7 @@ def rasterize_bounds_kernel(rects, depths, width, height, bands, slack, dmin, dm
             raise ValueError("rects: a rectangle reaches outside the image")
     start, items = _band_lists(rects, rows, bands)
     threads.run(_rasterize_bands, (rects, depths, width, height, rows, bands, float(slack), dmin, dmax, start, items),
-                block=1)
+                block=1, per_frame=True)
 
 
 @nb.njit(cache=True, nogil=True)

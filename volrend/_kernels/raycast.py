@@ -740,7 +740,7 @@ def cast_rays_kernel(alpha, color, pyr, pdims, poffs, use_pyr, mask0, bounds_min
                          pixels, float(step), float(step_exp), float(eps), bg, cue, out_rgba, out_depth, out_counts,
                          fp, bool(scatter), float(lead), int(jitter), alpha.reshape(-1), color.reshape(-1),
                          mask0.reshape(-1), bool(nearest)),
-                block=max(int(block), 1))
+                block=max(int(block), 1), per_frame=True)
 
 
 def _check_volume(alpha, color, pyr, pdims, poffs, mask0):

@@ -260,7 +260,7 @@ def column_sums_kernel(counts, out):
     check.array("counts", counts, np.int32, 2, contiguous=False)
     check.array("out", out, np.int64, (counts.shape[1],), contiguous=False)
     part = np.zeros((64, counts.shape[1]), dtype=np.int64)
-    threads.run(_column_sums, (counts, part), block=1, direct=counts.shape[0] <= 65536)
+    threads.run(_column_sums, (counts, part), block=1, direct=counts.shape[0] <= 65536, per_frame=True)
     out[:] = part.sum(axis=0)
 
 

@@ -17,6 +17,17 @@ in short timeouts.  So:
 
 A kernel is compiled on the calling thread before the team starts (so a compile is
 never done twice, and Ctrl-C interrupts it like any Python code).
+
+Handing a run to the team and back costs about 80 µs on this 2-vCPU machine (the waits
+wake a thread on the other, idle vCPU, twice), where numba's own parallel loop
+starts in about 3 µs (its OpenMP threads wait spinning for a while after each loop).
+A frame runs six to eight short kernels, so a run marked ``per_frame`` goes to numba's
+pool instead (:func:`_launch`: a ``prange`` over the threads, each calling the kernel
+through its address) once the last run of that kernel with the same argument types,
+scaled by how much its arrays grew, took less than :data:`NATIVE_S`.  Such a run still
+stops on :func:`cancel`, but cannot answer Ctrl-C or report progress before it ends, which
+its shortness makes moot; a longer one stays on the team (see ``bench/RESULTS.md``,
+"numba's pool for a frame's short runs").
 """
 
 import contextlib
@@ -28,11 +39,16 @@ from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
 
 import numba
 import numpy as np
+from numba import _dispatcher
+from numba.core import types as numba_types
 
 from .work import BLOCK, CANCEL, CTL_SIZE, DONE, TOTAL
 
 # seconds between two looks of the calling thread at a run (progress, Ctrl-C)
 POLL_S = 0.1
+
+# A ``per_frame`` run predicted to take less than this many seconds goes to numba's pool.
+NATIVE_S = 0.1
 
 _progress = contextvars.ContextVar("volrend_progress", default=None)
 _lock = threading.Lock()
@@ -42,12 +58,16 @@ _active = set()  # the control arrays of the runs in progress (id -> array)
 
 
 def _after_fork():
-    # a forked child (a batch worker) has none of the parent's threads: start a new team
-    global _pool, _pool_size, _lock, _crew
+    # a forked child (a batch worker) has none of the parent's threads: start a new team;
+    # GNU OpenMP does not survive a fork once started, so a child whose parent used
+    # numba's pool runs everything on its own team
+    global _pool, _pool_size, _lock, _crew, _native_lock, _native_ok
     _pool = None
     _pool_size = 0
     _crew = None
     _lock = threading.Lock()
+    _native_lock = threading.Lock()
+    _native_ok = _native_ok and not _native_used
     _active.clear()
 
 
@@ -114,7 +134,6 @@ class _Team:
         self.busy = threading.Lock()  # held by the run in progress
         self.broken = False
         self.job = None
-        self.results = [None] * size
         self.errors = [None] * size
         self.go = []
         self.done = []
@@ -132,16 +151,15 @@ class _Team:
             go.acquire()
             kernel, args = self.job
             try:
-                self.results[i] = kernel(*args)
+                kernel(*args)
                 self.errors[i] = None
             except BaseException as error:  # handed to the caller, which re-raises it
-                self.results[i] = None
                 self.errors[i] = error
             done.release()
 
     def run(self, kernel, args, ctl, n, callback):
         """Run ``kernel(*args)`` on the first ``n`` threads and wait (the caller holds
-        :attr:`busy`); returns the last thread's result."""
+        :attr:`busy`)."""
         self.job = (kernel, args)
         started = waited = 0
         try:
@@ -172,7 +190,6 @@ class _Team:
             if self.errors[i] is not None:
                 error, self.errors[i] = self.errors[i], None
                 raise error
-        return self.results[n - 1]
 
 
 _crew = None  # the persistent team (see _Team); the pool serves runs that start while it is busy
@@ -199,6 +216,127 @@ def _pool_for(n):
         return _pool
 
 
+@numba.njit(parallel=True, cache=True, nogil=True)
+def _launch(kernel, args, ctl, n):
+    """Call ``kernel(*args, ctl)`` once on each of ``n`` threads of numba's pool (the
+    calling thread among them) and wait; ``kernel`` is a first-class function
+    (:class:`_Address`), so one compile serves every kernel of the same signature, and
+    numba's cache keys it on the types alone."""
+    for _ in numba.prange(n):
+        kernel(*args, ctl)
+
+
+class _Address(numba_types.WrapperAddressProtocol):
+    """A compiled kernel as a first-class function: its native address and signature.
+    numba reads the address from here each call, where a dispatcher passed as such
+    would be looked up in LLVM's symbol table each time (about 20 µs)."""
+
+    def __init__(self, address, signature):
+        self._address = address
+        self._signature = signature
+
+    def __wrapper_address__(self):
+        return self._address
+
+    def signature(self):
+        return self._signature
+
+
+class _Record:
+    """What :func:`run` knows of one ``per_frame`` kernel and argument types: the seconds
+    and array sizes of its last run, and its launch on numba's pool once prepared
+    (``launch`` False where it cannot have one)."""
+
+    __slots__ = ("seconds", "sizes", "launch", "address")
+
+    def __init__(self):
+        self.seconds = None
+        self.sizes = None
+        self.launch = None
+        self.address = None
+
+    def predict(self, sizes):
+        """The seconds a run on arrays of ``sizes`` elements should take: the last run's,
+        times the largest growth of an array; None before the first run."""
+        if self.seconds is None or len(sizes) != len(self.sizes):
+            return None
+        growth = 1.0
+        for now, then in zip(sizes, self.sizes):
+            if now > then * growth:
+                growth = now / max(then, 1)
+        return self.seconds * growth
+
+    def prepare(self, kernel, args, ctl):
+        """Compile (or load from numba's cache) the launch for this kernel's signature;
+        ``launch`` becomes its entry point, or False where the kernel cannot be passed as
+        a first-class function."""
+        self.launch = False
+        cres = kernel.overloads.get(tuple(kernel.typeof_pyval(a) for a in args + (ctl,)))
+        if cres is None:  # the team's call converted the arguments to another overload
+            return
+        try:
+            address = cres.library.get_pointer_to_function(cres.fndesc.llvm_cfunc_wrapper_name)
+            function = numba_types.FunctionType(cres.signature)
+            entry = _launch.compile((function, numba.typeof(args), numba.typeof(ctl), numba_types.int64))
+        except Exception:  # noqa: BLE001 - a type numba cannot pass this way: the team runs it
+            return
+        self.address = _Address(address, cres.signature)
+        self.launch = entry
+
+
+_records = {}  # (kernel, fingerprint of its arguments' types) -> _Record
+_native_lock = threading.Lock()  # one launch on numba's pool at a time (its workqueue layer needs it)
+_native_ok = True  # False in a forked child of a parent that used numba's pool
+_native_used = False
+_counts = {"team": 0, "pool": 0, "direct": 0}
+
+
+def run_counts():
+    """How many runs took each way so far: ``{"team": n, "pool": n, "direct": n}``
+    (the thread team, numba's pool, the calling thread alone)."""
+    return dict(_counts)
+
+
+def _sizes(args):
+    return tuple(a.size for a in args if isinstance(a, np.ndarray))
+
+
+def _record(kernel, args):
+    try:
+        key = (kernel, _dispatcher.compute_fingerprint(args))
+    except Exception:  # noqa: BLE001 - an argument numba has no fingerprint for: never pooled
+        return None
+    record = _records.get(key)
+    if record is None:
+        record = _records[key] = _Record()
+    return record
+
+
+def _run_native(kernel, record, args, ctl, n):
+    """Run on numba's pool; False (nothing run) when another thread's run holds it, or
+    the kernel cannot be launched there."""
+    global _native_used
+    if not _native_lock.acquire(blocking=False):
+        return False
+    try:
+        if record.launch is None:
+            record.prepare(kernel, args, ctl)
+        if record.launch is False:
+            return False
+        key = _Key(ctl)
+        with _lock:
+            _active.add(key)
+        try:
+            _native_used = True
+            record.launch(record.address, args, ctl, n)
+        finally:
+            with _lock:
+                _active.discard(key)
+    finally:
+        _native_lock.release()
+    return True
+
+
 def _compile_here(kernel, args):
     """Compile ``kernel`` for ``args`` on the calling thread if it has no compiled
     version yet (the common case after the first frame costs one ``len``)."""
@@ -215,8 +353,8 @@ def new_control(block=1):
     return ctl
 
 
-def run(kernel, args, block=1, direct=False, threads=None):
-    """Run a ``nogil`` work-item kernel on the team's threads and wait for it.
+def run(kernel, args, block=1, direct=False, threads=None, per_frame=False):
+    """Run a ``nogil`` work-item kernel on several threads and wait for it.
 
     Parameters
     ----------
@@ -232,36 +370,64 @@ def run(kernel, args, block=1, direct=False, threads=None):
         costs more; no Ctrl-C or progress until it returns).
     threads : int or None
         Threads to use; None: ``numba.get_num_threads()``.
+    per_frame : bool
+        The kernel runs once or more in every frame: once its last run with these
+        argument types (scaled by its arrays' growth) took less than
+        :data:`NATIVE_S`, this one goes to numba's pool, whose start costs 3 µs
+        instead of the team's 80 µs (see the module's docstring).
 
     Returns
     -------
-    The value the kernel returned in the last thread to finish (kernels write their
-    results into their output arguments; a few return counts).
+    None.  Kernels write their results into their output arguments.
 
     Raises
     ------
     KeyboardInterrupt
-        Ctrl-C while waiting: the threads were told to stop and have stopped.
+        Ctrl-C while waiting on the team: its threads were told to stop and have
+        stopped.
     Cancelled
         :func:`cancel` was called during the run.
     """
     ctl = new_control(block)
     if direct:
-        return kernel(*args, ctl)
+        _counts["direct"] += 1
+        kernel(*args, ctl)
+        return None
     n = numba.get_num_threads() if threads is None else max(int(threads), 1)
     _compile_here(kernel, args + (ctl,))
     callback = _progress.get()
+    record = _record(kernel, args) if per_frame and _native_ok else None
+    sizes = None
+    if record is not None:
+        sizes = _sizes(args)
+        predicted = record.predict(sizes)
+        if predicted is not None and predicted < NATIVE_S:
+            start = time.perf_counter()
+            if _run_native(kernel, record, args, ctl, n):
+                record.seconds, record.sizes = time.perf_counter() - start, sizes
+                _counts["pool"] += 1
+                return _finish(ctl, callback)
+    start = time.perf_counter()
+    _run_team(kernel, args, ctl, n, callback)
+    if record is not None:
+        record.seconds, record.sizes = time.perf_counter() - start, sizes
+    _counts["team"] += 1
+    return _finish(ctl, callback)
+
+
+def _run_team(kernel, args, ctl, n, callback):
+    """Run on the persistent team, or on the pool when another thread's run holds it."""
     with _lock:
         _active.add(_Key(ctl))
     crew = _crew_for(n)
     if crew.busy.acquire(blocking=False):
         try:
-            result = crew.run(kernel, args + (ctl,), ctl, n, callback)
+            crew.run(kernel, args + (ctl,), ctl, n, callback)
         finally:
             crew.busy.release()
             with _lock:
                 _active.discard(_Key(ctl))
-        return _finish(ctl, callback, result)
+        return
     pool = _pool_for(n)  # another thread's run holds the team: this one goes to the pool
     try:
         futures = [pool.submit(kernel, *args, ctl) for _ in range(n)]
@@ -279,22 +445,19 @@ def run(kernel, args, block=1, direct=False, threads=None):
         if any(not f.done() for f in futures):  # one thread failed: stop the others
             ctl[CANCEL] = 1
             wait(futures)
-        result = None
         for f in futures:
-            result = f.result()  # re-raises a kernel's exception
+            f.result()  # re-raises a kernel's exception
     finally:
         with _lock:
             _active.discard(_Key(ctl))
-    return _finish(ctl, callback, result)
 
 
-def _finish(ctl, callback, result):
+def _finish(ctl, callback):
     if ctl[CANCEL]:
         raise Cancelled("volrend: the kernel run was cancelled")
     if callback is not None:
         total = int(ctl[TOTAL])
         callback(total, total)
-    return result
 
 
 class _Key:

@@ -380,7 +380,8 @@ def shade_kernel(normals, base, voxels_padded, light_dirs, light_colors, halfway
     _check_lights(light_dirs, light_colors, halfways)
     check.array("out", out, np.float32, 4)
     threads.run(_shade, (normals, base, voxels_padded, light_dirs, light_colors, halfways, ambient_color,
-                       ka, kd, ks, n_spec, n_int, out), block=VOXEL_ITEM, direct=m <= VOXEL_ITEM)
+                       ka, kd, ks, n_spec, n_int, out), block=VOXEL_ITEM, direct=m <= VOXEL_ITEM,
+                per_frame=True)
 
 
 @nb.njit(cache=True, nogil=True)
@@ -556,7 +557,7 @@ def lighting_table_kernel(res, light_dirs, light_colors, halfways, kd, ks, n_spe
     if light_colors.shape[1] < diffuse.shape[1]:
         raise ValueError(f"light_colors: {light_colors.shape[1]} channels, diffuse has {diffuse.shape[1]}")
     threads.run(_lighting_table, (res, light_dirs, light_colors, halfways, kd, ks, n_spec, n_int, diffuse, specular),
-                block=max(1, res // 16))
+                block=max(1, res // 16), per_frame=True)
     diffuse[res * res] = 0.0
     specular[res * res] = 0.0
 
@@ -634,7 +635,7 @@ def shade_table_kernel(codes, base, voxels_padded, ambient, diffuse, specular, o
     if out.shape[3] != base.shape[1]:
         raise ValueError(f"out: {out.shape[3]} color channels, base has {base.shape[1]}")
     threads.run(_shade_table, (codes, base, voxels_padded, ambient, diffuse, specular, out), block=SHADE_ITEM,
-                direct=m <= SHADE_ITEM)
+                direct=m <= SHADE_ITEM, per_frame=True)
 
 
 @nb.njit(cache=True, nogil=True)
@@ -690,7 +691,7 @@ def shade_table_one_color_kernel(codes, base, voxels_padded, ambient, light_colo
     check.array("table", table, np.float32, (None, 2))
     check.array("out", out, np.float32, 4)
     threads.run(_shade_table_one_color, (codes, base, voxels_padded, ambient, light_color, table, out), block=SHADE_ITEM,
-                direct=m <= SHADE_ITEM)
+                direct=m <= SHADE_ITEM, per_frame=True)
 
 
 @nb.njit(cache=True, nogil=True, fastmath={"contract", "arcp", "nsz", "reassoc"})
