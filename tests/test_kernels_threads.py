@@ -230,7 +230,46 @@ def _fresh_items(out, spin, ctl):
     _slow_items(out, spin, ctl)
 
 
+def _require_spinning_layer():
+    """Skip unless numba's threading layer is one the pool is used on (OpenMP or TBB: the
+    machines this project targets have OpenMP; numba falls back to its workqueue layer
+    where neither is installed, and then runs stay on the team, tested above)."""
+    out = np.zeros(4, np.int64)
+    for _ in range(2):
+        threads.run(_frame_items, (out, 1), block=1, per_frame=True)
+    if nb.threading_layer() not in ("omp", "tbb"):
+        pytest.skip(f"numba's threading layer is {nb.threading_layer()}: per-frame runs stay on the team")
+
+
+def test_on_numbas_workqueue_layer_per_frame_runs_stay_on_the_team():
+    # numba's own workqueue layer (where neither OpenMP nor TBB is installed) wakes its
+    # threads from sleep for every loop, slower than the team: after one launch there,
+    # runs go back to the team, and still do every entry once
+    import subprocess
+    import sys
+
+    script = """
+import numpy as np, numba
+from volrend._kernels import threads
+from tests.test_kernels_threads import _frame_items
+out = np.zeros(100, np.int64)
+for _ in range(6):
+    threads.run(_frame_items, (out, 5), block=3, per_frame=True)
+print(numba.threading_layer(), threads.run_counts()["pool"], threads.run_counts()["team"], int(out.sum()))
+"""
+    import os
+
+    env = dict(os.environ, NUMBA_THREADING_LAYER="workqueue")
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=300,
+                          cwd=str(__import__("pathlib").Path(__file__).resolve().parents[1]))
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    layer, pool, team, total = proc.stdout.split()
+    assert layer == "workqueue"
+    assert (int(pool), int(team), int(total)) == (1, 5, 600)  # one try on the pool, then the team
+
+
 def test_the_first_per_frame_run_of_a_kernel_goes_to_the_team():
+    _require_spinning_layer()
     out = np.zeros(100, np.int64)
     counts = _counts_after(lambda: threads.run(_fresh_items, (out, 5), block=3, per_frame=True))
     assert counts["team"] == 1 and counts["pool"] == 0  # nothing known of it yet
@@ -242,6 +281,7 @@ def test_the_first_per_frame_run_of_a_kernel_goes_to_the_team():
 @pytest.mark.parametrize("nthreads", [1, 2, 3])
 @pytest.mark.parametrize("block", [1, 7, 1000])
 def test_a_short_per_frame_kernel_runs_on_numbas_pool_and_does_every_entry_once(nthreads, block):
+    _require_spinning_layer()
     out = np.zeros(997, np.int64)
     threads.run(_frame_items, (out, 5), block=block, threads=nthreads, per_frame=True)  # known short now
     for i in range(2, 40):
@@ -271,6 +311,7 @@ def test_a_per_frame_run_on_arrays_grown_past_the_limit_stays_on_the_team():
 
 
 def test_cancel_stops_a_per_frame_run_on_numbas_pool():
+    _require_spinning_layer()
     # the prediction knows the arrays' sizes, not the work per entry: a run predicted
     # short (a spin of 1 per entry before) that is long (20000) still goes to the pool,
     # and cancel() still stops it there within a work item
@@ -319,6 +360,7 @@ def test_per_frame_runs_from_several_threads_at_once_each_do_every_entry():
 
 @pytest.mark.skipif(not hasattr(__import__("os"), "fork"), reason="needs fork")
 def test_a_forked_child_of_a_parent_that_used_numbas_pool_runs_on_its_own_team():
+    _require_spinning_layer()
     # GNU OpenMP's threads do not survive a fork: the child must not launch on them
     import multiprocessing as mp
 
@@ -347,6 +389,7 @@ def test_a_forked_child_of_a_parent_that_used_numbas_pool_runs_on_its_own_team()
 
 
 def test_frames_after_the_first_run_on_numbas_pool_and_give_the_same_image(ct_volume):
+    _require_spinning_layer()
     from volrend import Renderer, Scene, orbit_camera
     from volrend_plugins.presets import CT_BONE
 

@@ -288,6 +288,7 @@ _records = {}  # (kernel, fingerprint of its arguments' types) -> _Record
 _native_lock = threading.Lock()  # one launch on numba's pool at a time (its workqueue layer needs it)
 _native_ok = True  # False in a forked child of a parent that used numba's pool
 _native_used = False
+_layer_checked = False  # whether _check_layer has run
 _counts = {"team": 0, "pool": 0, "direct": 0}
 
 
@@ -313,28 +314,44 @@ def _record(kernel, args):
 
 
 def _run_native(kernel, record, args, ctl, n):
-    """Run on numba's pool; False (nothing run) when another thread's run holds it, or
-    the kernel cannot be launched there."""
+    """Run on numba's pool and return the run's seconds (the launch's compile, if any,
+    not counted); None (nothing run) when another thread's run holds the pool, or the
+    kernel cannot be launched there."""
     global _native_used
     if not _native_lock.acquire(blocking=False):
-        return False
+        return None
     try:
         if record.launch is None:
             record.prepare(kernel, args, ctl)
         if record.launch is False:
-            return False
+            return None
         key = _Key(ctl)
         with _lock:
             _active.add(key)
+        start = time.perf_counter()
         try:
             _native_used = True
             record.launch(record.address, args, ctl, n)
         finally:
+            seconds = time.perf_counter() - start
             with _lock:
                 _active.discard(key)
+        if not _layer_checked:
+            _check_layer()
     finally:
         _native_lock.release()
-    return True
+    return seconds
+
+
+def _check_layer():
+    """After the first launch on numba's pool: keep using it only on a threading layer
+    whose threads wait spinning between loops.  numba's own ``workqueue`` layer (chosen
+    where neither OpenMP nor TBB is installed) wakes its threads from sleep each loop:
+    an empty run cost 92-120 µs there against the team's 68-87 µs."""
+    global _layer_checked, _native_ok
+    _layer_checked = True
+    if numba.threading_layer() not in ("omp", "tbb"):
+        _native_ok = False
 
 
 def _compile_here(kernel, args):
@@ -402,9 +419,9 @@ def run(kernel, args, block=1, direct=False, threads=None, per_frame=False):
         sizes = _sizes(args)
         predicted = record.predict(sizes)
         if predicted is not None and predicted < NATIVE_S:
-            start = time.perf_counter()
-            if _run_native(kernel, record, args, ctl, n):
-                record.seconds, record.sizes = time.perf_counter() - start, sizes
+            seconds = _run_native(kernel, record, args, ctl, n)
+            if seconds is not None:
+                record.seconds, record.sizes = seconds, sizes
                 _counts["pool"] += 1
                 return _finish(ctl, callback)
     start = time.perf_counter()
