@@ -255,7 +255,7 @@ from tests.test_kernels_threads import _frame_items
 out = np.zeros(100, np.int64)
 for _ in range(6):
     threads.run(_frame_items, (out, 5), block=3, per_frame=True)
-print(numba.threading_layer(), threads.run_counts()["pool"], threads.run_counts()["team"], int(out.sum()))
+print(numba.threading_layer(), threads.run_counts()["numba"], threads.run_counts()["team"], int(out.sum()))
 """
     import os
 
@@ -272,9 +272,9 @@ def test_the_first_per_frame_run_of_a_kernel_goes_to_the_team():
     _require_spinning_layer()
     out = np.zeros(100, np.int64)
     counts = _counts_after(lambda: threads.run(_fresh_items, (out, 5), block=3, per_frame=True))
-    assert counts["team"] == 1 and counts["pool"] == 0  # nothing known of it yet
+    assert counts["team"] == 1 and counts["numba"] == 0  # nothing known of it yet
     counts = _counts_after(lambda: threads.run(_fresh_items, (out, 5), block=3, per_frame=True))
-    assert counts["team"] == 0 and counts["pool"] == 1
+    assert counts["team"] == 0 and counts["numba"] == 1
     assert np.array_equal(out, np.full(100, 2, np.int64))
 
 
@@ -287,7 +287,7 @@ def test_a_short_per_frame_kernel_runs_on_numbas_pool_and_does_every_entry_once(
     for i in range(2, 40):
         later = _counts_after(lambda: threads.run(_frame_items, (out, 5), block=block, threads=nthreads,
                                                   per_frame=True))
-        assert later["pool"] == 1 and later["team"] == 0
+        assert later["numba"] == 1 and later["team"] == 0
         assert np.array_equal(out, np.full(997, i, np.int64))  # every entry once per run
 
 
@@ -301,13 +301,13 @@ def test_a_per_frame_run_on_arrays_grown_past_the_limit_stays_on_the_team():
     n = 64 * max(2, int(np.ceil(4 * threads.NATIVE_S / seconds)))
     big = np.zeros(n, np.int64)
     counts = _counts_after(lambda: threads.run(_frame_items, (big, 20000), block=1, threads=2, per_frame=True))
-    assert counts["team"] == 1 and counts["pool"] == 0
+    assert counts["team"] == 1 and counts["numba"] == 0
     assert np.array_equal(big, np.ones(n, np.int64))
     # a run that is not per_frame never goes to the pool, however short
     small = np.zeros(10, np.int64)
     for _ in range(3):
         counts = _counts_after(lambda: threads.run(_frame_items, (small, 1), block=1))
-        assert counts["team"] == 1 and counts["pool"] == 0
+        assert counts["team"] == 1 and counts["numba"] == 0
 
 
 def test_cancel_stops_a_per_frame_run_on_numbas_pool():
@@ -329,7 +329,7 @@ def test_cancel_stops_a_per_frame_run_on_numbas_pool():
         threads.run(_frame_items, (out, 20000), block=1, threads=2, per_frame=True)
     elapsed = time.perf_counter() - t0
     timer.join()
-    assert threads.run_counts()["pool"] == before["pool"] + 1
+    assert threads.run_counts()["numba"] == before["numba"] + 1
     done = int(out.sum())
     assert 0 < done < n and out.max() == 1
     assert elapsed < 0.3 + 1.0
@@ -367,7 +367,7 @@ def test_a_forked_child_of_a_parent_that_used_numbas_pool_runs_on_its_own_team()
     out = np.zeros(10, np.int64)
     for _ in range(3):
         threads.run(_frame_items, (out, 1), block=1, threads=2, per_frame=True)
-    assert threads.run_counts()["pool"] > 0
+    assert threads.run_counts()["numba"] > 0
     ctx = mp.get_context("fork")
     q = ctx.Queue()
 
@@ -376,7 +376,7 @@ def test_a_forked_child_of_a_parent_that_used_numbas_pool_runs_on_its_own_team()
         before = threads.run_counts()
         for _ in range(3):
             threads.run(_frame_items, (o, 1), block=1, threads=2, per_frame=True)
-        q.put((int(o.sum()), threads.run_counts()["pool"] - before["pool"]))
+        q.put((int(o.sum()), threads.run_counts()["numba"] - before["numba"]))
 
     p = ctx.Process(target=child, args=(q,))
     p.start()
@@ -404,7 +404,7 @@ def test_frames_after_the_first_run_on_numbas_pool_and_give_the_same_image(ct_vo
     counts = _counts_after(lambda: pooled.append(warm.render(scene(60.0))))
     # a new view: the rays, the ray bounds (cell projection, rasterization), the lighting
     # table and the shading run again, now on numba's pool
-    assert counts["pool"] >= 5 and counts["team"] == 0
+    assert counts["numba"] >= 5 and counts["team"] == 0
     fresh = Renderer(ct_volume).render(scene(60.0))  # a first frame's runs: the team's
     assert np.array_equal(pooled[0].rgba, fresh.rgba) and np.array_equal(pooled[0].depth, fresh.depth)
     assert np.array_equal(pooled[0].counts, fresh.counts)

@@ -192,7 +192,7 @@ class _Team:
                 raise error
 
 
-_crew = None  # the persistent team (see _Team); the pool serves runs that start while it is busy
+_crew = None  # the persistent team (see _Team); the overflow pool serves runs that start while it is busy
 
 
 def _crew_for(n):
@@ -207,7 +207,7 @@ def _pool_for(n):
     global _pool, _pool_size
     with _lock:
         if _pool is None or _pool_size < n:
-            # a new, larger pool; the old one's threads end when idle work runs out
+            # a new, larger overflow pool; the old one's threads end when idle work runs out
             old = _pool
             _pool = ThreadPoolExecutor(max_workers=n, thread_name_prefix="volrend-kernel")
             _pool_size = n
@@ -289,12 +289,13 @@ _native_lock = threading.Lock()  # one launch on numba's pool at a time (its wor
 _native_ok = True  # False in a forked child of a parent that used numba's pool
 _native_used = False
 _layer_checked = False  # whether _check_layer has run
-_counts = {"team": 0, "pool": 0, "direct": 0}
+_counts = {"team": 0, "numba": 0, "direct": 0}
 
 
 def run_counts():
-    """How many runs took each way so far: ``{"team": n, "pool": n, "direct": n}``
-    (the thread team, numba's pool, the calling thread alone)."""
+    """How many runs took each way so far: ``{"team": n, "numba": n, "direct": n}``
+    (the thread team or its overflow pool, numba's thread pool, the calling thread
+    alone)."""
     return dict(_counts)
 
 
@@ -315,7 +316,7 @@ def _record(kernel, args):
 
 def _run_native(kernel, record, args, ctl, n):
     """Run on numba's pool and return the run's seconds (the launch's compile, if any,
-    not counted); None (nothing run) when another thread's run holds the pool, or the
+    not counted); None (nothing run) when another thread's run holds numba's pool, or the
     kernel cannot be launched there."""
     global _native_used
     if not _native_lock.acquire(blocking=False):
@@ -390,8 +391,9 @@ def run(kernel, args, block=1, direct=False, threads=None, per_frame=False):
     per_frame : bool
         The kernel runs once or more in every frame: once its last run with these
         argument types (scaled by its arrays' growth) took less than
-        :data:`NATIVE_S`, this one goes to numba's pool, whose start costs 3 µs
-        instead of the team's 80 µs (see the module's docstring).
+        :data:`NATIVE_S`, this one goes to numba's pool, where a run costs about
+        10 µs more than its work (the Python around it included) instead of the team's
+        80 µs (see the module's docstring).
 
     Returns
     -------
@@ -422,7 +424,7 @@ def run(kernel, args, block=1, direct=False, threads=None, per_frame=False):
             seconds = _run_native(kernel, record, args, ctl, n)
             if seconds is not None:
                 record.seconds, record.sizes = seconds, sizes
-                _counts["pool"] += 1
+                _counts["numba"] += 1
                 return _finish(ctl, callback)
     start = time.perf_counter()
     _run_team(kernel, args, ctl, n, callback)
@@ -433,7 +435,8 @@ def run(kernel, args, block=1, direct=False, threads=None, per_frame=False):
 
 
 def _run_team(kernel, args, ctl, n, callback):
-    """Run on the persistent team, or on the pool when another thread's run holds it."""
+    """Run on the persistent team, or on the overflow thread pool when another thread's
+    run holds the team."""
     with _lock:
         _active.add(_Key(ctl))
     crew = _crew_for(n)
@@ -445,7 +448,7 @@ def _run_team(kernel, args, ctl, n, callback):
             with _lock:
                 _active.discard(_Key(ctl))
         return
-    pool = _pool_for(n)  # another thread's run holds the team: this one goes to the pool
+    pool = _pool_for(n)  # another thread's run holds the team: this one goes to the overflow pool
     try:
         futures = [pool.submit(kernel, *args, ctl) for _ in range(n)]
         try:
