@@ -38,16 +38,3 @@ def run_vtk_script(script: str, *args) -> list:
                           env=env, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
     return json.loads(proc.stdout.strip().splitlines()[-1])
-
-
-# The files that take longest (a wheel in a fresh venv, the cold-cache startup, Dask and
-# Orthanc) go first: each of the two xdist workers (`--dist loadfile`) then takes the
-# short files left as it finishes, instead of one worker idling while the other starts a
-# long file near the end.
-LONG_FILES = ("test_packaging.py", "test_cli_startup.py", "test_batch_cluster.py", "test_pacs_batch.py",
-              "test_viewer.py", "test_pacs.py")
-
-
-def pytest_collection_modifyitems(config, items):
-    rank = {name: i for i, name in enumerate(LONG_FILES)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(LONG_FILES)))  # stable: the rest keep their order
