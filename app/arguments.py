@@ -22,7 +22,7 @@ EXIT_USAGE = 2
 DICOMWEB_URL_ENV = "VOLREND_DICOMWEB"
 """The environment variable holding the default DICOMweb base URL."""
 
-BLEND_MODES = ("composite", "mip", "minip", "average")
+BLEND_MODES = ("composite", "mip", "minip", "average", "attenuated-mip")
 """``--blend`` choices (the core's ``volrend.scene.BLEND_MODES``; a test checks they agree)."""
 
 NAMED_COLORS = {"black": (0.0, 0.0, 0.0), "white": (1.0, 1.0, 1.0), "gray": (0.5, 0.5, 0.5),
@@ -238,7 +238,11 @@ def add_render_parser(sub) -> argparse.ArgumentParser:
                         "or 3D Slicer .vp (instead of --preset)")
     r.add_argument("--blend", choices=BLEND_MODES, default=None,
                    help="composite (shaded surfaces, the thesis), or an intensity projection of the data value: "
-                        "mip (maximum), minip (minimum), average; default: the preset's (ct-mip and mr-mip: mip)")
+                        "mip (maximum), minip (minimum), average, attenuated-mip (napari's: a bright structure "
+                        "in front dims those behind); default: the preset's (ct-mip and mr-mip: mip)")
+    r.add_argument("--attenuation", type=bounded("--attenuation", 0.0, 1e6), default=0.05, metavar="PER_VOXEL",
+                   help="attenuated-mip: dimming per reference voxel of full windowed value (default 0.05; "
+                        "0: the MIP of the windowed values)")
     r.add_argument("--slab", type=positive("--slab", most=LENGTH_LIMIT), default=None, metavar="MM",
                    help="only the samples in a slab this thick (world units, mm), centred on the focal point and "
                         "perpendicular to the view: a thin-slab MIP, or a slab of the composite")

@@ -193,7 +193,7 @@ def _method(v):
     return v
 
 
-BLENDS = ("composite", "mip", "minip", "average")
+BLENDS = ("composite", "mip", "minip", "average", "attenuated-mip")
 
 
 def _blend(v):

@@ -323,7 +323,8 @@ def make_scene(args, classification, camera, preset, sampling):
         sampling = replace(sampling, classification=args.classification, preintegrated=args.preintegrate,
                            jitter=args.jitter, jitter_seed=args.jitter_seed, normal_smoothing=args.normal_smoothing)
     return Scene(classification, camera, shading=preset.shading, image_size=args.size, sampling=sampling,
-                 background=args.background, blend=blend, slab=args.slab, clip=clip)
+                 background=args.background, blend=blend, slab=args.slab, clip=clip,
+                 attenuation=getattr(args, "attenuation", 0.05))
 
 
 def window_classification(args, preset):

@@ -215,10 +215,11 @@ class ViewerController:
         self.camera = camera
         self._changed()
 
-    BLENDS = ("composite", "mip", "minip", "average")
+    BLENDS = ("composite", "mip", "minip", "average", "attenuated-mip")
 
     def cycle_blend(self) -> str:
-        """The next blend mode (composite → MIP → MinIP → average → composite); returns it.
+        """The next blend mode (composite → MIP → MinIP → average → attenuated MIP →
+        composite); returns it.
         The window's two knobs keep working: for projections they map the projected value
         to gray."""
         self.blend = self.BLENDS[(self.BLENDS.index(self.blend) + 1) % len(self.BLENDS)]
@@ -478,7 +479,7 @@ class ViewerController:
                  f"L {self.level:.0f}{units} W {self.width:.0f}{units}"]
         drawn = [self.preset.name]
         if self.blend != "composite":
-            drawn.append(self.blend.upper() if self.blend != "average" else "AVG")
+            drawn.append({"average": "AVG", "attenuated-mip": "attenuated MIP"}.get(self.blend, self.blend.upper()))
         drawn.append("ortho" if self.camera.parallel_projection else "persp")
         if self.roi_enabled and self.roi_box is not None:
             drawn.append(f"ROI {'inside' if self.roi_inside else 'outside'} x{self.roi_scale:g}"

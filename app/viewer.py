@@ -17,7 +17,7 @@ plotter's camera, which the mouse moves as in any VTK window.  Controls:
   normal, which points toward the half kept); the cut is capped;
 * the yellow sphere: the light's direction (drag it around the volume);
 * ``o``: orthographic/perspective; ``n``: next preset (of the volume's modality);
-  ``m``: next blend mode (composite, MIP, MinIP, average); ``k``: save the volume
+  ``m``: next blend mode (composite, MIP, MinIP, average, attenuated MIP); ``k``: save the volume
   image (no widgets) as PNG and print its path; ``h``: show/hide the help.
 
 While the user drags, each event gets one cheap adaptively sampled frame (ch. 4);

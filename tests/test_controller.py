@@ -166,7 +166,7 @@ def test_clip_plane_state_makes_the_scene(ctl):
     assert "clip" in ctl.status_line()
     ctl.cycle_blend()  # MIP: the plane waits, the status says why
     assert ctl.scene().clip is None and "clip (composite only)" in ctl.status_line()
-    ctl.cycle_blend(), ctl.cycle_blend(), ctl.cycle_blend()
+    ctl.cycle_blend(), ctl.cycle_blend(), ctl.cycle_blend(), ctl.cycle_blend()  # back to composite
     ctl.enable_clip(False)
     assert ctl.scene().clip is None
     ctl.enable_clip(True)
@@ -244,11 +244,12 @@ def test_m_cycles_the_blend_modes_and_the_status_line_names_them():
 
     c = ViewerController(sphere_phantom(16, value=600.0), preset=get_preset("ct-bone"), size=(24, 20))
     seen = []
-    for _ in range(4):
+    for _ in range(5):
         c.interactive_frame()
         seen.append((c.blend, c.last_image.stats.ray_family, c.status_line()))
         c.cycle_blend()
-    assert [b for b, _, _ in seen] == ["composite", "mip", "minip", "average"]
-    assert [f for _, f, _ in seen] == ["composite", "projection", "projection", "projection"]
+    assert [b for b, _, _ in seen] == ["composite", "mip", "minip", "average", "attenuated-mip"]
+    assert [f for _, f, _ in seen] == ["composite", "projection", "projection", "projection", "projection"]
     assert "MIP" in seen[1][2] and "MINIP" in seen[2][2] and "AVG" in seen[3][2] and "MIP" not in seen[0][2]
+    assert "attenuated MIP" in seen[4][2]
     assert c.blend == "composite"

@@ -262,3 +262,69 @@ def test_blend_and_slab_from_the_command_line_and_a_scene_file(tmp_path):
     with pytest.raises(SystemExit) as exc:  # argparse's one-line error, exit status 2
         main(["render", str(SAMPLE_CT), "--blend", "max", "-o", str(tmp_path / "x.png")])
     assert exc.value.code == 2
+
+
+@pytest.mark.parametrize("attenuation", [0.0, 0.05, 0.5])
+def test_attenuated_mip_along_an_axis_is_the_dimmed_maximum_of_the_voxel_column(attenuation):
+    # napari's attenuated MIP, by its definition along each voxel column (front = the
+    # highest z, the camera's side): v = the window's gray of each value, each dimmed by
+    # exp(-attenuation x the sum of the v in front of it); the image is the greatest
+    rng = np.random.default_rng(11)
+    data = rng.uniform(-500, 1500, (14, 12, 10)).astype(np.float32)
+    vol = Volume(data)
+    size = (10, 12)
+    cam = _down_z(vol, size)
+    level, width = 300.0, 1600.0  # some values below the floor (gray 0), some above the ceiling (gray 1)
+    scene = Scene(_window_classification(level, width), cam, image_size=size, blend="attenuated-mip",
+                  sampling=Sampling(step=1.0), attenuation=attenuation)
+    r = Renderer(vol)
+    value, depth, counts = _project(r, scene)
+    j, i = _pixel_voxels(cam, vol, *size)
+    v = np.clip((data[::-1, j, i].astype(np.float64) - (level - width / 2)) / width, 0.0, 1.0)  # front to back
+    dimmed = v * np.exp(-attenuation * (np.cumsum(v, axis=0) - v))
+    np.testing.assert_allclose(value, dimmed.max(axis=0), rtol=0, atol=1e-5)
+    k = vol.shape[0] - 1 - np.argmax(dimmed, axis=0)  # the slice of the first sample of the maximum
+    np.testing.assert_allclose(depth, (vol.shape[0] + 6.0) - k, atol=1e-4)
+    assert np.all(counts[..., 0] <= vol.shape[0])
+    if attenuation >= 0.5:  # the rays stop once nothing behind can be bright enough: exactly, as above
+        assert counts[..., 0].mean() < vol.shape[0]
+    img = r.render(scene)
+    np.testing.assert_allclose(img.rgba[..., 0], dimmed.max(axis=0), atol=1e-5)  # the value is the gray
+
+
+def test_attenuated_mip_without_attenuation_is_the_mip_and_more_attenuation_only_darkens(ct_volume):
+    level, width = 900.0, 2200.0
+    cls = _window_classification(level, width)
+    cam = orbit_camera(ct_volume, azimuth=40.0, elevation=10.0)
+    r = Renderer(ct_volume)
+    mip = r.render(Scene(cls, cam, image_size=(64, 64), blend="mip")).rgba
+    images = [r.render(Scene(cls, cam, image_size=(64, 64), blend="attenuated-mip", attenuation=a)).rgba
+              for a in (0.0, 0.02, 0.2)]
+    np.testing.assert_allclose(images[0], mip, atol=1e-6)
+    assert np.all(images[1] <= images[0] + 1e-7) and np.all(images[2] <= images[1] + 1e-7)
+    assert images[2][..., 0].mean() < 0.9 * images[0][..., 0].mean()  # it does dim: the face hides the skull behind
+
+
+def test_attenuated_mip_from_the_command_line_and_a_scene_file(tmp_path):
+    import json
+
+    from conftest import SAMPLE_CT
+    from volrend.scenefile import load_scene_file
+    from volrend_app.cli import main
+
+    stats = tmp_path / "s.json"
+    assert main(["render", str(SAMPLE_CT), "--preset", "ct-mip", "--blend", "attenuated-mip", "--attenuation", "0.2",
+                 "--size", "32x32", "-o", str(tmp_path / "a.png"), "--quiet", "--stats-json", str(stats)]) == 0
+    assert json.loads(stats.read_text())["blend"] == "attenuated-mip"
+    scene = tmp_path / "s.toml"
+    scene.write_text(f'volume = "{SAMPLE_CT}"\npreset = "ct-mip"\nblend = "attenuated-mip"\nattenuation = 0.3\n'
+                     'size = [24, 24]\n')
+    sf = load_scene_file(scene)
+    assert sf.scene.blend == "attenuated-mip" and sf.scene.attenuation == 0.3
+    with pytest.raises(SystemExit) as exc:  # argparse's one-line error, exit status 2
+        main(["render", str(SAMPLE_CT), "--blend", "attenuated-mip", "--attenuation", "-1", "-o", str(tmp_path / "x.png")])
+    assert exc.value.code == 2
+    vol = Volume(np.zeros((4, 4, 4), np.float32))
+    for bad in (-0.5, float("nan"), "strong"):
+        with pytest.raises(SceneError, match="attenuation must be a finite number >= 0"):
+            Scene(_window_classification(0.0, 10.0), orbit_camera(vol), blend="attenuated-mip", attenuation=bad)

@@ -700,7 +700,7 @@ METHODS = ("pyramid", "brute")
 INTERPOLATIONS = ("trilinear", "nearest")
 PRECISIONS = ("float32", "float64")
 SUPERSAMPLE_METHODS = ("cubic", "linear")
-BLEND_MODES = ("composite", "mip", "minip", "average")
+BLEND_MODES = ("composite", "mip", "minip", "average", "attenuated-mip")
 
 
 @dataclass(frozen=True)
@@ -859,8 +859,12 @@ class Scene:
     blend : str
         ``"composite"`` (the thesis: shaded samples composited front to back), or an
         intensity projection of the interpolated data value along each ray:
-        ``"mip"`` (maximum), ``"minip"`` (minimum), ``"average"``.  Projections map
-        the value to gray through the classification's window (level, width).
+        ``"mip"`` (maximum), ``"minip"`` (minimum), ``"average"``, or
+        ``"attenuated-mip"`` (napari's attenuated MIP: the greatest windowed value,
+        each dimmed by ``exp(-attenuation S)``, S the windowed values in front of it
+        summed per reference voxel, so that a bright structure in front hides the ones
+        behind).  Projections map the value to gray through the classification's
+        window (level, width).
     slab : float or None
         Thickness in world units (mm) of a slab centred on the camera's focal point and
         perpendicular to the view: only samples inside it count (a reading station's
@@ -868,6 +872,9 @@ class Scene:
     clip : ClipPlane or None
         An oblique clip plane (composite blending): the half behind it is removed and
         the cut optionally capped.
+    attenuation : float
+        The attenuated MIP's dimming per reference voxel of full windowed value (>= 0;
+        0 gives the MIP of the windowed values).  Used by ``blend="attenuated-mip"`` only.
     """
 
     classification: object
@@ -882,6 +889,7 @@ class Scene:
     blend: str = "composite"
     slab: float | None = None
     clip: ClipPlane | None = None
+    attenuation: float = 0.05
 
     def __post_init__(self):
         if self.clip is not None:
@@ -891,6 +899,13 @@ class Scene:
                 raise SceneError(f"a clip plane works with blend mode 'composite' only, not {self.blend!r}")
         if self.blend not in BLEND_MODES:
             raise SceneError(f"unknown blend mode {self.blend!r}; valid: {', '.join(BLEND_MODES)}")
+        try:
+            attenuation = float(self.attenuation)
+        except (TypeError, ValueError):
+            attenuation = float("nan")
+        if not (attenuation >= 0 and math.isfinite(attenuation)):
+            raise SceneError(f"attenuation must be a finite number >= 0 (per reference voxel), got {self.attenuation!r}")
+        object.__setattr__(self, "attenuation", attenuation)
         if self.slab is not None:
             try:
                 slab = float(self.slab)

@@ -35,7 +35,7 @@ Every table accepts only the fields of what it builds, with their annotated type
 :class:`~volrend.scene.Light`, ``[roi]`` of :class:`~volrend.scene.RegionOfInterest`,
 ``[clip]`` of :class:`~volrend.scene.ClipPlane`,
 ``[polygons]`` of :class:`~volrend.scene.PolygonRendering`, ``[camera]`` the parameters
-of :func:`~volrend.camera.orbit_camera`; ``size``, ``background``, ``blend`` and ``slab``
+of :func:`~volrend.camera.orbit_camera`; ``size``, ``background``, ``blend``, ``slab`` and ``attenuation``
 are :class:`~volrend.scene.Scene` fields; the keys a scene file adds (``volume``,
 ``preset``, meshes and projected textures) are the fields of the small dataclasses
 below.  Markers from :mod:`volrend.parameter_types` say what a tuple or number means
@@ -119,6 +119,7 @@ class SceneFileKeys:
 
 
 SCENE_KEYS = {"size": "image_size", "background": "background", "blend": "blend", "slab": "slab",
+              "attenuation": "attenuation",
               "sampling": "sampling", "polygons": "polygon_rendering", "shading": "shading", "roi": "roi",
               "clip": "clip"}
 """Top-level keys that are :class:`~volrend.scene.Scene` fields (key → field name)."""
@@ -631,7 +632,8 @@ def load_scene_file(path, size=None) -> SceneFile:
                                 "image_size": image_size, "sampling": sampling,
                                 "background": top.get("background", (0.0, 0.0, 0.0)), "roi": roi,
                                 "polygons": meshes, "polygon_rendering": polygon_rendering,
-                                "blend": top.get("blend", preset.blend), "slab": top.get("slab"), "clip": clip}, "")
+                                "blend": top.get("blend", preset.blend), "slab": top.get("slab"), "clip": clip,
+                                "attenuation": top.get("attenuation", 0.05)}, "")
     return SceneFile(path, volume, scene, preset)
 
 

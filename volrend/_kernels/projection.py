@@ -42,6 +42,7 @@ from .work import first_item, next_item, thread_slot
 MAXIMUM = 0
 MINIMUM = 1
 AVERAGE = 2
+ATTENUATED = 3  # attenuated MIP (napari's): each sample's windowed value, dimmed by what lies in front
 
 
 @nb.njit(cache=True, inline="always")
@@ -175,7 +176,8 @@ def _extreme_span(vf, ranges, shift, mode, nearest, ox, oy, oz, dx, dy, dz, inv_
 
 @nb.njit(cache=True, fastmath={"contract", "arcp", "nsz", "reassoc"}, error_model="numpy", nogil=True, _nrt=False)
 def project_rays_kernel(values, vf, ranges, coarse, shift, use_ranges, mode, nearest, cam, w2i, width, height, pixels,
-                        step, slab, floor, extreme, out_value, out_depth, out_counts, scatter, bounds, spans, ctl):
+                        step, slab, floor, extreme, out_value, out_depth, out_counts, scatter, window_width,
+                        attenuation, bounds, spans, ctl):
     """Project the data value along the rays of ``pixels``.
 
     A serial ``nogil`` kernel: the thread team runs it on several threads, each taking
@@ -200,7 +202,12 @@ def project_rays_kernel(values, vf, ranges, coarse, shift, use_ranges, mode, nea
         Skip cells that cannot change the projection (MIP, MinIP); False draws every
         sample (brute force).
     mode : int
-        :data:`MAXIMUM`, :data:`MINIMUM` or :data:`AVERAGE`.
+        :data:`MAXIMUM`, :data:`MINIMUM`, :data:`AVERAGE` or :data:`ATTENUATED`: the
+        attenuated MIP, the greatest ``v_k exp(-attenuation S_k)`` over the samples, where
+        ``v_k`` is sample k's value through the window, clamped to [0, 1] (``(value -
+        floor) / window_width``), and ``S_k`` the sum of ``v_j`` over the samples in front
+        of it; drawn front to back, every sample, until ``exp(-attenuation S_k)`` is no
+        greater than the maximum so far (no later sample can then exceed it: exact).
     nearest : bool
         Nearest-voxel values instead of trilinear.
     cam : (15,) float64
@@ -217,8 +224,8 @@ def project_rays_kernel(values, vf, ranges, coarse, shift, use_ranges, mode, nea
         (-inf, inf) for none.
     floor : float
         MIP: the ray's maximum starts here (values at or below it never count); MinIP:
-        the ray's minimum starts here (values at or above it never count).  Average:
-        ignored.
+        the ray's minimum starts here (values at or above it never count); attenuated
+        MIP: the window's floor (values at or below it count 0).  Average: ignored.
     extreme : float32
         The volume's extreme: MIP, the greatest maximum of ``coarse``; MinIP, its least
         minimum.  A ray that holds it stops looking past its chosen sample.
@@ -232,6 +239,11 @@ def project_rays_kernel(values, vf, ranges, coarse, shift, use_ranges, mode, nea
         Samples drawn, samples that changed the projection, cells visited.
     scatter : bool
         Write ray r's results at row ``pixels[r]`` instead of row r.
+    window_width : float
+        Attenuated MIP: the window's width, data units (else ignored).
+    attenuation : float
+        Attenuated MIP: the attenuation per sample of full windowed value (>= 0; 0 gives
+        the MIP of the windowed values).
     bounds : (T, M) float32, spans : (T, M, 2) int64
         Scratch rows, one per thread of the team (T threads; M at least the coarse cells
         a ray can cross): a ray's candidate coarse cells, their bounds and sample ranges.
@@ -333,6 +345,26 @@ def project_rays_kernel(values, vf, ranges, coarse, shift, use_ranges, mode, nea
                             vf, ranges, shift, mode, nearest, ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz,
                             step, inv_step, span_row[j, 0], span_row[j, 1], pa, pb, extreme, sy_, sz_, best, chosen,
                             drawn, changed, cells)
+                elif mode == ATTENUATED:
+                    best = np.float32(0.0)
+                    dim = 1.0  # exp(-attenuation S): the dimming of the next sample by those in front
+                    total = 0.0  # S
+                    for k in range(kfirst, kend):
+                        v = (_sample_at(vf, ox, oy, oz, dx, dy, dz, k * step, sy_, sz_, nearest) - floor) / window_width
+                        if v <= 0.0:
+                            v = 0.0
+                        elif v > 1.0:
+                            v = 1.0
+                        drawn += 1
+                        a = np.float32(v * dim)
+                        if a > best:  # strictly: the first sample of the maximum is kept
+                            best = a
+                            chosen = k
+                            changed += 1
+                        total += v
+                        dim = math.exp(-attenuation * total)
+                        if dim <= best:
+                            break  # every later sample is dimmed below the maximum: it cannot change
                 else:
                     for k in range(kfirst, kend):
                         v = _sample_at(vf, ox, oy, oz, dx, dy, dz, k * step, sy_, sz_, nearest)
@@ -351,6 +383,8 @@ def project_rays_kernel(values, vf, ranges, coarse, shift, use_ranges, mode, nea
             seed = chosen
             if mode == AVERAGE:
                 out_value[o] = total / drawn if drawn > 0 else np.nan
+            elif mode == ATTENUATED:
+                out_value[o] = best if drawn > 0 else np.nan
             elif changed > 0:
                 out_value[o] = best
             else:  # the ray crossed the volume (or slab) with every value past the floor: the floor
@@ -486,10 +520,10 @@ def window_pixels(value, pixels, scatter, window, background, rgba):
 
 
 def project_rays(values, ranges, coarse, shift, use_ranges, mode, nearest, cam, w2i, width, height, pixels, step,
-                 slab, floor, out_value, out_depth, out_counts, block, scatter):
+                 slab, floor, out_value, out_depth, out_counts, block, scatter, window_width=1.0, attenuation=0.0):
     """Validate the inputs of :func:`project_rays_kernel` and run it on the thread team
     (the same parameters, less the flat view and the control array, plus ``block``: rays
-    per work item)."""
+    per work item).  The attenuated MIP draws every sample (``use_ranges`` is ignored)."""
     _check(values, "values", np.float32, 3)
     for name, r, s in (("ranges", ranges, shift), ("coarse", coarse, shift + 2)):
         _check(r, name, np.float32, 4)
@@ -501,15 +535,19 @@ def project_rays(values, ranges, coarse, shift, use_ranges, mode, nearest, cam, 
     _check(out_value, "out_value", np.float32, 1, (n,))
     _check(out_depth, "out_depth", np.float32, 1, (n,))
     _check(out_counts, "out_counts", np.int32, 2, (n, 3))
-    if mode not in (MAXIMUM, MINIMUM, AVERAGE):
-        raise ValueError(f"mode must be MAXIMUM, MINIMUM or AVERAGE, got {mode!r}")
+    if mode not in (MAXIMUM, MINIMUM, AVERAGE, ATTENUATED):
+        raise ValueError(f"mode must be MAXIMUM, MINIMUM, AVERAGE or ATTENUATED, got {mode!r}")
+    if mode == ATTENUATED and not (window_width > 0 and math.isfinite(window_width)):
+        raise ValueError(f"window_width must be positive, got {window_width!r}")
+    if mode == ATTENUATED and not (attenuation >= 0 and math.isfinite(attenuation)):
+        raise ValueError(f"attenuation must be finite and >= 0, got {attenuation!r}")
     if not step > 0:
         raise ValueError(f"step must be positive, got {step!r}")
-    args = (values, values.reshape(-1), ranges, coarse, int(shift), bool(use_ranges and mode != AVERAGE), int(mode),
+    args = (values, values.reshape(-1), ranges, coarse, int(shift), bool(use_ranges and mode in (MAXIMUM, MINIMUM)), int(mode),
             bool(nearest), np.ascontiguousarray(cam, dtype=np.float64), np.ascontiguousarray(w2i, dtype=np.float64),
             int(width), int(height), pixels, float(step), np.ascontiguousarray(slab, dtype=np.float64), float(floor),
             np.float32(coarse[..., 1].max() if mode == MAXIMUM else coarse[..., 0].min()),
-            out_value, out_depth, out_counts, bool(scatter))
+            out_value, out_depth, out_counts, bool(scatter), float(window_width), float(attenuation))
     team = numba.get_num_threads()
     crossed = sum(coarse.shape[:3]) + 1  # coarse cells a ray can cross, at most
     bounds = np.empty((team, crossed), dtype=np.float32)
