@@ -351,18 +351,18 @@ def project_rays_kernel(values, vf, ranges, coarse, shift, use_ranges, mode, nea
                     total = 0.0  # S
                     for k in range(kfirst, kend):
                         v = (_sample_at(vf, ox, oy, oz, dx, dy, dz, k * step, sy_, sz_, nearest) - floor) / window_width
-                        if v <= 0.0:
-                            v = 0.0
-                        elif v > 1.0:
-                            v = 1.0
                         drawn += 1
+                        if v <= 0.0:
+                            continue  # gray 0: it neither counts nor dims what lies behind
+                        if v > 1.0:
+                            v = 1.0
                         a = np.float32(v * dim)
                         if a > best:  # strictly: the first sample of the maximum is kept
                             best = a
                             chosen = k
                             changed += 1
                         total += v
-                        dim = math.exp(-attenuation * total)
+                        dim = np.exp(np.float32(-attenuation * total))  # expf: cheaper, and a gray level needs no more
                         if dim <= best:
                             break  # every later sample is dimmed below the maximum: it cannot change
                 else:
