@@ -282,6 +282,7 @@ def render_volume_cli(args, watch) -> int:
                 "input": str(args.input or volume.name), "preset": preset.name, "size": list(args.size),
                 "window": list(classification.window), "method": args.method, "step": args.step,
                 "epsilon": args.epsilon, "blend": scene.blend, "slab": scene.slab,
+                **({"attenuation": scene.attenuation} if scene.blend == "attenuated-mip" else {}),
                 "clip": None if scene.clip is None else {"point": list(scene.clip.point),
                                                          "normal": list(scene.clip.normal)},
                 "frames": stats,

@@ -315,7 +315,8 @@ def test_attenuated_mip_from_the_command_line_and_a_scene_file(tmp_path):
     stats = tmp_path / "s.json"
     assert main(["render", str(SAMPLE_CT), "--preset", "ct-mip", "--blend", "attenuated-mip", "--attenuation", "0.2",
                  "--size", "32x32", "-o", str(tmp_path / "a.png"), "--quiet", "--stats-json", str(stats)]) == 0
-    assert json.loads(stats.read_text())["blend"] == "attenuated-mip"
+    rec = json.loads(stats.read_text())
+    assert rec["blend"] == "attenuated-mip" and rec["attenuation"] == 0.2
     scene = tmp_path / "s.toml"
     scene.write_text(f'volume = "{SAMPLE_CT}"\npreset = "ct-mip"\nblend = "attenuated-mip"\nattenuation = 0.3\n'
                      'size = [24, 24]\n')
