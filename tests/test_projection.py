@@ -110,7 +110,8 @@ SIZES = st.sampled_from([(5, 7, 9), (12, 10, 8), (17, 13, 7), (1, 9, 9)])
 
 @settings(max_examples=20, deadline=None)
 @given(seed=st.integers(0, 10_000), shape=SIZES, az=st.floats(-180, 180), el=st.floats(-89, 89),
-       persp=st.booleans(), blend=st.sampled_from(["mip", "minip"]), step=st.sampled_from([0.4, 1.0, 1.6]),
+       persp=st.booleans(), blend=st.sampled_from(["mip", "minip", "attenuated-mip"]),
+       step=st.sampled_from([0.4, 1.0, 1.6]),
        interpolation=st.sampled_from(["trilinear", "nearest"]),
        spacing=st.sampled_from([(1, 1, 1), (1, 1, 3.0), (0.5, 2, 1)]), level=st.floats(-200, 600))
 def test_cell_skipping_gives_the_brute_force_projection_exactly(seed, shape, az, el, persp, blend, step,
@@ -162,7 +163,7 @@ def test_cell_skipping_is_exact_on_the_ct_and_draws_far_fewer_samples():
 
     vol = data.load_ct_head()
     cls = _window_classification(900.0, 2200.0)
-    for blend in ("mip", "minip"):
+    for blend in ("mip", "minip", "attenuated-mip"):  # the attenuated MIP passes over the cells at the floor
         scene = Scene(cls, orbit_camera(vol, azimuth=35, elevation=10), image_size=(96, 80), blend=blend)
         r = Renderer(vol)
         fast = r.render(scene)

@@ -174,6 +174,82 @@ def _extreme_span(vf, ranges, shift, mode, nearest, ox, oy, oz, dx, dy, dz, inv_
     return best, chosen, drawn, changed, cells
 
 
+@nb.njit(cache=True, inline="always")
+def _attenuated_samples(vf, nearest, ox, oy, oz, dx, dy, dz, step, ka, kb, sy_, sz_, floor, window_width,
+                        attenuation, best, chosen, dim, total, drawn, changed):
+    """The attenuated MIP over the samples ``ka <= k < kb``, front to back: each sample's
+    windowed gray v (clamped to [0, 1]) dimmed by ``dim = exp(-attenuation S)``, S the
+    grays in front of it; returns the state and whether the ray is done (``dim`` no
+    greater than the maximum: no later sample can exceed it)."""
+    for k in range(ka, kb):
+        v = (_sample_at(vf, ox, oy, oz, dx, dy, dz, k * step, sy_, sz_, nearest) - floor) / window_width
+        drawn += 1
+        if v <= 0.0:
+            continue  # gray 0: it neither counts nor dims what lies behind
+        if v > 1.0:
+            v = 1.0
+        a = np.float32(v * dim)
+        if a > best:  # strictly: the first sample of the maximum is kept
+            best = a
+            chosen = k
+            changed += 1
+        total += v
+        dim = np.exp(np.float32(-attenuation * total))  # expf: cheaper, and a gray level needs no more
+        if dim <= best:
+            return best, chosen, dim, total, drawn, changed, True
+    return best, chosen, dim, total, drawn, changed, False
+
+
+@nb.njit(cache=True, inline="always")
+def _attenuated_ray(vf, ranges, coarse, shift, use_ranges, nearest, ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz,
+                    step, inv_step, kfirst, kend, sy_, sz_, floor, window_width, attenuation):
+    """The attenuated MIP of one ray's samples ``kfirst <= k < kend``: (best, chosen,
+    drawn, changed, cells).  With ``use_ranges`` the coarse and then the fine cells are
+    walked front to back (3-D DDA) and a cell whose maximum is at or below the window's
+    floor is passed over: its samples all have gray 0, which neither counts nor dims
+    (exact).  Every other sample is drawn, in order."""
+    best = np.float32(0.0)
+    chosen = -1
+    dim = 1.0
+    total = 0.0
+    drawn = 0
+    changed = 0
+    cells = 0
+    if not use_ranges:
+        best, chosen, dim, total, drawn, changed, done = _attenuated_samples(
+            vf, nearest, ox, oy, oz, dx, dy, dz, step, kfirst, kend, sy_, sz_, floor, window_width, attenuation, best,
+            chosen, dim, total, drawn, changed)
+        return best, chosen, drawn, changed, cells
+    coarse_shift = shift + 2
+    cx, tx, ddx, stx = _axis_start(ox, dx, inv_dx, kfirst * step, coarse_shift, coarse.shape[2])
+    cy, ty, ddy, sty = _axis_start(oy, dy, inv_dy, kfirst * step, coarse_shift, coarse.shape[1])
+    cz, tz, ddz, stz = _axis_start(oz, dz, inv_dz, kfirst * step, coarse_shift, coarse.shape[0])
+    done = False
+    k = kfirst
+    while k < kend and not done:
+        kn = min(_dda_exit_index(tx, ty, tz, inv_step), kend)
+        if kn > k:
+            cells += 1
+            if coarse[cz, cy, cx, 1] > floor:
+                fx, ftx, fdx, fsx = _axis_start(ox, dx, inv_dx, k * step, shift, ranges.shape[2])
+                fy, fty, fdy, fsy = _axis_start(oy, dy, inv_dy, k * step, shift, ranges.shape[1])
+                fz, ftz, fdz, fsz = _axis_start(oz, dz, inv_dz, k * step, shift, ranges.shape[0])
+                j = k
+                while j < kn and not done:
+                    jn = min(_dda_exit_index(ftx, fty, ftz, inv_step), kn)
+                    if jn > j:
+                        cells += 1
+                        if ranges[fz, fy, fx, 1] > floor:
+                            best, chosen, dim, total, drawn, changed, done = _attenuated_samples(
+                                vf, nearest, ox, oy, oz, dx, dy, dz, step, j, jn, sy_, sz_, floor, window_width,
+                                attenuation, best, chosen, dim, total, drawn, changed)
+                        j = jn
+                    fx, fy, fz, ftx, fty, ftz = _dda_advance(fx, fy, fz, ftx, fty, ftz, fsx, fsy, fsz, fdx, fdy, fdz)
+            k = kn
+        cx, cy, cz, tx, ty, tz = _dda_advance(cx, cy, cz, tx, ty, tz, stx, sty, stz, ddx, ddy, ddz)
+    return best, chosen, drawn, changed, cells
+
+
 @nb.njit(cache=True, fastmath={"contract", "arcp", "nsz", "reassoc"}, error_model="numpy", nogil=True, _nrt=False)
 def project_rays_kernel(values, vf, ranges, coarse, shift, use_ranges, mode, nearest, cam, w2i, width, height, pixels,
                         step, slab, floor, extreme, out_value, out_depth, out_counts, scatter, window_width,
@@ -206,8 +282,9 @@ def project_rays_kernel(values, vf, ranges, coarse, shift, use_ranges, mode, nea
         attenuated MIP, the greatest ``v_k exp(-attenuation S_k)`` over the samples, where
         ``v_k`` is sample k's value through the window, clamped to [0, 1] (``(value -
         floor) / window_width``), and ``S_k`` the sum of ``v_j`` over the samples in front
-        of it; drawn front to back, every sample, until ``exp(-attenuation S_k)`` is no
-        greater than the maximum so far (no later sample can then exceed it: exact).
+        of it; drawn front to back until ``exp(-attenuation S_k)`` is no greater than
+        the maximum so far (no later sample can then exceed it: exact), passing over the
+        cells at or below the window's floor with ``use_ranges``.
     nearest : bool
         Nearest-voxel values instead of trilinear.
     cam : (15,) float64
@@ -284,7 +361,11 @@ def project_rays_kernel(values, vf, ranges, coarse, shift, use_ranges, mode, nea
             if t1 >= t0:
                 kfirst = int(math.ceil(t0 * inv_step))
                 kend = int(math.floor(t1 * inv_step)) + 1
-                if use_ranges:
+                if mode == ATTENUATED:
+                    best, chosen, drawn, changed, cells = _attenuated_ray(
+                        vf, ranges, coarse, shift, use_ranges, nearest, ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz,
+                        step, inv_step, kfirst, kend, sy_, sz_, floor, window_width, attenuation)
+                elif use_ranges:
                     # the seed: the samples of this ray beside the previous ray's chosen one
                     # (rays side by side see nearly the same values), so the extreme starts
                     # close to its final value; they are not drawn again
@@ -345,26 +426,6 @@ def project_rays_kernel(values, vf, ranges, coarse, shift, use_ranges, mode, nea
                             vf, ranges, shift, mode, nearest, ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz,
                             step, inv_step, span_row[j, 0], span_row[j, 1], pa, pb, extreme, sy_, sz_, best, chosen,
                             drawn, changed, cells)
-                elif mode == ATTENUATED:
-                    best = np.float32(0.0)
-                    dim = 1.0  # exp(-attenuation S): the dimming of the next sample by those in front
-                    total = 0.0  # S
-                    for k in range(kfirst, kend):
-                        v = (_sample_at(vf, ox, oy, oz, dx, dy, dz, k * step, sy_, sz_, nearest) - floor) / window_width
-                        drawn += 1
-                        if v <= 0.0:
-                            continue  # gray 0: it neither counts nor dims what lies behind
-                        if v > 1.0:
-                            v = 1.0
-                        a = np.float32(v * dim)
-                        if a > best:  # strictly: the first sample of the maximum is kept
-                            best = a
-                            chosen = k
-                            changed += 1
-                        total += v
-                        dim = np.exp(np.float32(-attenuation * total))  # expf: cheaper, and a gray level needs no more
-                        if dim <= best:
-                            break  # every later sample is dimmed below the maximum: it cannot change
                 else:
                     for k in range(kfirst, kend):
                         v = _sample_at(vf, ox, oy, oz, dx, dy, dz, k * step, sy_, sz_, nearest)
@@ -383,8 +444,9 @@ def project_rays_kernel(values, vf, ranges, coarse, shift, use_ranges, mode, nea
             seed = chosen
             if mode == AVERAGE:
                 out_value[o] = total / drawn if drawn > 0 else np.nan
-            elif mode == ATTENUATED:
-                out_value[o] = best if drawn > 0 else np.nan
+            elif mode == ATTENUATED:  # gray 0 where the ray crossed only cells at the floor (none drawn)
+                out_value[o] = best if t1 >= t0 and math.ceil(t0 * inv_step) <= math.floor(t1 * inv_step) \
+                    else np.nan
             elif changed > 0:
                 out_value[o] = best
             else:  # the ray crossed the volume (or slab) with every value past the floor: the floor
@@ -523,7 +585,7 @@ def project_rays(values, ranges, coarse, shift, use_ranges, mode, nearest, cam, 
                  slab, floor, out_value, out_depth, out_counts, block, scatter, window_width=1.0, attenuation=0.0):
     """Validate the inputs of :func:`project_rays_kernel` and run it on the thread team
     (the same parameters, less the flat view and the control array, plus ``block``: rays
-    per work item).  The attenuated MIP draws every sample (``use_ranges`` is ignored)."""
+    per work item)."""
     _check(values, "values", np.float32, 3)
     for name, r, s in (("ranges", ranges, shift), ("coarse", coarse, shift + 2)):
         _check(r, name, np.float32, 4)
@@ -543,7 +605,7 @@ def project_rays(values, ranges, coarse, shift, use_ranges, mode, nearest, cam, 
         raise ValueError(f"attenuation must be finite and >= 0, got {attenuation!r}")
     if not step > 0:
         raise ValueError(f"step must be positive, got {step!r}")
-    args = (values, values.reshape(-1), ranges, coarse, int(shift), bool(use_ranges and mode in (MAXIMUM, MINIMUM)), int(mode),
+    args = (values, values.reshape(-1), ranges, coarse, int(shift), bool(use_ranges and mode != AVERAGE), int(mode),
             bool(nearest), np.ascontiguousarray(cam, dtype=np.float64), np.ascontiguousarray(w2i, dtype=np.float64),
             int(width), int(height), pixels, float(step), np.ascontiguousarray(slab, dtype=np.float64), float(floor),
             np.float32(coarse[..., 1].max() if mode == MAXIMUM else coarse[..., 0].min()),
