@@ -64,18 +64,16 @@ def test_direct_run_in_the_calling_thread_does_every_entry():
 
 
 
-def test_runs_started_from_several_threads_at_once_each_do_every_entry():
-    # the persistent team takes one run at a time; the runs that find it busy go to the
-    # pool: every run still does each of its entries once, none waits for another's end
-    per = _seconds_per_entry()
-    n = max(64, int(0.2 / per))  # about 0.2 s of work each on one thread
+def _runs_from_four_threads(n, runs, run):
+    """Four Python threads at once, each calling ``run(out)`` ``runs`` times on an int64
+    array of its own of ``n`` zeros; checks that none failed or hung, returns the arrays."""
     outs = [np.zeros(n, np.int64) for _ in range(4)]
     errors = []
 
     def one(out):
         try:
-            for _ in range(3):
-                threads.run(_slow_items, (out, 20000), block=1, threads=2)
+            for _ in range(runs):
+                run(out)
         except BaseException as error:  # reported by the assertion below
             errors.append(error)
 
@@ -85,6 +83,15 @@ def test_runs_started_from_several_threads_at_once_each_do_every_entry():
     for w in workers:
         w.join(timeout=120)
     assert not errors and not any(w.is_alive() for w in workers)
+    return outs
+
+
+def test_runs_started_from_several_threads_at_once_each_do_every_entry():
+    # the persistent team takes one run at a time; the runs that find it busy go to the
+    # pool: every run still does each of its entries once, none waits for another's end
+    per = _seconds_per_entry()
+    n = max(64, int(0.2 / per))  # about 0.2 s of work each on one thread
+    outs = _runs_from_four_threads(n, 3, lambda out: threads.run(_slow_items, (out, 20000), block=1, threads=2))
     for out in outs:
         assert np.array_equal(out, np.full(n, 3, np.int64))
 
@@ -338,22 +345,8 @@ def test_cancel_stops_a_per_frame_run_on_numbas_pool():
 def test_per_frame_runs_from_several_threads_at_once_each_do_every_entry():
     # one launch at a time on numba's pool: the others find it busy and go to the team
     # (or its overflow pool); every run does each of its entries once
-    outs = [np.zeros(5000, np.int64) for _ in range(4)]
-    errors = []
-
-    def one(out):
-        try:
-            for _ in range(50):
-                threads.run(_frame_items, (out, 50), block=16, threads=2, per_frame=True)
-        except BaseException as error:  # reported by the assertion below
-            errors.append(error)
-
-    workers = [threading.Thread(target=one, args=(out,)) for out in outs]
-    for w in workers:
-        w.start()
-    for w in workers:
-        w.join(timeout=120)
-    assert not errors and not any(w.is_alive() for w in workers)
+    outs = _runs_from_four_threads(5000, 50, lambda out: threads.run(_frame_items, (out, 50), block=16, threads=2,
+                                                                     per_frame=True))
     for out in outs:
         assert np.array_equal(out, np.full(5000, 50, np.int64))
 

@@ -111,6 +111,17 @@ def _axis_start(o, d, inv, t, shift, count):
 
 
 @nb.njit(cache=True, inline="always")
+def _grid_start(ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, t, shift, grid):
+    """The 3-D DDA's start at parameter t in a grid of cells of ``2**shift`` voxels
+    (``grid``: its (Cz, Cy, Cx, ...) array): (cx, cy, cz, tx, ty, tz, stx, sty, stz,
+    ddx, ddy, ddz), in :func:`_dda_advance`'s order (see :func:`_axis_start`)."""
+    cx, tx, ddx, stx = _axis_start(ox, dx, inv_dx, t, shift, grid.shape[2])
+    cy, ty, ddy, sty = _axis_start(oy, dy, inv_dy, t, shift, grid.shape[1])
+    cz, tz, ddz, stz = _axis_start(oz, dz, inv_dz, t, shift, grid.shape[0])
+    return cx, cy, cz, tx, ty, tz, stx, sty, stz, ddx, ddy, ddz
+
+
+@nb.njit(cache=True, inline="always")
 def _dda_exit_index(tx, ty, tz, inv_step):
     """The first lattice index past the current DDA cell (whose nearest boundary lies at
     the least of the three axes' next-boundary parameters)."""
@@ -151,9 +162,8 @@ def _extreme_span(vf, ranges, shift, mode, nearest, ox, oy, oz, dx, dy, dz, inv_
     cells (3-D DDA, Amanatides & Woo 1987): a cell that cannot change the projection is
     skipped whole, every sample of one that can is drawn, except ``pa <= k < pb`` (the
     seed's, drawn already)."""
-    cx, tx, ddx, stx = _axis_start(ox, dx, inv_dx, ka * step, shift, ranges.shape[2])
-    cy, ty, ddy, sty = _axis_start(oy, dy, inv_dy, ka * step, shift, ranges.shape[1])
-    cz, tz, ddz, stz = _axis_start(oz, dz, inv_dz, ka * step, shift, ranges.shape[0])
+    cx, cy, cz, tx, ty, tz, stx, sty, stz, ddx, ddy, ddz = _grid_start(
+        ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, ka * step, shift, ranges)
     k = ka
     while k < kb:
         if best == extreme and k > chosen >= 0:
@@ -221,9 +231,8 @@ def _attenuated_ray(vf, ranges, coarse, shift, use_ranges, nearest, ox, oy, oz, 
             chosen, dim, total, drawn, changed)
         return best, chosen, drawn, changed, cells
     coarse_shift = shift + 2
-    cx, tx, ddx, stx = _axis_start(ox, dx, inv_dx, kfirst * step, coarse_shift, coarse.shape[2])
-    cy, ty, ddy, sty = _axis_start(oy, dy, inv_dy, kfirst * step, coarse_shift, coarse.shape[1])
-    cz, tz, ddz, stz = _axis_start(oz, dz, inv_dz, kfirst * step, coarse_shift, coarse.shape[0])
+    cx, cy, cz, tx, ty, tz, stx, sty, stz, ddx, ddy, ddz = _grid_start(
+        ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, kfirst * step, coarse_shift, coarse)
     done = False
     k = kfirst
     while k < kend and not done:
@@ -231,9 +240,8 @@ def _attenuated_ray(vf, ranges, coarse, shift, use_ranges, nearest, ox, oy, oz, 
         if kn > k:
             cells += 1
             if coarse[cz, cy, cx, 1] > floor:
-                fx, ftx, fdx, fsx = _axis_start(ox, dx, inv_dx, k * step, shift, ranges.shape[2])
-                fy, fty, fdy, fsy = _axis_start(oy, dy, inv_dy, k * step, shift, ranges.shape[1])
-                fz, ftz, fdz, fsz = _axis_start(oz, dz, inv_dz, k * step, shift, ranges.shape[0])
+                fx, fy, fz, ftx, fty, ftz, fsx, fsy, fsz, fdx, fdy, fdz = _grid_start(
+                    ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, k * step, shift, ranges)
                 j = k
                 while j < kn and not done:
                     jn = min(_dda_exit_index(ftx, fty, ftz, inv_step), kn)
@@ -275,8 +283,9 @@ def project_rays_kernel(values, vf, ranges, coarse, shift, use_ranges, mode, nea
     shift : int
         log2 of the (fine) cell size.
     use_ranges : bool
-        Skip cells that cannot change the projection (MIP, MinIP); False draws every
-        sample (brute force).
+        Skip cells that cannot change the projection (MIP, MinIP; for the attenuated
+        MIP the cells at or below the window's floor); False draws every sample (brute
+        force).
     mode : int
         :data:`MAXIMUM`, :data:`MINIMUM`, :data:`AVERAGE` or :data:`ATTENUATED`: the
         attenuated MIP, the greatest ``v_k exp(-attenuation S_k)`` over the samples, where
@@ -307,8 +316,9 @@ def project_rays_kernel(values, vf, ranges, coarse, shift, use_ranges, mode, nea
         The volume's extreme: MIP, the greatest maximum of ``coarse``; MinIP, its least
         minimum.  A ray that holds it stops looking past its chosen sample.
     out_value : (n,) float32, or (height * width,) with ``scatter``
-        The projected value: ``floor`` where the ray has samples but none counted, NaN
-        where it has none (it misses the volume or the slab).
+        The projected value: ``floor`` where the ray has samples but none counted (the
+        attenuated MIP: its gray, 0 there), NaN where it has none (it misses the volume
+        or the slab).
     out_depth : (n,) float32, or (height * width,)
         Perpendicular depth of the chosen sample (MIP, MinIP; the first sample for the
         average); inf where none.
@@ -379,9 +389,8 @@ def project_rays_kernel(values, vf, ranges, coarse, shift, use_ranges, mode, nea
                             changed)
                     # the coarse cells that could change the projection (3-D DDA,
                     # Amanatides & Woo 1987), with their bounds ...
-                    cx, tx, ddx, stx = _axis_start(ox, dx, inv_dx, kfirst * step, coarse_shift, coarse.shape[2])
-                    cy, ty, ddy, sty = _axis_start(oy, dy, inv_dy, kfirst * step, coarse_shift, coarse.shape[1])
-                    cz, tz, ddz, stz = _axis_start(oz, dz, inv_dz, kfirst * step, coarse_shift, coarse.shape[0])
+                    cx, cy, cz, tx, ty, tz, stx, sty, stz, ddx, ddy, ddz = _grid_start(
+                        ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, kfirst * step, coarse_shift, coarse)
                     m = 0
                     k = kfirst
                     while k < kend:

@@ -66,7 +66,7 @@ class ProjectionInputs:
     window: tuple
     floor: float
     background: np.ndarray
-    attenuation: float = 0.0
+    attenuation: float
 
 
 def window_gray(values: np.ndarray, window) -> np.ndarray:
