@@ -139,10 +139,11 @@ def test_cell_skipping_gives_the_brute_force_projection_exactly(seed, shape, az,
 @settings(max_examples=12, deadline=None)
 @given(seed=st.integers(0, 10_000), az=st.floats(-180, 180), el=st.floats(-89, 89), persp=st.booleans(),
        blend=st.sampled_from(["mip", "minip"]), levels=st.sampled_from([3, 6, 40]))
-def test_cells_out_of_depth_order_keep_the_first_sample_of_a_tie(seed, az, el, persp, blend, levels):
+def test_plateaus_keep_the_first_sample_of_a_tie(seed, az, el, persp, blend, levels):
     # a volume of many coarse (16-voxel) cells whose values take a few levels only, on
-    # plateaus, so the extreme is reached in several cells at once: the cells are sampled
-    # most promising first, and the image and the depth must still be brute force's
+    # plateaus, so the extreme is reached in several cells at once: the seed's samples are
+    # drawn before those in front of them and every sample's fine cell is tested against
+    # the tie, and the image and the depth must still be brute force's
     rng = np.random.default_rng(seed)
     shape = (37, 41, 45)
     coarse = rng.integers(0, levels, size=(4, 4, 4)).astype(np.float32)

@@ -12,13 +12,15 @@ keeps the background.  Without skipping (``use_ranges`` False) the kernel draws 
 sample: the brute-force projection, with the same result.
 
 A ray walks the coarse cells it crosses with a 3-D DDA (Amanatides & Woo 1987: one
-comparison and one addition a cell, no sample position to recompute), keeps those that
-could change the projection, and samples them in order of their bounds, the highest
-maximum first (for MinIP the lowest minimum), each by its fine cells front to back; so
-the extreme is near its final value early and the cells left are skipped, most of them
-without a look at their fine cells.  Visiting cells out of depth order keeps the result
-exact, the depth too: on a tie the earlier sample wins, as in brute force's single pass
-front to back.
+comparison and one addition a cell, no sample position to recompute), front to back.
+In a coarse cell that could change the projection, each sample looks up the fine cell
+that holds its own voxel cell (one load, from the integer corner it computes anyway)
+and is interpolated only if that cell could change the projection.  A tie keeps the
+earlier sample, as brute force's single pass does, so the depth is brute force's too.
+Every sample's position and trilinear value are fused multiply-adds written out
+(:func:`.raycast.fused_multiply_add`), and the kernels are compiled without LLVM's
+contraction and reassociation, so brute force and cell skipping compute each sample
+bit for bit alike wherever the optimiser places it.
 
 Each ray first draws the three samples beside the lattice index at which the ray before
 it in the same work item (its neighbour in the image row) found its extreme: rays side
@@ -27,17 +29,20 @@ and far more cells are skipped.  Those samples are real samples of this ray, so 
 result is still exact, and the walk does not draw them again.  Once the ray holds the
 volume's own extreme (the least minimum, for MinIP, of every coarse cell: often the
 scanner's floor value), no cell past the chosen sample can count, and the walk ends.
+
+Each blend mode, with nearest or trilinear values, is a kernel of its own
+(:func:`projection_kernel`), compiled on first use.
 """
 
+import functools
 import math
 
-import numba
 import numba as nb
 import numpy as np
 
 from . import threads
-from .raycast import _trilinear, pixel_ray, ray_interval, ray_inverse
-from .work import first_item, next_item, thread_slot
+from .raycast import fused_multiply_add, pixel_ray, ray_interval, ray_inverse
+from .work import first_item, next_item
 
 MAXIMUM = 0
 MINIMUM = 1
@@ -47,7 +52,8 @@ ATTENUATED = 3  # attenuated MIP (napari's): each sample's windowed value, dimme
 
 @nb.njit(cache=True, inline="always")
 def _value(vf, ix, iy, iz, wx, wy, wz, sy_, sz_, nearest):
-    """The data value at a sample: trilinear in its voxel cell, or the nearest voxel."""
+    """The data value at a sample: trilinear in its voxel cell (seven lerps, each one
+    fused multiply-add), or the nearest voxel."""
     one = np.uint64(1)
     i000 = np.uint64(iz) * sz_ + np.uint64(iy) * sy_ + np.uint64(ix)
     if nearest:
@@ -58,7 +64,20 @@ def _value(vf, ix, iy, iz, wx, wy, wz, sy_, sz_, nearest):
         if wz >= 0.5:
             i000 += sz_
         return vf[i000]
-    return _trilinear(vf, i000, i000 + sy_, i000 + sz_, i000 + sz_ + sy_, one, wx, wy, wz, np.float32(0.0))
+    i010 = i000 + sy_
+    i001 = i000 + sz_
+    i011 = i001 + sy_
+    a = vf[i000]
+    c00 = fused_multiply_add(wx, vf[i000 + one] - a, a)
+    a = vf[i010]
+    c10 = fused_multiply_add(wx, vf[i010 + one] - a, a)
+    a = vf[i001]
+    c01 = fused_multiply_add(wx, vf[i001 + one] - a, a)
+    a = vf[i011]
+    c11 = fused_multiply_add(wx, vf[i011 + one] - a, a)
+    c0 = fused_multiply_add(wy, c10 - c00, c00)
+    c1 = fused_multiply_add(wy, c11 - c01, c01)
+    return fused_multiply_add(wz, c1 - c0, c0)
 
 
 @nb.njit(cache=True, inline="always")
@@ -77,22 +96,29 @@ def _skippable(ranges, cx, cy, cz, mode, best, start, chosen):
 @nb.njit(cache=True, inline="always")
 def _better(v, k, best, chosen, mode):
     """True when sample k of value v becomes the projection: a new extreme, or the
-    extreme again at an earlier sample than the chosen one (cells are not always
-    visited front to back, and brute force keeps the first sample of the extreme)."""
+    extreme again at an earlier sample than the chosen one (the seed's samples are drawn
+    before those in front of them, and brute force keeps the first sample of the
+    extreme)."""
     if v == best:
         return chosen >= 0 and k < chosen
     return v > best if mode == MAXIMUM else v < best
 
 
 @nb.njit(cache=True, inline="always")
+def _position(ox, oy, oz, dx, dy, dz, t):
+    """The ray's sample at parameter t (index space) and its voxel cell: (sx, sy, sz,
+    ix, iy, iz), each coordinate one fused multiply-add, so that every loop of every
+    kernel puts a sample at the same point bit for bit."""
+    sx = fused_multiply_add(t, dx, ox)
+    sy = fused_multiply_add(t, dy, oy)
+    sz = fused_multiply_add(t, dz, oz)
+    return sx, sy, sz, int(sx), int(sy), int(sz)
+
+
+@nb.njit(cache=True, inline="always")
 def _sample_at(vf, ox, oy, oz, dx, dy, dz, t, sy_, sz_, nearest):
     """The value of the ray's sample at parameter t (index space)."""
-    sx = ox + t * dx
-    sy = oy + t * dy
-    sz = oz + t * dz
-    ix = int(sx)
-    iy = int(sy)
-    iz = int(sz)
+    sx, sy, sz, ix, iy, iz = _position(ox, oy, oz, dx, dy, dz, t)
     return _value(vf, ix, iy, iz, np.float32(sx - ix), np.float32(sy - iy), np.float32(sz - iz), sy_, sz_, nearest)
 
 
@@ -156,32 +182,31 @@ def _extreme_samples(vf, mode, nearest, ox, oy, oz, dx, dy, dz, step, ka, kb, sy
 
 
 @nb.njit(cache=True, inline="always")
-def _extreme_span(vf, ranges, shift, mode, nearest, ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, step, inv_step,
-                  ka, kb, pa, pb, extreme, sy_, sz_, best, chosen, drawn, changed, cells):
-    """MIP/MinIP over the samples ``ka <= k < kb`` (one coarse cell's), walking its fine
-    cells (3-D DDA, Amanatides & Woo 1987): a cell that cannot change the projection is
-    skipped whole, every sample of one that can is drawn, except ``pa <= k < pb`` (the
-    seed's, drawn already)."""
-    cx, cy, cz, tx, ty, tz, stx, sty, stz, ddx, ddy, ddz = _grid_start(
-        ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, ka * step, shift, ranges)
-    k = ka
-    while k < kb:
-        if best == extreme and k > chosen >= 0:
-            break  # the volume holds no value past the extreme: nothing later can count
-        kn = min(_dda_exit_index(tx, ty, tz, inv_step), kb)
-        if kn > k:  # the cell holds samples k .. kn - 1
-            cells += 1
-            if not _skippable(ranges, cx, cy, cz, mode, best, k, chosen):
-                # samples pa .. pb - 1 were drawn already (the seed)
-                best, chosen, drawn, changed = _extreme_samples(
-                    vf, mode, nearest, ox, oy, oz, dx, dy, dz, step, k, min(kn, pa), sy_, sz_, best, chosen, drawn,
-                    changed)
-                best, chosen, drawn, changed = _extreme_samples(
-                    vf, mode, nearest, ox, oy, oz, dx, dy, dz, step, max(k, pb), kn, sy_, sz_, best, chosen, drawn,
-                    changed)
-            k = kn
-        cx, cy, cz, tx, ty, tz = _dda_advance(cx, cy, cz, tx, ty, tz, stx, sty, stz, ddx, ddy, ddz)
-    return best, chosen, drawn, changed, cells
+def _extreme_span(vf, rf, cells_y, cells_x, shift, mode, nearest, ox, oy, oz, dx, dy, dz, step, ka, kb, extreme, sy_,
+                  sz_, best, chosen, drawn, changed):
+    """MIP/MinIP over the samples ``ka <= k < kb`` (of one coarse cell), front to back.
+    Each sample's fine cell is the one holding its own voxel cell (its lower corner's
+    index shifted down), so the test is exact; a sample whose fine cell cannot change
+    the projection is passed over with one load, the others are interpolated."""
+    side = 1 if mode == MAXIMUM else 0
+    for k in range(ka, kb):
+        sx, sy, sz, ix, iy, iz = _position(ox, oy, oz, dx, dy, dz, k * step)
+        cell = ((iz >> shift) * cells_y + (iy >> shift)) * cells_x + (ix >> shift)
+        bound = rf[np.uint64(2 * cell + side)]
+        if bound == best:
+            if chosen < 0 or k > chosen:
+                continue
+        elif (bound < best) if mode == MAXIMUM else (bound > best):
+            continue
+        v = _value(vf, ix, iy, iz, np.float32(sx - ix), np.float32(sy - iy), np.float32(sz - iz), sy_, sz_, nearest)
+        drawn += 1
+        if _better(v, k, best, chosen, mode):
+            best = v
+            chosen = k
+            changed += 1
+            if best == extreme:
+                break  # no later sample can count
+    return best, chosen, drawn, changed
 
 
 @nb.njit(cache=True, inline="always")
@@ -258,14 +283,27 @@ def _attenuated_ray(vf, ranges, coarse, shift, use_ranges, nearest, ox, oy, oz, 
     return best, chosen, drawn, changed, cells
 
 
-@nb.njit(cache=True, fastmath={"contract", "arcp", "nsz", "reassoc"}, error_model="numpy", nogil=True, _nrt=False)
-def project_rays_kernel(values, vf, ranges, coarse, shift, use_ranges, mode, nearest, cam, w2i, width, height, pixels,
-                        step, slab, floor, extreme, out_value, out_depth, out_counts, scatter, window_width,
-                        attenuation, bounds, spans, ctl):
-    """Project the data value along the rays of ``pixels``.
+# no nnan/ninf: the kernel compares with inf and NaN; no contract/reassoc: LLVM would
+# fuse or reorder a sample's arithmetic differently in different loops
+_FAST = {"arcp", "nsz"}
 
-    A serial ``nogil`` kernel: the thread team runs it on several threads, each taking
-    rays in work items from the shared control array ``ctl`` (see :mod:`.work`).
+
+@functools.lru_cache(maxsize=None)
+def projection_kernel(mode, nearest, shift):
+    """The compiled projection kernel for one blend mode and resampling.
+
+    ``mode`` (:data:`MAXIMUM`, :data:`MINIMUM`, :data:`AVERAGE` or :data:`ATTENUATED`)
+    and ``nearest`` are constants of the closure, so each combination is a kernel of its
+    own, compiled (or loaded from numba's cache) on first use only, with the branches of
+    the others pruned from its sample loops.  Brute force and cell skipping
+    (``use_ranges``) stay run-time choices inside one kernel, so both draw their samples
+    with the same compiled arithmetic and give the same image bit for bit.
+
+    The compiled kernel is serial and ``nogil``: the thread team runs it on several
+    threads, each taking rays in work items from the shared control array ``ctl`` (see
+    :mod:`.work`).  It is called as ``kernel(values, vf, ranges, coarse, use_ranges, cam,
+    w2i, width, height, pixels, step, slab, floor, extreme, out_value, out_depth,
+    out_counts, scatter, window_width, attenuation, ctl)``.
 
     Parameters (arrays and scalars only)
     ----------
@@ -323,7 +361,9 @@ def project_rays_kernel(values, vf, ranges, coarse, shift, use_ranges, mode, nea
         Perpendicular depth of the chosen sample (MIP, MinIP; the first sample for the
         average); inf where none.
     out_counts : (n, 3) int32, or (height * width, 3)
-        Samples drawn, samples that changed the projection, cells visited.
+        Samples drawn, samples that changed the projection, cells visited (with cell
+        skipping: the coarse cells crossed, plus one fine cell per sample of those coarse
+        cells that could change the projection).
     scatter : bool
         Write ray r's results at row ``pixels[r]`` instead of row r.
     window_width : float
@@ -331,141 +371,125 @@ def project_rays_kernel(values, vf, ranges, coarse, shift, use_ranges, mode, nea
     attenuation : float
         Attenuated MIP: the attenuation per sample of full windowed value (>= 0; 0 gives
         the MIP of the windowed values).
-    bounds : (T, M) float32, spans : (T, M, 2) int64
-        Scratch rows, one per thread of the team (T threads; M at least the coarse cells
-        a ray can cross): a ray's candidate coarse cells, their bounds and sample ranges.
     ctl : (8,) int64
         The thread team's control array (work items, cancel flag, progress).
+
+    Returns
+    -------
+    numba dispatcher
+        The kernel; ``mode``, ``nearest`` and ``shift`` are its constants.
     """
-    nz = values.shape[0] - 2
-    ny = values.shape[1] - 2
-    nx = values.shape[2] - 2
-    sy_ = np.uint64(values.shape[2])
-    sz_ = np.uint64(values.shape[1] * values.shape[2])
-    coarse_shift = shift + 2
-    inv_step = 1.0 / step
-    npix = pixels.shape[0]
-    slot = thread_slot(ctl)
-    bound_row = bounds[slot]
-    span_row = spans[slot]
-    i0, i1 = first_item(ctl, npix)
-    while i0 < i1:
-        seed = -1  # the previous ray's chosen sample in this work item
-        for r in range(i0, i1):
-            pix = pixels[r]
-            o = pix if scatter else r
-            ox, oy, oz, dx, dy, dz, cosf = pixel_ray(cam, w2i, pix, width, height)
-            inv_dx, inv_dy, inv_dz = ray_inverse(dx, dy, dz)
-            t0, t1 = ray_interval(ox, oy, oz, dx, dy, dz, cosf, nx, ny, nz, False, out_depth, out_depth, pix)
-            if slab[0] / cosf > t0:
-                t0 = slab[0] / cosf
-            if slab[1] / cosf < t1:
-                t1 = slab[1] / cosf
-            best = np.float32(floor)
-            total = 0.0
-            depth = np.inf
-            drawn = 0
-            changed = 0
-            cells = 0
-            chosen = -1  # the lattice index of the chosen sample (MIP, MinIP)
-            if t1 >= t0:
-                kfirst = int(math.ceil(t0 * inv_step))
-                kend = int(math.floor(t1 * inv_step)) + 1
-                if mode == ATTENUATED:
-                    best, chosen, drawn, changed, cells = _attenuated_ray(
-                        vf, ranges, coarse, shift, use_ranges, nearest, ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz,
-                        step, inv_step, kfirst, kend, sy_, sz_, floor, window_width, attenuation)
-                elif use_ranges:
-                    # the seed: the samples of this ray beside the previous ray's chosen one
-                    # (rays side by side see nearly the same values), so the extreme starts
-                    # close to its final value; they are not drawn again
-                    pa = 0
-                    pb = 0
-                    if seed >= 0:
-                        pa = max(seed - 1, kfirst)
-                        pb = max(min(seed + 2, kend), pa)
+    mode = int(mode)
+    nearest = bool(nearest)
+    shift = int(shift)
+    if mode not in (MAXIMUM, MINIMUM, AVERAGE, ATTENUATED):
+        raise ValueError(f"mode must be MAXIMUM, MINIMUM, AVERAGE or ATTENUATED, got {mode!r}")
+
+    @nb.njit(cache=True, fastmath=_FAST, error_model="numpy", nogil=True, _nrt=False)
+    def _project(values, vf, ranges, coarse, use_ranges, cam, w2i, width, height, pixels, step, slab, floor,
+                 extreme, out_value, out_depth, out_counts, scatter, window_width, attenuation, ctl):
+        nz = values.shape[0] - 2
+        ny = values.shape[1] - 2
+        nx = values.shape[2] - 2
+        sy_ = np.uint64(values.shape[2])
+        sz_ = np.uint64(values.shape[1] * values.shape[2])
+        coarse_shift = shift + 2
+        inv_step = 1.0 / step
+        npix = pixels.shape[0]
+        rf = ranges.reshape(-1)
+        cells_y = ranges.shape[1]
+        cells_x = ranges.shape[2]
+        i0, i1 = first_item(ctl, npix)
+        while i0 < i1:
+            seed = -1  # the previous ray's chosen sample in this work item
+            for r in range(i0, i1):
+                pix = pixels[r]
+                o = pix if scatter else r
+                ox, oy, oz, dx, dy, dz, cosf = pixel_ray(cam, w2i, pix, width, height)
+                inv_dx, inv_dy, inv_dz = ray_inverse(dx, dy, dz)
+                t0, t1 = ray_interval(ox, oy, oz, dx, dy, dz, cosf, nx, ny, nz, False, out_depth, out_depth, pix)
+                if slab[0] / cosf > t0:
+                    t0 = slab[0] / cosf
+                if slab[1] / cosf < t1:
+                    t1 = slab[1] / cosf
+                best = np.float32(floor)
+                total = 0.0
+                depth = np.inf
+                drawn = 0
+                changed = 0
+                cells = 0
+                chosen = -1  # the lattice index of the chosen sample (MIP, MinIP)
+                if t1 >= t0:
+                    kfirst = int(math.ceil(t0 * inv_step))
+                    kend = int(math.floor(t1 * inv_step)) + 1
+                    if mode == ATTENUATED:
+                        best, chosen, drawn, changed, cells = _attenuated_ray(
+                            vf, ranges, coarse, shift, use_ranges, nearest, ox, oy, oz, dx, dy, dz, inv_dx, inv_dy,
+                            inv_dz, step, inv_step, kfirst, kend, sy_, sz_, floor, window_width, attenuation)
+                    elif mode == AVERAGE:
+                        for k in range(kfirst, kend):
+                            total += _sample_at(vf, ox, oy, oz, dx, dy, dz, k * step, sy_, sz_, nearest)
+                        drawn = max(kend - kfirst, 0)
+                        changed = drawn
+                        if drawn > 0:
+                            depth = kfirst * step * cosf
+                    elif use_ranges:
+                        # the seed: the samples of this ray beside the previous ray's chosen
+                        # one (rays side by side see nearly the same values), so the extreme
+                        # starts close to its final value; they are not drawn again
+                        pa = 0
+                        pb = 0
+                        if seed >= 0:
+                            pa = max(seed - 1, kfirst)
+                            pb = max(min(seed + 2, kend), pa)
+                            best, chosen, drawn, changed = _extreme_samples(
+                                vf, mode, nearest, ox, oy, oz, dx, dy, dz, step, pa, pb, sy_, sz_, best, chosen,
+                                drawn, changed)
+                        # the coarse cells front to back (3-D DDA, Amanatides & Woo 1987),
+                        # each that could change the projection walked by its fine cells
+                        cx, cy, cz, tx, ty, tz, stx, sty, stz, ddx, ddy, ddz = _grid_start(
+                            ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, kfirst * step, coarse_shift, coarse)
+                        k = kfirst
+                        while k < kend:
+                            if best == extreme and k > chosen >= 0:
+                                break  # the volume's extreme reached: no cell further on can count
+                            kn = min(_dda_exit_index(tx, ty, tz, inv_step), kend)
+                            if kn > k:
+                                cells += 1
+                                if not _skippable(coarse, cx, cy, cz, mode, best, k, chosen):
+                                    best, chosen, drawn, changed = _extreme_span(
+                                        vf, rf, cells_y, cells_x, shift, mode, nearest, ox, oy, oz, dx, dy, dz, step,
+                                        k, min(kn, pa), extreme, sy_, sz_, best, chosen, drawn, changed)
+                                    best, chosen, drawn, changed = _extreme_span(
+                                        vf, rf, cells_y, cells_x, shift, mode, nearest, ox, oy, oz, dx, dy, dz, step,
+                                        max(k, pb), kn, extreme, sy_, sz_, best, chosen, drawn, changed)
+                                    cells += kn - k
+                                k = kn
+                            cx, cy, cz, tx, ty, tz = _dda_advance(cx, cy, cz, tx, ty, tz, stx, sty, stz, ddx, ddy, ddz)
+                    else:
                         best, chosen, drawn, changed = _extreme_samples(
-                            vf, mode, nearest, ox, oy, oz, dx, dy, dz, step, pa, pb, sy_, sz_, best, chosen, drawn,
-                            changed)
-                    # the coarse cells that could change the projection (3-D DDA,
-                    # Amanatides & Woo 1987), with their bounds ...
-                    cx, cy, cz, tx, ty, tz, stx, sty, stz, ddx, ddy, ddz = _grid_start(
-                        ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, kfirst * step, coarse_shift, coarse)
-                    m = 0
-                    k = kfirst
-                    while k < kend:
-                        if best == extreme and k > chosen >= 0:
-                            break  # the volume's extreme reached: no cell further on can count
-                        kn = min(_dda_exit_index(tx, ty, tz, inv_step), kend)
-                        if kn > k:
-                            cells += 1
-                            if not _skippable(coarse, cx, cy, cz, mode, best, k, chosen):
-                                if m < bound_row.shape[0]:
-                                    # ... kept in order of their bounds, most promising first
-                                    # (insertion: a ray crosses a few dozen cells)
-                                    b = coarse[cz, cy, cx, 1] if mode == MAXIMUM else coarse[cz, cy, cx, 0]
-                                    j = m
-                                    while j > 0 and ((bound_row[j - 1] < b) if mode == MAXIMUM
-                                                     else (bound_row[j - 1] > b)):
-                                        bound_row[j] = bound_row[j - 1]
-                                        span_row[j, 0] = span_row[j - 1, 0]
-                                        span_row[j, 1] = span_row[j - 1, 1]
-                                        j -= 1
-                                    bound_row[j] = b
-                                    span_row[j, 0] = k
-                                    span_row[j, 1] = kn
-                                    m += 1
-                                else:  # no room left (the rows hold every cell a ray crosses): draw it now
-                                    best, chosen, drawn, changed, cells = _extreme_span(
-                                        vf, ranges, shift, mode, nearest, ox, oy, oz, dx, dy, dz, inv_dx, inv_dy,
-                                        inv_dz, step, inv_step, k, kn, pa, pb, extreme, sy_, sz_, best, chosen, drawn,
-                                        changed, cells)
-                            k = kn
-                        cx, cy, cz, tx, ty, tz = _dda_advance(cx, cy, cz, tx, ty, tz, stx, sty, stz, ddx, ddy, ddz)
-                    # sampled in that order, so the extreme is reached early and the cells
-                    # left can no longer change it
-                    for j in range(m):
-                        b = bound_row[j]
-                        if b == best:
-                            if chosen < 0 or span_row[j, 0] > chosen:
-                                break  # a tie past the chosen sample (or at the floor), and the ties after it
-                        elif (b < best) if mode == MAXIMUM else (b > best):
-                            break  # this bound and every one after it
-                        best, chosen, drawn, changed, cells = _extreme_span(
-                            vf, ranges, shift, mode, nearest, ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz,
-                            step, inv_step, span_row[j, 0], span_row[j, 1], pa, pb, extreme, sy_, sz_, best, chosen,
-                            drawn, changed, cells)
-                else:
-                    for k in range(kfirst, kend):
-                        v = _sample_at(vf, ox, oy, oz, dx, dy, dz, k * step, sy_, sz_, nearest)
-                        drawn += 1
-                        if mode == AVERAGE:
-                            total += v
-                            changed += 1
-                            if depth == np.inf:
-                                depth = k * step * cosf
-                        elif _better(v, k, best, chosen, mode):
-                            best = v
-                            chosen = k
-                            changed += 1
-                if chosen >= 0:
-                    depth = chosen * step * cosf
-            seed = chosen
-            if mode == AVERAGE:
-                out_value[o] = total / drawn if drawn > 0 else np.nan
-            elif mode == ATTENUATED:  # gray 0 where the ray crossed only cells at the floor (none drawn)
-                out_value[o] = best if t1 >= t0 and math.ceil(t0 * inv_step) <= math.floor(t1 * inv_step) \
-                    else np.nan
-            elif changed > 0:
-                out_value[o] = best
-            else:  # the ray crossed the volume (or slab) with every value past the floor: the floor
-                out_value[o] = best if t1 >= t0 and math.ceil(t0 * inv_step) <= math.floor(t1 * inv_step) \
-                    else np.nan
-            out_depth[o] = depth
-            out_counts[o, 0] = drawn
-            out_counts[o, 1] = changed
-            out_counts[o, 2] = cells
-        i0, i1 = next_item(ctl, npix)
+                            vf, mode, nearest, ox, oy, oz, dx, dy, dz, step, kfirst, kend, sy_, sz_, best, chosen,
+                            drawn, changed)
+                    if chosen >= 0:
+                        depth = chosen * step * cosf
+                seed = chosen
+                if mode == AVERAGE:
+                    out_value[o] = total / drawn if drawn > 0 else np.nan
+                elif mode == ATTENUATED:  # gray 0 where the ray crossed only cells at the floor (none drawn)
+                    out_value[o] = best if t1 >= t0 and math.ceil(t0 * inv_step) <= math.floor(t1 * inv_step) \
+                        else np.nan
+                elif changed > 0:
+                    out_value[o] = best
+                else:  # the ray crossed the volume (or slab) with every value past the floor: the floor
+                    out_value[o] = best if t1 >= t0 and math.ceil(t0 * inv_step) <= math.floor(t1 * inv_step) \
+                        else np.nan
+                out_depth[o] = depth
+                out_counts[o, 0] = drawn
+                out_counts[o, 1] = changed
+                out_counts[o, 2] = cells
+            i0, i1 = next_item(ctl, npix)
+
+    return _project
 
 
 @nb.njit(cache=True, nogil=True, _nrt=False)
@@ -592,9 +616,9 @@ def window_pixels(value, pixels, scatter, window, background, rgba):
 
 def project_rays(values, ranges, coarse, shift, use_ranges, mode, nearest, cam, w2i, width, height, pixels, step,
                  slab, floor, out_value, out_depth, out_counts, block, scatter, window_width=1.0, attenuation=0.0):
-    """Validate the inputs of :func:`project_rays_kernel` and run it on the thread team
-    (the same parameters, less the flat view and the control array, plus ``block``: rays
-    per work item)."""
+    """Validate the inputs of :func:`projection_kernel`'s kernel and run it on the thread
+    team (the same parameters, less the flat view ``vf``, ``extreme`` and the control
+    array, plus ``block``: rays per work item)."""
     _check(values, "values", np.float32, 3)
     for name, r, s in (("ranges", ranges, shift), ("coarse", coarse, shift + 2)):
         _check(r, name, np.float32, 4)
@@ -614,16 +638,13 @@ def project_rays(values, ranges, coarse, shift, use_ranges, mode, nearest, cam, 
         raise ValueError(f"attenuation must be finite and >= 0, got {attenuation!r}")
     if not step > 0:
         raise ValueError(f"step must be positive, got {step!r}")
-    args = (values, values.reshape(-1), ranges, coarse, int(shift), bool(use_ranges and mode != AVERAGE), int(mode),
-            bool(nearest), np.ascontiguousarray(cam, dtype=np.float64), np.ascontiguousarray(w2i, dtype=np.float64),
+    args = (values, values.reshape(-1), ranges, coarse, bool(use_ranges and mode != AVERAGE),
+            np.ascontiguousarray(cam, dtype=np.float64), np.ascontiguousarray(w2i, dtype=np.float64),
             int(width), int(height), pixels, float(step), np.ascontiguousarray(slab, dtype=np.float64), float(floor),
             np.float32(coarse[..., 1].max() if mode == MAXIMUM else coarse[..., 0].min()),
             out_value, out_depth, out_counts, bool(scatter), float(window_width), float(attenuation))
-    team = numba.get_num_threads()
-    crossed = sum(coarse.shape[:3]) + 1  # coarse cells a ray can cross, at most
-    bounds = np.empty((team, crossed), dtype=np.float32)
-    spans = np.empty((team, crossed, 2), dtype=np.int64)
-    threads.run(project_rays_kernel, args + (bounds, spans), block=int(block), threads=team, per_frame=True)
+    kernel = projection_kernel(mode, nearest, shift)
+    threads.run(kernel, args, block=int(block), per_frame=True)
 
 
 def value_ranges(values, shift):

@@ -46,6 +46,25 @@ def _like(typingctx, x, proto):
 
 
 @intrinsic
+def fused_multiply_add(typingctx, a, b, c):
+    """``a * b + c`` rounded once (LLVM ``llvm.fma``), for three floats of one type.
+
+    Written out, the fused multiply-add does not depend on where LLVM's optimiser chose
+    to contract a product and a sum: two kernels (or two loops of one kernel) that
+    compute a sample this way get the same value bit for bit."""
+    if not (isinstance(a, types.Float) and a == b and b == c):
+        return None
+    sig = a(a, b, c)
+
+    def codegen(context, builder, signature, args):
+        ty = context.get_value_type(signature.return_type)
+        fn = builder.module.declare_intrinsic("llvm.fma", [ty], ir.FunctionType(ty, [ty, ty, ty]))
+        return builder.call(fn, args)
+
+    return sig, codegen
+
+
+@intrinsic
 def prefetch(typingctx, arr, idx):
     """Hint the CPU to fetch element ``idx`` of the 1-D array ``arr`` into cache
     (LLVM ``llvm.prefetch``: read, high locality; a hint only, it never faults)."""
