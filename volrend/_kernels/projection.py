@@ -30,8 +30,8 @@ result is still exact, and the walk does not draw them again.  Once the ray hold
 volume's own extreme (the least minimum, for MinIP, of every coarse cell: often the
 scanner's floor value), no cell past the chosen sample can count, and the walk ends.
 
-Each blend mode, with nearest or trilinear values, is a kernel of its own
-(:func:`projection_kernel`), compiled on first use.
+Each blend mode is a kernel of its own (:func:`projection_kernel`), compiled on first
+use.
 """
 
 import functools
@@ -289,21 +289,23 @@ _FAST = {"arcp", "nsz"}
 
 
 @functools.lru_cache(maxsize=None)
-def projection_kernel(mode, nearest, shift):
-    """The compiled projection kernel for one blend mode and resampling.
+def projection_kernel(mode, shift):
+    """The compiled projection kernel for one blend mode (and fine-cell size).
 
     ``mode`` (:data:`MAXIMUM`, :data:`MINIMUM`, :data:`AVERAGE` or :data:`ATTENUATED`)
-    and ``nearest`` are constants of the closure, so each combination is a kernel of its
-    own, compiled (or loaded from numba's cache) on first use only, with the branches of
-    the others pruned from its sample loops.  Brute force and cell skipping
-    (``use_ranges``) stay run-time choices inside one kernel, so both draw their samples
-    with the same compiled arithmetic and give the same image bit for bit.
+    and ``shift`` are constants of the closure, so each mode is a kernel of its own,
+    compiled (or loaded from numba's cache) on first use only, with the branches of the
+    others pruned from its sample loops: a first MIP compiles in about 5 s where the
+    kernel of all four modes took 19 s.  Nearest or trilinear values (``nearest``) stay
+    a run-time argument: made constant too, they ran no faster and doubled the kernels
+    to compile.  Brute force and cell skipping (``use_ranges``) stay run-time choices
+    inside one kernel as well.
 
     The compiled kernel is serial and ``nogil``: the thread team runs it on several
     threads, each taking rays in work items from the shared control array ``ctl`` (see
-    :mod:`.work`).  It is called as ``kernel(values, vf, ranges, coarse, use_ranges, cam,
-    w2i, width, height, pixels, step, slab, floor, extreme, out_value, out_depth,
-    out_counts, scatter, window_width, attenuation, ctl)``.
+    :mod:`.work`).  It is called as ``kernel(values, vf, ranges, coarse, use_ranges,
+    nearest, cam, w2i, width, height, pixels, step, slab, floor, extreme, out_value,
+    out_depth, out_counts, scatter, window_width, attenuation, ctl)``.
 
     Parameters (arrays and scalars only)
     ----------
@@ -377,16 +379,15 @@ def projection_kernel(mode, nearest, shift):
     Returns
     -------
     numba dispatcher
-        The kernel; ``mode``, ``nearest`` and ``shift`` are its constants.
+        The kernel; ``mode`` and ``shift`` are its constants.
     """
     mode = int(mode)
-    nearest = bool(nearest)
     shift = int(shift)
     if mode not in (MAXIMUM, MINIMUM, AVERAGE, ATTENUATED):
         raise ValueError(f"mode must be MAXIMUM, MINIMUM, AVERAGE or ATTENUATED, got {mode!r}")
 
     @nb.njit(cache=True, fastmath=_FAST, error_model="numpy", nogil=True, _nrt=False)
-    def _project(values, vf, ranges, coarse, use_ranges, cam, w2i, width, height, pixels, step, slab, floor,
+    def _project(values, vf, ranges, coarse, use_ranges, nearest, cam, w2i, width, height, pixels, step, slab, floor,
                  extreme, out_value, out_depth, out_counts, scatter, window_width, attenuation, ctl):
         nz = values.shape[0] - 2
         ny = values.shape[1] - 2
@@ -638,12 +639,12 @@ def project_rays(values, ranges, coarse, shift, use_ranges, mode, nearest, cam, 
         raise ValueError(f"attenuation must be finite and >= 0, got {attenuation!r}")
     if not step > 0:
         raise ValueError(f"step must be positive, got {step!r}")
-    args = (values, values.reshape(-1), ranges, coarse, bool(use_ranges and mode != AVERAGE),
+    args = (values, values.reshape(-1), ranges, coarse, bool(use_ranges and mode != AVERAGE), bool(nearest),
             np.ascontiguousarray(cam, dtype=np.float64), np.ascontiguousarray(w2i, dtype=np.float64),
             int(width), int(height), pixels, float(step), np.ascontiguousarray(slab, dtype=np.float64), float(floor),
             np.float32(coarse[..., 1].max() if mode == MAXIMUM else coarse[..., 0].min()),
             out_value, out_depth, out_counts, bool(scatter), float(window_width), float(attenuation))
-    kernel = projection_kernel(mode, nearest, shift)
+    kernel = projection_kernel(mode, shift)
     threads.run(kernel, args, block=int(block), per_frame=True)
 
 
