@@ -386,7 +386,10 @@ def projection_kernel(mode, shift):
     if mode not in (MAXIMUM, MINIMUM, AVERAGE, ATTENUATED):
         raise ValueError(f"mode must be MAXIMUM, MINIMUM, AVERAGE or ATTENUATED, got {mode!r}")
 
-    @nb.njit(cache=True, fastmath=_FAST, error_model="numpy", nogil=True, _nrt=False)
+    # the average skips nothing, so its sum may be reordered (LLVM then vectorises it)
+    fastmath = _FAST | {"reassoc"} if mode == AVERAGE else _FAST
+
+    @nb.njit(cache=True, fastmath=fastmath, error_model="numpy", nogil=True, _nrt=False)
     def _project(values, vf, ranges, coarse, use_ranges, nearest, cam, w2i, width, height, pixels, step, slab, floor,
                  extreme, out_value, out_depth, out_counts, scatter, window_width, attenuation, ctl):
         nz = values.shape[0] - 2
