@@ -8,7 +8,8 @@ from hypothesis import given, settings, strategies as st
 from volrend import Renderer, Sampling, Scene
 from volrend.camera import Camera, orbit_camera
 from volrend.errors import SceneError
-from volrend.rays.projection import window_gray
+from volrend._kernels.projection import project_rays
+from volrend.rays.projection import box_row_spans, window_gray
 from volrend.scene import RegionBoundaries, Tissue
 from volrend.volume import Volume
 
@@ -157,6 +158,50 @@ def test_plateaus_keep_the_first_sample_of_a_tie(seed, az, el, persp, blend, lev
     np.testing.assert_array_equal(a.rgba, b.rgba)
     np.testing.assert_array_equal(a.depth, b.depth)
     assert a.stats.samples < b.stats.samples
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000), az=st.floats(-180, 180), el=st.floats(-89, 89), persp=st.booleans(),
+       zoom=st.sampled_from([0.4, 1.0, 2.5, 9.0]), inside=st.booleans(),
+       size=st.sampled_from([(31, 17), (24, 40), (9, 9)]), blend=st.sampled_from(["mip", "minip", "average"]))
+def test_the_box_footprint_leaves_out_only_rays_that_miss(seed, az, el, persp, zoom, inside, size, blend):
+    # the rays outside each row's span are written as misses without a look: the image,
+    # depth and counts must be those of casting every pixel's ray, for views from afar, close
+    # up (the box past the image's edges) and, in perspective, from inside the box
+    rng = np.random.default_rng(seed)
+    vol = Volume(rng.normal(0, 100, (7, 11, 13)).astype(np.float32), spacing=(1.0, 0.7, 1.9))
+    cam = orbit_camera(vol, azimuth=az, elevation=el, perspective=persp, zoom=zoom)
+    if inside and persp:
+        cam = Camera(position=(4.0, 3.0, 5.0), focal_point=(9.0, 3.5, 6.0), view_up=(0.0, 0.0, 1.0),
+                     parallel_projection=False, view_angle=60.0)
+    scene = Scene(_window_classification(0.0, 300.0), cam, image_size=size, blend=blend)
+    prepared = Renderer(vol).prepare(scene)
+    inputs = prepared.inputs
+    w, h = size
+    pixels = np.arange(w * h, dtype=np.int64)
+    out = {}
+    for name, spans in (("footprint", inputs.row_spans), ("every ray", None)):
+        value, depth, counts = np.empty(w * h, np.float32), np.empty(w * h, np.float32), np.empty((w * h, 3), np.int32)
+        project_rays(inputs.values, inputs.ranges, inputs.coarse, inputs.shift, inputs.skip, inputs.mode,
+                     inputs.nearest, inputs.camera, inputs.world_to_index, w, h, pixels, inputs.step_world,
+                     inputs.slab, inputs.floor, value, depth, counts, 64, False, inputs.window[1],
+                     inputs.attenuation, spans)
+        out[name] = (value, depth, counts)
+    for a, b in zip(out["footprint"], out["every ray"]):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_the_box_footprint_spans_a_distant_volume_s_rows_only():
+    vol = Volume(np.zeros((20, 20, 20), np.float32))
+    cam = orbit_camera(vol, azimuth=30.0, elevation=20.0, zoom=0.5)  # the box in the image's middle
+    camera = cam.ray_parameters(64, 64)
+    spans = box_row_spans(camera, np.ascontiguousarray(vol.world_to_index_matrix()[:3]), vol.shape, 64, 64)
+    rows = spans[:, 1] >= spans[:, 0]
+    assert 10 < rows.sum() < 50 and np.all(spans[rows, 1] - spans[rows, 0] < 50)
+    close = orbit_camera(vol, azimuth=30.0, elevation=20.0, zoom=4.0)  # the box past every edge
+    spans = box_row_spans(close.ray_parameters(64, 64), np.ascontiguousarray(vol.world_to_index_matrix()[:3]),
+                          vol.shape, 64, 64)
+    assert np.all(spans[:, 0] == 0) and np.all(spans[:, 1] == 63)
 
 
 def test_cell_skipping_is_exact_on_the_ct_and_draws_far_fewer_samples():

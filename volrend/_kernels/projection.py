@@ -41,7 +41,7 @@ import numba as nb
 import numpy as np
 
 from . import threads
-from .raycast import fused_multiply_add, pixel_ray, ray_interval, ray_inverse
+from .raycast import fused_multiply_add, pixel_ray, ray_inverse
 from .work import first_item, next_item
 
 MAXIMUM = 0
@@ -120,6 +120,22 @@ def _sample_at(vf, ox, oy, oz, dx, dy, dz, t, sy_, sz_, nearest):
     """The value of the ray's sample at parameter t (index space)."""
     sx, sy, sz, ix, iy, iz = _position(ox, oy, oz, dx, dy, dz, t)
     return _value(vf, ix, iy, iz, np.float32(sx - ix), np.float32(sy - iy), np.float32(sz - iz), sy_, sz_, nearest)
+
+
+@nb.njit(cache=True, inline="always")
+def _box_interval(o, d, inv, hi, t0, t1):
+    """Intersect [t0, t1] with the parameters where ``0.5 <= o + t d <= hi`` (one axis
+    of the volume box in padded index space), multiplying by ``inv = 1 / d``: a ray
+    costs no division here, and most of a frame's rays miss the box."""
+    if d == 0.0:
+        if o < 0.5 or o > hi:
+            return 1.0, 0.0
+        return t0, t1
+    ta = (0.5 - o) * inv
+    tb = (hi - o) * inv
+    if ta > tb:
+        ta, tb = tb, ta
+    return max(t0, ta), min(t1, tb)
 
 
 @nb.njit(cache=True, inline="always")
@@ -305,7 +321,7 @@ def projection_kernel(mode, shift):
     threads, each taking rays in work items from the shared control array ``ctl`` (see
     :mod:`.work`).  It is called as ``kernel(values, vf, ranges, coarse, use_ranges,
     nearest, cam, w2i, width, height, pixels, step, slab, floor, extreme, out_value,
-    out_depth, out_counts, scatter, window_width, attenuation, ctl)``.
+    out_depth, out_counts, scatter, window_width, attenuation, row_spans, ctl)``.
 
     Parameters (arrays and scalars only)
     ----------
@@ -373,6 +389,9 @@ def projection_kernel(mode, shift):
     attenuation : float
         Attenuated MIP: the attenuation per sample of full windowed value (>= 0; 0 gives
         the MIP of the windowed values).
+    row_spans : (height, 2) int64
+        Per image row, the first and last column whose ray can meet the volume box
+        (conservative); a ray outside them is a miss (NaN, inf, no counts) at once.
     ctl : (8,) int64
         The thread team's control array (work items, cancel flag, progress).
 
@@ -391,7 +410,7 @@ def projection_kernel(mode, shift):
 
     @nb.njit(cache=True, fastmath=fastmath, error_model="numpy", nogil=True, _nrt=False)
     def _project(values, vf, ranges, coarse, use_ranges, nearest, cam, w2i, width, height, pixels, step, slab, floor,
-                 extreme, out_value, out_depth, out_counts, scatter, window_width, attenuation, ctl):
+                 extreme, out_value, out_depth, out_counts, scatter, window_width, attenuation, row_spans, ctl):
         nz = values.shape[0] - 2
         ny = values.shape[1] - 2
         nx = values.shape[2] - 2
@@ -400,6 +419,8 @@ def projection_kernel(mode, shift):
         coarse_shift = shift + 2
         inv_step = 1.0 / step
         npix = pixels.shape[0]
+        near_slab = slab[0] > -np.inf
+        far_slab = slab[1] < np.inf
         rf = ranges.reshape(-1)
         cells_y = ranges.shape[1]
         cells_x = ranges.shape[2]
@@ -409,12 +430,24 @@ def projection_kernel(mode, shift):
             for r in range(i0, i1):
                 pix = pixels[r]
                 o = pix if scatter else r
+                row = pix // width
+                column = pix - row * width
+                if column < row_spans[row, 0] or column > row_spans[row, 1]:  # outside the box's footprint
+                    out_value[o] = np.nan
+                    out_depth[o] = np.inf
+                    out_counts[o, 0] = 0
+                    out_counts[o, 1] = 0
+                    out_counts[o, 2] = 0
+                    seed = -1
+                    continue
                 ox, oy, oz, dx, dy, dz, cosf = pixel_ray(cam, w2i, pix, width, height)
                 inv_dx, inv_dy, inv_dz = ray_inverse(dx, dy, dz)
-                t0, t1 = ray_interval(ox, oy, oz, dx, dy, dz, cosf, nx, ny, nz, False, out_depth, out_depth, pix)
-                if slab[0] / cosf > t0:
+                t0, t1 = _box_interval(ox, dx, inv_dx, nx + 0.5, 0.0, np.inf)
+                t0, t1 = _box_interval(oy, dy, inv_dy, ny + 0.5, t0, t1)
+                t0, t1 = _box_interval(oz, dz, inv_dz, nz + 0.5, t0, t1)
+                if near_slab and slab[0] / cosf > t0:
                     t0 = slab[0] / cosf
-                if slab[1] / cosf < t1:
+                if far_slab and slab[1] / cosf < t1:
                     t1 = slab[1] / cosf
                 best = np.float32(floor)
                 total = 0.0
@@ -619,10 +652,12 @@ def window_pixels(value, pixels, scatter, window, background, rgba):
 
 
 def project_rays(values, ranges, coarse, shift, use_ranges, mode, nearest, cam, w2i, width, height, pixels, step,
-                 slab, floor, out_value, out_depth, out_counts, block, scatter, window_width=1.0, attenuation=0.0):
+                 slab, floor, out_value, out_depth, out_counts, block, scatter, window_width=1.0, attenuation=0.0,
+                 row_spans=None):
     """Validate the inputs of :func:`projection_kernel`'s kernel and run it on the thread
     team (the same parameters, less the flat view ``vf``, ``extreme`` and the control
-    array, plus ``block``: rays per work item)."""
+    array, plus ``block``: rays per work item; ``row_spans`` None casts every pixel's
+    ray)."""
     _check(values, "values", np.float32, 3)
     for name, r, s in (("ranges", ranges, shift), ("coarse", coarse, shift + 2)):
         _check(r, name, np.float32, 4)
@@ -630,6 +665,11 @@ def project_rays(values, ranges, coarse, shift, use_ranges, mode, nearest, cam, 
         if r.shape != cells:
             raise ValueError(f"{name} must be {cells} for cells of {1 << s} voxels, got {r.shape}")
     _check(pixels, "pixels", np.int64, 1)
+    if row_spans is None:  # every column of every row
+        row_spans = np.empty((height, 2), dtype=np.int64)
+        row_spans[:, 0] = 0
+        row_spans[:, 1] = width - 1
+    _check(row_spans, "row_spans", np.int64, 2, (height, 2))
     n = width * height if scatter else pixels.shape[0]
     _check(out_value, "out_value", np.float32, 1, (n,))
     _check(out_depth, "out_depth", np.float32, 1, (n,))
@@ -646,7 +686,7 @@ def project_rays(values, ranges, coarse, shift, use_ranges, mode, nearest, cam, 
             np.ascontiguousarray(cam, dtype=np.float64), np.ascontiguousarray(w2i, dtype=np.float64),
             int(width), int(height), pixels, float(step), np.ascontiguousarray(slab, dtype=np.float64), float(floor),
             np.float32(coarse[..., 1].max() if mode == MAXIMUM else coarse[..., 0].min()),
-            out_value, out_depth, out_counts, bool(scatter), float(window_width), float(attenuation))
+            out_value, out_depth, out_counts, bool(scatter), float(window_width), float(attenuation), row_spans)
     kernel = projection_kernel(mode, shift)
     threads.run(kernel, args, block=int(block), per_frame=True)
 

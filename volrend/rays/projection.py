@@ -45,6 +45,9 @@ class ProjectionInputs:
         Where a ray's extreme starts: the window's floor for MIP, its ceiling for MinIP;
         the window's floor for the attenuated MIP.
     background : (3,) float64
+    row_spans : (height, 2) int64
+        Per image row, the first and last column whose ray can meet the volume box
+        (:func:`box_row_spans`); the others are misses without a look.
     attenuation : float
         The attenuated MIP's dimming per sample of full windowed value (the scene's
         attenuation per reference voxel times the step in reference voxels).
@@ -66,7 +69,86 @@ class ProjectionInputs:
     window: tuple
     floor: float
     background: np.ndarray
+    row_spans: np.ndarray
     attenuation: float
+
+
+# the 12 edges of a box, as pairs of its corners (corner bits: x 1, y 2, z 4)
+_BOX_EDGES = np.array([(a, a | bit) for bit in (1, 2, 4) for a in range(8) if not a & bit])
+
+
+def box_row_spans(camera: np.ndarray, world_to_index: np.ndarray, shape, width: int, height: int,
+                  margin: float = 2.0) -> np.ndarray:
+    """Per image row, the columns whose rays can meet the volume box.
+
+    The box ([0.5, n + 0.5] in padded index space) projects onto the image as the convex
+    hull of its eight corners, and the hull's extent across a band of rows is reached
+    on the projected box edges; each row's band is widened by ``margin`` pixels (and the
+    columns by ``margin`` more), so rounding in the rays cannot leave out a ray that
+    meets the box.  A perspective camera with a corner at or behind its eye plane gets
+    every column of every row.
+
+    Parameters
+    ----------
+    camera : (15,) float64
+        :meth:`volrend.camera.Camera.ray_parameters`.
+    world_to_index : (3, 4) float64
+        World (mm) to the volume's continuous index (x, y, z).
+    shape : (nz, ny, nx)
+        The volume's voxels (unpadded).
+    width, height : int
+        Image size, pixels.
+
+    Returns
+    -------
+    (height, 2) int64
+        First and last column of each row (inclusive); first > last where none.
+    """
+    full = np.empty((height, 2), dtype=np.int64)
+    full[:, 0] = 0
+    full[:, 1] = width - 1
+    nz, ny, nx = shape
+    bits = np.arange(8)
+    index = np.stack([np.where(bits & 1, nx + 0.5, 0.5), np.where(bits & 2, ny + 0.5, 0.5),
+                      np.where(bits & 4, nz + 0.5, 0.5)], axis=1) - 1.0  # padded -> unpadded index
+    m = np.asarray(world_to_index, dtype=np.float64)
+    corners = np.linalg.solve(m[:, :3], (index - m[:, 3]).T).T  # world
+    rel = corners - camera[0:3]
+    depth = rel @ camera[3:6]
+    x_plane = rel @ camera[6:9]
+    y_plane = rel @ camera[9:12]
+    if camera[14] > 0.5:
+        if not np.all(depth > 1e-9 * max(1.0, float(np.abs(rel).max()))):
+            return full
+        x_plane = x_plane / depth
+        y_plane = y_plane / depth
+    u = x_plane / camera[12]
+    v = y_plane / camera[13]
+    if not (np.all(np.isfinite(u)) and np.all(np.isfinite(v))):
+        return full
+    cx = (u + 1.0) * (0.5 * width)  # pixel (px, py) has its centre at (px + 0.5, py + 0.5)
+    cy = (1.0 - v) * (0.5 * height)
+    a, b = _BOX_EDGES[:, 0], _BOX_EDGES[:, 1]
+    ya, yb, xa, xb = cy[a], cy[b], cx[a], cx[b]
+    swap = ya > yb
+    ya, yb = np.where(swap, yb, ya), np.where(swap, ya, yb)
+    xa, xb = np.where(swap, xb, xa), np.where(swap, xa, xb)
+    centre = np.arange(height) + 0.5
+    lo_y = (centre - margin)[None, :]
+    hi_y = (centre + margin)[None, :]
+    y0 = np.maximum(ya[:, None], lo_y)  # each edge clipped to each row's band
+    y1 = np.minimum(yb[:, None], hi_y)
+    meets = y0 <= y1
+    slope = np.divide(xb - xa, yb - ya, out=np.zeros_like(xa), where=yb > ya)[:, None]
+    x0 = xa[:, None] + slope * (y0 - ya[:, None])
+    x1 = xa[:, None] + slope * (y1 - ya[:, None])
+    left = np.where(meets, np.minimum(x0, x1), np.inf).min(axis=0)
+    right = np.where(meets, np.maximum(x0, x1), -np.inf).max(axis=0)
+    spans = np.empty((height, 2), dtype=np.int64)
+    any_row = np.isfinite(left)
+    spans[:, 0] = np.where(any_row, np.clip(np.floor(left - 0.5 - margin), 0, width), width)
+    spans[:, 1] = np.where(any_row, np.clip(np.ceil(right - 0.5 + margin), -1, width - 1), -1)
+    return spans
 
 
 def window_gray(values: np.ndarray, window) -> np.ndarray:
@@ -94,13 +176,16 @@ class ProjectionFamily(RayFamily):
                  ATTENUATED: level - 0.5 * width}[mode]
         slab = plan["slab"].as_array() if plan["slab"] is not None else np.array([-np.inf, np.inf])
         ranges = plan["value_ranges"]
+        camera = scene.camera.ray_parameters(w, h)
+        world_to_index = np.ascontiguousarray(volume.world_to_index_matrix()[:3], dtype=np.float64)
+        padded = plan["values"].shape
         return ProjectionInputs(
             values=plan["values"], ranges=ranges.ranges, coarse=ranges.coarse, shift=ranges.shift, mode=mode,
             skip=scene.sampling.method == "pyramid", nearest=scene.sampling.interpolation == "nearest",
-            camera=scene.camera.ray_parameters(w, h),
-            world_to_index=np.ascontiguousarray(volume.world_to_index_matrix()[:3], dtype=np.float64),
+            camera=camera, world_to_index=world_to_index,
             width=w, height=h, step_world=scene.sampling.step * renderer.reference_spacing, slab=slab,
             window=(level, width), floor=floor, background=np.asarray(scene.background, dtype=np.float64),
+            row_spans=box_row_spans(camera, world_to_index, tuple(n - 2 for n in padded), w, h),
             attenuation=scene.attenuation * scene.sampling.step)
 
     def project(self, inputs: ProjectionInputs, pixels, value, depth, counts, scatter) -> None:
@@ -108,7 +193,7 @@ class ProjectionFamily(RayFamily):
         project_rays(inputs.values, inputs.ranges, inputs.coarse, inputs.shift, inputs.skip, inputs.mode, inputs.nearest,
                      inputs.camera, inputs.world_to_index, inputs.width, inputs.height, pixels, inputs.step_world,
                      inputs.slab, inputs.floor, value, depth, counts, work_block(pixels.shape[0]), scatter,
-                     inputs.window[1], inputs.attenuation)
+                     inputs.window[1], inputs.attenuation, inputs.row_spans)
 
     def cast_into(self, renderer, scene, inputs: ProjectionInputs, pixels, rgba, depth, counts, scatter) -> None:
         n = inputs.width * inputs.height if scatter else pixels.shape[0]
