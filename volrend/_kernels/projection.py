@@ -617,6 +617,78 @@ def window_pixels_kernel(value, pixels, scatter, low, width, background, rgba, c
         i0, i1 = next_item(ctl, n)
 
 
+# the 12 edges of a box, as pairs of its corners (corner bits: x 1, y 2, z 4)
+BOX_EDGES = np.array([(a, a | bit) for bit in (1, 2, 4) for a in range(8) if not a & bit], dtype=np.int64)
+
+
+@nb.njit(cache=True, nogil=True, _nrt=False)
+def footprint_rows_kernel(x, y, edges, margin, width, spans):
+    """Per image row, the columns the edges (x, y) -> (x, y) reach within ``margin`` rows
+    of the row's centre, widened by ``margin`` columns (see :func:`footprint_rows`)."""
+    for row in range(spans.shape[0]):
+        band_lo = row + 0.5 - margin
+        band_hi = row + 0.5 + margin
+        left = np.inf
+        right = -np.inf
+        for e in range(edges.shape[0]):
+            xa = x[edges[e, 0]]
+            ya = y[edges[e, 0]]
+            xb = x[edges[e, 1]]
+            yb = y[edges[e, 1]]
+            if ya > yb:
+                xa, ya, xb, yb = xb, yb, xa, ya
+            y0 = max(ya, band_lo)
+            y1 = min(yb, band_hi)
+            if y0 > y1:
+                continue
+            if yb > ya:  # the edge clipped to the band
+                slope = (xb - xa) / (yb - ya)
+                x0 = xa + slope * (y0 - ya)
+                x1 = xa + slope * (y1 - ya)
+            else:  # level with the row: all of it
+                x0 = xa
+                x1 = xb
+            left = min(left, x0, x1)
+            right = max(right, x0, x1)
+        if left <= right:
+            spans[row, 0] = max(0, int(math.floor(left - 0.5 - margin)))
+            spans[row, 1] = min(width - 1, int(math.ceil(right - 0.5 + margin)))
+        else:
+            spans[row, 0] = width
+            spans[row, 1] = -1
+
+
+def footprint_rows(x, y, width, height, margin):
+    """The columns of each image row within a projected box's outline.
+
+    Parameters
+    ----------
+    x, y : (8,) float64
+        The box's corners on the image, in pixels (pixel (c, r) has its centre at
+        (c + 0.5, r + 0.5)); corner bits as :data:`BOX_EDGES`.
+    width, height : int
+        Image size, pixels.
+    margin : float
+        Pixels added on every side (>= 0).
+
+    Returns
+    -------
+    (height, 2) int64
+        First and last column of each row (inclusive), first > last where none: the
+        projected box is the convex hull of its corners, and the hull's extent across
+        a band of rows is reached on its edges, all of which are box edges.
+    """
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    y = np.ascontiguousarray(y, dtype=np.float64)
+    if x.shape != (8,) or y.shape != (8,) or not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
+        raise ValueError(f"x and y must be 8 finite corner positions, got shapes {x.shape} and {y.shape}")
+    if not margin >= 0:
+        raise ValueError(f"margin must be >= 0, got {margin!r}")
+    spans = np.empty((int(height), 2), dtype=np.int64)
+    footprint_rows_kernel(x, y, BOX_EDGES, float(margin), int(width), spans)
+    return spans
+
+
 def window_pixels(value, pixels, scatter, window, background, rgba):
     """Map projected values to gray through a (level, width) window, into RGBA rows.
 

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._kernels.projection import ATTENUATED, AVERAGE, MAXIMUM, MINIMUM, project_rays, window_pixels
+from .._kernels.projection import ATTENUATED, AVERAGE, MAXIMUM, MINIMUM, footprint_rows, project_rays, window_pixels
 from ..stages.volume import working_volume
 from .composite import work_block
 from .family import RayFamily, results_view
@@ -73,20 +73,15 @@ class ProjectionInputs:
     attenuation: float
 
 
-# the 12 edges of a box, as pairs of its corners (corner bits: x 1, y 2, z 4)
-_BOX_EDGES = np.array([(a, a | bit) for bit in (1, 2, 4) for a in range(8) if not a & bit])
-
-
 def box_row_spans(camera: np.ndarray, world_to_index: np.ndarray, shape, width: int, height: int,
                   margin: float = 2.0) -> np.ndarray:
     """Per image row, the columns whose rays can meet the volume box.
 
     The box ([0.5, n + 0.5] in padded index space) projects onto the image as the convex
-    hull of its eight corners, and the hull's extent across a band of rows is reached
-    on the projected box edges; each row's band is widened by ``margin`` pixels (and the
-    columns by ``margin`` more), so rounding in the rays cannot leave out a ray that
-    meets the box.  A perspective camera with a corner at or behind its eye plane gets
-    every column of every row.
+    hull of its eight corners (:func:`volrend._kernels.projection.footprint_rows`); each
+    row's band is widened by ``margin`` pixels, and the columns by ``margin`` more, so
+    rounding in the rays cannot leave out a ray that meets the box.  A perspective camera
+    with a corner at or behind its eye plane gets every column of every row.
 
     Parameters
     ----------
@@ -98,57 +93,34 @@ def box_row_spans(camera: np.ndarray, world_to_index: np.ndarray, shape, width: 
         The volume's voxels (unpadded).
     width, height : int
         Image size, pixels.
+    margin : float
+        Pixels, >= 0.
 
     Returns
     -------
     (height, 2) int64
         First and last column of each row (inclusive); first > last where none.
     """
-    full = np.empty((height, 2), dtype=np.int64)
-    full[:, 0] = 0
-    full[:, 1] = width - 1
     nz, ny, nx = shape
-    bits = np.arange(8)
-    index = np.stack([np.where(bits & 1, nx + 0.5, 0.5), np.where(bits & 2, ny + 0.5, 0.5),
-                      np.where(bits & 4, nz + 0.5, 0.5)], axis=1) - 1.0  # padded -> unpadded index
+    index = np.array([[(nx if c & 1 else 0) - 0.5, (ny if c & 2 else 0) - 0.5, (nz if c & 4 else 0) - 0.5]
+                      for c in range(8)])  # the box's corners, unpadded index
     m = np.asarray(world_to_index, dtype=np.float64)
-    corners = np.linalg.solve(m[:, :3], (index - m[:, 3]).T).T  # world
-    rel = corners - camera[0:3]
+    rel = np.linalg.solve(m[:, :3], (index - m[:, 3]).T).T - camera[0:3]  # from the camera, world
     depth = rel @ camera[3:6]
     x_plane = rel @ camera[6:9]
     y_plane = rel @ camera[9:12]
     if camera[14] > 0.5:
         if not np.all(depth > 1e-9 * max(1.0, float(np.abs(rel).max()))):
-            return full
+            spans = np.empty((height, 2), dtype=np.int64)
+            spans[:, 0] = 0
+            spans[:, 1] = width - 1
+            return spans
         x_plane = x_plane / depth
         y_plane = y_plane / depth
-    u = x_plane / camera[12]
-    v = y_plane / camera[13]
-    if not (np.all(np.isfinite(u)) and np.all(np.isfinite(v))):
-        return full
-    cx = (u + 1.0) * (0.5 * width)  # pixel (px, py) has its centre at (px + 0.5, py + 0.5)
-    cy = (1.0 - v) * (0.5 * height)
-    a, b = _BOX_EDGES[:, 0], _BOX_EDGES[:, 1]
-    ya, yb, xa, xb = cy[a], cy[b], cx[a], cx[b]
-    swap = ya > yb
-    ya, yb = np.where(swap, yb, ya), np.where(swap, ya, yb)
-    xa, xb = np.where(swap, xb, xa), np.where(swap, xa, xb)
-    centre = np.arange(height) + 0.5
-    lo_y = (centre - margin)[None, :]
-    hi_y = (centre + margin)[None, :]
-    y0 = np.maximum(ya[:, None], lo_y)  # each edge clipped to each row's band
-    y1 = np.minimum(yb[:, None], hi_y)
-    meets = y0 <= y1
-    slope = np.divide(xb - xa, yb - ya, out=np.zeros_like(xa), where=yb > ya)[:, None]
-    x0 = xa[:, None] + slope * (y0 - ya[:, None])
-    x1 = xa[:, None] + slope * (y1 - ya[:, None])
-    left = np.where(meets, np.minimum(x0, x1), np.inf).min(axis=0)
-    right = np.where(meets, np.maximum(x0, x1), -np.inf).max(axis=0)
-    spans = np.empty((height, 2), dtype=np.int64)
-    any_row = np.isfinite(left)
-    spans[:, 0] = np.where(any_row, np.clip(np.floor(left - 0.5 - margin), 0, width), width)
-    spans[:, 1] = np.where(any_row, np.clip(np.ceil(right - 0.5 + margin), -1, width - 1), -1)
-    return spans
+    # pixel (px, py) has its centre at image-plane (u, v) = (2 (px + 0.5) / width - 1, 1 - 2 (py + 0.5) / height)
+    x = (x_plane / camera[12] + 1.0) * (0.5 * width)
+    y = (1.0 - y_plane / camera[13]) * (0.5 * height)
+    return footprint_rows(x, y, width, height, margin)
 
 
 def window_gray(values: np.ndarray, window) -> np.ndarray:
