@@ -81,6 +81,27 @@ def _value(vf, ix, iy, iz, wx, wy, wz, sy_, sz_, nearest):
 
 
 @nb.njit(cache=True, inline="always")
+def _gray_pixel(rgba, o, v, low, width, background):
+    """Row ``o`` of ``rgba``: the projected value ``v`` (float32) through the window
+    (``low`` its floor, ``width`` its width, float32) as opaque gray, or the background
+    (alpha 0) where ``v`` is NaN (the ray saw no sample)."""
+    zero = np.float32(0.0)
+    one = np.float32(1.0)
+    if np.isfinite(v):
+        g = (v - low) / width
+        g = min(max(g, zero), one)
+        rgba[o, 0] = g
+        rgba[o, 1] = g
+        rgba[o, 2] = g
+        rgba[o, 3] = one
+    else:
+        rgba[o, 0] = np.float32(background[0])
+        rgba[o, 1] = np.float32(background[1])
+        rgba[o, 2] = np.float32(background[2])
+        rgba[o, 3] = zero
+
+
+@nb.njit(cache=True, inline="always")
 def _skippable(ranges, cx, cy, cz, mode, best, start, chosen):
     """True when no sample in the cell can change the projection: its maximum is below
     the ray's maximum (for MinIP its minimum above the ray's minimum), or equal to it
@@ -321,7 +342,8 @@ def projection_kernel(mode, shift):
     threads, each taking rays in work items from the shared control array ``ctl`` (see
     :mod:`.work`).  It is called as ``kernel(values, vf, ranges, coarse, use_ranges,
     nearest, cam, w2i, width, height, pixels, step, slab, floor, extreme, out_value,
-    out_depth, out_counts, scatter, window_width, attenuation, row_spans, ctl)``.
+    out_depth, out_counts, scatter, window_width, attenuation, row_spans, rgba, gray_low,
+    gray_width, background, ctl)``.
 
     Parameters (arrays and scalars only)
     ----------
@@ -392,6 +414,14 @@ def projection_kernel(mode, shift):
     row_spans : (height, 2) int64
         Per image row, the first and last column whose ray can meet the volume box
         (conservative); a ray outside them is a miss (NaN, inf, no counts) at once.
+    rgba : (n, 4) float32, or (height * width, 4) with ``scatter``; or (0, 4)
+        Each ray's value through the window as opaque gray, the background where it
+        saw no sample; (0, 4): values only.
+    gray_low, gray_width : float
+        The window's floor and width, data units (the attenuated MIP: 0.0 and 1.0, its
+        value being a gray already).
+    background : (3,) float64
+        The color of rays that saw no sample.
     ctl : (8,) int64
         The thread team's control array (work items, cancel flag, progress).
 
@@ -410,7 +440,8 @@ def projection_kernel(mode, shift):
 
     @nb.njit(cache=True, fastmath=fastmath, error_model="numpy", nogil=True, _nrt=False)
     def _project(values, vf, ranges, coarse, use_ranges, nearest, cam, w2i, width, height, pixels, step, slab, floor,
-                 extreme, out_value, out_depth, out_counts, scatter, window_width, attenuation, row_spans, ctl):
+                 extreme, out_value, out_depth, out_counts, scatter, window_width, attenuation, row_spans, rgba,
+                 gray_low, gray_width, background, ctl):
         nz = values.shape[0] - 2
         ny = values.shape[1] - 2
         nx = values.shape[2] - 2
@@ -419,6 +450,9 @@ def projection_kernel(mode, shift):
         coarse_shift = shift + 2
         inv_step = 1.0 / step
         npix = pixels.shape[0]
+        gray = rgba.shape[0] > 0
+        low32 = np.float32(gray_low)
+        width32 = np.float32(gray_width)
         near_slab = slab[0] > -np.inf
         far_slab = slab[1] < np.inf
         rf = ranges.reshape(-1)
@@ -438,6 +472,8 @@ def projection_kernel(mode, shift):
                     out_counts[o, 0] = 0
                     out_counts[o, 1] = 0
                     out_counts[o, 2] = 0
+                    if gray:
+                        _gray_pixel(rgba, o, out_value[o], low32, width32, background)
                     seed = -1
                     continue
                 ox, oy, oz, dx, dy, dz, cosf = pixel_ray(cam, w2i, pix, width, height)
@@ -524,6 +560,8 @@ def projection_kernel(mode, shift):
                 out_counts[o, 0] = drawn
                 out_counts[o, 1] = changed
                 out_counts[o, 2] = cells
+                if gray:
+                    _gray_pixel(rgba, o, out_value[o], low32, width32, background)
             i0, i1 = next_item(ctl, npix)
 
     return _project
@@ -584,37 +622,6 @@ def value_ranges_kernel(values, shift, out, ctl):
                     out[cz, cy, cx, 0] = lo
                     out[cz, cy, cx, 1] = hi
         z0, z1 = next_item(ctl, cz_n)
-
-
-@nb.njit(cache=True, nogil=True, _nrt=False)
-def window_pixels_kernel(value, pixels, scatter, low, width, background, rgba, ctl):
-    """Projected values to gray through a window, into RGBA rows (see :func:`window_pixels`)."""
-    low32 = np.float32(low)
-    width32 = np.float32(width)
-    zero = np.float32(0.0)
-    one = np.float32(1.0)
-    b0 = np.float32(background[0])
-    b1 = np.float32(background[1])
-    b2 = np.float32(background[2])
-    n = pixels.shape[0]
-    i0, i1 = first_item(ctl, n)
-    while i0 < i1:
-        for r in range(i0, i1):
-            o = pixels[r] if scatter else r
-            v = value[o]
-            if np.isfinite(v):
-                g = (v - low32) / width32
-                g = min(max(g, zero), one)
-                rgba[o, 0] = g
-                rgba[o, 1] = g
-                rgba[o, 2] = g
-                rgba[o, 3] = one
-            else:
-                rgba[o, 0] = b0
-                rgba[o, 1] = b1
-                rgba[o, 2] = b2
-                rgba[o, 3] = zero
-        i0, i1 = next_item(ctl, n)
 
 
 # the 12 edges of a box, as pairs of its corners (corner bits: x 1, y 2, z 4)
@@ -689,47 +696,15 @@ def footprint_rows(x, y, width, height, margin):
     return spans
 
 
-def window_pixels(value, pixels, scatter, window, background, rgba):
-    """Map projected values to gray through a (level, width) window, into RGBA rows.
-
-    Parameters
-    ----------
-    value : (n,) float32, or (N,) with ``scatter``
-        Projected values, data units; NaN where a ray saw no sample.
-    pixels : (n,) int64
-        The rays' flat pixel indices.
-    scatter : bool
-        Row ``pixels[r]`` of ``value`` and ``rgba`` holds ray r (else row r).
-    window : (level, width)
-        Data units: gray ``(v - level + width / 2) / width`` clipped to [0, 1], in float32.
-    background : (3,) float
-        The color (alpha 0) of rays that saw no sample.
-    rgba : (n, 4) or (N, 4) float32
-        Written at the rays' rows.
-    """
-    _check(value, "value", np.float32, 1)
-    _check(pixels, "pixels", np.int64, 1)
-    _check(rgba, "rgba", np.float32, 2)
-    rows = value.shape[0]
-    if rgba.shape != (rows, 4) or (not scatter and rows != pixels.shape[0]):
-        raise ValueError(f"rgba must be ({rows}, 4) for {pixels.shape[0]} rays, got {rgba.shape}")
-    level, width = (float(w) for w in window)
-    if not width > 0:
-        raise ValueError(f"window width must be positive, got {width!r}")
-    back = np.ascontiguousarray(background, dtype=np.float64)
-    if back.shape != (3,):
-        raise ValueError(f"background must be 3 numbers, got shape {back.shape}")
-    threads.run(window_pixels_kernel, (value, pixels, bool(scatter), level - 0.5 * width, width, back, rgba),
-                block=16384, direct=pixels.shape[0] <= 16384, per_frame=True)
-
-
 def project_rays(values, ranges, coarse, shift, use_ranges, mode, nearest, cam, w2i, width, height, pixels, step,
                  slab, floor, out_value, out_depth, out_counts, block, scatter, window_width=1.0, attenuation=0.0,
-                 row_spans=None):
+                 row_spans=None, rgba=None, window=None, background=(0.0, 0.0, 0.0)):
     """Validate the inputs of :func:`projection_kernel`'s kernel and run it on the thread
     team (the same parameters, less the flat view ``vf``, ``extreme`` and the control
     array, plus ``block``: rays per work item; ``row_spans`` None casts every pixel's
-    ray)."""
+    ray; ``rgba`` None writes the values only, else their gray through ``window`` =
+    (level, width) too: ``(v - level + width / 2) / width`` clipped to [0, 1], in
+    float32, opaque, and ``background`` with alpha 0 where a ray saw no sample)."""
     _check(values, "values", np.float32, 3)
     for name, r, s in (("ranges", ranges, shift), ("coarse", coarse, shift + 2)):
         _check(r, name, np.float32, 4)
@@ -742,6 +717,17 @@ def project_rays(values, ranges, coarse, shift, use_ranges, mode, nearest, cam, 
         row_spans[:, 0] = 0
         row_spans[:, 1] = width - 1
     _check(row_spans, "row_spans", np.int64, 2, (height, 2))
+    if rgba is None:
+        rgba = np.empty((0, 4), dtype=np.float32)
+        window = (0.5, 1.0)
+    else:
+        _check(rgba, "rgba", np.float32, 2, (width * height if scatter else pixels.shape[0], 4))
+    level, gray_width = (float(w) for w in window)
+    if not gray_width > 0:
+        raise ValueError(f"window width must be positive, got {gray_width!r}")
+    back = np.ascontiguousarray(background, dtype=np.float64)
+    if back.shape != (3,):
+        raise ValueError(f"background must be 3 numbers, got shape {back.shape}")
     n = width * height if scatter else pixels.shape[0]
     _check(out_value, "out_value", np.float32, 1, (n,))
     _check(out_depth, "out_depth", np.float32, 1, (n,))
@@ -758,7 +744,8 @@ def project_rays(values, ranges, coarse, shift, use_ranges, mode, nearest, cam, 
             np.ascontiguousarray(cam, dtype=np.float64), np.ascontiguousarray(w2i, dtype=np.float64),
             int(width), int(height), pixels, float(step), np.ascontiguousarray(slab, dtype=np.float64), float(floor),
             np.float32(coarse[..., 1].max() if mode == MAXIMUM else coarse[..., 0].min()),
-            out_value, out_depth, out_counts, bool(scatter), float(window_width), float(attenuation), row_spans)
+            out_value, out_depth, out_counts, bool(scatter), float(window_width), float(attenuation), row_spans, rgba,
+            level - 0.5 * gray_width, gray_width, back)
     kernel = projection_kernel(mode, shift)
     threads.run(kernel, args, block=int(block), per_frame=True)
 

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._kernels.projection import ATTENUATED, AVERAGE, MAXIMUM, MINIMUM, footprint_rows, project_rays, window_pixels
+from .._kernels.projection import ATTENUATED, AVERAGE, MAXIMUM, MINIMUM, footprint_rows, project_rays
 from ..stages.volume import working_volume
 from .composite import work_block
 from .family import RayFamily, results_view
@@ -173,17 +173,17 @@ class ProjectionFamily(RayFamily):
         self.cast_into(renderer, scene, prepared.inputs, rows, rgba, depth, counts, True)
         return rgba, depth, counts, w * h, {}
 
-    def project(self, inputs: ProjectionInputs, pixels, value, depth, counts, scatter) -> None:
-        """The projected values themselves (data units; see :func:`project_rays`)."""
+    def project(self, inputs: ProjectionInputs, pixels, value, depth, counts, scatter, rgba=None) -> None:
+        """The projected values themselves (data units; see :func:`project_rays`), and with
+        ``rgba`` their gray through the window too."""
+        # the attenuated MIP's value is a gray level already (its samples went through the window)
+        window = (0.5, 1.0) if inputs.mode == ATTENUATED else inputs.window
         project_rays(inputs.values, inputs.ranges, inputs.coarse, inputs.shift, inputs.skip, inputs.mode, inputs.nearest,
                      inputs.camera, inputs.world_to_index, inputs.width, inputs.height, pixels, inputs.step_world,
                      inputs.slab, inputs.floor, value, depth, counts, work_block(pixels.shape[0]), scatter,
-                     inputs.window[1], inputs.attenuation, inputs.row_spans)
+                     inputs.window[1], inputs.attenuation, inputs.row_spans, rgba, window, inputs.background)
 
     def cast_into(self, renderer, scene, inputs: ProjectionInputs, pixels, rgba, depth, counts, scatter) -> None:
         n = inputs.width * inputs.height if scatter else pixels.shape[0]
         value = np.empty(n, dtype=np.float32)
-        self.project(inputs, pixels, value, depth, counts, scatter)
-        # the attenuated MIP's value is a gray level already (its samples went through the window)
-        window = (0.5, 1.0) if inputs.mode == ATTENUATED else inputs.window
-        window_pixels(value, pixels, scatter, window, inputs.background, rgba)
+        self.project(inputs, pixels, value, depth, counts, scatter, rgba)
