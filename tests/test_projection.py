@@ -182,7 +182,8 @@ def test_the_box_footprint_leaves_out_only_rays_that_miss(seed, az, el, persp, z
     out = {}
     for name, spans in (("footprint", inputs.row_spans), ("every ray", None)):
         value, depth, counts = np.empty(w * h, np.float32), np.empty(w * h, np.float32), np.empty((w * h, 3), np.int32)
-        project_rays(inputs.values, inputs.ranges, inputs.coarse, inputs.shift, inputs.skip, inputs.mode,
+        project_rays(inputs.values, inputs.ranges, inputs.coarse, inputs.shift, inputs.coarse_shift, inputs.skip,
+                     inputs.mode,
                      inputs.nearest, inputs.camera, inputs.world_to_index, w, h, pixels, inputs.step_world,
                      inputs.slab, inputs.floor, value, depth, counts, 64, False, inputs.window[1],
                      inputs.attenuation, spans)

@@ -273,7 +273,7 @@ def _attenuated_samples(vf, nearest, ox, oy, oz, dx, dy, dz, step, ka, kb, sy_, 
 
 
 @nb.njit(cache=True, inline="always")
-def _attenuated_ray(vf, ranges, coarse, shift, use_ranges, nearest, ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz,
+def _attenuated_ray(vf, ranges, coarse, shift, coarse_shift, use_ranges, nearest, ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz,
                     step, inv_step, kfirst, kend, sy_, sz_, floor, window_width, attenuation):
     """The attenuated MIP of one ray's samples ``kfirst <= k < kend``: (best, chosen,
     drawn, changed, cells).  With ``use_ranges`` the coarse and then the fine cells are
@@ -292,7 +292,6 @@ def _attenuated_ray(vf, ranges, coarse, shift, use_ranges, nearest, ox, oy, oz, 
             vf, nearest, ox, oy, oz, dx, dy, dz, step, kfirst, kend, sy_, sz_, floor, window_width, attenuation, best,
             chosen, dim, total, drawn, changed)
         return best, chosen, drawn, changed, cells
-    coarse_shift = shift + 2
     cx, cy, cz, tx, ty, tz, stx, sty, stz, ddx, ddy, ddz = _grid_start(
         ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, kfirst * step, coarse_shift, coarse)
     done = False
@@ -326,7 +325,7 @@ _FAST = {"arcp", "nsz"}
 
 
 @functools.lru_cache(maxsize=None)
-def projection_kernel(mode, shift):
+def projection_kernel(mode, shift, coarse_shift):
     """The compiled projection kernel for one blend mode (and fine-cell size).
 
     ``mode`` (:data:`MAXIMUM`, :data:`MINIMUM`, :data:`AVERAGE` or :data:`ATTENUATED`)
@@ -356,10 +355,10 @@ def projection_kernel(mode, shift):
         [c 2**shift, (c + 1) 2**shift]) the minimum and maximum of every value a sample
         in it can interpolate.
     coarse : (Dz, Dy, Dx, 2) float32
-        The same for cells of ``2**(shift + 2)`` voxels, tested first: a ray crosses
+        The same for cells of ``2**coarse_shift`` voxels, tested first: a ray crosses
         empty or dim regions a coarse cell at a time.
-    shift : int
-        log2 of the (fine) cell size.
+    shift, coarse_shift : int
+        log2 of the fine and of the coarse cell size (0 <= shift < coarse_shift).
     use_ranges : bool
         Skip cells that cannot change the projection (MIP, MinIP; for the attenuated
         MIP the cells at or below the window's floor); False draws every sample (brute
@@ -428,10 +427,13 @@ def projection_kernel(mode, shift):
     Returns
     -------
     numba dispatcher
-        The kernel; ``mode`` and ``shift`` are its constants.
+        The kernel; ``mode``, ``shift`` and ``coarse_shift`` are its constants.
     """
     mode = int(mode)
     shift = int(shift)
+    coarse_shift = int(coarse_shift)
+    if not 0 <= shift < coarse_shift:
+        raise ValueError(f"need 0 <= shift < coarse_shift, got {shift} and {coarse_shift}")
     if mode not in (MAXIMUM, MINIMUM, AVERAGE, ATTENUATED):
         raise ValueError(f"mode must be MAXIMUM, MINIMUM, AVERAGE or ATTENUATED, got {mode!r}")
 
@@ -447,7 +449,6 @@ def projection_kernel(mode, shift):
         nx = values.shape[2] - 2
         sy_ = np.uint64(values.shape[2])
         sz_ = np.uint64(values.shape[1] * values.shape[2])
-        coarse_shift = shift + 2
         inv_step = 1.0 / step
         npix = pixels.shape[0]
         gray = rgba.shape[0] > 0
@@ -497,7 +498,7 @@ def projection_kernel(mode, shift):
                     kend = int(math.floor(t1 * inv_step)) + 1
                     if mode == ATTENUATED:
                         best, chosen, drawn, changed, cells = _attenuated_ray(
-                            vf, ranges, coarse, shift, use_ranges, nearest, ox, oy, oz, dx, dy, dz, inv_dx, inv_dy,
+                            vf, ranges, coarse, shift, coarse_shift, use_ranges, nearest, ox, oy, oz, dx, dy, dz, inv_dx, inv_dy,
                             inv_dz, step, inv_step, kfirst, kend, sy_, sz_, floor, window_width, attenuation)
                     elif mode == AVERAGE:
                         for k in range(kfirst, kend):
@@ -696,7 +697,8 @@ def footprint_rows(x, y, width, height, margin):
     return spans
 
 
-def project_rays(values, ranges, coarse, shift, use_ranges, mode, nearest, cam, w2i, width, height, pixels, step,
+def project_rays(values, ranges, coarse, shift, coarse_shift, use_ranges, mode, nearest, cam, w2i, width, height,
+                 pixels, step,
                  slab, floor, out_value, out_depth, out_counts, block, scatter, window_width=1.0, attenuation=0.0,
                  row_spans=None, rgba=None, window=None, background=(0.0, 0.0, 0.0)):
     """Validate the inputs of :func:`projection_kernel`'s kernel and run it on the thread
@@ -706,7 +708,9 @@ def project_rays(values, ranges, coarse, shift, use_ranges, mode, nearest, cam, 
     (level, width) too: ``(v - level + width / 2) / width`` clipped to [0, 1], in
     float32, opaque, and ``background`` with alpha 0 where a ray saw no sample)."""
     _check(values, "values", np.float32, 3)
-    for name, r, s in (("ranges", ranges, shift), ("coarse", coarse, shift + 2)):
+    if not 0 <= int(shift) < int(coarse_shift):
+        raise ValueError(f"need 0 <= shift < coarse_shift, got {shift!r} and {coarse_shift!r}")
+    for name, r, s in (("ranges", ranges, shift), ("coarse", coarse, coarse_shift)):
         _check(r, name, np.float32, 4)
         cells = tuple(-(-n // (1 << s)) for n in values.shape) + (2,)
         if r.shape != cells:
@@ -746,24 +750,29 @@ def project_rays(values, ranges, coarse, shift, use_ranges, mode, nearest, cam, 
             np.float32(coarse[..., 1].max() if mode == MAXIMUM else coarse[..., 0].min()),
             out_value, out_depth, out_counts, bool(scatter), float(window_width), float(attenuation), row_spans, rgba,
             level - 0.5 * gray_width, gray_width, back)
-    kernel = projection_kernel(mode, shift)
+    kernel = projection_kernel(mode, shift, coarse_shift)
     threads.run(kernel, args, block=int(block), per_frame=True)
 
 
-def value_ranges(values, shift):
+def value_ranges(values, shift, coarse_shift):
     """Per-cell (min, max) of a padded value volume for cells of ``2**shift`` and
-    ``2**(shift + 2)`` voxels: two (C., C., C., 2) float32 arrays (see
-    :func:`value_ranges_kernel`)."""
+    ``2**coarse_shift`` voxels: two (C., C., C., 2) float32 arrays (see
+    :func:`value_ranges_kernel`; each coarser level halves the one before)."""
     _check(values, "values", np.float32, 3)
-    size = 1 << int(shift)
+    shift = int(shift)
+    coarse_shift = int(coarse_shift)
+    if not 0 <= shift < coarse_shift:
+        raise ValueError(f"need 0 <= shift < coarse_shift, got {shift} and {coarse_shift}")
+    size = 1 << shift
     fine = np.empty(tuple(-(-s // size) for s in values.shape) + (2,), dtype=np.float32)
-    threads.run(value_ranges_kernel, (values, int(shift), fine))
-    half = np.empty(tuple(-(-s // 2) for s in fine.shape[:3]) + (2,), dtype=np.float32)
-    threads.run(coarsen_ranges_kernel, (fine, half), direct=True)
-    coarse = np.empty(tuple(-(-s // 2) for s in half.shape[:3]) + (2,), dtype=np.float32)
-    threads.run(coarsen_ranges_kernel, (half, coarse), direct=True)
-    expected = tuple(-(-s // (4 * size)) for s in values.shape)
-    return fine, np.ascontiguousarray(coarse[:expected[0], :expected[1], :expected[2]])
+    threads.run(value_ranges_kernel, (values, shift, fine))
+    level = fine
+    for _ in range(coarse_shift - shift):
+        half = np.empty(tuple(-(-s // 2) for s in level.shape[:3]) + (2,), dtype=np.float32)
+        threads.run(coarsen_ranges_kernel, (level, half), direct=half.size < 65536)
+        level = half
+    expected = tuple(-(-s // (1 << coarse_shift)) for s in values.shape)
+    return fine, np.ascontiguousarray(level[:expected[0], :expected[1], :expected[2]])
 
 
 def _check(arr, name, dtype, ndim, shape=None):

@@ -25,8 +25,8 @@ class ProjectionInputs:
     ----------
     values : (nz + 2, ny + 2, nx + 2) float32
     ranges, coarse : (C., C., C., 2) float32
-        Per-cell value ranges (cells of ``2**shift`` and ``2**(shift + 2)`` voxels).
-    shift : int
+        Per-cell value ranges (cells of ``2**shift`` and ``2**coarse_shift`` voxels).
+    shift, coarse_shift : int
     mode : int
         MAXIMUM, MINIMUM, AVERAGE or ATTENUATED.
     skip : bool
@@ -57,6 +57,7 @@ class ProjectionInputs:
     ranges: np.ndarray
     coarse: np.ndarray
     shift: int
+    coarse_shift: int
     mode: int
     skip: bool
     nearest: bool
@@ -133,7 +134,7 @@ class ProjectionFamily(RayFamily):
     """Intensity projections along rays (MIP, MinIP, average)."""
 
     name = "projection"
-    stages = ("values", "value_ranges", "slab")
+    stages = ("values", "projection_ranges", "slab")
     _rows = None  # the pixels in row order, for the last image size
 
     def applies(self, scene) -> bool:
@@ -148,12 +149,13 @@ class ProjectionFamily(RayFamily):
         floor = {MAXIMUM: level - 0.5 * width, MINIMUM: level + 0.5 * width, AVERAGE: 0.0,
                  ATTENUATED: level - 0.5 * width}[mode]
         slab = plan["slab"].as_array() if plan["slab"] is not None else np.array([-np.inf, np.inf])
-        ranges = plan["value_ranges"]
+        ranges = plan["projection_ranges"]
         camera = scene.camera.ray_parameters(w, h)
         world_to_index = np.ascontiguousarray(volume.world_to_index_matrix()[:3], dtype=np.float64)
         padded = plan["values"].shape
         return ProjectionInputs(
-            values=plan["values"], ranges=ranges.ranges, coarse=ranges.coarse, shift=ranges.shift, mode=mode,
+            values=plan["values"], ranges=ranges.ranges, coarse=ranges.coarse, shift=ranges.shift,
+            coarse_shift=ranges.coarse_shift, mode=mode,
             skip=scene.sampling.method == "pyramid", nearest=scene.sampling.interpolation == "nearest",
             camera=camera, world_to_index=world_to_index,
             width=w, height=h, step_world=scene.sampling.step * renderer.reference_spacing, slab=slab,
@@ -178,7 +180,8 @@ class ProjectionFamily(RayFamily):
         ``rgba`` their gray through the window too."""
         # the attenuated MIP's value is a gray level already (its samples went through the window)
         window = (0.5, 1.0) if inputs.mode == ATTENUATED else inputs.window
-        project_rays(inputs.values, inputs.ranges, inputs.coarse, inputs.shift, inputs.skip, inputs.mode, inputs.nearest,
+        project_rays(inputs.values, inputs.ranges, inputs.coarse, inputs.shift, inputs.coarse_shift, inputs.skip,
+                     inputs.mode, inputs.nearest,
                      inputs.camera, inputs.world_to_index, inputs.width, inputs.height, pixels, inputs.step_world,
                      inputs.slab, inputs.floor, value, depth, counts, work_block(pixels.shape[0]), scatter,
                      inputs.window[1], inputs.attenuation, inputs.row_spans, rgba, window, inputs.background)
