@@ -24,8 +24,9 @@ class ProjectionInputs:
     Attributes
     ----------
     values : (nz + 2, ny + 2, nx + 2) float32
-    ranges, coarse : (C., C., C., 2) float32
-        Per-cell value ranges (cells of ``2**shift`` and ``2**coarse_shift`` voxels).
+    ranges, coarse : (2, C., C., C.) float32
+        Per-cell value ranges (cells of ``2**shift`` and ``2**coarse_shift`` voxels): the
+        minima, then the maxima.
     shift, coarse_shift : int
     mode : int
         MAXIMUM, MINIMUM, AVERAGE or ATTENUATED.

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._kernels.projection import value_ranges
+from .._kernels.projection import planar_ranges, value_ranges
 from ..padding import pad_edges, padded_shape
 from ..planner import Stage
 from .volume import working_volume
@@ -36,7 +36,8 @@ def _values(context):
 class ValueRanges:
     """Per cell of ``2**shift`` voxels (padded index coordinates) the minimum and maximum
     value a sample in it can interpolate: ``ranges`` (Cz, Cy, Cx, 2) float32, and
-    ``coarse`` the same for cells of ``2**coarse_shift`` voxels."""
+    ``coarse`` the same for cells of ``2**coarse_shift`` voxels; the projections' stage
+    keeps them planar, (2, Cz, Cy, Cx): the minima, then the maxima."""
 
     ranges: np.ndarray
     coarse: np.ndarray
@@ -51,7 +52,7 @@ def _value_ranges(context):
 
 def _projection_ranges(context):
     fine, coarse = value_ranges(context["values"], PROJECTION_SHIFT, COARSE_SHIFT)
-    return ValueRanges(fine, coarse, PROJECTION_SHIFT, COARSE_SHIFT)
+    return ValueRanges(planar_ranges(fine), planar_ranges(coarse), PROJECTION_SHIFT, COARSE_SHIFT)
 
 
 STAGES = (
