@@ -17,6 +17,7 @@ import time
 import numpy as np
 
 BLENDS = ("mip", "minip", "average")
+VTK_BLENDS = ("mip", "minip")  # the fixed-point mapper's blend modes (average: volrend's times only)
 WINDOWS = {"mip": (900.0, 2200.0), "minip": (-500.0, 1500.0), "average": (-600.0, 900.0)}
 
 
@@ -36,7 +37,8 @@ def compare(volume, blend, size=(512, 512), views=12, passes=3, threads=2):
     -------
     dict
         ``volrend_ms``, ``volrend_brute_ms``, ``vtk_ms`` (medians per frame), ``ratio``
-        (VTK / volrend), ``ratio_brute``, ``agreement`` (of the first view), samples.
+        (VTK / volrend), ``ratio_brute``, ``agreement`` (of the first view), samples;
+        for the average (no VTK mode), ``vtk_ms``, the ratios and ``agreement`` are None.
     """
     from volrend import Renderer, Sampling, Scene, orbit_camera
     from volrend.scene import RegionBoundaries, Tissue
@@ -48,15 +50,18 @@ def compare(volume, blend, size=(512, 512), views=12, passes=3, threads=2):
     cams = [orbit_camera(volume, azimuth=360.0 * i / views, elevation=10.0) for i in range(views)]
     fast = Renderer(volume)
     brute = Renderer(volume)
-    ref = FixedPointReference(volume, size, min(volume.spacing), threads=threads)
-    ref.set_projection(blend, (level, width))
+    ref = None
+    if blend in VTK_BLENDS:  # VTK's fixed-point mapper has no average mode
+        ref = FixedPointReference(volume, size, min(volume.spacing), threads=threads)
+        ref.set_projection(blend, (level, width))
 
     def scene(cam, method):
         return Scene(cls, cam, image_size=size, blend=blend, sampling=Sampling(method=method))
 
     fast.render(scene(cams[0], "pyramid"))  # compile and build the stages outside the timings
     brute.render(scene(cams[0], "brute"))
-    ref.render(cams[0])
+    if ref is not None:
+        ref.render(cams[0])
     times = {"volrend": [], "brute": [], "vtk": []}
     samples = {"volrend": [], "brute": []}
     agreement = None
@@ -70,14 +75,17 @@ def compare(volume, blend, size=(512, 512), views=12, passes=3, threads=2):
             bimg = brute.render(scene(cam, "brute"))
             times["brute"].append(1e3 * (time.perf_counter() - t))
             samples["brute"].append(bimg.stats.samples)
+            if ref is None:
+                continue
             vtk_rgba, ms = ref.render(cam)
             times["vtk"].append(ms)
             if agreement is None:
                 agreement = image_agreement(img.rgba[..., 0], vtk_rgba[..., 0].astype(np.float64) / 255.0)
-    med = {k: float(np.median(v)) for k, v in times.items()}
+    med = {k: float(np.median(v)) if v else None for k, v in times.items()}
     return {"blend": blend, "size": list(size), "views": views, "passes": passes, "window": [level, width],
             "volrend_ms": med["volrend"], "volrend_brute_ms": med["brute"], "vtk_ms": med["vtk"],
-            "ratio": med["vtk"] / med["volrend"], "ratio_brute": med["vtk"] / med["brute"],
+            "ratio": med["vtk"] / med["volrend"] if ref is not None else None,
+            "ratio_brute": med["vtk"] / med["brute"] if ref is not None else None,
             "samples_per_frame": float(np.median(samples["volrend"])),
             "brute_samples_per_frame": float(np.median(samples["brute"])), "agreement": agreement}
 
@@ -96,6 +104,11 @@ def main(args) -> int:
         res = compare(volume, blend, size=tuple(args.size), views=args.views, passes=args.passes)
         results.append(res)
         a = res["agreement"]
+        if res["vtk_ms"] is None:
+            print(f"{blend:8s} {res['volrend_ms']:11.1f} {res['volrend_brute_ms']:9.1f} {'n/a':>8s} {'n/a':>12s} "
+                  f"{'n/a':>10s} {'n/a':>9s} {'n/a':>8s}   (VTK's fixed-point mapper has no average mode)",
+                  file=sys.stderr)
+            continue
         print(f"{blend:8s} {res['volrend_ms']:11.1f} {res['volrend_brute_ms']:9.1f} {res['vtk_ms']:8.1f} "
               f"{res['ratio']:11.2f}x {res['ratio_brute']:9.2f}x {a['mean']:9.4f} {a['p99']:8.4f}", file=sys.stderr)
     if args.output:

@@ -104,15 +104,17 @@ class FixedPointReference:
         self.prop.ShadeOff()
 
     def set_projection(self, blend, window):
-        """An intensity projection (``"mip"``, ``"minip"`` or ``"average"``) of the raw
-        scalars, mapped to gray through the (level, width) window: VTK's
-        maximum/minimum/average intensity blend modes with a gray ramp over the window
-        and full opacity, unshaded."""
+        """An intensity projection (``"mip"`` or ``"minip"``) of the raw scalars, mapped
+        to gray through the (level, width) window: VTK's maximum/minimum intensity blend
+        modes with a gray ramp over the window and full opacity, unshaded.  The
+        fixed-point mapper has no average mode (only additive): ``"average"`` is a
+        ValueError."""
         import vtk
 
         modes = {"mip": self.mapper.SetBlendModeToMaximumIntensity,
-                 "minip": self.mapper.SetBlendModeToMinimumIntensity,
-                 "average": self.mapper.SetBlendModeToAverageIntensity}
+                 "minip": self.mapper.SetBlendModeToMinimumIntensity}
+        if blend not in modes:
+            raise ValueError(f"vtkFixedPointVolumeRayCastMapper has no {blend!r} blend mode; it has: mip, minip")
         modes[blend]()
         level, width = window
         lo, hi = level - 0.5 * width, level + 0.5 * width

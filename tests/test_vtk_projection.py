@@ -57,3 +57,14 @@ def test_mip_and_minip_agree_with_vtk_fixed_point_mapper():
         assert res["pixels"] > 3000, res  # the head fills a good part of the image
         assert res["mean"] < 0.04, res
         assert res["p95"] < 0.15, res
+
+
+def test_the_average_is_timed_without_a_vtk_ratio(ct_volume):
+    # VTK's fixed-point mapper has no average blend mode: the benchmark times volrend's
+    # average (cell skipping and brute force alike, nothing to skip) and reports no ratio,
+    # rather than one against a mapper that renders nothing
+    from volrend_app.bench_projection import compare
+
+    res = compare(ct_volume, "average", size=(24, 20), views=2, passes=1)
+    assert res["vtk_ms"] is None and res["ratio"] is None and res["agreement"] is None
+    assert res["volrend_ms"] > 0 and res["samples_per_frame"] == res["brute_samples_per_frame"] > 0
