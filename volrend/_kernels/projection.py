@@ -245,14 +245,20 @@ def _extreme_span(vf, rf, cells_y, cells_x, shift, mode, nearest, ox, oy, oz, dx
 
 
 @nb.njit(cache=True, inline="always")
-def _attenuated_samples(vf, nearest, ox, oy, oz, dx, dy, dz, step, ka, kb, sy_, sz_, floor, window_width,
-                        attenuation, best, chosen, dim, total, drawn, changed):
+def _attenuated_samples(vf, rf, cells_y, cells_x, shift, test, nearest, ox, oy, oz, dx, dy, dz, step, ka, kb, sy_, sz_,
+                        floor, window_width, attenuation, best, chosen, dim, total, drawn, changed):
     """The attenuated MIP over the samples ``ka <= k < kb``, front to back: each sample's
     windowed gray v (clamped to [0, 1]) dimmed by ``dim = exp(-attenuation S)``, S the
     grays in front of it; returns the state and whether the ray is done (``dim`` no
-    greater than the maximum: no later sample can exceed it)."""
+    greater than the maximum: no later sample can exceed it).  With ``test`` a sample
+    whose fine cell (the one holding its voxel cell, maxima in ``rf``) lies at or below
+    the window's floor is passed over: its gray is 0, which neither counts nor dims."""
     for k in range(ka, kb):
-        v = (_sample_at(vf, ox, oy, oz, dx, dy, dz, k * step, sy_, sz_, nearest) - floor) / window_width
+        sx, sy, sz, ix, iy, iz = _position(ox, oy, oz, dx, dy, dz, k * step)
+        if test and rf[np.uint64(((iz >> shift) * cells_y + (iy >> shift)) * cells_x + (ix >> shift))] <= floor:
+            continue
+        v = (_value(vf, ix, iy, iz, np.float32(sx - ix), np.float32(sy - iy), np.float32(sz - iz), sy_, sz_, nearest)
+             - floor) / window_width
         drawn += 1
         if v <= 0.0:
             continue  # gray 0: it neither counts nor dims what lies behind
@@ -271,13 +277,14 @@ def _attenuated_samples(vf, nearest, ox, oy, oz, dx, dy, dz, step, ka, kb, sy_, 
 
 
 @nb.njit(cache=True, inline="always")
-def _attenuated_ray(vf, ranges, coarse, shift, coarse_shift, use_ranges, nearest, ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz,
-                    step, inv_step, kfirst, kend, sy_, sz_, floor, window_width, attenuation):
+def _attenuated_ray(vf, rf, cells_y, cells_x, coarse, shift, coarse_shift, use_ranges, nearest, ox, oy, oz, dx, dy, dz,
+                    inv_dx, inv_dy, inv_dz, step, inv_step, kfirst, kend, sy_, sz_, floor, window_width, attenuation):
     """The attenuated MIP of one ray's samples ``kfirst <= k < kend``: (best, chosen,
-    drawn, changed, cells).  With ``use_ranges`` the coarse and then the fine cells are
-    walked front to back (3-D DDA) and a cell whose maximum is at or below the window's
-    floor is passed over: its samples all have gray 0, which neither counts nor dims
-    (exact).  Every other sample is drawn, in order."""
+    drawn, changed, cells).  With ``use_ranges`` the coarse cells are walked front to back
+    (3-D DDA) and one whose maximum is at or below the window's floor is passed over, as
+    is, in the others, each sample whose fine cell is (:func:`_attenuated_samples`): their
+    samples all have gray 0, which neither counts nor dims (exact).  Every other sample
+    is drawn, in order."""
     best = np.float32(0.0)
     chosen = -1
     dim = 1.0
@@ -287,8 +294,8 @@ def _attenuated_ray(vf, ranges, coarse, shift, coarse_shift, use_ranges, nearest
     cells = 0
     if not use_ranges:
         best, chosen, dim, total, drawn, changed, done = _attenuated_samples(
-            vf, nearest, ox, oy, oz, dx, dy, dz, step, kfirst, kend, sy_, sz_, floor, window_width, attenuation, best,
-            chosen, dim, total, drawn, changed)
+            vf, rf, cells_y, cells_x, shift, False, nearest, ox, oy, oz, dx, dy, dz, step, kfirst, kend, sy_, sz_,
+            floor, window_width, attenuation, best, chosen, dim, total, drawn, changed)
         return best, chosen, drawn, changed, cells
     cx, cy, cz, tx, ty, tz, stx, sty, stz, ddx, ddy, ddz = _grid_start(
         ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, kfirst * step, coarse_shift, coarse)
@@ -299,19 +306,10 @@ def _attenuated_ray(vf, ranges, coarse, shift, coarse_shift, use_ranges, nearest
         if kn > k:
             cells += 1
             if coarse[cz, cy, cx] > floor:
-                fx, fy, fz, ftx, fty, ftz, fsx, fsy, fsz, fdx, fdy, fdz = _grid_start(
-                    ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, k * step, shift, ranges)
-                j = k
-                while j < kn and not done:
-                    jn = min(_dda_exit_index(ftx, fty, ftz, inv_step), kn)
-                    if jn > j:
-                        cells += 1
-                        if ranges[fz, fy, fx] > floor:
-                            best, chosen, dim, total, drawn, changed, done = _attenuated_samples(
-                                vf, nearest, ox, oy, oz, dx, dy, dz, step, j, jn, sy_, sz_, floor, window_width,
-                                attenuation, best, chosen, dim, total, drawn, changed)
-                        j = jn
-                    fx, fy, fz, ftx, fty, ftz = _dda_advance(fx, fy, fz, ftx, fty, ftz, fsx, fsy, fsz, fdx, fdy, fdz)
+                best, chosen, dim, total, drawn, changed, done = _attenuated_samples(
+                    vf, rf, cells_y, cells_x, shift, True, nearest, ox, oy, oz, dx, dy, dz, step, k, kn, sy_, sz_,
+                    floor, window_width, attenuation, best, chosen, dim, total, drawn, changed)
+                cells += kn - k
             k = kn
         cx, cy, cz, tx, ty, tz = _dda_advance(cx, cy, cz, tx, ty, tz, stx, sty, stz, ddx, ddy, ddz)
     return best, chosen, drawn, changed, cells
@@ -496,8 +494,9 @@ def projection_kernel(mode, shift, coarse_shift):
                     kend = int(math.floor(t1 * inv_step)) + 1
                     if mode == ATTENUATED:
                         best, chosen, drawn, changed, cells = _attenuated_ray(
-                            vf, ranges, coarse, shift, coarse_shift, use_ranges, nearest, ox, oy, oz, dx, dy, dz, inv_dx, inv_dy,
-                            inv_dz, step, inv_step, kfirst, kend, sy_, sz_, floor, window_width, attenuation)
+                            vf, rf, cells_y, cells_x, coarse, shift, coarse_shift, use_ranges, nearest, ox, oy, oz,
+                            dx, dy, dz, inv_dx, inv_dy, inv_dz, step, inv_step, kfirst, kend, sy_, sz_, floor,
+                            window_width, attenuation)
                     elif mode == AVERAGE:
                         for k in range(kfirst, kend):
                             total += _sample_at(vf, ox, oy, oz, dx, dy, dz, k * step, sy_, sz_, nearest)
@@ -699,12 +698,13 @@ def project_rays(values, ranges, coarse, shift, coarse_shift, use_ranges, mode, 
                  pixels, step, slab, floor, out_value, out_depth, out_counts, block, scatter, window_width=1.0,
                  attenuation=0.0, row_spans=None, rgba=None, window=None, background=(0.0, 0.0, 0.0)):
     """Validate the inputs of :func:`projection_kernel`'s kernel and run it on the thread
-    team (the same parameters, less the flat view ``vf``, ``extreme`` and the control
-    array, plus ``block``: rays per work item; ``ranges`` and ``coarse`` here are
-    (2, C., C., C.): the minima, then the maxima, as :func:`planar_ranges` gives them; ``row_spans`` None casts every pixel's
+    team: the same parameters, less the flat view ``vf``, ``extreme`` and the control
+    array, plus ``block`` (rays per work item).  ``ranges`` and ``coarse`` here are
+    (2, C., C., C.): the minima, then the maxima, as :func:`planar_ranges` gives them
+    (the kernel gets the plane its mode tests).  ``row_spans`` None casts every pixel's
     ray; ``rgba`` None writes the values only, else their gray through ``window`` =
     (level, width) too: ``(v - level + width / 2) / width`` clipped to [0, 1], in
-    float32, opaque, and ``background`` with alpha 0 where a ray saw no sample)."""
+    float32, opaque, and ``background`` with alpha 0 where a ray saw no sample."""
     _check(values, "values", np.float32, 3)
     if not 0 <= int(shift) < int(coarse_shift):
         raise ValueError(f"need 0 <= shift < coarse_shift, got {shift!r} and {coarse_shift!r}")
