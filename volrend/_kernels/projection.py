@@ -31,7 +31,10 @@ volume's own extreme (the least minimum, for MinIP, of every coarse cell: often 
 scanner's floor value), no cell past the chosen sample can count, and the walk ends.
 
 Each blend mode is a kernel of its own (:func:`projection_kernel`), compiled on first
-use.
+use.  Rays outside each image row's span of the volume box's outline
+(:func:`footprint_rows`) are written as misses without a look: most of a frame's rays
+miss the head's box, and a miss's set-up cost as much as a short ray.  The kernel writes
+each ray's gray through the window as well.
 """
 
 import functools

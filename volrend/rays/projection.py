@@ -167,7 +167,7 @@ class ProjectionFamily(RayFamily):
     def render(self, renderer, scene, prepared):
         """A full frame, its rays in row order: each ray's seed is then the pixel to its left
         (in the renderer's 8 x 8 tiles every eighth ray starts from the row above), which
-        drew 4 % fewer MinIP samples and took 4 % less time on the CT head."""
+        drew 4 % fewer MinIP samples and took 3.5 % less time on the CT head."""
         w, h = scene.image_size
         rows = self._rows  # one read: another thread may replace it
         if rows is None or rows.shape[0] != w * h:
