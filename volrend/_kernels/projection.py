@@ -519,8 +519,9 @@ def projection_kernel(mode, shift, coarse_shift):
                             best, chosen, drawn, changed = _extreme_samples(
                                 vf, mode, nearest, ox, oy, oz, dx, dy, dz, step, pa, pb, sy_, sz_, best, chosen,
                                 drawn, changed)
-                        # the coarse cells front to back (3-D DDA, Amanatides & Woo 1987),
-                        # each that could change the projection walked by its fine cells
+                        # the coarse cells front to back (3-D DDA, Amanatides & Woo 1987); in
+                        # each that could change the projection every sample tests its fine cell
+                        # (around the seed's samples, which are not drawn again)
                         cx, cy, cz, tx, ty, tz, stx, sty, stz, ddx, ddy, ddz = _grid_start(
                             ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, kfirst * step, coarse_shift, coarse)
                         k = kfirst
