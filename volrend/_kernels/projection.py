@@ -105,13 +105,33 @@ def _gray_pixel(rgba, o, v, low, width, background):
 
 
 @nb.njit(cache=True, inline="always")
+def _write_ray(o, value, depth, drawn, changed, cells, out_value, out_depth, out_counts, gray, rgba, low, width,
+               background):
+    """Row ``o`` of the outputs: the projected value, depth and counts, and with ``gray``
+    the value's gray (:func:`_gray_pixel`)."""
+    out_value[o] = value
+    out_depth[o] = depth
+    out_counts[o, 0] = drawn
+    out_counts[o, 1] = changed
+    out_counts[o, 2] = cells
+    if gray:
+        _gray_pixel(rgba, o, out_value[o], low, width, background)
+
+
+@nb.njit(cache=True, inline="always")
 def _skippable(bounds, cx, cy, cz, mode, best, start, chosen):
     """True when no sample in the cell can change the projection: its maximum (in
     ``bounds``) is below the ray's maximum (for MinIP its minimum above the ray's
     minimum), or equal to it with the cell starting past the chosen sample (a tie there
     would not be the first sample with that value).  ``chosen`` < 0: nothing counted
     yet, ``best`` is the floor, and values at the floor never count."""
-    bound = bounds[cz, cy, cx]
+    return _bound_skips(bounds[cz, cy, cx], mode, best, start, chosen)
+
+
+@nb.njit(cache=True, inline="always")
+def _bound_skips(bound, mode, best, start, chosen):
+    """True when a cell of this bound, starting at lattice index ``start``, holds no
+    sample that can change the projection (see :func:`_skippable`)."""
     if bound == best:
         return chosen < 0 or start > chosen
     return bound < best if mode == MAXIMUM else bound > best
@@ -140,10 +160,25 @@ def _position(ox, oy, oz, dx, dy, dz, t):
 
 
 @nb.njit(cache=True, inline="always")
+def _value_at(vf, sx, sy, sz, ix, iy, iz, sy_, sz_, nearest):
+    """The data value at the point (sx, sy, sz) of voxel cell (ix, iy, iz) (see
+    :func:`_position`)."""
+    return _value(vf, ix, iy, iz, np.float32(sx - ix), np.float32(sy - iy), np.float32(sz - iz), sy_, sz_, nearest)
+
+
+@nb.njit(cache=True, inline="always")
 def _sample_at(vf, ox, oy, oz, dx, dy, dz, t, sy_, sz_, nearest):
     """The value of the ray's sample at parameter t (index space)."""
     sx, sy, sz, ix, iy, iz = _position(ox, oy, oz, dx, dy, dz, t)
-    return _value(vf, ix, iy, iz, np.float32(sx - ix), np.float32(sy - iy), np.float32(sz - iz), sy_, sz_, nearest)
+    return _value_at(vf, sx, sy, sz, ix, iy, iz, sy_, sz_, nearest)
+
+
+@nb.njit(cache=True, inline="always")
+def _fine_bound(rf, ix, iy, iz, shift, cells_y, cells_x):
+    """The bound of the fine cell (of ``2**shift`` voxels) that holds voxel cell (ix, iy,
+    iz): its lower corner's index shifted down, so exact for every sample in it; ``rf``
+    is the flat (Cz, Cy, Cx) plane of bounds."""
+    return rf[np.uint64(((iz >> shift) * cells_y + (iy >> shift)) * cells_x + (ix >> shift))]
 
 
 @nb.njit(cache=True, inline="always")
@@ -225,18 +260,13 @@ def _extreme_samples(vf, mode, nearest, ox, oy, oz, dx, dy, dz, step, ka, kb, sy
 def _extreme_span(vf, rf, cells_y, cells_x, shift, mode, nearest, ox, oy, oz, dx, dy, dz, step, ka, kb, extreme, sy_,
                   sz_, best, chosen, drawn, changed):
     """MIP/MinIP over the samples ``ka <= k < kb`` (of one coarse cell), front to back.
-    Each sample's fine cell is the one holding its own voxel cell (its lower corner's
-    index shifted down), so the test is exact; a sample whose fine cell cannot change
-    the projection is passed over with one load, the others are interpolated."""
+    A sample whose fine cell (:func:`_fine_bound`) cannot change the projection is
+    passed over with one load, the others are interpolated."""
     for k in range(ka, kb):
         sx, sy, sz, ix, iy, iz = _position(ox, oy, oz, dx, dy, dz, k * step)
-        bound = rf[np.uint64(((iz >> shift) * cells_y + (iy >> shift)) * cells_x + (ix >> shift))]
-        if bound == best:
-            if chosen < 0 or k > chosen:
-                continue
-        elif (bound < best) if mode == MAXIMUM else (bound > best):
+        if _bound_skips(_fine_bound(rf, ix, iy, iz, shift, cells_y, cells_x), mode, best, k, chosen):
             continue
-        v = _value(vf, ix, iy, iz, np.float32(sx - ix), np.float32(sy - iy), np.float32(sz - iz), sy_, sz_, nearest)
+        v = _value_at(vf, sx, sy, sz, ix, iy, iz, sy_, sz_, nearest)
         drawn += 1
         if _better(v, k, best, chosen, mode):
             best = v
@@ -254,14 +284,13 @@ def _attenuated_samples(vf, rf, cells_y, cells_x, shift, test, nearest, ox, oy, 
     windowed gray v (clamped to [0, 1]) dimmed by ``dim = exp(-attenuation S)``, S the
     grays in front of it; returns the state and whether the ray is done (``dim`` no
     greater than the maximum: no later sample can exceed it).  With ``test`` a sample
-    whose fine cell (the one holding its voxel cell, maxima in ``rf``) lies at or below
-    the window's floor is passed over: its gray is 0, which neither counts nor dims."""
+    whose fine cell (:func:`_fine_bound`, maxima in ``rf``) lies at or below the window's
+    floor is passed over: its gray is 0, which neither counts nor dims."""
     for k in range(ka, kb):
         sx, sy, sz, ix, iy, iz = _position(ox, oy, oz, dx, dy, dz, k * step)
-        if test and rf[np.uint64(((iz >> shift) * cells_y + (iy >> shift)) * cells_x + (ix >> shift))] <= floor:
+        if test and _fine_bound(rf, ix, iy, iz, shift, cells_y, cells_x) <= floor:
             continue
-        v = (_value(vf, ix, iy, iz, np.float32(sx - ix), np.float32(sy - iy), np.float32(sz - iz), sy_, sz_, nearest)
-             - floor) / window_width
+        v = (_value_at(vf, sx, sy, sz, ix, iy, iz, sy_, sz_, nearest) - floor) / window_width
         drawn += 1
         if v <= 0.0:
             continue  # gray 0: it neither counts nor dims what lies behind
@@ -467,13 +496,8 @@ def projection_kernel(mode, shift, coarse_shift):
                 row = pix // width
                 column = pix - row * width
                 if column < row_spans[row, 0] or column > row_spans[row, 1]:  # outside the box's footprint
-                    out_value[o] = np.nan
-                    out_depth[o] = np.inf
-                    out_counts[o, 0] = 0
-                    out_counts[o, 1] = 0
-                    out_counts[o, 2] = 0
-                    if gray:
-                        _gray_pixel(rgba, o, out_value[o], low32, width32, background)
+                    _write_ray(o, np.float32(np.nan), np.inf, 0, 0, 0, out_value, out_depth, out_counts, gray, rgba,
+                               low32, width32, background)
                     seed = -1
                     continue
                 ox, oy, oz, dx, dy, dz, cosf = pixel_ray(cam, w2i, pix, width, height)
@@ -549,21 +573,14 @@ def projection_kernel(mode, shift, coarse_shift):
                         depth = chosen * step * cosf
                 seed = chosen
                 if mode == AVERAGE:
-                    out_value[o] = total / drawn if drawn > 0 else np.nan
-                elif mode == ATTENUATED:  # gray 0 where the ray crossed only cells at the floor (none drawn)
-                    out_value[o] = best if t1 >= t0 and math.ceil(t0 * inv_step) <= math.floor(t1 * inv_step) \
-                        else np.nan
+                    value = total / drawn if drawn > 0 else np.nan
                 elif changed > 0:
-                    out_value[o] = best
-                else:  # the ray crossed the volume (or slab) with every value past the floor: the floor
-                    out_value[o] = best if t1 >= t0 and math.ceil(t0 * inv_step) <= math.floor(t1 * inv_step) \
-                        else np.nan
-                out_depth[o] = depth
-                out_counts[o, 0] = drawn
-                out_counts[o, 1] = changed
-                out_counts[o, 2] = cells
-                if gray:
-                    _gray_pixel(rgba, o, out_value[o], low32, width32, background)
+                    value = best
+                else:  # every value past the floor (the attenuated MIP: every cell at the floor, none drawn):
+                    # the floor (gray 0) where the ray has samples in the volume (or slab)
+                    value = best if t1 >= t0 and math.ceil(t0 * inv_step) <= math.floor(t1 * inv_step) else np.nan
+                _write_ray(o, value, depth, drawn, changed, cells, out_value, out_depth, out_counts, gray, rgba, low32,
+                           width32, background)
             i0, i1 = next_item(ctl, npix)
 
     return _project
@@ -667,6 +684,14 @@ def footprint_rows_kernel(x, y, edges, margin, width, spans):
             spans[row, 1] = -1
 
 
+def every_column(width, height):
+    """Row spans (see :func:`footprint_rows`) that hold every column of every row."""
+    spans = np.empty((int(height), 2), dtype=np.int64)
+    spans[:, 0] = 0
+    spans[:, 1] = int(width) - 1
+    return spans
+
+
 def footprint_rows(x, y, width, height, margin):
     """The columns of each image row within a projected box's outline.
 
@@ -718,10 +743,8 @@ def project_rays(values, ranges, coarse, shift, coarse_shift, use_ranges, mode, 
         if r.shape != cells:
             raise ValueError(f"{name} must be {cells} (minima, maxima) for cells of {1 << s} voxels, got {r.shape}")
     _check(pixels, "pixels", np.int64, 1)
-    if row_spans is None:  # every column of every row
-        row_spans = np.empty((height, 2), dtype=np.int64)
-        row_spans[:, 0] = 0
-        row_spans[:, 1] = width - 1
+    if row_spans is None:
+        row_spans = every_column(width, height)
     _check(row_spans, "row_spans", np.int64, 2, (height, 2))
     if rgba is None:
         rgba = np.empty((0, 4), dtype=np.float32)

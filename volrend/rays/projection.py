@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._kernels.projection import ATTENUATED, AVERAGE, MAXIMUM, MINIMUM, footprint_rows, project_rays
+from .._kernels.projection import ATTENUATED, AVERAGE, MAXIMUM, MINIMUM, every_column, footprint_rows, project_rays
 from ..stages.volume import working_volume
 from .composite import work_block
 from .family import RayFamily, results_view
@@ -113,10 +113,7 @@ def box_row_spans(camera: np.ndarray, world_to_index: np.ndarray, shape, width: 
     y_plane = rel @ camera[9:12]
     if camera[14] > 0.5:
         if not np.all(depth > 1e-9 * max(1.0, float(np.abs(rel).max()))):
-            spans = np.empty((height, 2), dtype=np.int64)
-            spans[:, 0] = 0
-            spans[:, 1] = width - 1
-            return spans
+            return every_column(width, height)
         x_plane = x_plane / depth
         y_plane = y_plane / depth
     # pixel (px, py) has its centre at image-plane (u, v) = (2 (px + 0.5) / width - 1, 1 - 2 (py + 0.5) / height)
