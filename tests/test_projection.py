@@ -8,7 +8,7 @@ from hypothesis import given, settings, strategies as st
 from volrend import Renderer, Sampling, Scene
 from volrend.camera import Camera, orbit_camera
 from volrend.errors import SceneError
-from volrend._kernels.projection import project_rays
+from volrend._kernels.projection import FRACTION_BITS, _axis_advance, _axis_start, _value_at, project_rays
 from volrend.rays.projection import box_row_spans, window_gray
 from volrend.scene import RegionBoundaries, Tissue
 from volrend.volume import Volume
@@ -203,6 +203,58 @@ def test_the_box_footprint_spans_a_distant_volume_s_rows_only():
     spans = box_row_spans(close.ray_parameters(64, 64), np.ascontiguousarray(vol.world_to_index_matrix()[:3]),
                           vol.shape, 64, 64)
     assert np.all(spans[:, 0] == 0) and np.all(spans[:, 1] == 63)
+
+
+# positions and steps of any size, and round ones (on cell boundaries, steps of whole cells
+# or their halves): the walk must settle exact hits of a boundary as the shift does
+_ROUND = st.sampled_from([0, 1, 1 << 30, 1 << 31, 3 << 30, 1 << 32, (1 << 32) - 1, 1 << 33, 1 << 34, 1 << 36, 1 << 37])
+_STARTS = st.one_of(st.integers(0, 300 << 32), st.builds(lambda c, r: (c << 32) + r, st.integers(0, 300), _ROUND))
+_STEPS = st.one_of(st.integers(-(20 << 32), 20 << 32), st.builds(lambda r, sign: sign * r, _ROUND, st.sampled_from([-1, 1])))
+
+
+@settings(max_examples=300, deadline=None)
+@given(start=_STARTS, step=_STEPS, shift=st.sampled_from([1, 2, 4, 5]), base=st.integers(0, 50),
+       count=st.integers(1, 300))
+def test_the_integer_walk_s_spans_hold_exactly_the_samples_of_their_cell(start, step, shift, base, count):
+    # positions p(j) = start + (j - base) step, fixed point; cells of 2**shift voxels
+    s = FRACTION_BITS + shift
+    end = base + count
+    cell, next_, rest, size, whole, part, direction = _axis_start(start, step, s, base)
+    k = base
+    walked = []
+    while k < end:
+        k_next = min(next_, end)
+        assert k_next > k
+        walked.append((cell, k, k_next))
+        k = k_next
+        cell, next_, rest = _axis_advance(cell, next_, rest, size, whole, part, direction, k)
+    cells = [(start + (j - base) * step) >> s for j in range(base, end)]  # Python's exact integers
+    expected = []
+    for j, c in enumerate(cells, start=base):
+        if expected and expected[-1][0] == c:
+            expected[-1] = (c, expected[-1][1], j + 1)
+        else:
+            expected.append((c, j, j + 1))
+    assert walked == expected
+
+
+def test_fixed_point_positions_give_the_trilinear_value_of_the_point():
+    rng = np.random.default_rng(3)
+    values = rng.normal(size=(6, 7, 8)).astype(np.float32)
+    flat = values.reshape(-1)
+    for _ in range(50):
+        point = rng.uniform(0.0, 1.0, 3) * (np.array(values.shape[::-1]) - 1.001)  # x, y, z
+        fixed = [int(round(c * 2.0 ** FRACTION_BITS)) for c in point]
+        ix, iy, iz = (int(c) for c in point)
+        wx, wy, wz = (float(np.float32(c - int(c))) for c in point)
+        cube = values[iz:iz + 2, iy:iy + 2, ix:ix + 2].astype(np.float64)
+        expected = (cube[0, 0, 0] * (1 - wx) * (1 - wy) * (1 - wz) + cube[0, 0, 1] * wx * (1 - wy) * (1 - wz)
+                    + cube[0, 1, 0] * (1 - wx) * wy * (1 - wz) + cube[0, 1, 1] * wx * wy * (1 - wz)
+                    + cube[1, 0, 0] * (1 - wx) * (1 - wy) * wz + cube[1, 0, 1] * wx * (1 - wy) * wz
+                    + cube[1, 1, 0] * (1 - wx) * wy * wz + cube[1, 1, 1] * wx * wy * wz)
+        got = _value_at(flat, fixed[0], fixed[1], fixed[2], np.uint64(values.shape[2]),
+                        np.uint64(values.shape[1] * values.shape[2]), False)
+        assert got == pytest.approx(expected, abs=1e-5)
 
 
 def test_cell_skipping_is_exact_on_the_ct_and_draws_far_fewer_samples():

@@ -11,16 +11,26 @@ that lie wholly below the floor are skipped too and a ray whose samples all lie 
 keeps the background.  Without skipping (``use_ranges`` False) the kernel draws every
 sample: the brute-force projection, with the same result.
 
-A ray walks the coarse cells it crosses with a 3-D DDA (Amanatides & Woo 1987: one
-comparison and one addition a cell, no sample position to recompute), front to back.
-In a coarse cell that could change the projection, each sample looks up the fine cell
-that holds its own voxel cell (one load, from the integer corner it computes anyway)
-and is interpolated only if that cell could change the projection.  A tie keeps the
-earlier sample, as brute force's single pass does, so the depth is brute force's too.
-Every sample's position and trilinear value are fused multiply-adds written out
+Sample positions are 32.32 fixed-point numbers (voxels of padded index space): a ray's
+sample k lies at the position of its first sample in the box plus ``k - kfirst`` times
+its step, both rounded to 2**-32 voxel (so within (k - kfirst + 1) 2**-33 voxel of the
+floating-point ray: 10**-7 voxel after a thousand samples).  Integer sums are
+exact, so every loop of every kernel reaches sample k at the same point bit for bit,
+whether it steps there one sample at a time (three integer additions) or jumps; a
+sample's voxel cell is the integer part (a shift) and its trilinear weights the fraction.
+
+A ray walks the coarse cells it crosses front to back, as a 3-D DDA (Amanatides & Woo
+1987) settled in integers: per axis the first sample on the next cell is found once by
+division, and each boundary after it by Bresenham's remainder (:func:`_axis_start`,
+:func:`_axis_advance`), so a span of samples holds exactly the samples whose positions
+lie in its cell.  In a coarse cell that could change the projection, each sample looks
+up the fine cell that holds its own voxel cell (one load, indexed by its position's
+integer part shifted down) and is interpolated only if that cell could change the
+projection.  A tie keeps the earlier sample, as brute force's single pass does, so the
+depth is brute force's too.  The trilinear lerps are fused multiply-adds written out
 (:func:`.raycast.fused_multiply_add`), and the kernels are compiled without LLVM's
-contraction and reassociation, so brute force and cell skipping compute each sample
-bit for bit alike wherever the optimiser places it.
+contraction and reassociation, so brute force and cell skipping compute each sample bit
+for bit alike wherever the optimiser places it.
 
 Each ray first draws the three samples beside the lattice index at which the ray before
 it in the same work item (its neighbour in the image row) found its extreme: rays side
@@ -148,37 +158,34 @@ def _better(v, k, best, chosen, mode):
     return v > best if mode == MAXIMUM else v < best
 
 
-@nb.njit(cache=True, inline="always")
-def _position(ox, oy, oz, dx, dy, dz, t):
-    """The ray's sample at parameter t (index space) and its voxel cell: (sx, sy, sz,
-    ix, iy, iz), each coordinate one fused multiply-add, so that every loop of every
-    kernel puts a sample at the same point bit for bit."""
-    sx = fused_multiply_add(t, dx, ox)
-    sy = fused_multiply_add(t, dy, oy)
-    sz = fused_multiply_add(t, dz, oz)
-    return sx, sy, sz, int(sx), int(sy), int(sz)
+FRACTION_BITS = 32  # sample positions: 32.32 fixed point, in voxels of padded index space
+_FRACTION_MASK = (1 << FRACTION_BITS) - 1
+_FRACTION_UNIT = float(1 << FRACTION_BITS)
 
 
 @nb.njit(cache=True, inline="always")
-def _value_at(vf, sx, sy, sz, ix, iy, iz, sy_, sz_, nearest):
-    """The data value at the point (sx, sy, sz) of voxel cell (ix, iy, iz) (see
-    :func:`_position`)."""
-    return _value(vf, ix, iy, iz, np.float32(sx - ix), np.float32(sy - iy), np.float32(sz - iz), sy_, sz_, nearest)
+def _fixed(x):
+    """A coordinate or a step (voxels) as a 32.32 fixed-point int64, rounded to nearest."""
+    return np.int64(round(x * _FRACTION_UNIT))
 
 
 @nb.njit(cache=True, inline="always")
-def _sample_at(vf, ox, oy, oz, dx, dy, dz, t, sy_, sz_, nearest):
-    """The value of the ray's sample at parameter t (index space)."""
-    sx, sy, sz, ix, iy, iz = _position(ox, oy, oz, dx, dy, dz, t)
-    return _value_at(vf, sx, sy, sz, ix, iy, iz, sy_, sz_, nearest)
+def _value_at(vf, px, py, pz, sy_, sz_, nearest):
+    """The data value at the fixed-point position (px, py, pz): its voxel cell is the
+    integer part, its weights the fraction (in float32, exact powers of two apart)."""
+    scale = np.float32(1.0 / _FRACTION_UNIT)
+    return _value(vf, px >> FRACTION_BITS, py >> FRACTION_BITS, pz >> FRACTION_BITS,
+                  np.float32(px & _FRACTION_MASK) * scale, np.float32(py & _FRACTION_MASK) * scale,
+                  np.float32(pz & _FRACTION_MASK) * scale, sy_, sz_, nearest)
 
 
 @nb.njit(cache=True, inline="always")
-def _fine_bound(rf, ix, iy, iz, shift, cells_y, cells_x):
-    """The bound of the fine cell (of ``2**shift`` voxels) that holds voxel cell (ix, iy,
-    iz): its lower corner's index shifted down, so exact for every sample in it; ``rf``
-    is the flat (Cz, Cy, Cx) plane of bounds."""
-    return rf[np.uint64(((iz >> shift) * cells_y + (iy >> shift)) * cells_x + (ix >> shift))]
+def _fine_bound(rf, px, py, pz, shift, cells_y, cells_x):
+    """The bound of the fine cell (of ``2**shift`` voxels) that holds the voxel cell of the
+    fixed-point position (px, py, pz): its integer part shifted down, so exact for every
+    sample in it; ``rf`` is the flat (Cz, Cy, Cx) plane of bounds."""
+    s = FRACTION_BITS + shift
+    return rf[np.uint64(((pz >> s) * cells_y + (py >> s)) * cells_x + (px >> s))]
 
 
 @nb.njit(cache=True, inline="always")
@@ -198,99 +205,108 @@ def _box_interval(o, d, inv, hi, t0, t1):
 
 
 @nb.njit(cache=True, inline="always")
-def _axis_start(o, d, inv, t, shift, count):
-    """Where a ray at parameter t starts along one axis of a grid of cells of
-    ``2**shift`` voxels: its cell (clamped to ``count`` cells), the parameter of its next
-    cell boundary on that axis, the parameter between two boundaries, and the step."""
-    size = 1 << shift
-    c = min(max(int(o + t * d) >> shift, 0), count - 1)
-    if d > 0.0:
-        return c, ((c + 1) * size - o) * inv, size * inv, 1
-    if d < 0.0:
-        return c, (c * size - o) * inv, -size * inv, -1
-    return c, np.inf, np.inf, 0
+def _axis_start(p0, d, s, base):
+    """One axis of the walk over cells of ``2**(s - FRACTION_BITS)`` voxels, from sample
+    ``base`` at fixed-point position ``p0`` (sample j at ``p0 + (j - base) d``): (cell,
+    next, rest, size, whole, part, direction).  ``cell`` holds sample ``base`` (its
+    position shifted down: exact); ``next`` is the first sample on another cell, and
+    ``rest`` its remainder, from which each later boundary follows in integers
+    (:func:`_axis_advance`, as in Bresenham's line): with ``Y = m size + rest`` the
+    distance from p0 to the boundary (less one, going up), ``next = base + m + 1``, and
+    each boundary adds ``2**s = whole size + part`` to Y."""
+    c = p0 >> s
+    if d == 0:
+        return c, np.int64(1) << 62, np.int64(0), np.int64(1), np.int64(0), np.int64(0), 0
+    size = abs(d)
+    if d > 0:
+        y = ((c + 1) << s) - p0 - 1  # sample j is on the next cell once p0 + (j - base) d >= (c + 1) 2**s
+    else:
+        y = p0 - (c << s)  # and, going down, once p0 + (j - base) d < c 2**s
+    m = y // size
+    whole = (np.int64(1) << s) // size
+    return c, base + m + 1, y - m * size, size, whole, (np.int64(1) << s) - whole * size, 1 if d > 0 else -1
 
 
 @nb.njit(cache=True, inline="always")
-def _grid_start(ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, t, shift, grid):
-    """The 3-D DDA's start at parameter t in a grid of cells of ``2**shift`` voxels
-    (``grid``: its (Cz, Cy, Cx, ...) array): (cx, cy, cz, tx, ty, tz, stx, sty, stz,
-    ddx, ddy, ddz), in :func:`_dda_advance`'s order (see :func:`_axis_start`)."""
-    cx, tx, ddx, stx = _axis_start(ox, dx, inv_dx, t, shift, grid.shape[2])
-    cy, ty, ddy, sty = _axis_start(oy, dy, inv_dy, t, shift, grid.shape[1])
-    cz, tz, ddz, stz = _axis_start(oz, dz, inv_dz, t, shift, grid.shape[0])
-    return cx, cy, cz, tx, ty, tz, stx, sty, stz, ddx, ddy, ddz
-
-
-@nb.njit(cache=True, inline="always")
-def _dda_exit_index(tx, ty, tz, inv_step):
-    """The first lattice index past the current DDA cell (whose nearest boundary lies at
-    the least of the three axes' next-boundary parameters)."""
-    if tx <= ty and tx <= tz:
-        return int(math.ceil(tx * inv_step))
-    if ty <= tz:
-        return int(math.ceil(ty * inv_step))
-    return int(math.ceil(tz * inv_step))
-
+def _axis_advance(c, j, rest, size, whole, part, direction, k):
+    """Move one axis of the walk on to sample ``k`` (see :func:`_axis_start`): while its
+    next boundary is at or before sample k, step into the next cell and find the boundary
+    after, exactly."""
+    while j <= k:
+        c += direction
+        j += whole
+        rest += part
+        if rest >= size:
+            rest -= size
+            j += 1
+    return c, j, rest
 
 @nb.njit(cache=True, inline="always")
-def _dda_advance(cx, cy, cz, tx, ty, tz, stx, sty, stz, ddx, ddy, ddz):
-    """Step the DDA into the next cell, across the nearest boundary."""
-    if tx <= ty and tx <= tz:
-        return cx + stx, cy, cz, tx + ddx, ty, tz
-    if ty <= tz:
-        return cx, cy + sty, cz, tx, ty + ddy, tz
-    return cx, cy, cz + stz, tx, ty, tz + ddz
-
-
-@nb.njit(cache=True, inline="always")
-def _extreme_samples(vf, mode, nearest, ox, oy, oz, dx, dy, dz, step, ka, kb, sy_, sz_, best, chosen, drawn, changed):
-    """MIP/MinIP over the samples ``ka <= k < kb``, every one drawn, front to back."""
+def _extreme_samples(vf, mode, nearest, oxf, oyf, ozf, dxf, dyf, dzf, base, ka, kb, sy_, sz_, best, chosen, drawn,
+                     changed):
+    """MIP/MinIP over the samples ``ka <= k < kb``, every one drawn, front to back
+    (sample k at ``(oxf, oyf, ozf) + (k - base) (dxf, dyf, dzf)``, fixed point)."""
+    px = oxf + (ka - base) * dxf
+    py = oyf + (ka - base) * dyf
+    pz = ozf + (ka - base) * dzf
     for j in range(ka, kb):
-        v = _sample_at(vf, ox, oy, oz, dx, dy, dz, j * step, sy_, sz_, nearest)
+        v = _value_at(vf, px, py, pz, sy_, sz_, nearest)
         drawn += 1
         if _better(v, j, best, chosen, mode):
             best = v
             chosen = j
             changed += 1
+        px += dxf
+        py += dyf
+        pz += dzf
     return best, chosen, drawn, changed
 
 
 @nb.njit(cache=True, inline="always")
-def _extreme_span(vf, rf, cells_y, cells_x, shift, mode, nearest, ox, oy, oz, dx, dy, dz, step, ka, kb, extreme, sy_,
-                  sz_, best, chosen, drawn, changed):
-    """MIP/MinIP over the samples ``ka <= k < kb`` (of one coarse cell), front to back.
-    A sample whose fine cell (:func:`_fine_bound`) cannot change the projection is
-    passed over with one load, the others are interpolated."""
+def _extreme_span(vf, rf, cells_y, cells_x, shift, mode, nearest, oxf, oyf, ozf, dxf, dyf, dzf, base, ka, kb, extreme,
+                  sy_, sz_, best, chosen, drawn, changed):
+    """MIP/MinIP over the samples ``ka <= k < kb`` (of one coarse cell), front to back
+    (positions as for :func:`_extreme_samples`).  A sample whose fine cell
+    (:func:`_fine_bound`) cannot change the projection is passed over with one load, the
+    others are interpolated."""
+    px = oxf + (ka - base) * dxf
+    py = oyf + (ka - base) * dyf
+    pz = ozf + (ka - base) * dzf
     for k in range(ka, kb):
-        sx, sy, sz, ix, iy, iz = _position(ox, oy, oz, dx, dy, dz, k * step)
-        if _bound_skips(_fine_bound(rf, ix, iy, iz, shift, cells_y, cells_x), mode, best, k, chosen):
-            continue
-        v = _value_at(vf, sx, sy, sz, ix, iy, iz, sy_, sz_, nearest)
-        drawn += 1
-        if _better(v, k, best, chosen, mode):
-            best = v
-            chosen = k
-            changed += 1
-            if best == extreme:
-                break  # no later sample can count
+        if not _bound_skips(_fine_bound(rf, px, py, pz, shift, cells_y, cells_x), mode, best, k, chosen):
+            v = _value_at(vf, px, py, pz, sy_, sz_, nearest)
+            drawn += 1
+            if _better(v, k, best, chosen, mode):
+                best = v
+                chosen = k
+                changed += 1
+                if best == extreme:
+                    break  # no later sample can count
+        px += dxf
+        py += dyf
+        pz += dzf
     return best, chosen, drawn, changed
 
 
 @nb.njit(cache=True, inline="always")
-def _attenuated_samples(vf, rf, cells_y, cells_x, shift, test, nearest, ox, oy, oz, dx, dy, dz, step, ka, kb, sy_, sz_,
-                        floor, window_width, attenuation, best, chosen, dim, total, drawn, changed):
+def _attenuated_samples(vf, rf, cells_y, cells_x, shift, test, nearest, oxf, oyf, ozf, dxf, dyf, dzf, base, ka, kb, sy_,
+                        sz_, floor, window_width, attenuation, best, chosen, dim, total, drawn, changed):
     """The attenuated MIP over the samples ``ka <= k < kb``, front to back: each sample's
     windowed gray v (clamped to [0, 1]) dimmed by ``dim = exp(-attenuation S)``, S the
     grays in front of it; returns the state and whether the ray is done (``dim`` no
     greater than the maximum: no later sample can exceed it).  With ``test`` a sample
     whose fine cell (:func:`_fine_bound`, maxima in ``rf``) lies at or below the window's
     floor is passed over: its gray is 0, which neither counts nor dims."""
+    px = oxf + (ka - base - 1) * dxf
+    py = oyf + (ka - base - 1) * dyf
+    pz = ozf + (ka - base - 1) * dzf
     for k in range(ka, kb):
-        sx, sy, sz, ix, iy, iz = _position(ox, oy, oz, dx, dy, dz, k * step)
-        if test and _fine_bound(rf, ix, iy, iz, shift, cells_y, cells_x) <= floor:
+        px += dxf
+        py += dyf
+        pz += dzf
+        if test and _fine_bound(rf, px, py, pz, shift, cells_y, cells_x) <= floor:
             continue
-        v = (_value_at(vf, sx, sy, sz, ix, iy, iz, sy_, sz_, nearest) - floor) / window_width
+        v = (_value_at(vf, px, py, pz, sy_, sz_, nearest) - floor) / window_width
         drawn += 1
         if v <= 0.0:
             continue  # gray 0: it neither counts nor dims what lies behind
@@ -309,14 +325,14 @@ def _attenuated_samples(vf, rf, cells_y, cells_x, shift, test, nearest, ox, oy, 
 
 
 @nb.njit(cache=True, inline="always")
-def _attenuated_ray(vf, rf, cells_y, cells_x, coarse, shift, coarse_shift, use_ranges, nearest, ox, oy, oz, dx, dy, dz,
-                    inv_dx, inv_dy, inv_dz, step, inv_step, kfirst, kend, sy_, sz_, floor, window_width, attenuation):
+def _attenuated_ray(vf, rf, cells_y, cells_x, coarse, shift, coarse_shift, use_ranges, nearest, oxf, oyf, ozf, dxf,
+                    dyf, dzf, kfirst, kend, sy_, sz_, floor, window_width, attenuation):
     """The attenuated MIP of one ray's samples ``kfirst <= k < kend``: (best, chosen,
     drawn, changed, cells).  With ``use_ranges`` the coarse cells are walked front to back
-    (3-D DDA) and one whose maximum is at or below the window's floor is passed over, as
-    is, in the others, each sample whose fine cell is (:func:`_attenuated_samples`): their
-    samples all have gray 0, which neither counts nor dims (exact).  Every other sample
-    is drawn, in order."""
+    (:func:`_axis_next`) and one whose maximum is at or below the window's floor is passed
+    over, as is, in the others, each sample whose fine cell is (:func:`_attenuated_samples`):
+    their samples all have gray 0, which neither counts nor dims (exact).  Every other
+    sample is drawn, in order."""
     best = np.float32(0.0)
     chosen = -1
     dim = 1.0
@@ -326,24 +342,27 @@ def _attenuated_ray(vf, rf, cells_y, cells_x, coarse, shift, coarse_shift, use_r
     cells = 0
     if not use_ranges:
         best, chosen, dim, total, drawn, changed, done = _attenuated_samples(
-            vf, rf, cells_y, cells_x, shift, False, nearest, ox, oy, oz, dx, dy, dz, step, kfirst, kend, sy_, sz_,
+            vf, rf, cells_y, cells_x, shift, False, nearest, oxf, oyf, ozf, dxf, dyf, dzf, kfirst, kfirst, kend, sy_, sz_,
             floor, window_width, attenuation, best, chosen, dim, total, drawn, changed)
         return best, chosen, drawn, changed, cells
-    cx, cy, cz, tx, ty, tz, stx, sty, stz, ddx, ddy, ddz = _grid_start(
-        ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, kfirst * step, coarse_shift, coarse)
+    s = FRACTION_BITS + coarse_shift
+    cx, next_x, rest_x, size_x, whole_x, part_x, dir_x = _axis_start(oxf, dxf, s, kfirst)
+    cy, next_y, rest_y, size_y, whole_y, part_y, dir_y = _axis_start(oyf, dyf, s, kfirst)
+    cz, next_z, rest_z, size_z, whole_z, part_z, dir_z = _axis_start(ozf, dzf, s, kfirst)
     done = False
     k = kfirst
     while k < kend and not done:
-        kn = min(_dda_exit_index(tx, ty, tz, inv_step), kend)
-        if kn > k:
-            cells += 1
-            if coarse[cz, cy, cx] > floor:
-                best, chosen, dim, total, drawn, changed, done = _attenuated_samples(
-                    vf, rf, cells_y, cells_x, shift, True, nearest, ox, oy, oz, dx, dy, dz, step, k, kn, sy_, sz_,
-                    floor, window_width, attenuation, best, chosen, dim, total, drawn, changed)
-                cells += kn - k
-            k = kn
-        cx, cy, cz, tx, ty, tz = _dda_advance(cx, cy, cz, tx, ty, tz, stx, sty, stz, ddx, ddy, ddz)
+        kn = min(next_x, next_y, next_z, kend)
+        cells += 1
+        if coarse[cz, cy, cx] > floor:
+            best, chosen, dim, total, drawn, changed, done = _attenuated_samples(
+                vf, rf, cells_y, cells_x, shift, True, nearest, oxf, oyf, ozf, dxf, dyf, dzf, kfirst, k, kn, sy_, sz_,
+                floor, window_width, attenuation, best, chosen, dim, total, drawn, changed)
+            cells += kn - k
+        k = kn
+        cx, next_x, rest_x = _axis_advance(cx, next_x, rest_x, size_x, whole_x, part_x, dir_x, k)
+        cy, next_y, rest_y = _axis_advance(cy, next_y, rest_y, size_y, whole_y, part_y, dir_y, k)
+        cz, next_z, rest_z = _axis_advance(cz, next_z, rest_z, size_z, whole_z, part_z, dir_z, k)
     return best, chosen, drawn, changed, cells
 
 
@@ -487,6 +506,7 @@ def projection_kernel(mode, shift, coarse_shift):
         rf = ranges.reshape(-1)
         cells_y = ranges.shape[1]
         cells_x = ranges.shape[2]
+        coarse_bits = FRACTION_BITS + coarse_shift  # a fixed-point position's coarse cell: shifted down
         i0, i1 = first_item(ctl, npix)
         while i0 < i1:
             seed = -1  # the previous ray's chosen sample in this work item
@@ -519,14 +539,28 @@ def projection_kernel(mode, shift, coarse_shift):
                 if t1 >= t0:
                     kfirst = int(math.ceil(t0 * inv_step))
                     kend = int(math.floor(t1 * inv_step)) + 1
+                    # sample k at (ox, oy, oz) + k step (dx, dy, dz), in 32.32 fixed point: exact
+                    # integer sums, so every loop puts sample k at the same point, bit for bit
+                    t_first = kfirst * step
+                    oxf = _fixed(ox + t_first * dx)  # the position of sample kfirst
+                    oyf = _fixed(oy + t_first * dy)
+                    ozf = _fixed(oz + t_first * dz)
+                    dxf = _fixed(dx * step)
+                    dyf = _fixed(dy * step)
+                    dzf = _fixed(dz * step)
                     if mode == ATTENUATED:
                         best, chosen, drawn, changed, cells = _attenuated_ray(
-                            vf, rf, cells_y, cells_x, coarse, shift, coarse_shift, use_ranges, nearest, ox, oy, oz,
-                            dx, dy, dz, inv_dx, inv_dy, inv_dz, step, inv_step, kfirst, kend, sy_, sz_, floor,
-                            window_width, attenuation)
+                            vf, rf, cells_y, cells_x, coarse, shift, coarse_shift, use_ranges, nearest, oxf, oyf, ozf,
+                            dxf, dyf, dzf, kfirst, kend, sy_, sz_, floor, window_width, attenuation)
                     elif mode == AVERAGE:
+                        px = oxf
+                        py = oyf
+                        pz = ozf
                         for k in range(kfirst, kend):
-                            total += _sample_at(vf, ox, oy, oz, dx, dy, dz, k * step, sy_, sz_, nearest)
+                            total += _value_at(vf, px, py, pz, sy_, sz_, nearest)
+                            px += dxf
+                            py += dyf
+                            pz += dzf
                         drawn = max(kend - kfirst, 0)
                         changed = drawn
                         if drawn > 0:
@@ -541,34 +575,36 @@ def projection_kernel(mode, shift, coarse_shift):
                             pa = max(seed - 1, kfirst)
                             pb = max(min(seed + 2, kend), pa)
                             best, chosen, drawn, changed = _extreme_samples(
-                                vf, mode, nearest, ox, oy, oz, dx, dy, dz, step, pa, pb, sy_, sz_, best, chosen,
+                                vf, mode, nearest, oxf, oyf, ozf, dxf, dyf, dzf, kfirst, pa, pb, sy_, sz_, best, chosen,
                                 drawn, changed)
-                        # the coarse cells front to back (3-D DDA, Amanatides & Woo 1987); in
-                        # each that could change the projection every sample tests its fine cell
-                        # (around the seed's samples, which are not drawn again)
-                        cx, cy, cz, tx, ty, tz, stx, sty, stz, ddx, ddy, ddz = _grid_start(
-                            ox, oy, oz, dx, dy, dz, inv_dx, inv_dy, inv_dz, kfirst * step, coarse_shift, coarse)
+                        # the coarse cells front to back, each a span of samples settled in
+                        # integers (_axis_next); in each that could change the projection every
+                        # sample tests its fine cell (around the seed's samples, not drawn again)
+                        cx, next_x, rest_x, size_x, whole_x, part_x, dir_x = _axis_start(oxf, dxf, coarse_bits, kfirst)
+                        cy, next_y, rest_y, size_y, whole_y, part_y, dir_y = _axis_start(oyf, dyf, coarse_bits, kfirst)
+                        cz, next_z, rest_z, size_z, whole_z, part_z, dir_z = _axis_start(ozf, dzf, coarse_bits, kfirst)
                         k = kfirst
                         while k < kend:
                             if best == extreme and k > chosen >= 0:
                                 break  # the volume's extreme reached: no cell further on can count
-                            kn = min(_dda_exit_index(tx, ty, tz, inv_step), kend)
-                            if kn > k:
-                                cells += 1
-                                if not _skippable(coarse, cx, cy, cz, mode, best, k, chosen):
-                                    best, chosen, drawn, changed = _extreme_span(
-                                        vf, rf, cells_y, cells_x, shift, mode, nearest, ox, oy, oz, dx, dy, dz, step,
-                                        k, min(kn, pa), extreme, sy_, sz_, best, chosen, drawn, changed)
-                                    best, chosen, drawn, changed = _extreme_span(
-                                        vf, rf, cells_y, cells_x, shift, mode, nearest, ox, oy, oz, dx, dy, dz, step,
-                                        max(k, pb), kn, extreme, sy_, sz_, best, chosen, drawn, changed)
-                                    cells += kn - k
-                                k = kn
-                            cx, cy, cz, tx, ty, tz = _dda_advance(cx, cy, cz, tx, ty, tz, stx, sty, stz, ddx, ddy, ddz)
+                            kn = min(next_x, next_y, next_z, kend)
+                            cells += 1
+                            if not _skippable(coarse, cx, cy, cz, mode, best, k, chosen):
+                                best, chosen, drawn, changed = _extreme_span(
+                                    vf, rf, cells_y, cells_x, shift, mode, nearest, oxf, oyf, ozf, dxf, dyf, dzf,
+                                    kfirst, k, min(kn, pa), extreme, sy_, sz_, best, chosen, drawn, changed)
+                                best, chosen, drawn, changed = _extreme_span(
+                                    vf, rf, cells_y, cells_x, shift, mode, nearest, oxf, oyf, ozf, dxf, dyf, dzf,
+                                    kfirst, max(k, pb), kn, extreme, sy_, sz_, best, chosen, drawn, changed)
+                                cells += kn - k
+                            k = kn
+                            cx, next_x, rest_x = _axis_advance(cx, next_x, rest_x, size_x, whole_x, part_x, dir_x, k)
+                            cy, next_y, rest_y = _axis_advance(cy, next_y, rest_y, size_y, whole_y, part_y, dir_y, k)
+                            cz, next_z, rest_z = _axis_advance(cz, next_z, rest_z, size_z, whole_z, part_z, dir_z, k)
                     else:
                         best, chosen, drawn, changed = _extreme_samples(
-                            vf, mode, nearest, ox, oy, oz, dx, dy, dz, step, kfirst, kend, sy_, sz_, best, chosen,
-                            drawn, changed)
+                            vf, mode, nearest, oxf, oyf, ozf, dxf, dyf, dzf, kfirst, kfirst, kend, sy_, sz_, best,
+                            chosen, drawn, changed)
                     if chosen >= 0:
                         depth = chosen * step * cosf
                 seed = chosen
