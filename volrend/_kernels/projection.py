@@ -54,7 +54,7 @@ import numba as nb
 import numpy as np
 
 from . import threads
-from .raycast import fused_multiply_add, pixel_ray, ray_inverse
+from .raycast import column_row_ray, fused_multiply_add, ray_inverse
 from .work import first_item, next_item
 
 MAXIMUM = 0
@@ -222,9 +222,23 @@ def _axis_start(p0, d, s, base):
         y = ((c + 1) << s) - p0 - 1  # sample j is on the next cell once p0 + (j - base) d >= (c + 1) 2**s
     else:
         y = p0 - (c << s)  # and, going down, once p0 + (j - base) d < c 2**s
-    m = y // size
-    whole = (np.int64(1) << s) // size
+    inverse = 1.0 / size
+    m = _quotient(y, size, inverse)
+    whole = _quotient(np.int64(1) << s, size, inverse)
     return c, base + m + 1, y - m * size, size, whole, (np.int64(1) << s) - whole * size, 1 if d > 0 else -1
+
+
+@nb.njit(cache=True, inline="always")
+def _quotient(y, size, inverse):
+    """``y // size`` for ``y >= 0``, ``size > 0`` (int64), from the floating-point estimate
+    ``y * inverse`` (``inverse = 1 / size``) settled exactly in integers: cheaper than
+    a 64-bit integer division, of which a ray's walk would need six."""
+    m = np.int64(y * inverse)
+    while m * size > y:
+        m -= 1
+    while (m + 1) * size <= y:
+        m += 1
+    return m
 
 
 @nb.njit(cache=True, inline="always")
@@ -506,6 +520,8 @@ def projection_kernel(mode, shift, coarse_shift):
         rf = ranges.reshape(-1)
         cells_y = ranges.shape[1]
         cells_x = ranges.shape[2]
+        width64 = np.int64(width)
+        inverse_width = 1.0 / width
         coarse_bits = FRACTION_BITS + coarse_shift  # a fixed-point position's coarse cell: shifted down
         i0, i1 = first_item(ctl, npix)
         while i0 < i1:
@@ -513,14 +529,14 @@ def projection_kernel(mode, shift, coarse_shift):
             for r in range(i0, i1):
                 pix = pixels[r]
                 o = pix if scatter else r
-                row = pix // width
+                row = _quotient(pix, width64, inverse_width)
                 column = pix - row * width
                 if column < row_spans[row, 0] or column > row_spans[row, 1]:  # outside the box's footprint
                     _write_ray(o, np.float32(np.nan), np.inf, 0, 0, 0, out_value, out_depth, out_counts, gray, rgba,
                                low32, width32, background)
                     seed = -1
                     continue
-                ox, oy, oz, dx, dy, dz, cosf = pixel_ray(cam, w2i, pix, width, height)
+                ox, oy, oz, dx, dy, dz, cosf = column_row_ray(cam, w2i, column, row, width, height)
                 inv_dx, inv_dy, inv_dz = ray_inverse(dx, dy, dz)
                 t0, t1 = _box_interval(ox, dx, inv_dx, nx + 0.5, 0.0, np.inf)
                 t0, t1 = _box_interval(oy, dy, inv_dy, ny + 0.5, t0, t1)

@@ -162,8 +162,14 @@ def pixel_ray(cam, w2i, pix, width, height):
     """:func:`camera_ray` through the centre of flat pixel ``pix`` of a ``width`` ×
     ``height`` image (row 0 at the top)."""
     py = pix // width
-    px = pix - py * width
-    return camera_ray(cam, w2i, ((px + 0.5) / width) * 2.0 - 1.0, 1.0 - ((py + 0.5) / height) * 2.0)
+    return column_row_ray(cam, w2i, pix - py * width, py, width, height)
+
+
+@nb.njit(cache=True, inline="always")
+def column_row_ray(cam, w2i, column, row, width, height):
+    """:func:`pixel_ray` for the pixel in ``column`` and ``row`` (a kernel that knows them
+    saves the division)."""
+    return camera_ray(cam, w2i, ((column + 0.5) / width) * 2.0 - 1.0, 1.0 - ((row + 0.5) / height) * 2.0)
 
 
 @nb.njit(cache=True, inline="always")
