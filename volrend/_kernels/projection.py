@@ -204,7 +204,7 @@ def _box_interval(o, d, inv, hi, t0, t1):
     return max(t0, ta), min(t1, tb)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _axis_start(p0, d, s, base):
     """One axis of the walk over cells of ``2**(s - FRACTION_BITS)`` voxels, from sample
     ``base`` at fixed-point position ``p0`` (sample j at ``p0 + (j - base) d``): (cell,
@@ -228,7 +228,7 @@ def _axis_start(p0, d, s, base):
     return c, base + m + 1, y - m * size, size, whole, (np.int64(1) << s) - whole * size, 1 if d > 0 else -1
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _quotient(y, size, inverse):
     """``y // size`` for ``y >= 0``, ``size > 0`` (int64), from the floating-point estimate
     ``y * inverse`` (``inverse = 1 / size``) settled exactly in integers: cheaper than
