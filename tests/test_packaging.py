@@ -50,6 +50,10 @@ def test_wheel_installed_in_a_fresh_venv_has_the_sample_data(tmp_path):
     volrend = str(venv / "bin" / "volrend")
     run(volrend, "render", ct_path, "-o", "head.png", "--size", "24x24", "--preset", "ct-bone", "--quiet")
     assert (elsewhere / "head.png").stat().st_size > 0
-    out = run(volrend, "bench", "vtk", "--views", "1", "--passes", "1", "--size", "16x16", "--output", "b.json")
-    assert "CT head 256x256x108, ct-bone" in out.stdout
-    assert json.loads((elsewhere / "b.json").read_text())["views"] == 1
+    # the benchmark against VTK from the wheel (its projection table: the compositing one,
+    # with its six volumes' stages and three kernels to compile, is tested in the repository)
+    out = run(volrend, "bench", "vtk", "--blend", "mip", "--views", "1", "--passes", "1", "--size", "16x16",
+              "--output", "b.json")
+    assert "VTK/volrend" in out.stderr
+    [mip] = json.loads((elsewhere / "b.json").read_text())["projections"]
+    assert mip["blend"] == "mip" and mip["views"] == 1 and mip["vtk_ms"] > 0
