@@ -17,6 +17,19 @@ SAMPLE_CT = REPO / "sample_data" / "ct_head.vti"
 settings.register_profile("ci", max_examples=25, deadline=None)
 settings.load_profile("ci")
 
+# The files that take longest on a fresh checkout (an empty numba cache: their first
+# compiles, Dask clusters, Orthanc), longest first.  `make test` hands whole files to two
+# workers in collection order (pytest-xdist's loadfile), so these go first and the short
+# files fill in behind them, instead of one worker finishing a long file alone at the end.
+LONGEST_FIRST = ("test_batch_cluster.py", "test_hard_cases.py", "test_postclass.py", "test_pacs_batch.py",
+                 "test_packaging.py", "test_cli_startup.py", "test_skewed.py", "test_viewer.py", "test_projection.py",
+                 "test_scenefile.py")
+
+
+def pytest_collection_modifyitems(session, config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: the rest keep their order
+
 
 @pytest.fixture(scope="session")
 def ct_volume():
