@@ -48,10 +48,11 @@ def test_wheel_installed_in_a_fresh_venv_has_the_sample_data(tmp_path):
     assert Path(ct_path) == Path(folder) / "ct_head.vti"
     assert (Path(folder) / "ct_head_dicom" / "CT107.dcm").is_file() and (Path(folder) / "presets" / "ct-vessels.toml").is_file()
     volrend = str(venv / "bin" / "volrend")
-    run(volrend, "render", ct_path, "-o", "head.png", "--size", "24x24", "--preset", "ct-bone", "--quiet")
+    # a render and the benchmark against VTK from the wheel, both of the MIP, so that one
+    # kernel compiles (the wheel's numba cache is its own); the compositing main job and the
+    # compositing benchmark, with their stages and kernels, are tested in the repository
+    run(volrend, "render", ct_path, "-o", "head.png", "--size", "24x24", "--preset", "ct-mip", "--quiet")
     assert (elsewhere / "head.png").stat().st_size > 0
-    # the benchmark against VTK from the wheel (its projection table: the compositing one,
-    # with its six volumes' stages and three kernels to compile, is tested in the repository)
     out = run(volrend, "bench", "vtk", "--blend", "mip", "--views", "1", "--passes", "1", "--size", "16x16",
               "--output", "b.json")
     assert "VTK/volrend" in out.stderr

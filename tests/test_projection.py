@@ -192,6 +192,19 @@ def test_the_box_footprint_leaves_out_only_rays_that_miss(seed, az, el, persp, z
         np.testing.assert_array_equal(a, b)
 
 
+def test_a_step_beyond_the_fixed_point_range_is_refused_before_any_ray():
+    vol = Volume(np.zeros((5, 6, 7), np.float32))
+    inputs = Renderer(vol).prepare(Scene(_window_classification(0.0, 300.0), orbit_camera(vol), image_size=(8, 8),
+                                         blend="mip")).inputs
+    value = np.full(64, 7.0, np.float32)
+    depth, counts = np.empty(64, np.float32), np.empty((64, 3), np.int32)
+    with pytest.raises(ValueError, match="2\\*\\*24 voxels"):
+        project_rays(inputs.values, inputs.ranges, inputs.coarse, inputs.shift, inputs.coarse_shift, True,
+                     inputs.mode, False, inputs.camera, inputs.world_to_index, 8, 8, np.arange(64, dtype=np.int64),
+                     1e9, inputs.slab, inputs.floor, value, depth, counts, 64, False)
+    assert np.all(value == 7.0)  # nothing written
+
+
 def test_the_box_footprint_spans_a_distant_volume_s_rows_only():
     vol = Volume(np.zeros((20, 20, 20), np.float32))
     cam = orbit_camera(vol, azimuth=30.0, elevation=20.0, zoom=0.5)  # the box in the image's middle

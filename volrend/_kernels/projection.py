@@ -821,10 +821,14 @@ def project_rays(values, ranges, coarse, shift, coarse_shift, use_ranges, mode, 
         raise ValueError(f"attenuation must be finite and >= 0, got {attenuation!r}")
     if not step > 0:
         raise ValueError(f"step must be positive, got {step!r}")
+    w2i = np.ascontiguousarray(w2i, dtype=np.float64)
+    if not step * np.abs(w2i[:, :3]).sum() < 2.0 ** 24:  # a bound on the voxels a step crosses
+        raise ValueError(f"step {step!r} crosses up to {step * np.abs(w2i[:, :3]).sum():.3g} voxels: the "
+                         f"projections' fixed-point positions take steps of fewer than 2**24 voxels")
     side = 0 if mode == MINIMUM else 1  # the bounds a skip tests: minima for MinIP, else maxima
     args = (values, values.reshape(-1), ranges[side], coarse[side], bool(use_ranges and mode != AVERAGE),
             bool(nearest),
-            np.ascontiguousarray(cam, dtype=np.float64), np.ascontiguousarray(w2i, dtype=np.float64),
+            np.ascontiguousarray(cam, dtype=np.float64), w2i,
             int(width), int(height), pixels, float(step), np.ascontiguousarray(slab, dtype=np.float64), float(floor),
             np.float32(coarse[1].max() if mode == MAXIMUM else coarse[0].min()),
             out_value, out_depth, out_counts, bool(scatter), float(window_width), float(attenuation), row_spans, rgba,
