@@ -222,7 +222,8 @@ def test_the_box_footprint_spans_a_distant_volume_s_rows_only():
 # or their halves): the walk must settle exact hits of a boundary as the shift does
 _ROUND = st.sampled_from([0, 1, 1 << 30, 1 << 31, 3 << 30, 1 << 32, (1 << 32) - 1, 1 << 33, 1 << 34, 1 << 36, 1 << 37])
 _STARTS = st.one_of(st.integers(0, 300 << 32), st.builds(lambda c, r: (c << 32) + r, st.integers(0, 300), _ROUND))
-_STEPS = st.one_of(st.integers(-(20 << 32), 20 << 32), st.builds(lambda r, sign: sign * r, _ROUND, st.sampled_from([-1, 1])))
+_STEPS = st.one_of(st.integers(-(20 << 32), 20 << 32),
+                   st.builds(lambda r, sign: sign * r, _ROUND, st.sampled_from([-1, 1])))
 
 
 @settings(max_examples=300, deadline=None)

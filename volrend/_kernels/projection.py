@@ -343,10 +343,10 @@ def _attenuated_ray(vf, rf, cells_y, cells_x, coarse, shift, coarse_shift, use_r
                     dyf, dzf, kfirst, kend, sy_, sz_, floor, window_width, attenuation):
     """The attenuated MIP of one ray's samples ``kfirst <= k < kend``: (best, chosen,
     drawn, changed, cells).  With ``use_ranges`` the coarse cells are walked front to back
-    (:func:`_axis_next`) and one whose maximum is at or below the window's floor is passed
-    over, as is, in the others, each sample whose fine cell is (:func:`_attenuated_samples`):
-    their samples all have gray 0, which neither counts nor dims (exact).  Every other
-    sample is drawn, in order."""
+    (:func:`_axis_start`, :func:`_axis_advance`) and one whose maximum is at or below the
+    window's floor is passed over, as is, in the others, each sample whose fine cell is
+    (:func:`_attenuated_samples`): their samples all have gray 0, which neither counts nor
+    dims (exact).  Every other sample is drawn, in order."""
     best = np.float32(0.0)
     chosen = -1
     dim = 1.0
@@ -356,8 +356,8 @@ def _attenuated_ray(vf, rf, cells_y, cells_x, coarse, shift, coarse_shift, use_r
     cells = 0
     if not use_ranges:
         best, chosen, dim, total, drawn, changed, done = _attenuated_samples(
-            vf, rf, cells_y, cells_x, shift, False, nearest, oxf, oyf, ozf, dxf, dyf, dzf, kfirst, kfirst, kend, sy_, sz_,
-            floor, window_width, attenuation, best, chosen, dim, total, drawn, changed)
+            vf, rf, cells_y, cells_x, shift, False, nearest, oxf, oyf, ozf, dxf, dyf, dzf, kfirst, kfirst, kend, sy_,
+            sz_, floor, window_width, attenuation, best, chosen, dim, total, drawn, changed)
         return best, chosen, drawn, changed, cells
     s = FRACTION_BITS + coarse_shift
     cx, next_x, rest_x, size_x, whole_x, part_x, dir_x = _axis_start(oxf, dxf, s, kfirst)
@@ -594,8 +594,9 @@ def projection_kernel(mode, shift, coarse_shift):
                                 vf, mode, nearest, oxf, oyf, ozf, dxf, dyf, dzf, kfirst, pa, pb, sy_, sz_, best, chosen,
                                 drawn, changed)
                         # the coarse cells front to back, each a span of samples settled in
-                        # integers (_axis_next); in each that could change the projection every
-                        # sample tests its fine cell (around the seed's samples, not drawn again)
+                        # integers (_axis_start, _axis_advance); in each that could change the
+                        # projection every sample tests its fine cell (around the seed's samples,
+                        # which are not drawn again)
                         cx, next_x, rest_x, size_x, whole_x, part_x, dir_x = _axis_start(oxf, dxf, coarse_bits, kfirst)
                         cy, next_y, rest_y, size_y, whole_y, part_y, dir_y = _axis_start(oyf, dyf, coarse_bits, kfirst)
                         cz, next_z, rest_z, size_z, whole_z, part_z, dir_z = _axis_start(ozf, dzf, coarse_bits, kfirst)
