@@ -180,6 +180,13 @@ def _value_at(vf, px, py, pz, sy_, sz_, nearest):
 
 
 @nb.njit(cache=True, inline="always")
+def _position(pxf, pyf, pzf, dxf, dyf, dzf, steps):
+    """The fixed-point position ``steps`` samples past (pxf, pyf, pzf), for steps
+    (dxf, dyf, dzf): exact integer sums, the same point however a loop gets there."""
+    return pxf + steps * dxf, pyf + steps * dyf, pzf + steps * dzf
+
+
+@nb.njit(cache=True, inline="always")
 def _fine_bound(rf, px, py, pz, shift, cells_y, cells_x):
     """The bound of the fine cell (of ``2**shift`` voxels) that holds the voxel cell of the
     fixed-point position (px, py, pz): its integer part shifted down, so exact for every
@@ -260,9 +267,7 @@ def _extreme_samples(vf, mode, nearest, oxf, oyf, ozf, dxf, dyf, dzf, base, ka, 
                      changed):
     """MIP/MinIP over the samples ``ka <= k < kb``, every one drawn, front to back
     (sample k at ``(oxf, oyf, ozf) + (k - base) (dxf, dyf, dzf)``, fixed point)."""
-    px = oxf + (ka - base) * dxf
-    py = oyf + (ka - base) * dyf
-    pz = ozf + (ka - base) * dzf
+    px, py, pz = _position(oxf, oyf, ozf, dxf, dyf, dzf, ka - base)
     for j in range(ka, kb):
         v = _value_at(vf, px, py, pz, sy_, sz_, nearest)
         drawn += 1
@@ -270,9 +275,7 @@ def _extreme_samples(vf, mode, nearest, oxf, oyf, ozf, dxf, dyf, dzf, base, ka, 
             best = v
             chosen = j
             changed += 1
-        px += dxf
-        py += dyf
-        pz += dzf
+        px, py, pz = _position(px, py, pz, dxf, dyf, dzf, 1)
     return best, chosen, drawn, changed
 
 
@@ -283,9 +286,7 @@ def _extreme_span(vf, rf, cells_y, cells_x, shift, mode, nearest, oxf, oyf, ozf,
     (positions as for :func:`_extreme_samples`).  A sample whose fine cell
     (:func:`_fine_bound`) cannot change the projection is passed over with one load, the
     others are interpolated."""
-    px = oxf + (ka - base) * dxf
-    py = oyf + (ka - base) * dyf
-    pz = ozf + (ka - base) * dzf
+    px, py, pz = _position(oxf, oyf, ozf, dxf, dyf, dzf, ka - base)
     for k in range(ka, kb):
         if not _bound_skips(_fine_bound(rf, px, py, pz, shift, cells_y, cells_x), mode, best, k, chosen):
             v = _value_at(vf, px, py, pz, sy_, sz_, nearest)
@@ -296,9 +297,7 @@ def _extreme_span(vf, rf, cells_y, cells_x, shift, mode, nearest, oxf, oyf, ozf,
                 changed += 1
                 if best == extreme:
                     break  # no later sample can count
-        px += dxf
-        py += dyf
-        pz += dzf
+        px, py, pz = _position(px, py, pz, dxf, dyf, dzf, 1)
     return best, chosen, drawn, changed
 
 
@@ -311,13 +310,9 @@ def _attenuated_samples(vf, rf, cells_y, cells_x, shift, test, nearest, oxf, oyf
     greater than the maximum: no later sample can exceed it).  With ``test`` a sample
     whose fine cell (:func:`_fine_bound`, maxima in ``rf``) lies at or below the window's
     floor is passed over: its gray is 0, which neither counts nor dims."""
-    px = oxf + (ka - base - 1) * dxf
-    py = oyf + (ka - base - 1) * dyf
-    pz = ozf + (ka - base - 1) * dzf
+    px, py, pz = _position(oxf, oyf, ozf, dxf, dyf, dzf, ka - base - 1)
     for k in range(ka, kb):
-        px += dxf
-        py += dyf
-        pz += dzf
+        px, py, pz = _position(px, py, pz, dxf, dyf, dzf, 1)
         if test and _fine_bound(rf, px, py, pz, shift, cells_y, cells_x) <= floor:
             continue
         v = (_value_at(vf, px, py, pz, sy_, sz_, nearest) - floor) / window_width
@@ -552,9 +547,11 @@ def projection_kernel(mode, shift, coarse_shift):
                 changed = 0
                 cells = 0
                 chosen = -1  # the lattice index of the chosen sample (MIP, MinIP)
+                has_samples = False
                 if t1 >= t0:
                     kfirst = int(math.ceil(t0 * inv_step))
                     kend = int(math.floor(t1 * inv_step)) + 1
+                    has_samples = kend > kfirst
                     # sample k at (ox, oy, oz) + k step (dx, dy, dz), in 32.32 fixed point: exact
                     # integer sums, so every loop puts sample k at the same point, bit for bit
                     t_first = kfirst * step
@@ -569,14 +566,10 @@ def projection_kernel(mode, shift, coarse_shift):
                             vf, rf, cells_y, cells_x, coarse, shift, coarse_shift, use_ranges, nearest, oxf, oyf, ozf,
                             dxf, dyf, dzf, kfirst, kend, sy_, sz_, floor, window_width, attenuation)
                     elif mode == AVERAGE:
-                        px = oxf
-                        py = oyf
-                        pz = ozf
+                        px, py, pz = oxf, oyf, ozf
                         for k in range(kfirst, kend):
                             total += _value_at(vf, px, py, pz, sy_, sz_, nearest)
-                            px += dxf
-                            py += dyf
-                            pz += dzf
+                            px, py, pz = _position(px, py, pz, dxf, dyf, dzf, 1)
                         drawn = max(kend - kfirst, 0)
                         changed = drawn
                         if drawn > 0:
@@ -631,7 +624,7 @@ def projection_kernel(mode, shift, coarse_shift):
                     value = best
                 else:  # every value past the floor (the attenuated MIP: every cell at the floor, none drawn):
                     # the floor (gray 0) where the ray has samples in the volume (or slab)
-                    value = best if t1 >= t0 and math.ceil(t0 * inv_step) <= math.floor(t1 * inv_step) else np.nan
+                    value = best if has_samples else np.nan
                 _write_ray(o, value, depth, drawn, changed, cells, out_value, out_depth, out_counts, gray, rgba, low32,
                            width32, background)
             i0, i1 = next_item(ctl, npix)
